@@ -1,0 +1,1 @@
+//! edf-data: Point clouds, demonstrations and MCAP datasets that Foxglove opens.

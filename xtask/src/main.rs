@@ -1,0 +1,98 @@
+//! `cargo xtask`: the single entry point for developer tasks and pipelines.
+//!
+//! xtask stays thin and dependency-free so that it compiles in seconds; heavy
+//! work (training, evaluation, dataset generation) is delegated to optimized
+//! builds of the CLI crate with `cargo run --release`.
+//!
+//! Commands:
+//! - `cargo xtask ci`: what CI runs (`.ci/run`): rustfmt check, clippy with
+//!   `-D warnings` over every target, and `cargo test --workspace`.
+
+use std::process::{Command, ExitCode};
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let result = match args.first().map(String::as_str) {
+        Some("ci") => ci(),
+        Some("help" | "--help" | "-h") | None => {
+            print_help();
+            Ok(())
+        }
+        Some(other) => Err(format!(
+            "unknown xtask command `{other}`; run `cargo xtask help` for the list"
+        )),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("xtask: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn print_help() {
+    println!(
+        "cargo xtask <command>\n\n\
+         commands:\n  \
+         ci      rustfmt check, clippy -D warnings on all targets, cargo test --workspace"
+    );
+}
+
+/// Runs the checks CI runs, in order, stopping at the first failure.
+fn ci() -> Result<(), String> {
+    cargo(&["fmt", "--all", "--", "--check"])?;
+    cargo(&[
+        "clippy",
+        "--workspace",
+        "--all-targets",
+        "--locked",
+        "--",
+        "-D",
+        "warnings",
+    ])?;
+    cargo(&["test", "--workspace", "--locked"])?;
+    Ok(())
+}
+
+fn cargo(args: &[&str]) -> Result<(), String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
+    eprintln!("xtask: cargo {}", args.join(" "));
+    let status = Command::new(&cargo)
+        .args(args)
+        .status()
+        .map_err(|e| format!("could not start `{cargo}`: {e}"))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("`cargo {}` failed with {status}", args.join(" ")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    /// docs/ARCHITECTURE.md must mention every crate under `crates/`.
+    #[test]
+    fn architecture_doc_covers_every_crate() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let doc = std::fs::read_to_string(root.join("docs/ARCHITECTURE.md"))
+            .expect("docs/ARCHITECTURE.md is missing");
+        let mut crates = 0;
+        for entry in std::fs::read_dir(root.join("crates")).expect("crates/ is missing") {
+            let entry = entry.unwrap();
+            if !entry.path().join("Cargo.toml").exists() {
+                continue;
+            }
+            let name = entry.file_name().into_string().unwrap();
+            let section = format!("### `crates/{name}`");
+            assert!(
+                doc.contains(&section),
+                "docs/ARCHITECTURE.md has no code-map section `{section}`"
+            );
+            crates += 1;
+        }
+        assert!(crates >= 1, "no crates found under crates/");
+    }
+}
