@@ -1,1 +1,508 @@
-//! (module under construction)
+//! Real spherical harmonics identical to e3nn 0.6 (`o3.spherical_harmonics`), with their
+//! analytic gradient, in `f32` and `f64`, one vector or a batch.
+//!
+//! # Convention
+//!
+//! e3nn's real basis is the textbook real basis with **`y` as the polar axis**:
+//! `Y_e3nn,l(x, y, z) = Y_std,l(X = z, Y = x, Z = y)`, where `Y_std` is the `z`-polar real
+//! harmonic of Wikipedia's table (`m = -l..l`, no extra Condon–Shortley sign in the real form).
+//! In particular the `l = 1` block is `(x, y, z)` (times `√3` in `component` normalization).
+//! Block `l` occupies `[l², (l+1)²)` of the output and is indexed by `m + l`.
+//!
+//! # Formula
+//!
+//! With `s = X² + Y² + Z²`, `a_m + i b_m = (X + iY)^m` and the homogeneous associated-Legendre
+//! polynomials `q_l^m(Z, s) = (d^m P_l/dZ^m) / (2m-1)!!` (so `q_m^m = 1`), obtained by the
+//! recursion `q_l^m = ((2l-1) Z q_{l-1}^m − (l+m-1) s q_{l-2}^m) / (l−m)`,
+//!
+//! ```text
+//! Y_{l,0}  = K_l0 q_l^0,   Y_{l,+m} = K_lm q_l^m a_m,   Y_{l,-m} = K_lm q_l^m b_m,
+//! K_lm     = (2m-1)!! · √((2l+1) (l-m)!/(l+m)!) · (√2 if m > 0)      (component)
+//! ```
+//!
+//! `integral` divides by `√(4π)` and `norm` by `√(2l+1)`. Every block is a homogeneous
+//! polynomial of degree `l`: with `normalize = false`, `Y(r·u) = r^l Y(u)`. With
+//! `normalize = true`, the input is first divided by `max(|x|, 1e-12)` like torch's
+//! `F.normalize` in e3nn, so the zero vector gives `Y_0 = 1` and zeros elsewhere.
+//!
+//! Any `lmax ≤` [`MAX_LMAX`] works; `lmax ≤ 4` runs monomorphized, fully unrolled kernels.
+//!
+//! ```
+//! use edf_equivariant::sh::{ShNormalization, SphericalHarmonics};
+//! let sh = SphericalHarmonics::new(2, ShNormalization::Component, true);
+//! let y = sh.eval([0.0_f64, 0.0, 2.0]);
+//! assert_eq!(y.len(), 9);
+//! assert!((y[3] - 3f64.sqrt()).abs() < 1e-15); // l = 1 block is √3 (x, y, z)
+//! ```
+
+use rayon::prelude::*;
+
+use crate::error::{Parallelism, ShapeError, check_len};
+use crate::irreps::Irreps;
+use crate::real::Real;
+
+/// The largest degree [`SphericalHarmonics`] accepts.
+pub const MAX_LMAX: u32 = 32;
+
+/// Vectors per rayon task in the batch kernels.
+const CHUNK: usize = 2048;
+
+/// e3nn's normalizations of the harmonics.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum ShNormalization {
+    /// `Σ_m Y_lm² = 2l+1` on the unit sphere, `Y_0 = 1` (e3nn's default).
+    #[default]
+    Component,
+    /// Orthonormal on the sphere: `component / √(4π)`.
+    Integral,
+    /// `Σ_m Y_lm² = 1` on the unit sphere: `component / √(2l+1)`.
+    Norm,
+}
+
+/// Evaluator of the real spherical harmonics `l = 0..=lmax` (e3nn's `o3.SphericalHarmonics`
+/// with `irreps_out = 0e+1o+…`): a degree, a normalization and whether to normalize inputs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SphericalHarmonics {
+    lmax: u32,
+    normalization: ShNormalization,
+    normalize: bool,
+    /// `K_lm`, `(2l-1)/(l-m)` and `(l+m-1)/(l-m)`, indexed by `l(l+1)/2 + m`.
+    k: Vec<f64>,
+    c1: Vec<f64>,
+    c2: Vec<f64>,
+}
+
+#[inline(always)]
+fn tri(l: usize, m: usize) -> usize {
+    l * (l + 1) / 2 + m
+}
+
+struct Coeffs<T> {
+    k: Vec<T>,
+    c1: Vec<T>,
+    c2: Vec<T>,
+}
+
+impl SphericalHarmonics {
+    /// Harmonics `l = 0..=lmax`.
+    ///
+    /// # Panics
+    /// If `lmax > MAX_LMAX`.
+    pub fn new(lmax: u32, normalization: ShNormalization, normalize: bool) -> Self {
+        assert!(
+            lmax <= MAX_LMAX,
+            "SphericalHarmonics::new: lmax {lmax} > MAX_LMAX {MAX_LMAX}"
+        );
+        let n = tri(lmax as usize, lmax as usize) + 1;
+        let (mut k, mut c1, mut c2) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for l in 0..=lmax as usize {
+            for m in 0..=l {
+                // (l-m)!/(l+m)! as a product, (2m-1)!!.
+                let ratio: f64 = ((l - m + 1)..=(l + m)).map(|i| 1.0 / i as f64).product();
+                let dfact: f64 = (1..=m).map(|i| (2 * i - 1) as f64).product();
+                let mut kk = dfact * ((2 * l + 1) as f64 * ratio).sqrt();
+                if m > 0 {
+                    kk *= std::f64::consts::SQRT_2;
+                }
+                kk *= match normalization {
+                    ShNormalization::Component => 1.0,
+                    ShNormalization::Integral => 1.0 / (4.0 * std::f64::consts::PI).sqrt(),
+                    ShNormalization::Norm => 1.0 / ((2 * l + 1) as f64).sqrt(),
+                };
+                let t = tri(l, m);
+                k[t] = kk;
+                if l > m {
+                    c1[t] = (2 * l - 1) as f64 / (l - m) as f64;
+                    c2[t] = (l + m - 1) as f64 / (l - m) as f64;
+                }
+            }
+        }
+        Self {
+            lmax,
+            normalization,
+            normalize,
+            k,
+            c1,
+            c2,
+        }
+    }
+
+    /// The largest degree.
+    pub fn lmax(&self) -> u32 {
+        self.lmax
+    }
+
+    /// The normalization.
+    pub fn normalization(&self) -> ShNormalization {
+        self.normalization
+    }
+
+    /// Whether inputs are normalized to unit length first.
+    pub fn normalizes_input(&self) -> bool {
+        self.normalize
+    }
+
+    /// Output dimension `(lmax + 1)²`.
+    pub fn dim(&self) -> usize {
+        let n = self.lmax as usize + 1;
+        n * n
+    }
+
+    /// The output irreps `1x0e+1x1o+1x2e+…`.
+    pub fn irreps(&self) -> Irreps {
+        Irreps::spherical_harmonics(self.lmax)
+    }
+
+    fn coeffs<T: Real>(&self) -> Coeffs<T> {
+        let conv = |v: &[f64]| v.iter().map(|&x| T::from_f64(x)).collect();
+        Coeffs {
+            k: conv(&self.k),
+            c1: conv(&self.c1),
+            c2: conv(&self.c2),
+        }
+    }
+
+    /// The harmonics of one vector (allocates; see [`Self::eval_batch`] for bulk work).
+    pub fn eval<T: Real>(&self, v: [T; 3]) -> Vec<T> {
+        let mut out = vec![T::ZERO; self.dim()];
+        let c = self.coeffs();
+        self.dispatch_fwd(&c, std::slice::from_ref(&v), &mut out);
+        out
+    }
+
+    /// The harmonics of one vector and their gradient: `grad[i]` is `∂Y_i/∂v`.
+    pub fn eval_with_grad<T: Real>(&self, v: [T; 3]) -> (Vec<T>, Vec<[T; 3]>) {
+        let mut out = vec![T::ZERO; self.dim()];
+        let mut grad = vec![[T::ZERO; 3]; self.dim()];
+        let c = self.coeffs();
+        grad_kernel(
+            self.lmax as usize,
+            self.normalize,
+            &c,
+            v,
+            &mut out,
+            &mut grad,
+        );
+        (out, grad)
+    }
+
+    /// Harmonics of `vectors.len()` vectors into `out` (row-major, `n × dim`).
+    pub fn eval_batch<T: Real>(
+        &self,
+        vectors: &[[T; 3]],
+        out: &mut [T],
+        par: Parallelism,
+    ) -> Result<(), ShapeError> {
+        let d = self.dim();
+        check_len(
+            "SphericalHarmonics::eval_batch: out",
+            vectors.len() * d,
+            out.len(),
+        )?;
+        let c = self.coeffs();
+        match par {
+            Parallelism::Rayon if vectors.len() > CHUNK => out
+                .par_chunks_mut(CHUNK * d)
+                .zip(vectors.par_chunks(CHUNK))
+                .for_each(|(o, v)| self.dispatch_fwd(&c, v, o)),
+            _ => self.dispatch_fwd(&c, vectors, out),
+        }
+        Ok(())
+    }
+
+    /// Harmonics and their Jacobians: `out` is `n × dim`, `grad` is `n × dim × 3` with
+    /// `grad[(i·dim + j)·3 + k] = ∂Y_j(v_i)/∂v_i[k]`.
+    pub fn eval_batch_with_grad<T: Real>(
+        &self,
+        vectors: &[[T; 3]],
+        out: &mut [T],
+        grad: &mut [T],
+        par: Parallelism,
+    ) -> Result<(), ShapeError> {
+        let d = self.dim();
+        let n = vectors.len();
+        check_len(
+            "SphericalHarmonics::eval_batch_with_grad: out",
+            n * d,
+            out.len(),
+        )?;
+        check_len(
+            "SphericalHarmonics::eval_batch_with_grad: grad",
+            n * d * 3,
+            grad.len(),
+        )?;
+        let c = self.coeffs();
+        let lmax = self.lmax as usize;
+        let run = |v: &[[T; 3]], o: &mut [T], g: &mut [T]| {
+            let mut gbuf = vec![[T::ZERO; 3]; d];
+            for ((v, o), g) in v
+                .iter()
+                .zip(o.chunks_exact_mut(d))
+                .zip(g.chunks_exact_mut(3 * d))
+            {
+                grad_kernel(lmax, self.normalize, &c, *v, o, &mut gbuf);
+                for (gi, gb) in g.chunks_exact_mut(3).zip(&gbuf) {
+                    gi.copy_from_slice(gb);
+                }
+            }
+        };
+        match par {
+            Parallelism::Rayon if n > CHUNK => out
+                .par_chunks_mut(CHUNK * d)
+                .zip(grad.par_chunks_mut(CHUNK * d * 3))
+                .zip(vectors.par_chunks(CHUNK))
+                .for_each(|((o, g), v)| run(v, o, g)),
+            _ => run(vectors, out, grad),
+        }
+        Ok(())
+    }
+
+    /// Backward pass (vector–Jacobian product): given `grad_out = ∂L/∂Y` (`n × dim`), writes
+    /// `grad_vectors[i] = Σ_j grad_out[i, j] ∂Y_j/∂v_i` (`n` vectors).
+    pub fn backward_batch<T: Real>(
+        &self,
+        vectors: &[[T; 3]],
+        grad_out: &[T],
+        grad_vectors: &mut [[T; 3]],
+        par: Parallelism,
+    ) -> Result<(), ShapeError> {
+        let d = self.dim();
+        let n = vectors.len();
+        check_len(
+            "SphericalHarmonics::backward_batch: grad_out",
+            n * d,
+            grad_out.len(),
+        )?;
+        check_len(
+            "SphericalHarmonics::backward_batch: grad_vectors",
+            n,
+            grad_vectors.len(),
+        )?;
+        let c = self.coeffs();
+        let lmax = self.lmax as usize;
+        let run = |v: &[[T; 3]], go: &[T], gv: &mut [[T; 3]]| {
+            let mut obuf = vec![T::ZERO; d];
+            let mut gbuf = vec![[T::ZERO; 3]; d];
+            for ((v, go), gv) in v.iter().zip(go.chunks_exact(d)).zip(gv.iter_mut()) {
+                grad_kernel(lmax, self.normalize, &c, *v, &mut obuf, &mut gbuf);
+                let mut acc = [T::ZERO; 3];
+                for (g, &w) in gbuf.iter().zip(go) {
+                    for k in 0..3 {
+                        acc[k] += w * g[k];
+                    }
+                }
+                *gv = acc;
+            }
+        };
+        match par {
+            Parallelism::Rayon if n > CHUNK => grad_vectors
+                .par_chunks_mut(CHUNK)
+                .zip(grad_out.par_chunks(CHUNK * d))
+                .zip(vectors.par_chunks(CHUNK))
+                .for_each(|((gv, go), v)| run(v, go, gv)),
+            _ => run(vectors, grad_out, grad_vectors),
+        }
+        Ok(())
+    }
+
+    fn dispatch_fwd<T: Real>(&self, c: &Coeffs<T>, v: &[[T; 3]], out: &mut [T]) {
+        // Constant `lmax` arguments let the compiler unroll the recursion for l ≤ 4.
+        match (self.lmax, self.normalize) {
+            (0, _) => out.fill(T::ONE),
+            (1, true) => fwd_loop::<T, true>(1, c, v, out),
+            (2, true) => fwd_loop::<T, true>(2, c, v, out),
+            (3, true) => fwd_loop::<T, true>(3, c, v, out),
+            (4, true) => fwd_loop::<T, true>(4, c, v, out),
+            (1, false) => fwd_loop::<T, false>(1, c, v, out),
+            (2, false) => fwd_loop::<T, false>(2, c, v, out),
+            (3, false) => fwd_loop::<T, false>(3, c, v, out),
+            (4, false) => fwd_loop::<T, false>(4, c, v, out),
+            (l, true) => fwd_loop::<T, true>(l as usize, c, v, out),
+            (l, false) => fwd_loop::<T, false>(l as usize, c, v, out),
+        }
+    }
+}
+
+/// `v / max(|v|, 1e-12)` (torch's `F.normalize`, as e3nn uses it).
+#[inline(always)]
+fn normalized<T: Real>(v: [T; 3]) -> ([T; 3], T) {
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let eps = T::from_f64(1e-12);
+    let n = if n > eps { n } else { eps };
+    let inv = T::ONE / n;
+    ([v[0] * inv, v[1] * inv, v[2] * inv], n)
+}
+
+#[inline(always)]
+fn fwd_loop<T: Real, const NORMALIZE: bool>(
+    lmax: usize,
+    c: &Coeffs<T>,
+    v: &[[T; 3]],
+    out: &mut [T],
+) {
+    let d = (lmax + 1) * (lmax + 1);
+    let n = tri(lmax, lmax) + 1;
+    let (k, c1, c2) = (&c.k[..n], &c.c1[..n], &c.c2[..n]);
+    for (v, o) in v.iter().zip(out.chunks_exact_mut(d)) {
+        let u = if NORMALIZE { normalized(*v).0 } else { *v };
+        fwd_kernel(lmax, k, c1, c2, u, o);
+    }
+}
+
+/// Forward kernel at one (already normalized, if requested) point.
+#[inline(always)]
+fn fwd_kernel<T: Real>(lmax: usize, k: &[T], c1: &[T], c2: &[T], u: [T; 3], out: &mut [T]) {
+    // Standard z-polar coordinates of the e3nn point: (X, Y, Z) = (z, x, y).
+    let (sx, sy, sz) = (u[2], u[0], u[1]);
+    let s = sx * sx + sy * sy + sz * sz;
+    let mut a = T::ONE;
+    let mut b = T::ZERO;
+    for m in 0..=lmax {
+        if m > 0 {
+            let na = sx * a - sy * b;
+            b = sx * b + sy * a;
+            a = na;
+        }
+        let mut q2 = T::ZERO;
+        let mut q1 = T::ONE;
+        for l in m..=lmax {
+            let t = tri(l, m);
+            let q = if l == m {
+                T::ONE
+            } else {
+                c1[t] * sz * q1 - c2[t] * s * q2
+            };
+            let base = l * l + l;
+            let kq = k[t] * q;
+            if m == 0 {
+                out[base] = kq;
+            } else {
+                out[base + m] = kq * a;
+                out[base - m] = kq * b;
+            }
+            if l > m {
+                q2 = q1;
+                q1 = q;
+            }
+        }
+    }
+}
+
+/// Forward and gradient at one point; `grad[j]` is `∂Y_j/∂v` in e3nn coordinates.
+fn grad_kernel<T: Real>(
+    lmax: usize,
+    normalize: bool,
+    c: &Coeffs<T>,
+    v: [T; 3],
+    out: &mut [T],
+    grad: &mut [[T; 3]],
+) {
+    let (u, norm) = if normalize {
+        normalized(v)
+    } else {
+        (v, T::ONE)
+    };
+    let two = T::from_f64(2.0);
+    let (sx, sy, sz) = (u[2], u[0], u[1]);
+    let s = sx * sx + sy * sy + sz * sz;
+    // (a, b) = (X + iY)^m and the previous power, for ∂/∂X = m (X+iY)^{m-1}, ∂/∂Y = i m (…).
+    let (mut a, mut b) = (T::ONE, T::ZERO);
+    let (mut pa, mut pb) = (T::ZERO, T::ZERO);
+    for m in 0..=lmax {
+        if m > 0 {
+            pa = a;
+            pb = b;
+            let na = sx * a - sy * b;
+            b = sx * b + sy * a;
+            a = na;
+        }
+        let mf = T::from_f64(m as f64);
+        // Gradients of a and b in standard coordinates (X, Y, Z).
+        let ga = [mf * pa, -(mf * pb), T::ZERO];
+        let gb = [mf * pb, mf * pa, T::ZERO];
+        // q and its partials ∂_Z (s fixed) and ∂_s, for l-1 and l-2.
+        let (mut q1, mut q1z, mut q1s) = (T::ONE, T::ZERO, T::ZERO);
+        let (mut q2, mut q2z, mut q2s) = (T::ZERO, T::ZERO, T::ZERO);
+        for l in m..=lmax {
+            let t = tri(l, m);
+            let (q, qz, qs) = if l == m {
+                (T::ONE, T::ZERO, T::ZERO)
+            } else {
+                let (e1, e2) = (c.c1[t], c.c2[t]);
+                (
+                    e1 * sz * q1 - e2 * s * q2,
+                    e1 * (q1 + sz * q1z) - e2 * s * q2z,
+                    e1 * sz * q1s - e2 * (q2 + s * q2s),
+                )
+            };
+            let gq = [two * sx * qs, two * sy * qs, qz + two * sz * qs];
+            let kk = c.k[t];
+            let base = l * l + l;
+            let mut emit = |idx: usize, f: T, gf: &[T; 3]| {
+                out[idx] = kk * q * f;
+                // Standard gradient, then back to e3nn coordinates: (x, y, z) = (Y, Z, X).
+                let gs = [
+                    kk * (f * gq[0] + q * gf[0]),
+                    kk * (f * gq[1] + q * gf[1]),
+                    kk * (f * gq[2] + q * gf[2]),
+                ];
+                grad[idx] = [gs[1], gs[2], gs[0]];
+            };
+            if m == 0 {
+                emit(base, T::ONE, &[T::ZERO; 3]);
+            } else {
+                emit(base + m, a, &ga);
+                emit(base - m, b, &gb);
+            }
+            if l > m {
+                (q2, q2z, q2s) = (q1, q1z, q1s);
+                (q1, q1z, q1s) = (q, qz, qs);
+            }
+        }
+    }
+    if normalize {
+        // d/dv P(v/|v|) = (∇P(u) − (u·∇P(u)) u) / |v|.
+        let inv = T::ONE / norm;
+        for g in grad.iter_mut() {
+            let dot = u[0] * g[0] + u[1] * g[1] + u[2] * g[2];
+            for k in 0..3 {
+                g[k] = (g[k] - dot * u[k]) * inv;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn low_degrees_closed_form() {
+        let sh = SphericalHarmonics::new(2, ShNormalization::Component, false);
+        let (x, y, z) = (0.3_f64, -0.7, 0.2);
+        let out = sh.eval([x, y, z]);
+        let s3 = 3f64.sqrt();
+        let expect = [
+            1.0,
+            s3 * x,
+            s3 * y,
+            s3 * z,
+            15f64.sqrt() * x * z,
+            15f64.sqrt() * x * y,
+            5f64.sqrt() * (y * y - 0.5 * (x * x + z * z)),
+            15f64.sqrt() * y * z,
+            15f64.sqrt() / 2.0 * (z * z - x * x),
+        ];
+        for (a, b) in out.iter().zip(expect) {
+            assert!((a - b).abs() < 1e-14, "{out:?}");
+        }
+    }
+
+    #[test]
+    fn zero_vector_like_e3nn() {
+        let sh = SphericalHarmonics::new(3, ShNormalization::Component, true);
+        let out = sh.eval([0.0_f64; 3]);
+        assert_eq!(out[0], 1.0);
+        assert!(out[1..].iter().all(|&v| v == 0.0));
+    }
+}
