@@ -1,0 +1,395 @@
+//! Equiformer's graph attention ("MLP attention", method.md §3.2), its feed-forward block and the
+//! tensor-field variant of the Equiformer block (`gnn_block.EquiformerBlock`).
+
+use candle_core::{Result, Tensor, bail};
+use candle_nn::{Init, VarBuilder};
+
+use super::activation::{Gate, smooth_leaky_relu};
+use super::kernels::{EdgeIndex, segment_softmax};
+use super::linear::EquivariantLinear;
+use super::norm::EquivariantLayerNorm;
+use super::radial::RadialMlp;
+use super::tp::{DepthwiseTp, TpWeights};
+use crate::irreps::{Irrep, Irreps, MulIrrep};
+
+/// The edges a block works on, with their per-edge inputs.
+#[derive(Debug, Clone)]
+pub struct EdgeGraph {
+    /// Source → destination edges.
+    pub index: EdgeIndex,
+    /// Edge attributes (spherical harmonics of `x_dst − x_src`), `(E, dim_sh)`.
+    pub attr: Tensor,
+    /// Edge scalars (radial basis, time embedding …), `(E, F)`: the radial MLP's input.
+    pub scalars: Tensor,
+    /// Optional additive attention-logit term per edge `(E,)` (e.g. `log` of a soft cutoff).
+    pub logit_bias: Option<Tensor>,
+    /// Optional multiplicative weight per edge `(E,)` applied after the softmax.
+    pub post_weight: Option<Tensor>,
+}
+
+/// The irreps a [`Gate`] needs in front of it to produce `out`: `(scalars, gates, gated)`, with
+/// one `0e` gate per irrep copy of `l > 0`.
+pub fn gate_irreps(out: &Irreps) -> (Irreps, Irreps, Irreps) {
+    let scalars = Irreps::new(out.iter().filter(|b| b.ir.l() == 0).copied().collect());
+    let gated = Irreps::new(out.iter().filter(|b| b.ir.l() > 0).copied().collect());
+    let gates = Irreps::new(
+        gated
+            .iter()
+            .map(|b| MulIrrep::new(b.mul, Irrep::new(0, 1)))
+            .collect(),
+    );
+    (scalars, gates, gated)
+}
+
+fn simplify_sorted(ir: &Irreps) -> Irreps {
+    ir.sort_even_first().irreps.simplify()
+}
+
+/// Configuration of [`GraphAttention`].
+#[derive(Debug, Clone)]
+pub struct GraphAttentionConfig {
+    /// Irreps of the per-edge message (input).
+    pub irreps_in: Irreps,
+    /// Irreps of the edge attributes (harmonics).
+    pub irreps_edge: Irreps,
+    /// Output irreps.
+    pub irreps_out: Irreps,
+    /// Mid irreps (after the first DTP and gate); `None` means `irreps_in`.
+    pub irreps_mid: Option<Irreps>,
+    /// Radial MLP widths before its last layer, starting with the edge-scalar width.
+    pub fc_neurons: Vec<usize>,
+    /// Number of heads; every multiplicity of the (sorted, simplified) mid irreps must divide.
+    pub num_heads: usize,
+}
+
+/// Equiformer's MLP graph attention for edges `j → i` with per-edge messages `m`:
+///
+/// 1. `h = DTP(m, Y; W = MLP(edge scalars))` (depthwise, per-edge weights),
+/// 2. logits: `Linear(h → k·H × 0e)`, SmoothLeakyReLU(0.2), per-head dot with `alpha_dot`,
+///    plus the optional per-edge logit bias; `α = softmax over the incoming edges of i`
+///    (per head, fused segment softmax), times the optional post weight,
+/// 3. values: `Gate(Linear(h))`, then `Linear(DTP(·, Y; shared W))` to the attention irreps,
+/// 4. `out_i = Proj(Σ_e α_e,head · value_e)` (heads own contiguous channel ranges of every block).
+///
+/// Dropouts of the reference are not applied (inference semantics; they are zero in tests).
+/// Parameter paths follow the reference: `sep_act.dtp_rad`, `sep_act.lin`, `sep_alpha`,
+/// `sep_value.dtp`, `sep_value.lin`, `alpha_dot`, `proj`.
+#[derive(Debug, Clone)]
+pub struct GraphAttention {
+    dtp: DepthwiseTp,
+    rad: RadialMlp,
+    lin: EquivariantLinear,
+    gate: Gate,
+    alpha: EquivariantLinear,
+    alpha_dot: Tensor,
+    value_dtp: DepthwiseTp,
+    value_lin: EquivariantLinear,
+    proj: EquivariantLinear,
+    num_heads: usize,
+    alpha_per_head: usize,
+    /// Head of every column of the attention irreps.
+    head_of_col: Tensor,
+    irreps_out: Irreps,
+}
+
+impl GraphAttention {
+    /// Builds the layer under `vb`.
+    pub fn new(cfg: &GraphAttentionConfig, vb: VarBuilder) -> Result<Self> {
+        let h = cfg.num_heads;
+        if h == 0 {
+            bail!("GraphAttention: num_heads must be positive");
+        }
+        let mid = cfg
+            .irreps_mid
+            .clone()
+            .unwrap_or_else(|| cfg.irreps_in.clone());
+        let attn = simplify_sorted(&mid);
+        if let Some(b) = attn.iter().find(|b| b.mul % h != 0) {
+            bail!("GraphAttention: multiplicity of {b} in {attn} is not divisible by {h} heads");
+        }
+        let scalar = Irrep::new(0, 1);
+        let mul_alpha = attn.count(scalar);
+        if mul_alpha == 0 {
+            bail!("GraphAttention: mid irreps {attn} have no 0e channels for the attention logits");
+        }
+        let sa = vb.pp("sep_act");
+        let dtp = DepthwiseTp::new(
+            &cfg.irreps_in,
+            &cfg.irreps_edge,
+            &mid,
+            TpWeights::PerEdge,
+            sa.pp("dtp"),
+        )?;
+        let mut ch = cfg.fc_neurons.clone();
+        ch.push(dtp.weight_numel());
+        let rad = RadialMlp::new(&ch, sa.pp("dtp_rad"))?;
+        let (s, g, gd) = gate_irreps(&mid);
+        let gate = Gate::new(&s, &g, &gd)?;
+        let lin = EquivariantLinear::new(dtp.irreps_out(), &gate.irreps_in(), true, sa.pp("lin"))?;
+        let alpha = EquivariantLinear::new(
+            dtp.irreps_out(),
+            &Irreps::new(vec![MulIrrep::new(mul_alpha, scalar)]),
+            true,
+            vb.pp("sep_alpha"),
+        )?;
+        let k = mul_alpha / h;
+        let bound = (6.0 / ((h * k + k) as f64)).sqrt();
+        let alpha_dot = vb.get_with_hints(
+            (1, h, k),
+            "alpha_dot",
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
+        let sv = vb.pp("sep_value");
+        let gate_out = gate.irreps_out();
+        let value_dtp = DepthwiseTp::new(
+            &gate_out,
+            &cfg.irreps_edge,
+            &attn,
+            TpWeights::Shared,
+            sv.pp("dtp"),
+        )?;
+        let value_lin = EquivariantLinear::new(value_dtp.irreps_out(), &attn, true, sv.pp("lin"))?;
+        let proj = EquivariantLinear::new(&attn, &cfg.irreps_out, true, vb.pp("proj"))?;
+        let mut head_of_col = Vec::with_capacity(attn.dim());
+        for b in attn.iter() {
+            let per = b.mul / h;
+            for u in 0..b.mul {
+                for _ in 0..b.ir.dim() {
+                    head_of_col.push((u / per) as u32);
+                }
+            }
+        }
+        let n = head_of_col.len();
+        let head_of_col = Tensor::from_vec(head_of_col, n, vb.device())?;
+        Ok(Self {
+            dtp,
+            rad,
+            lin,
+            gate,
+            alpha,
+            alpha_dot,
+            value_dtp,
+            value_lin,
+            proj,
+            num_heads: h,
+            alpha_per_head: k,
+            head_of_col,
+            irreps_out: cfg.irreps_out.clone(),
+        })
+    }
+
+    /// Output irreps.
+    pub fn irreps_out(&self) -> &Irreps {
+        &self.irreps_out
+    }
+
+    /// Attention with per-edge messages `msg` `(E, dim_in)`, or with node messages gathered
+    /// through `msg_index` (a gather-only index: `src` = node, `dst` = edge id), which fuses the
+    /// gather into the first tensor product. Returns `(n_dst, dim_out)`.
+    pub fn forward(
+        &self,
+        msg: &Tensor,
+        msg_index: &EdgeIndex,
+        graph: &EdgeGraph,
+    ) -> Result<Tensor> {
+        let e = graph.index.n_edges();
+        let n_dst = graph.index.n_dst();
+        let identity = EdgeIndex::identity(e);
+        let w = self.rad.forward(&graph.scalars)?;
+        let h = self.dtp.forward(msg, &graph.attr, Some(&w), msg_index)?;
+        // Logits.
+        let la = self
+            .alpha
+            .forward(&h)?
+            .reshape((e, self.num_heads, self.alpha_per_head))?;
+        let la = smooth_leaky_relu(&la, 0.2)?;
+        let mut logits = la.broadcast_mul(&self.alpha_dot)?.sum(2)?; // (E, H)
+        if let Some(b) = &graph.logit_bias {
+            logits = logits.broadcast_add(&b.unsqueeze(1)?)?;
+        }
+        let mut a = segment_softmax(&logits, &graph.index)?;
+        if let Some(pw) = &graph.post_weight {
+            a = a.broadcast_mul(&pw.unsqueeze(1)?)?;
+        }
+        // Values.
+        let v = self.gate.forward(&self.lin.forward(&h)?)?;
+        let v = self.value_dtp.forward(&v, &graph.attr, None, &identity)?;
+        let v = self.value_lin.forward(&v)?;
+        // Weighted scatter-sum to destinations.
+        let a_cols = a.index_select(&self.head_of_col, 1)?; // (E, dim_attn)
+        let weighted = (v * a_cols)?;
+        let dst = Tensor::from_slice(graph.index.dst(), e, weighted.device())?;
+        let agg = Tensor::zeros(
+            (n_dst, weighted.dim(1)?),
+            weighted.dtype(),
+            weighted.device(),
+        )?
+        .index_add(&dst, &weighted, 0)?;
+        self.proj.forward(&agg)
+    }
+}
+
+/// Equiformer's feed-forward network: `Linear(in → gate input of mid)`, `Gate`,
+/// `Linear(mid → out)` (the reference's FCTPs with the constant `1x0e` attribute are exactly these
+/// equivariant linear maps). Parameters `fctp_1`, `fctp_2`.
+#[derive(Debug, Clone)]
+pub struct FeedForward {
+    lin1: EquivariantLinear,
+    gate: Gate,
+    lin2: EquivariantLinear,
+}
+
+impl FeedForward {
+    /// Builds the block under `vb`.
+    pub fn new(
+        irreps_in: &Irreps,
+        irreps_mid: &Irreps,
+        irreps_out: &Irreps,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let (s, g, gd) = gate_irreps(irreps_mid);
+        let gate = Gate::new(&s, &g, &gd)?;
+        let lin1 = EquivariantLinear::new(irreps_in, &gate.irreps_in(), true, vb.pp("fctp_1"))?;
+        let lin2 = EquivariantLinear::new(&gate.irreps_out(), irreps_out, true, vb.pp("fctp_2"))?;
+        Ok(Self { lin1, gate, lin2 })
+    }
+
+    /// Applies the block to `(N, dim_in)`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.lin2
+            .forward(&self.gate.forward(&self.lin1.forward(x)?)?)
+    }
+}
+
+/// Configuration of [`EquiformerBlock`].
+#[derive(Debug, Clone)]
+pub struct EquiformerBlockConfig {
+    /// Source feature irreps.
+    pub irreps_src: Irreps,
+    /// Destination feature irreps (`None`: destinations carry no features, e.g. query points).
+    pub irreps_dst: Option<Irreps>,
+    /// Edge attribute irreps.
+    pub irreps_edge: Irreps,
+    /// Embedding irreps (messages and the attention's mid irreps).
+    pub irreps_emb: Irreps,
+    /// Output irreps.
+    pub irreps_out: Irreps,
+    /// Radial MLP widths (starting with the edge-scalar width).
+    pub fc_neurons: Vec<usize>,
+    /// Attention heads.
+    pub num_heads: usize,
+    /// Multiplier of the feed-forward mid irreps (`irreps_mlp_mid: 3`).
+    pub mlp_mid_mul: usize,
+}
+
+/// The tensor-field Equiformer block (`gnn_block.EquiformerBlock`): pre-LN on source (and
+/// destination) features, `msg = Lin_src(LN f_src)[src] (+ Lin_dst(LN f_dst)[dst])`,
+/// `emb = GA(msg) (+ skip_1(f_dst))`, `out = FFN(LN(emb)) + skip_2(emb)`; skips are identities
+/// when the irreps agree, equivariant linear maps otherwise.
+#[derive(Debug, Clone)]
+pub struct EquiformerBlock {
+    norm_src: EquivariantLayerNorm,
+    norm_dst: Option<EquivariantLayerNorm>,
+    lin_src: EquivariantLinear,
+    lin_dst: Option<EquivariantLinear>,
+    ga: GraphAttention,
+    skip_1: Option<Option<EquivariantLinear>>,
+    norm_2: EquivariantLayerNorm,
+    ffn: FeedForward,
+    skip_2: Option<EquivariantLinear>,
+}
+
+fn skip(from: &Irreps, to: &Irreps, vb: VarBuilder) -> Result<Option<EquivariantLinear>> {
+    if from == to {
+        Ok(None)
+    } else {
+        Ok(Some(EquivariantLinear::new(from, to, true, vb)?))
+    }
+}
+
+fn apply_skip(s: &Option<EquivariantLinear>, x: &Tensor) -> Result<Tensor> {
+    match s {
+        Some(l) => l.forward(x),
+        None => Ok(x.clone()),
+    }
+}
+
+impl EquiformerBlock {
+    /// Builds the block under `vb`.
+    pub fn new(cfg: &EquiformerBlockConfig, vb: VarBuilder) -> Result<Self> {
+        let emb = &cfg.irreps_emb;
+        let norm_src = EquivariantLayerNorm::new(&cfg.irreps_src, vb.pp("norm_1_src"))?;
+        let lin_src = EquivariantLinear::new(&cfg.irreps_src, emb, true, vb.pp("linear_src"))?;
+        let (norm_dst, lin_dst, skip_1) = match &cfg.irreps_dst {
+            Some(d) => (
+                Some(EquivariantLayerNorm::new(d, vb.pp("norm_1_dst"))?),
+                Some(EquivariantLinear::new(d, emb, false, vb.pp("linear_dst"))?),
+                Some(skip(d, emb, vb.pp("skip_1"))?),
+            ),
+            None => (None, None, None),
+        };
+        let ga = GraphAttention::new(
+            &GraphAttentionConfig {
+                irreps_in: emb.clone(),
+                irreps_edge: cfg.irreps_edge.clone(),
+                irreps_out: emb.clone(),
+                irreps_mid: None,
+                fc_neurons: cfg.fc_neurons.clone(),
+                num_heads: cfg.num_heads,
+            },
+            vb.pp("ga"),
+        )?;
+        let norm_2 = EquivariantLayerNorm::new(emb, vb.pp("norm_2"))?;
+        let mid = Irreps::new(
+            emb.iter()
+                .map(|b| MulIrrep::new(b.mul * cfg.mlp_mid_mul, b.ir))
+                .collect(),
+        );
+        let ffn = FeedForward::new(emb, &mid, &cfg.irreps_out, vb.pp("ffn"))?;
+        let skip_2 = skip(emb, &cfg.irreps_out, vb.pp("skip_2"))?;
+        Ok(Self {
+            norm_src,
+            norm_dst,
+            lin_src,
+            lin_dst,
+            ga,
+            skip_1,
+            norm_2,
+            ffn,
+            skip_2,
+        })
+    }
+
+    /// `src` `(n_src, dim_src)`, `dst` `(n_dst, dim_dst)` when the block has destination
+    /// features; returns `(n_dst, dim_out)`.
+    pub fn forward(&self, src: &Tensor, dst: Option<&Tensor>, graph: &EdgeGraph) -> Result<Tensor> {
+        let e = graph.index.n_edges();
+        let src_emb = self.lin_src.forward(&self.norm_src.forward(src)?)?;
+        let eids: Vec<u32> = (0..e as u32).collect();
+        let gather_src =
+            EdgeIndex::from_parts(graph.index.src().to_vec(), eids, graph.index.n_src(), e)
+                .map_err(|err| candle_core::Error::Msg(err.to_string()))?;
+        let mut emb = match (dst, &self.lin_dst, &self.norm_dst) {
+            (Some(d), Some(lin), Some(norm)) => {
+                let src_idx = Tensor::from_slice(graph.index.src(), e, src.device())?;
+                let dst_idx = Tensor::from_slice(graph.index.dst(), e, src.device())?;
+                let dst_emb = lin.forward(&norm.forward(d)?)?;
+                let msg =
+                    (src_emb.index_select(&src_idx, 0)? + dst_emb.index_select(&dst_idx, 0)?)?;
+                self.ga.forward(&msg, &EdgeIndex::identity(e), graph)?
+            }
+            (None, None, None) => self.ga.forward(&src_emb, &gather_src, graph)?,
+            _ => bail!(
+                "EquiformerBlock: destination features given/missing inconsistently with the config"
+            ),
+        };
+        if let (Some(d), Some(s)) = (dst, &self.skip_1) {
+            emb = (emb + apply_skip(s, d)?)?;
+        }
+        let out = self.ffn.forward(&self.norm_2.forward(&emb)?)?;
+        out + apply_skip(&self.skip_2, &emb)?
+    }
+}

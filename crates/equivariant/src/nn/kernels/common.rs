@@ -1,0 +1,255 @@
+//! Shared plumbing of the fused kernels: the float trait, storage access and the edge index.
+
+use candle_core::{CpuStorage, DType, Layout, Result, WithDType, bail};
+use std::sync::Arc;
+
+use crate::pointcloud::Edges;
+
+/// The float types the kernels run in: `f32` for the networks, `f64` for gradient checks.
+pub trait Real: WithDType + Send + Sync + Default {
+    /// `e^x`.
+    fn exp(self) -> Self;
+    /// Square root.
+    fn sqrt(self) -> Self;
+    /// Larger of the two.
+    fn fmax(self, o: Self) -> Self;
+    /// Negative infinity.
+    const NEG_INF: Self;
+    /// Picks the slice of this precision out of a pair of precomputed tables.
+    fn pick<'a>(f32s: &'a [f32], f64s: &'a [f64]) -> &'a [Self];
+}
+
+impl Real for f32 {
+    fn exp(self) -> Self {
+        f32::exp(self)
+    }
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+    fn fmax(self, o: Self) -> Self {
+        f32::max(self, o)
+    }
+    const NEG_INF: Self = f32::NEG_INFINITY;
+    fn pick<'a>(f32s: &'a [f32], _: &'a [f64]) -> &'a [Self] {
+        f32s
+    }
+}
+
+impl Real for f64 {
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+    fn fmax(self, o: Self) -> Self {
+        f64::max(self, o)
+    }
+    const NEG_INF: Self = f64::NEG_INFINITY;
+    fn pick<'a>(_: &'a [f32], f64s: &'a [f64]) -> &'a [Self] {
+        f64s
+    }
+}
+
+/// The contiguous slice of a CPU storage described by `layout`, or an error naming the argument.
+pub(crate) fn cpu_slice<'a, T: WithDType>(
+    op: &'static str,
+    arg: &'static str,
+    s: &'a CpuStorage,
+    l: &Layout,
+) -> Result<&'a [T]> {
+    let Some((a, b)) = l.contiguous_offsets() else {
+        bail!("{op}: argument `{arg}` must be contiguous");
+    };
+    Ok(&s.as_slice::<T>()?[a..b])
+}
+
+/// Checks that an argument has the expected 2-d shape.
+pub(crate) fn expect_dims(
+    op: &'static str,
+    arg: &'static str,
+    l: &Layout,
+    rows: usize,
+    cols: usize,
+) -> Result<()> {
+    if l.dims() != [rows, cols] {
+        bail!(
+            "{op}: argument `{arg}` has shape {:?}, expected [{rows}, {cols}]",
+            l.dims()
+        );
+    }
+    Ok(())
+}
+
+/// Checks that a dtype is one the kernels support.
+pub(crate) fn float_dtype(op: &'static str, dt: DType) -> Result<()> {
+    match dt {
+        DType::F32 | DType::F64 => Ok(()),
+        _ => bail!("{op}: dtype {dt:?} is not supported (f32 or f64)"),
+    }
+}
+
+/// Compressed sparse rows: for row `r`, `perm[offsets[r]..offsets[r+1]]` are the edges in it.
+#[derive(Debug, Clone)]
+pub(crate) struct Csr {
+    pub offsets: Vec<usize>,
+    pub perm: Vec<u32>,
+}
+
+impl Csr {
+    fn build(keys: &[u32], n_rows: usize) -> Self {
+        let mut offsets = vec![0usize; n_rows + 1];
+        for &k in keys {
+            offsets[k as usize + 1] += 1;
+        }
+        for r in 0..n_rows {
+            offsets[r + 1] += offsets[r];
+        }
+        let mut fill = offsets.clone();
+        let mut perm = vec![0u32; keys.len()];
+        // Counting sort: stable, so edges keep their input order inside a row.
+        for (e, &k) in keys.iter().enumerate() {
+            perm[fill[k as usize]] = e as u32;
+            fill[k as usize] += 1;
+        }
+        Self { offsets, perm }
+    }
+
+    pub fn row(&self, r: usize) -> &[u32] {
+        &self.perm[self.offsets[r]..self.offsets[r + 1]]
+    }
+}
+
+/// Errors building a [`EdgeIndex`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EdgeIndexError {
+    /// `src` and `dst` have different lengths.
+    #[error("edge list has {src} sources but {dst} destinations")]
+    LengthMismatch {
+        /// Number of sources.
+        src: usize,
+        /// Number of destinations.
+        dst: usize,
+    },
+    /// An index is out of range.
+    #[error("edge {edge}: {side} index {index} is out of range for {n} nodes")]
+    OutOfRange {
+        /// Which side (`src` or `dst`).
+        side: &'static str,
+        /// Edge number.
+        edge: usize,
+        /// The bad index.
+        index: u32,
+        /// Number of nodes on that side.
+        n: usize,
+    },
+}
+
+/// A validated edge list between `n_src` source nodes and `n_dst` destination nodes, with the
+/// edges grouped by destination and by source (CSR), so that the fused kernels scatter by
+/// iterating over nodes in parallel without atomics or races. Build it once per graph and share
+/// it (it is cheap to clone: the data is reference counted).
+#[derive(Debug, Clone)]
+pub struct EdgeIndex {
+    pub(crate) inner: Arc<EdgeIndexInner>,
+}
+
+#[derive(Debug)]
+pub(crate) struct EdgeIndexInner {
+    pub src: Vec<u32>,
+    pub dst: Vec<u32>,
+    pub n_src: usize,
+    pub n_dst: usize,
+    pub by_dst: Csr,
+    pub by_src: Csr,
+}
+
+impl EdgeIndex {
+    /// Validates `edges` against the node counts and builds the per-node groupings.
+    pub fn new(
+        edges: &Edges,
+        n_src: usize,
+        n_dst: usize,
+    ) -> std::result::Result<Self, EdgeIndexError> {
+        Self::from_parts(edges.src.clone(), edges.dst.clone(), n_src, n_dst)
+    }
+
+    /// As [`EdgeIndex::new`], taking the index vectors by value.
+    pub fn from_parts(
+        src: Vec<u32>,
+        dst: Vec<u32>,
+        n_src: usize,
+        n_dst: usize,
+    ) -> std::result::Result<Self, EdgeIndexError> {
+        if src.len() != dst.len() {
+            return Err(EdgeIndexError::LengthMismatch {
+                src: src.len(),
+                dst: dst.len(),
+            });
+        }
+        for (side, v, n) in [("src", &src, n_src), ("dst", &dst, n_dst)] {
+            if let Some(edge) = v.iter().position(|&i| i as usize >= n) {
+                return Err(EdgeIndexError::OutOfRange {
+                    side,
+                    edge,
+                    index: v[edge],
+                    n,
+                });
+            }
+        }
+        let by_dst = Csr::build(&dst, n_dst);
+        let by_src = Csr::build(&src, n_src);
+        Ok(Self {
+            inner: Arc::new(EdgeIndexInner {
+                src,
+                dst,
+                n_src,
+                n_dst,
+                by_dst,
+                by_src,
+            }),
+        })
+    }
+
+    /// The identity pairing of `n` samples with themselves (edge `e` goes from node `e` to node
+    /// `e`): turns the per-edge tensor product into a plain batched tensor product.
+    pub fn identity(n: usize) -> Self {
+        let v: Vec<u32> = (0..n as u32).collect();
+        Self::from_parts(v.clone(), v, n, n).expect("identity edges are in range")
+    }
+
+    /// Number of edges.
+    pub fn n_edges(&self) -> usize {
+        self.inner.src.len()
+    }
+
+    /// Number of source nodes.
+    pub fn n_src(&self) -> usize {
+        self.inner.n_src
+    }
+
+    /// Number of destination nodes.
+    pub fn n_dst(&self) -> usize {
+        self.inner.n_dst
+    }
+
+    /// Source node of each edge.
+    pub fn src(&self) -> &[u32] {
+        &self.inner.src
+    }
+
+    /// Destination node of each edge.
+    pub fn dst(&self) -> &[u32] {
+        &self.inner.dst
+    }
+
+    /// In-degree of every destination node.
+    pub fn in_degree(&self) -> Vec<usize> {
+        self.inner
+            .by_dst
+            .offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .collect()
+    }
+}

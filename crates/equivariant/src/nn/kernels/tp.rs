@@ -1,0 +1,910 @@
+//! The fused per-edge tensor product with gather and scatter:
+//!
+//! `out[i] = Σ_{e: src(e)→i} TP(x1[src(e)], x2[e]; w[e])`
+//!
+//! where `TP` is a list of `uvw`/`uvu` paths (the formula of fixtures/oracle/README.md, with each
+//! path's Clebsch–Gordan tensor stored sparsely and pre-multiplied by its path weight), `x1` are
+//! node features, `x2` per-edge attributes (typically edge harmonics) and `w` per-edge weights
+//! (one row per edge) or one shared weight vector. Forward and backward (to `x1`, `x2` and `w`)
+//! never materialize per-path or per-edge intermediates beyond a few scratch rows per thread.
+//!
+//! Parallelization: the forward pass runs over destination nodes (each thread owns the output rows
+//! it writes), the backward pass over source nodes (each thread owns the `x1` gradient rows it
+//! writes; per-edge gradients of `x2` and `w` are written exactly once). Shared-weight gradients
+//! are accumulated per fixed block of nodes and summed in block order, so results do not depend
+//! on the thread count or on scheduling.
+//!
+//! Inner loops run over the multiplicity index `u` or the output multiplicity `w`, on features
+//! held in a *block-transposed* layout (`[m][u]` inside each irrep block instead of the mul-major
+//! `[u][m]`), so they are contiguous and vectorize; on x86-64 an AVX2+FMA copy of the loops is
+//! selected at run time.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Storage, Tensor, bail};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+use super::SyncPtr;
+use super::common::{EdgeIndex, Real, cpu_slice, float_dtype};
+
+/// How a path couples multiplicities (e3nn's connection modes used here).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PathMode {
+    /// Fully connected: `out[w] += Σ_{u,v} W[u,v,w] (a[u] ⊗ b[v])`; weights `(mul1, mul2, mul_out)`.
+    Uvw,
+    /// Depthwise: `out[u] += Σ_v W[u,v] (a[u] ⊗ b[v])`, `mul_out == mul1`; weights `(mul1, mul2)`.
+    Uvu,
+}
+
+/// One path of a tensor product, as the kernel needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KernelPath {
+    /// Connection mode.
+    pub mode: PathMode,
+    /// Index of the input-1 block.
+    pub i1: usize,
+    /// Index of the input-2 block.
+    pub i2: usize,
+    /// Index of the output block.
+    pub i_out: usize,
+    /// Path weight (normalization) multiplying the Clebsch–Gordan coefficients.
+    pub path_weight: f64,
+}
+
+/// Errors compiling a fused tensor-product plan.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FusedTpError {
+    /// A path refers to a block that does not exist.
+    #[error("path {path}: {side} block index {index} out of range ({n} blocks)")]
+    BlockOutOfRange {
+        /// Path number.
+        path: usize,
+        /// `in1`, `in2` or `out`.
+        side: &'static str,
+        /// Offending index.
+        index: usize,
+        /// Number of blocks on that side.
+        n: usize,
+    },
+    /// The degrees of a path violate the triangle rule.
+    #[error("path {path}: l_out {l_out} is not in {l1} ⊗ {l2}")]
+    Triangle {
+        /// Path number.
+        path: usize,
+        /// Degree of input 1.
+        l1: usize,
+        /// Degree of input 2.
+        l2: usize,
+        /// Degree of the output.
+        l_out: usize,
+    },
+    /// A `uvu` path whose output multiplicity differs from input 1's.
+    #[error("path {path}: uvu needs mul_out == mul1, got {mul_out} and {mul1}")]
+    UvuMul {
+        /// Path number.
+        path: usize,
+        /// Input-1 multiplicity.
+        mul1: usize,
+        /// Output multiplicity.
+        mul_out: usize,
+    },
+    /// The CG tensor given for a path has the wrong size.
+    #[error("path {path}: CG tensor has {got} entries, expected {expected}")]
+    CgSize {
+        /// Path number.
+        path: usize,
+        /// Entries received.
+        got: usize,
+        /// Entries expected.
+        expected: usize,
+    },
+}
+
+#[derive(Debug, Clone)]
+struct Block {
+    mul: usize,
+    dim: usize,
+    off: usize,
+}
+
+#[derive(Debug, Clone)]
+struct CPath {
+    mode: PathMode,
+    mul1: usize,
+    mul2: usize,
+    mulo: usize,
+    d1: usize,
+    d2: usize,
+    dout: usize,
+    off1: usize,
+    off2: usize,
+    offo: usize,
+    woff: usize,
+    cg: (usize, usize),
+}
+
+/// A tensor-product plan compiled for the fused kernels: block offsets, weight offsets and the
+/// nonzero Clebsch–Gordan entries of every path (scaled by the path weight), flattened.
+#[derive(Debug, Clone)]
+pub struct FusedTp {
+    in1: Vec<Block>,
+    out: Vec<Block>,
+    paths: Vec<CPath>,
+    /// Flattened CG entries: (i, j, k) inside the path's blocks.
+    ijk: Vec<[u16; 3]>,
+    c64: Vec<f64>,
+    c32: Vec<f32>,
+    dim1: usize,
+    dim2: usize,
+    dim_out: usize,
+    weight_numel: usize,
+    scratch: usize,
+}
+
+fn blocks(irreps: &[(usize, usize)]) -> (Vec<Block>, usize) {
+    let mut off = 0;
+    let b = irreps
+        .iter()
+        .map(|&(mul, l)| {
+            let b = Block {
+                mul,
+                dim: 2 * l + 1,
+                off,
+            };
+            off += mul * (2 * l + 1);
+            b
+        })
+        .collect();
+    (b, off)
+}
+
+impl FusedTp {
+    /// Compiles a plan. Irreps are given as `(mul, l)` blocks in order (parity does not enter the
+    /// arithmetic), `paths` in weight order, and `cg(l1, l2, l_out)` returns the real
+    /// Clebsch–Gordan tensor `C[i][j][k]` flattened row-major (shape `(2l1+1, 2l2+1, 2l_out+1)`).
+    pub fn new(
+        irreps1: &[(usize, usize)],
+        irreps2: &[(usize, usize)],
+        irreps_out: &[(usize, usize)],
+        paths: &[KernelPath],
+        cg: impl Fn(usize, usize, usize) -> Vec<f64>,
+    ) -> std::result::Result<Self, FusedTpError> {
+        let (in1, dim1) = blocks(irreps1);
+        let (in2, dim2) = blocks(irreps2);
+        let (out, dim_out) = blocks(irreps_out);
+        let mut cpaths = Vec::new();
+        let (mut ijk, mut c64) = (Vec::new(), Vec::new());
+        let mut woff = 0;
+        let mut scratch = 1;
+        for (n, p) in paths.iter().enumerate() {
+            for (side, index, len) in [
+                ("in1", p.i1, in1.len()),
+                ("in2", p.i2, in2.len()),
+                ("out", p.i_out, out.len()),
+            ] {
+                if index >= len {
+                    return Err(FusedTpError::BlockOutOfRange {
+                        path: n,
+                        side,
+                        index,
+                        n: len,
+                    });
+                }
+            }
+            let (b1, b2, bo) = (&in1[p.i1], &in2[p.i2], &out[p.i_out]);
+            let (l1, l2, lo) = (irreps1[p.i1].1, irreps2[p.i2].1, irreps_out[p.i_out].1);
+            if lo < l1.abs_diff(l2) || lo > l1 + l2 {
+                return Err(FusedTpError::Triangle {
+                    path: n,
+                    l1,
+                    l2,
+                    l_out: lo,
+                });
+            }
+            if p.mode == PathMode::Uvu && bo.mul != b1.mul {
+                return Err(FusedTpError::UvuMul {
+                    path: n,
+                    mul1: b1.mul,
+                    mul_out: bo.mul,
+                });
+            }
+            let c = cg(l1, l2, lo);
+            let expected = b1.dim * b2.dim * bo.dim;
+            if c.len() != expected {
+                return Err(FusedTpError::CgSize {
+                    path: n,
+                    got: c.len(),
+                    expected,
+                });
+            }
+            let start = ijk.len();
+            for i in 0..b1.dim {
+                for j in 0..b2.dim {
+                    for k in 0..bo.dim {
+                        let v = c[(i * b2.dim + j) * bo.dim + k];
+                        if v.abs() > 1e-14 {
+                            ijk.push([i as u16, j as u16, k as u16]);
+                            c64.push(v * p.path_weight);
+                        }
+                    }
+                }
+            }
+            let numel = match p.mode {
+                PathMode::Uvw => b1.mul * b2.mul * bo.mul,
+                PathMode::Uvu => b1.mul * b2.mul,
+            };
+            cpaths.push(CPath {
+                mode: p.mode,
+                mul1: b1.mul,
+                mul2: b2.mul,
+                mulo: bo.mul,
+                d1: b1.dim,
+                d2: b2.dim,
+                dout: bo.dim,
+                off1: b1.off,
+                off2: b2.off,
+                offo: bo.off,
+                woff,
+                cg: (start, ijk.len()),
+            });
+            woff += numel;
+            scratch = scratch.max(bo.dim * b2.mul * b1.mul);
+        }
+        let c32 = c64.iter().map(|&v| v as f32).collect();
+        Ok(Self {
+            in1,
+            out,
+            paths: cpaths,
+            ijk,
+            c64,
+            c32,
+            dim1,
+            dim2,
+            dim_out,
+            weight_numel: woff,
+            scratch,
+        })
+    }
+
+    /// Width of input 1 (node features).
+    pub fn dim1(&self) -> usize {
+        self.dim1
+    }
+
+    /// Width of input 2 (edge attributes).
+    pub fn dim2(&self) -> usize {
+        self.dim2
+    }
+
+    /// Width of the output.
+    pub fn dim_out(&self) -> usize {
+        self.dim_out
+    }
+
+    /// Number of weights per edge (or shared).
+    pub fn weight_numel(&self) -> usize {
+        self.weight_numel
+    }
+
+    /// Number of paths.
+    pub fn n_paths(&self) -> usize {
+        self.paths.len()
+    }
+
+    /// Number of stored (nonzero) CG coefficients over all paths.
+    pub fn n_coefficients(&self) -> usize {
+        self.c64.len()
+    }
+
+    /// The f64 reference evaluation of one sample, written for clarity from the mul-major formula
+    /// (no transposition, no fusion): `out += TP(a, b; w)`. Used to test the kernels.
+    pub fn reference_f64(&self, a: &[f64], b: &[f64], w: &[f64], out: &mut [f64]) {
+        for p in &self.paths {
+            let (s, e) = p.cg;
+            for n in s..e {
+                let [i, j, k] = self.ijk[n].map(usize::from);
+                let c = self.c64[n];
+                for u in 0..p.mul1 {
+                    for v in 0..p.mul2 {
+                        let ab = c * a[p.off1 + u * p.d1 + i] * b[p.off2 + v * p.d2 + j];
+                        match p.mode {
+                            PathMode::Uvw => {
+                                for ww in 0..p.mulo {
+                                    out[p.offo + ww * p.dout + k] +=
+                                        w[p.woff + (u * p.mul2 + v) * p.mulo + ww] * ab;
+                                }
+                            }
+                            PathMode::Uvu => {
+                                out[p.offo + u * p.dout + k] += w[p.woff + u * p.mul2 + v] * ab;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Copies a mul-major row into block-transposed layout.
+#[inline(always)]
+fn to_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
+    for b in blocks {
+        for u in 0..b.mul {
+            for m in 0..b.dim {
+                dst[b.off + m * b.mul + u] = src[b.off + u * b.dim + m];
+            }
+        }
+    }
+}
+
+/// Writes a block-transposed row back to mul-major layout.
+#[inline(always)]
+fn from_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
+    for b in blocks {
+        for u in 0..b.mul {
+            for m in 0..b.dim {
+                dst[b.off + u * b.dim + m] = src[b.off + m * b.mul + u];
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn axpy<T: Real>(y: &mut [T], a: T, x: &[T]) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+#[inline(always)]
+fn dot<T: Real>(x: &[T], y: &[T]) -> T {
+    let mut acc = [T::zero(); 8];
+    let mut xc = x.chunks_exact(8);
+    let mut yc = y.chunks_exact(8);
+    for (a, b) in (&mut xc).zip(&mut yc) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    let mut s = T::zero();
+    for (&a, &b) in xc.remainder().iter().zip(yc.remainder()) {
+        s += a * b;
+    }
+    (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]) + s
+}
+
+/// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path.
+#[inline(always)]
+fn uvw_t<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], a: &[T], b: &[T], t: &mut [T]) {
+    let (mul1, mul2) = (p.mul1, p.mul2);
+    for (n, &[i, j, k]) in ijk.iter().enumerate() {
+        let (i, j, k) = (i as usize, j as usize, k as usize);
+        let arow = &a[i * mul1..(i + 1) * mul1];
+        for v in 0..mul2 {
+            let cb = c[n] * b[v * p.d2 + j];
+            let o = (k * mul2 + v) * mul1;
+            axpy(&mut t[o..o + mul1], cb, arow);
+        }
+    }
+}
+
+struct Inputs<'a, T> {
+    x1t: &'a [T],
+    x2: &'a [T],
+    w: &'a [T],
+    shared: bool,
+}
+
+/// Forward for one destination node: accumulates into `acc` (block-transposed, zeroed by caller).
+#[inline(always)]
+fn fwd_node_impl<T: Real>(
+    tp: &FusedTp,
+    c: &[T],
+    inp: &Inputs<'_, T>,
+    edges: &EdgeIndex,
+    node: usize,
+    acc: &mut [T],
+    t: &mut [T],
+) {
+    let src = &edges.inner.src;
+    let nw = tp.weight_numel;
+    for &e in edges.inner.by_dst.row(node) {
+        let e = e as usize;
+        let s = src[e] as usize;
+        let a_all = &inp.x1t[s * tp.dim1..(s + 1) * tp.dim1];
+        let b_all = &inp.x2[e * tp.dim2..(e + 1) * tp.dim2];
+        let w_all = if inp.shared {
+            inp.w
+        } else {
+            &inp.w[e * nw..(e + 1) * nw]
+        };
+        for p in &tp.paths {
+            let (cs, ce) = p.cg;
+            let (ijk, cc) = (&tp.ijk[cs..ce], &c[cs..ce]);
+            let a = &a_all[p.off1..];
+            let b = &b_all[p.off2..];
+            let w = &w_all[p.woff..];
+            let o = &mut acc[p.offo..];
+            match p.mode {
+                PathMode::Uvw => {
+                    let (mul1, mul2, mulo) = (p.mul1, p.mul2, p.mulo);
+                    let dout = p.dout;
+                    let tt = &mut t[..dout * mul2 * mul1];
+                    tt.fill(T::zero());
+                    uvw_t(p, ijk, cc, a, b, tt);
+                    for k in 0..dout {
+                        let orow = &mut o[k * mulo..(k + 1) * mulo];
+                        for v in 0..mul2 {
+                            for u in 0..mul1 {
+                                let tk = tt[(k * mul2 + v) * mul1 + u];
+                                let wr = (u * mul2 + v) * mulo;
+                                axpy(orow, tk, &w[wr..wr + mulo]);
+                            }
+                        }
+                    }
+                }
+                PathMode::Uvu => {
+                    let (mul1, mul2) = (p.mul1, p.mul2);
+                    for (n, &[i, j, k]) in ijk.iter().enumerate() {
+                        let (i, j, k) = (i as usize, j as usize, k as usize);
+                        let arow = &a[i * mul1..(i + 1) * mul1];
+                        let orow = &mut o[k * mul1..(k + 1) * mul1];
+                        for v in 0..mul2 {
+                            let cb = cc[n] * b[v * p.d2 + j];
+                            if mul2 == 1 {
+                                for u in 0..mul1 {
+                                    orow[u] += cb * w[u] * arow[u];
+                                }
+                            } else {
+                                for u in 0..mul1 {
+                                    orow[u] += cb * w[u * mul2 + v] * arow[u];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Backward for one source node: accumulates the x1 gradient into `ga` (block-transposed, zeroed
+/// by caller), writes the per-edge x2 gradients through `gb_ptr` and the weight gradients through
+/// `gw_ptr` (per-edge rows) or into `gw_shared`.
+#[inline(always)]
+fn bwd_node_impl<T: Real>(
+    tp: &FusedTp,
+    c: &[T],
+    inp: &Inputs<'_, T>,
+    gt_all: &[T],
+    edges: &EdgeIndex,
+    node: usize,
+    ga: &mut [T],
+    t: &mut [T],
+    gtt: &mut [T],
+    gb_ptr: &SyncPtr<T>,
+    gw_ptr: &SyncPtr<T>,
+    gw_shared: &mut [T],
+) {
+    let dst = &edges.inner.dst;
+    let nw = tp.weight_numel;
+    let a_all = &inp.x1t[node * tp.dim1..(node + 1) * tp.dim1];
+    for &e in edges.inner.by_src.row(node) {
+        let e = e as usize;
+        let d = dst[e] as usize;
+        let b_all = &inp.x2[e * tp.dim2..(e + 1) * tp.dim2];
+        let g_all = &gt_all[d * tp.dim_out..(d + 1) * tp.dim_out];
+        // SAFETY: edge `e` has exactly one source, so only this call touches row `e` of the x2
+        // and weight gradients; the rows are in bounds (`e < n_edges`).
+        let gb = unsafe { std::slice::from_raw_parts_mut(gb_ptr.get().add(e * tp.dim2), tp.dim2) };
+        let (w_all, gw_all): (&[T], &mut [T]) = if inp.shared {
+            (inp.w, &mut *gw_shared)
+        } else {
+            // SAFETY: as above.
+            let gw = unsafe { std::slice::from_raw_parts_mut(gw_ptr.get().add(e * nw), nw) };
+            (&inp.w[e * nw..(e + 1) * nw], gw)
+        };
+        for p in &tp.paths {
+            let (cs, ce) = p.cg;
+            let (ijk, cc) = (&tp.ijk[cs..ce], &c[cs..ce]);
+            let a = &a_all[p.off1..];
+            let ga = &mut ga[p.off1..];
+            let b = &b_all[p.off2..];
+            let gb = &mut gb[p.off2..];
+            let w = &w_all[p.woff..];
+            let gw = &mut gw_all[p.woff..];
+            let g = &g_all[p.offo..];
+            let (mul1, mul2) = (p.mul1, p.mul2);
+            match p.mode {
+                PathMode::Uvw => {
+                    let mulo = p.mulo;
+                    let dout = p.dout;
+                    let n = dout * mul2 * mul1;
+                    let tt = &mut t[..n];
+                    tt.fill(T::zero());
+                    uvw_t(p, ijk, cc, a, b, tt);
+                    let gt = &mut gtt[..n];
+                    for k in 0..dout {
+                        let grow = &g[k * mulo..(k + 1) * mulo];
+                        for v in 0..mul2 {
+                            for u in 0..mul1 {
+                                let wr = (u * mul2 + v) * mulo;
+                                let idx = (k * mul2 + v) * mul1 + u;
+                                gt[idx] = dot(&w[wr..wr + mulo], grow);
+                                axpy(&mut gw[wr..wr + mulo], tt[idx], grow);
+                            }
+                        }
+                    }
+                    for (n, &[i, j, k]) in ijk.iter().enumerate() {
+                        let (i, j, k) = (i as usize, j as usize, k as usize);
+                        let arow = &a[i * mul1..(i + 1) * mul1];
+                        for v in 0..mul2 {
+                            let o = (k * mul2 + v) * mul1;
+                            let trow = &gt[o..o + mul1];
+                            axpy(
+                                &mut ga[i * mul1..(i + 1) * mul1],
+                                cc[n] * b[v * p.d2 + j],
+                                trow,
+                            );
+                            gb[v * p.d2 + j] += cc[n] * dot(arow, trow);
+                        }
+                    }
+                }
+                PathMode::Uvu => {
+                    for (n, &[i, j, k]) in ijk.iter().enumerate() {
+                        let (i, j, k) = (i as usize, j as usize, k as usize);
+                        let arow = &a[i * mul1..(i + 1) * mul1];
+                        let grow = &g[k * mul1..(k + 1) * mul1];
+                        for v in 0..mul2 {
+                            let bj = b[v * p.d2 + j];
+                            let cb = cc[n] * bj;
+                            let mut acc = T::zero();
+                            let garow = &mut ga[i * mul1..(i + 1) * mul1];
+                            for u in 0..mul1 {
+                                let wi = u * mul2 + v;
+                                let ag = arow[u] * grow[u];
+                                gw[wi] += cb * ag;
+                                garow[u] += cb * w[wi] * grow[u];
+                                acc += w[wi] * ag;
+                            }
+                            gb[v * p.d2 + j] += cc[n] * acc;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fwd_node_avx2<T: Real>(
+    tp: &FusedTp,
+    c: &[T],
+    inp: &Inputs<'_, T>,
+    edges: &EdgeIndex,
+    node: usize,
+    acc: &mut [T],
+    t: &mut [T],
+) {
+    fwd_node_impl(tp, c, inp, edges, node, acc, t)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn bwd_node_avx2<T: Real>(
+    tp: &FusedTp,
+    c: &[T],
+    inp: &Inputs<'_, T>,
+    gt_all: &[T],
+    edges: &EdgeIndex,
+    node: usize,
+    ga: &mut [T],
+    t: &mut [T],
+    gtt: &mut [T],
+    gb_ptr: &SyncPtr<T>,
+    gw_ptr: &SyncPtr<T>,
+    gw_shared: &mut [T],
+) {
+    bwd_node_impl(
+        tp, c, inp, gt_all, edges, node, ga, t, gtt, gb_ptr, gw_ptr, gw_shared,
+    )
+}
+
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+fn transpose_rows<T: Real>(blocks: &[Block], dim: usize, x: &[T]) -> Vec<T> {
+    let mut out = vec![T::zero(); x.len()];
+    if dim > 0 {
+        out.par_chunks_mut(dim)
+            .zip(x.par_chunks(dim))
+            .for_each(|(o, r)| to_bt(blocks, r, o));
+    }
+    out
+}
+
+/// Nodes per block for the deterministic shared-weight gradient reduction.
+const NODE_BLOCK: usize = 64;
+
+impl FusedTp {
+    fn coefficients<T: Real>(&self) -> &[T] {
+        T::pick(&self.c32, &self.c64)
+    }
+
+    fn forward<T: Real>(
+        &self,
+        x1: &[T],
+        x2: &[T],
+        w: &[T],
+        shared: bool,
+        edges: &EdgeIndex,
+    ) -> Vec<T> {
+        let x1t = transpose_rows(&self.in1, self.dim1, x1);
+        let inp = Inputs {
+            x1t: &x1t,
+            x2,
+            w,
+            shared,
+        };
+        let c = self.coefficients::<T>();
+        let avx = has_avx2();
+        let mut out = vec![T::zero(); edges.n_dst() * self.dim_out];
+        if self.dim_out == 0 {
+            return out;
+        }
+        out.par_chunks_mut(self.dim_out).enumerate().for_each_init(
+            || (vec![T::zero(); self.dim_out], vec![T::zero(); self.scratch]),
+            |(acc, t), (node, row)| {
+                acc.fill(T::zero());
+                if avx {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                    unsafe {
+                        fwd_node_avx2(self, c, &inp, edges, node, acc, t)
+                    }
+                } else {
+                    fwd_node_impl(self, c, &inp, edges, node, acc, t);
+                }
+                from_bt(&self.out, acc, row);
+            },
+        );
+        out
+    }
+
+    /// Returns (grad_x1, grad_x2, grad_w).
+    fn backward<T: Real>(
+        &self,
+        x1: &[T],
+        x2: &[T],
+        w: &[T],
+        shared: bool,
+        g: &[T],
+        edges: &EdgeIndex,
+    ) -> (Vec<T>, Vec<T>, Vec<T>) {
+        let x1t = transpose_rows(&self.in1, self.dim1, x1);
+        let gt = transpose_rows(&self.out, self.dim_out, g);
+        let inp = Inputs {
+            x1t: &x1t,
+            x2,
+            w,
+            shared,
+        };
+        let c = self.coefficients::<T>();
+        let avx = has_avx2();
+        let nw = self.weight_numel;
+        let n_src = edges.n_src();
+        let mut gx1 = vec![T::zero(); n_src * self.dim1];
+        let mut gx2 = vec![T::zero(); edges.n_edges() * self.dim2];
+        let mut gw = vec![T::zero(); if shared { nw } else { edges.n_edges() * nw }];
+        let gb_ptr = SyncPtr(gx2.as_mut_ptr());
+        let gw_ptr = SyncPtr(gw.as_mut_ptr());
+        let n_blocks = n_src.div_ceil(NODE_BLOCK);
+        let dim1 = self.dim1.max(1);
+        if gx1.is_empty() {
+            // No source features: only x2 and weight gradients could be nonzero, and with no
+            // source nodes there are no edges either.
+            return (gx1, gx2, gw);
+        }
+        let partials: Vec<Vec<T>> = gx1
+            .par_chunks_mut(NODE_BLOCK * dim1)
+            .enumerate()
+            .map(|(blk, rows)| {
+                let mut ga = vec![T::zero(); self.dim1];
+                let mut t = vec![T::zero(); self.scratch];
+                let mut gtt = vec![T::zero(); self.scratch];
+                let mut gws = vec![T::zero(); if shared { nw } else { 0 }];
+                for (r, row) in rows.chunks_mut(dim1).enumerate() {
+                    let node = blk * NODE_BLOCK + r;
+                    ga.fill(T::zero());
+                    if avx {
+                        #[cfg(target_arch = "x86_64")]
+                        // SAFETY: AVX2 and FMA are available (checked at run time).
+                        unsafe {
+                            bwd_node_avx2(
+                                self, c, &inp, &gt, edges, node, &mut ga, &mut t, &mut gtt,
+                                &gb_ptr, &gw_ptr, &mut gws,
+                            )
+                        }
+                    } else {
+                        bwd_node_impl(
+                            self, c, &inp, &gt, edges, node, &mut ga, &mut t, &mut gtt, &gb_ptr,
+                            &gw_ptr, &mut gws,
+                        );
+                    }
+                    from_bt(&self.in1, &ga, row);
+                }
+                gws
+            })
+            .collect();
+        debug_assert_eq!(partials.len(), n_blocks);
+        if shared {
+            for p in &partials {
+                for (a, &b) in gw.iter_mut().zip(p) {
+                    *a += b;
+                }
+            }
+        }
+        (gx1, gx2, gw)
+    }
+}
+
+/// The fused per-edge tensor product (see the module docs). Shapes: `x1` `(n_src, dim1)`, `x2`
+/// `(E, dim2)`, `w` `(E, weight_numel)` per edge or `(weight_numel,)` shared; result
+/// `(n_dst, dim_out)`. Differentiable (first order) in all three. CPU only, f32 or f64.
+pub fn fused_tensor_product(
+    x1: &Tensor,
+    x2: &Tensor,
+    w: &Tensor,
+    plan: &Arc<FusedTp>,
+    edges: &EdgeIndex,
+) -> Result<Tensor> {
+    x1.contiguous()?.apply_op3(
+        &x2.contiguous()?,
+        &w.contiguous()?,
+        FusedTpOp {
+            plan: plan.clone(),
+            edges: edges.clone(),
+        },
+    )
+}
+
+struct FusedTpOp {
+    plan: Arc<FusedTp>,
+    edges: EdgeIndex,
+}
+
+impl FusedTpOp {
+    fn check(&self, l1: &Layout, l2: &Layout, l3: &Layout) -> Result<bool> {
+        let n = "fused-tensor-product";
+        let p = &self.plan;
+        let e = self.edges.n_edges();
+        super::common::expect_dims(n, "x1", l1, self.edges.n_src(), p.dim1)?;
+        super::common::expect_dims(n, "x2", l2, e, p.dim2)?;
+        match l3.dims() {
+            [k] if *k == p.weight_numel => Ok(true),
+            [a, k] if *a == e && *k == p.weight_numel => Ok(false),
+            d => bail!(
+                "{n}: weights have shape {d:?}, expected [{}] (shared) or [{e}, {}]",
+                p.weight_numel,
+                p.weight_numel
+            ),
+        }
+    }
+}
+
+fn cpu_of<'a>(op: &'static str, s: &'a Storage) -> Result<&'a CpuStorage> {
+    match s {
+        Storage::Cpu(c) => Ok(c),
+        _ => bail!("{op}: only CPU tensors are supported"),
+    }
+}
+
+impl CustomOp3 for FusedTpOp {
+    fn name(&self) -> &'static str {
+        "fused-tensor-product"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let n = self.name();
+        let shared = self.check(l1, l2, l3)?;
+        float_dtype(n, s1.dtype())?;
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                CpuStorage::F32(self.plan.forward(
+                    cpu_slice::<f32>(n, "x1", s1, l1)?,
+                    cpu_slice::<f32>(n, "x2", s2, l2)?,
+                    cpu_slice::<f32>(n, "w", s3, l3)?,
+                    shared,
+                    &self.edges,
+                ))
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                CpuStorage::F64(self.plan.forward(
+                    cpu_slice::<f64>(n, "x1", s1, l1)?,
+                    cpu_slice::<f64>(n, "x2", s2, l2)?,
+                    cpu_slice::<f64>(n, "w", s3, l3)?,
+                    shared,
+                    &self.edges,
+                ))
+            }
+            _ => bail!("{n}: x1, x2 and w must share one float dtype"),
+        };
+        Ok((out, Shape::from((self.edges.n_dst(), self.plan.dim_out))))
+    }
+
+    fn bwd(
+        &self,
+        x1: &Tensor,
+        x2: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let n = self.name();
+        let g = grad.contiguous()?;
+        let (s1, l1) = x1.storage_and_layout();
+        let (s2, l2) = x2.storage_and_layout();
+        let (s3, l3) = w.storage_and_layout();
+        let (sg, lg) = g.storage_and_layout();
+        let shared = self.check(l1, l2, l3)?;
+        super::common::expect_dims(n, "grad", lg, self.edges.n_dst(), self.plan.dim_out)?;
+        let (c1, c2, c3, cg) = (
+            cpu_of(n, &s1)?,
+            cpu_of(n, &s2)?,
+            cpu_of(n, &s3)?,
+            cpu_of(n, &sg)?,
+        );
+        let dev = x1.device();
+        let (g1, g2, g3) = match (c1, c2, c3, cg) {
+            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                let (a, b, c) = self.plan.backward(
+                    cpu_slice::<f32>(n, "x1", c1, l1)?,
+                    cpu_slice::<f32>(n, "x2", c2, l2)?,
+                    cpu_slice::<f32>(n, "w", c3, l3)?,
+                    shared,
+                    cpu_slice::<f32>(n, "grad", cg, lg)?,
+                    &self.edges,
+                );
+                (
+                    Tensor::from_vec(a, l1.shape(), dev)?,
+                    Tensor::from_vec(b, l2.shape(), dev)?,
+                    Tensor::from_vec(c, l3.shape(), dev)?,
+                )
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                let (a, b, c) = self.plan.backward(
+                    cpu_slice::<f64>(n, "x1", c1, l1)?,
+                    cpu_slice::<f64>(n, "x2", c2, l2)?,
+                    cpu_slice::<f64>(n, "w", c3, l3)?,
+                    shared,
+                    cpu_slice::<f64>(n, "grad", cg, lg)?,
+                    &self.edges,
+                );
+                (
+                    Tensor::from_vec(a, l1.shape(), dev)?,
+                    Tensor::from_vec(b, l2.shape(), dev)?,
+                    Tensor::from_vec(c, l3.shape(), dev)?,
+                )
+            }
+            _ => bail!("{n}: x1, x2, w and grad must share one float dtype"),
+        };
+        Ok((Some(g1), Some(g2), Some(g3)))
+    }
+}

@@ -1,0 +1,233 @@
+//! Scalar edge and time encodings: the Gaussian radial basis with finite cutoff, sinusoidal
+//! embeddings, the radial MLP that turns them into per-edge tensor-product weights, and the time
+//! embedding (method.md §3.3–3.4).
+
+use candle_core::{D, Result, Tensor, bail};
+use candle_nn::{Init, LayerNorm, Module, VarBuilder};
+
+use super::linear::ScalarLinear;
+
+/// Configuration of [`GaussianRadialBasis`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RadialBasisConfig {
+    /// Number of basis functions `K`.
+    pub num_basis: usize,
+    /// Cutoff radius `c` (same unit as the distances).
+    pub cutoff: f64,
+    /// Offset `o` subtracted before normalizing; `None` means `0.01·c` (keeps weights of
+    /// near-zero-length edges small, where harmonics gradients blow up).
+    pub offset: Option<f64>,
+    /// Also taper the top of the range (0.8 → 1.0 of the normalized distance). The reference
+    /// calls this flag `infinite`; without it only the bottom of the range is tapered.
+    pub upper_cutoff: bool,
+}
+
+/// Diffusion-EDFs' `GaussianRadialBasisLayerFiniteCutoff`: with `x = (d − o)/(c − o)`,
+/// `φ_k(d) = √K · 4σ(θ_k) · exp(−½((x − μ_k)/s_k)²) · taper(x)`, where `s_k = softplus(ρ_k) + 1e-5`.
+/// Parameters (shape `(1, K)`): `mean` (init linspace inside (0, 1)), `std_logit` (init so
+/// `s = 2/K`), `weight_logit` (init so `4σ = 1`). The taper is `1 − p((1 − x − 0.8)/0.2)` at the
+/// bottom and, with `upper_cutoff`, `1 − p((x − 0.8)/0.2)` at the top, `p(s) = 4s³ − 3s⁴` on
+/// `[0, 1]` (clamped).
+#[derive(Debug, Clone)]
+pub struct GaussianRadialBasis {
+    cfg: RadialBasisConfig,
+    mean: Tensor,
+    std_logit: Tensor,
+    weight_logit: Tensor,
+}
+
+fn soft_step(y: &Tensor) -> Result<Tensor> {
+    let s = y.clamp(0.0, 1.0)?;
+    let s3 = s.powf(3.0)?;
+    (s3.clone() * 4.0)? - (s3 * s)? * 3.0
+}
+
+/// `1 − p((x − thr)/(1 − thr))`: 1 below `thr`, 0 above 1.
+fn soft_cutoff(x: &Tensor, thr: f64) -> Result<Tensor> {
+    soft_step(&((x - thr)? / (1.0 - thr))?)?.affine(-1.0, 1.0)
+}
+
+impl GaussianRadialBasis {
+    /// Builds the layer under `vb`.
+    pub fn new(cfg: RadialBasisConfig, vb: VarBuilder) -> Result<Self> {
+        let k = cfg.num_basis;
+        if k == 0 || !cfg.cutoff.is_finite() || cfg.cutoff <= 0.0 {
+            bail!("GaussianRadialBasis: need num_basis > 0 and cutoff > 0, got {cfg:?}");
+        }
+        // Means start on a linspace inside (0, 1); a loaded checkpoint keeps its values.
+        let fresh = !vb.contains_tensor("mean");
+        let mean = vb.get_with_hints((1, k), "mean", Init::Const(0.0))?;
+        if fresh {
+            let v: Vec<f64> = (1..=k).map(|i| i as f64 / (k + 1) as f64).collect();
+            let init = Tensor::from_vec(v, (1, k), vb.device())?.to_dtype(vb.dtype())?;
+            // The parameter shares storage with its Var: write the initial values in place.
+            mean.slice_set(&init, 0, 0)?;
+        }
+        let std0 = 2.0 / k as f64;
+        let std_logit =
+            vb.get_with_hints((1, k), "std_logit", Init::Const((std0.exp() - 1.0).ln()))?;
+        let weight_logit =
+            vb.get_with_hints((1, k), "weight_logit", Init::Const(-(3.0f64).ln()))?;
+        Ok(Self {
+            cfg,
+            mean,
+            std_logit,
+            weight_logit,
+        })
+    }
+
+    /// Output width `K`.
+    pub fn dim(&self) -> usize {
+        self.cfg.num_basis
+    }
+
+    /// Encodes distances `(E,)` into `(E, K)`.
+    pub fn forward(&self, dist: &Tensor) -> Result<Tensor> {
+        let c = self.cfg.cutoff;
+        let o = self.cfg.offset.unwrap_or(0.01 * c);
+        let x = ((dist - o)? / (c - o))?.unsqueeze(1)?; // (E, 1)
+        let std = (softplus(&self.std_logit)? + 1e-5)?;
+        let z = x.broadcast_sub(&self.mean)?.broadcast_div(&std)?;
+        let g = (z.sqr()? * -0.5)?.exp()?;
+        let w = (candle_nn::ops::sigmoid(&self.weight_logit)? * 4.0)?;
+        let mut y = g.broadcast_mul(&w)?;
+        let lower = soft_cutoff(&x.affine(-1.0, 1.0)?, 0.8)?;
+        y = y.broadcast_mul(&lower)?;
+        if self.cfg.upper_cutoff {
+            y = y.broadcast_mul(&soft_cutoff(&x, 0.8)?)?;
+        }
+        y * (self.cfg.num_basis as f64).sqrt()
+    }
+}
+
+/// `softplus(x) = log(1 + eˣ)`, computed stably as `max(x, 0) + log(1 + e^{−|x|})`.
+pub fn softplus(x: &Tensor) -> Result<Tensor> {
+    let relu = x.relu()?;
+    let t = x.abs()?.neg()?.exp()?;
+    relu + (t + 1.0)?.log()?
+}
+
+/// Sinusoidal embedding (`SinusoidalPositionEmbeddings(dim, max_val, n)`): with
+/// `x' = x/max_val · n` and `f_k = n^{−k/(dim/2 − 1)}`, `emb = [sin(x' f), cos(x' f)]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SinusoidalEmbedding {
+    dim: usize,
+    max_val: f64,
+    n: f64,
+}
+
+impl SinusoidalEmbedding {
+    /// `dim` must be even and at least 4.
+    pub fn new(dim: usize, max_val: f64, n: f64) -> Result<Self> {
+        if !dim.is_multiple_of(2) || dim < 4 || max_val.is_nan() || max_val <= 0.0 || n.is_nan() || n <= 1.0 {
+            bail!(
+                "SinusoidalEmbedding: need even dim >= 4, max_val > 0, n > 1; got {dim}, {max_val}, {n}"
+            );
+        }
+        Ok(Self { dim, max_val, n })
+    }
+
+    /// Output width.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Embeds `(E,)` into `(E, dim)`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let half = self.dim / 2;
+        let step = self.n.ln() / (half - 1) as f64;
+        let f: Vec<f64> = (0..half).map(|k| (-(k as f64) * step).exp()).collect();
+        let f = Tensor::from_vec(f, (1, half), x.device())?.to_dtype(x.dtype())?;
+        let a = (x * (self.n / self.max_val))?
+            .unsqueeze(1)?
+            .broadcast_mul(&f)?;
+        Tensor::cat(&[a.sin()?, a.cos()?], D::Minus1)
+    }
+}
+
+/// Equiformer's `RadialProfile(ch)`: `Linear → LayerNorm → SiLU` for each hidden width, then a
+/// last `Linear` without bias plus an `offset` vector. Parameters: `net.{2i}.weight/bias`
+/// (linears), `net.{2i+1}.weight/bias` (layer norms; numbering follows the reference's
+/// `Sequential` where SiLU takes an index too: linear `3i`, norm `3i+1`), `offset`.
+#[derive(Debug, Clone)]
+pub struct RadialMlp {
+    layers: Vec<(ScalarLinear, Option<LayerNorm>)>,
+    last: ScalarLinear,
+    offset: Tensor,
+}
+
+impl RadialMlp {
+    /// `channels = [in, hidden…, out]` (at least two entries).
+    pub fn new(channels: &[usize], vb: VarBuilder) -> Result<Self> {
+        if channels.len() < 2 {
+            bail!("RadialMlp: need at least [in, out], got {channels:?}");
+        }
+        let net = vb.pp("net");
+        let mut layers = Vec::new();
+        let mut idx = 0;
+        for w in channels.windows(2).take(channels.len() - 2) {
+            let lin = ScalarLinear::new(w[0], w[1], true, net.pp(idx))?;
+            let ln = candle_nn::layer_norm(w[1], 1e-5, net.pp(idx + 1))?;
+            layers.push((lin, Some(ln)));
+            idx += 3;
+        }
+        let (a, b) = (channels[channels.len() - 2], channels[channels.len() - 1]);
+        let last = ScalarLinear::new(a, b, false, net.pp(idx))?;
+        let k = 1.0 / (a as f64).sqrt();
+        let offset = vb.get_with_hints(b, "offset", Init::Uniform { lo: -k, up: k })?;
+        Ok(Self {
+            layers,
+            last,
+            offset,
+        })
+    }
+
+    /// Maps `(E, in)` to `(E, out)`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (lin, ln) in &self.layers {
+            h = lin.forward(&h)?;
+            if let Some(ln) = ln {
+                h = ln.forward(&h)?;
+            }
+            h = candle_nn::ops::silu(&h)?;
+        }
+        self.last.forward(&h)?.broadcast_add(&self.offset)
+    }
+}
+
+/// The score head's time embedding: [`SinusoidalEmbedding`] of `t`, then an MLP with SiLU
+/// between layers (`time_emb_mlp`, e.g. `[256, 128, 64]`). Parameters `mlp.{i}.weight/bias`.
+#[derive(Debug, Clone)]
+pub struct TimeEmbedding {
+    sin: SinusoidalEmbedding,
+    mlp: Vec<ScalarLinear>,
+}
+
+impl TimeEmbedding {
+    /// `widths[0]` is the sinusoidal dimension; `max_time` scales `t` (method.md §3.4: n = 1e4).
+    pub fn new(widths: &[usize], max_time: f64, vb: VarBuilder) -> Result<Self> {
+        if widths.len() < 2 {
+            bail!("TimeEmbedding: need at least [sin_dim, out], got {widths:?}");
+        }
+        let sin = SinusoidalEmbedding::new(widths[0], max_time, 1e4)?;
+        let mlp = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| ScalarLinear::new(w[0], w[1], true, vb.pp("mlp").pp(i)))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { sin, mlp })
+    }
+
+    /// Embeds times `(B,)` into `(B, out)`.
+    pub fn forward(&self, t: &Tensor) -> Result<Tensor> {
+        let mut h = self.sin.forward(t)?;
+        for (i, l) in self.mlp.iter().enumerate() {
+            h = l.forward(&h)?;
+            if i + 1 < self.mlp.len() {
+                h = candle_nn::ops::silu(&h)?;
+            }
+        }
+        Ok(h)
+    }
+}

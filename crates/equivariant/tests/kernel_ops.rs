@@ -1,0 +1,479 @@
+//! Fused kernels against the oracle fixtures, an f64 reference and central differences.
+
+#![cfg(feature = "nn")]
+
+use candle_core::{DType, Device, Tensor, Var};
+use edf_equivariant::nn::kernels::{
+    EdgeIndex, FusedTp, KernelPath, PathMode, edge_spherical_harmonics, fused_tensor_product,
+    segment_softmax, spherical_harmonics_f64,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::Value;
+use std::sync::Arc;
+
+fn fixture(name: &str) -> Value {
+    let p = format!(
+        "{}/../../fixtures/oracle/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    serde_json::from_str(&std::fs::read_to_string(&p).expect("fixture")).expect("json")
+}
+
+fn flat(v: &Value) -> Vec<f64> {
+    match v {
+        Value::Array(a) => a.iter().flat_map(flat).collect(),
+        Value::Number(n) => vec![n.as_f64().unwrap()],
+        _ => panic!("not numeric"),
+    }
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// `"4x0e+2x1o"` → `[(4, 0), (2, 1)]`.
+fn irreps(s: &str) -> Vec<(usize, usize)> {
+    s.split('+')
+        .map(|t| {
+            let (m, ir) = t.trim().split_once('x').unwrap_or(("1", t.trim()));
+            (m.parse().unwrap(), ir[..ir.len() - 1].parse().unwrap())
+        })
+        .collect()
+}
+
+fn cg_table() -> impl Fn(usize, usize, usize) -> Vec<f64> {
+    let cg = fixture("cg.json");
+    let tensors: Vec<((usize, usize, usize), Vec<f64>)> = cg["tensors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            let l = |k: &str| t[k].as_u64().unwrap() as usize;
+            ((l("l1"), l("l2"), l("l3")), flat(&t["C"]))
+        })
+        .collect();
+    move |l1, l2, l3| {
+        tensors
+            .iter()
+            .find(|(k, _)| *k == (l1, l2, l3))
+            .unwrap_or_else(|| panic!("no CG for {l1} {l2} {l3}"))
+            .1
+            .clone()
+    }
+}
+
+fn plan_of_case(case: &Value) -> FusedTp {
+    let paths: Vec<KernelPath> = case["instructions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| KernelPath {
+            mode: if i["mode"] == "uvw" {
+                PathMode::Uvw
+            } else {
+                PathMode::Uvu
+            },
+            i1: i["i_in1"].as_u64().unwrap() as usize,
+            i2: i["i_in2"].as_u64().unwrap() as usize,
+            i_out: i["i_out"].as_u64().unwrap() as usize,
+            path_weight: i["path_weight"].as_f64().unwrap(),
+        })
+        .collect();
+    FusedTp::new(
+        &irreps(case["irreps_in1"].as_str().unwrap()),
+        &irreps(case["irreps_in2"].as_str().unwrap()),
+        &irreps(case["irreps_out"].as_str().unwrap()),
+        &paths,
+        cg_table(),
+    )
+    .unwrap()
+}
+
+fn to_vec(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap()
+}
+
+#[test]
+fn fused_tp_matches_e3nn_fixtures_forward_and_gradients() {
+    let tp = fixture("tp.json");
+    let dev = Device::Cpu;
+    for name in [
+        "fctp_shared",
+        "fctp_shared_norm_path",
+        "fctp_per_sample",
+        "uvu_per_sample",
+    ] {
+        let case = tp["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == name)
+            .unwrap();
+        let plan = Arc::new(plan_of_case(case));
+        assert_eq!(
+            plan.weight_numel() as u64,
+            case["weight_numel"].as_u64().unwrap()
+        );
+        let n = case["x1"].as_array().unwrap().len();
+        let shared = case["shared_weights"].as_bool().unwrap();
+        for dtype in [DType::F64, DType::F32] {
+            let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
+            let mk = |k: &str, shape: &[usize]| {
+                Var::from_tensor(
+                    &Tensor::from_vec(flat(&case[k]), shape, &dev)
+                        .unwrap()
+                        .to_dtype(dtype)
+                        .unwrap(),
+                )
+                .unwrap()
+            };
+            let x1 = mk("x1", &[n, plan.dim1()]);
+            let x2 = mk("x2", &[n, plan.dim2()]);
+            let wshape: Vec<usize> = if shared {
+                vec![plan.weight_numel()]
+            } else {
+                vec![n, plan.weight_numel()]
+            };
+            let w = mk("weights", &wshape);
+            let edges = EdgeIndex::identity(n);
+            let out = fused_tensor_product(&x1, &x2, &w, &plan, &edges).unwrap();
+            let scale = flat(&case["out"])
+                .iter()
+                .fold(1.0f64, |m, v| m.max(v.abs()));
+            assert!(
+                max_abs_diff(&to_vec(&out), &flat(&case["out"])) < tol * scale,
+                "{name} {dtype:?} forward"
+            );
+            let cot = Tensor::from_vec(flat(&case["grad_cotangent"]), out.shape(), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let grads = (out * cot).unwrap().sum_all().unwrap().backward().unwrap();
+            for (v, k) in [(&x1, "grad_x1"), (&x2, "grad_x2"), (&w, "grad_weights")] {
+                let g = to_vec(grads.get(v).unwrap());
+                let want = flat(&case[k]);
+                let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                assert!(
+                    max_abs_diff(&g, &want) < tol * scale,
+                    "{name} {dtype:?} {k}: {}",
+                    max_abs_diff(&g, &want)
+                );
+            }
+        }
+    }
+}
+
+/// A random conv-style plan: FCTP-like uvw paths and uvu paths, multiplicities > 1 on input 2.
+fn random_plans() -> Vec<FusedTp> {
+    let ir1: Vec<(usize, usize)> = vec![(3, 0), (2, 1), (2, 2)];
+    let ir2: Vec<(usize, usize)> = vec![(2, 0), (1, 1), (2, 2)];
+    let cg = cg_table();
+    let mut uvw = Vec::new();
+    let out_uvw = vec![(2, 0), (3, 1), (1, 2)];
+    let mut uvu = Vec::new();
+    let mut out_uvu = Vec::new();
+    for (a, &(m1, l1)) in ir1.iter().enumerate() {
+        for (b, &(_, l2)) in ir2.iter().enumerate() {
+            for (c, &(_, lo)) in out_uvw.iter().enumerate() {
+                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
+                    uvw.push(KernelPath {
+                        mode: PathMode::Uvw,
+                        i1: a,
+                        i2: b,
+                        i_out: c,
+                        path_weight: 0.7 + 0.1 * c as f64,
+                    });
+                }
+            }
+            for lo in l1.abs_diff(l2)..=(l1 + l2).min(2) {
+                uvu.push(KernelPath {
+                    mode: PathMode::Uvu,
+                    i1: a,
+                    i2: b,
+                    i_out: out_uvu.len(),
+                    path_weight: 1.3,
+                });
+                out_uvu.push((m1, lo));
+            }
+        }
+    }
+    vec![
+        FusedTp::new(&ir1, &ir2, &out_uvw, &uvw, &cg).unwrap(),
+        FusedTp::new(&ir1, &ir2, &out_uvu, &uvu, &cg).unwrap(),
+    ]
+}
+
+fn randn(rng: &mut impl Rng, n: usize) -> Vec<f64> {
+    (0..n).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect()
+}
+
+fn random_edges(rng: &mut impl Rng, n_src: usize, n_dst: usize, n_edges: usize) -> EdgeIndex {
+    let src = (0..n_edges)
+        .map(|_| rng.random_range(0..n_src as u32))
+        .collect();
+    let dst = (0..n_edges)
+        .map(|_| rng.random_range(0..n_dst as u32))
+        .collect();
+    EdgeIndex::from_parts(src, dst, n_src, n_dst).unwrap()
+}
+
+#[test]
+fn fused_tp_on_graph_matches_reference_and_central_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let dev = Device::Cpu;
+    let (n_src, n_dst, n_e) = (7, 5, 23); // node 6 may have no edges; several edges per dst
+    let edges = random_edges(&mut rng, n_src, n_dst, n_e);
+    for plan in random_plans() {
+        let plan = Arc::new(plan);
+        for shared in [true, false] {
+            let x1 = randn(&mut rng, n_src * plan.dim1());
+            let x2 = randn(&mut rng, n_e * plan.dim2());
+            let nw = plan.weight_numel();
+            let w = randn(&mut rng, if shared { nw } else { n_e * nw });
+            let wshape = if shared { vec![nw] } else { vec![n_e, nw] };
+            // f64 reference: sum of per-edge reference products.
+            let mut want = vec![0.0; n_dst * plan.dim_out()];
+            for e in 0..n_e {
+                let (s, d) = (edges.src()[e] as usize, edges.dst()[e] as usize);
+                let we = if shared {
+                    &w[..]
+                } else {
+                    &w[e * nw..(e + 1) * nw]
+                };
+                plan.reference_f64(
+                    &x1[s * plan.dim1()..(s + 1) * plan.dim1()],
+                    &x2[e * plan.dim2()..(e + 1) * plan.dim2()],
+                    we,
+                    &mut want[d * plan.dim_out()..(d + 1) * plan.dim_out()],
+                );
+            }
+            let f = |x1: &[f64], x2: &[f64], w: &[f64]| -> Tensor {
+                fused_tensor_product(
+                    &Tensor::from_slice(x1, (n_src, plan.dim1()), &dev).unwrap(),
+                    &Tensor::from_slice(x2, (n_e, plan.dim2()), &dev).unwrap(),
+                    &Tensor::from_slice(w, wshape.as_slice(), &dev).unwrap(),
+                    &plan,
+                    &edges,
+                )
+                .unwrap()
+            };
+            assert!(max_abs_diff(&to_vec(&f(&x1, &x2, &w)), &want) < 1e-12);
+            // f32 forward agrees too.
+            let f32out = fused_tensor_product(
+                &Tensor::from_slice(&x1, (n_src, plan.dim1()), &dev)
+                    .unwrap()
+                    .to_dtype(DType::F32)
+                    .unwrap(),
+                &Tensor::from_slice(&x2, (n_e, plan.dim2()), &dev)
+                    .unwrap()
+                    .to_dtype(DType::F32)
+                    .unwrap(),
+                &Tensor::from_slice(&w, wshape.as_slice(), &dev)
+                    .unwrap()
+                    .to_dtype(DType::F32)
+                    .unwrap(),
+                &plan,
+                &edges,
+            )
+            .unwrap();
+            assert!(max_abs_diff(&to_vec(&f32out), &want) < 1e-4);
+            // Gradients against central differences of L = Σ out · cot.
+            let cot = randn(&mut rng, n_dst * plan.dim_out());
+            let loss = |x1: &[f64], x2: &[f64], w: &[f64]| -> f64 {
+                to_vec(&f(x1, x2, w))
+                    .iter()
+                    .zip(&cot)
+                    .map(|(a, b)| a * b)
+                    .sum()
+            };
+            let v1 = Var::from_slice(&x1, (n_src, plan.dim1()), &dev).unwrap();
+            let v2 = Var::from_slice(&x2, (n_e, plan.dim2()), &dev).unwrap();
+            let v3 = Var::from_slice(&w, wshape.as_slice(), &dev).unwrap();
+            let out = fused_tensor_product(&v1, &v2, &v3, &plan, &edges).unwrap();
+            let ct = Tensor::from_slice(&cot, out.shape(), &dev).unwrap();
+            let grads = (out * ct).unwrap().sum_all().unwrap().backward().unwrap();
+            let h = 1e-6;
+            for which in 0..3 {
+                let g = to_vec(grads.get([&v1, &v2, &v3][which]).unwrap());
+                let base = [&x1, &x2, &w][which];
+                for idx in 0..base.len() {
+                    let mut p = [x1.clone(), x2.clone(), w.clone()];
+                    p[which][idx] += h;
+                    let lp = loss(&p[0], &p[1], &p[2]);
+                    p[which][idx] -= 2.0 * h;
+                    let lm = loss(&p[0], &p[1], &p[2]);
+                    let fd = (lp - lm) / (2.0 * h);
+                    assert!(
+                        (fd - g[idx]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "shared={shared} arg {which} idx {idx}: fd {fd} vs {}",
+                        g[idx]
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn edge_harmonics_match_fixture_and_gradient() {
+    let sh = fixture("sh.json");
+    let dev = Device::Cpu;
+    let vecs = flat(&sh["random"]["vectors"]);
+    let n = vecs.len() / 3;
+    let want: Vec<f64> = flat(&sh["random"]["component"])
+        .chunks(25)
+        .flat_map(|r| r[..16].to_vec())
+        .collect();
+    // Scale the inputs: normalization must remove the length.
+    let scaled: Vec<f64> = vecs
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v * (0.5 + (i / 3) as f64 * 0.1))
+        .collect();
+    let t = Tensor::from_slice(&scaled, (n, 3), &dev).unwrap();
+    let got = to_vec(&edge_spherical_harmonics(&t, 3).unwrap());
+    assert!(max_abs_diff(&got, &want) < 1e-12);
+    let got32 = to_vec(&edge_spherical_harmonics(&t.to_dtype(DType::F32).unwrap(), 3).unwrap());
+    assert!(max_abs_diff(&got32, &want) < 1e-5);
+    // lmax 2 is a prefix; the f64 helper agrees.
+    let got2 = to_vec(&edge_spherical_harmonics(&t, 2).unwrap());
+    let mut one = [0.0; 9];
+    spherical_harmonics_f64([scaled[0], scaled[1], scaled[2]], 2, &mut one);
+    assert!(max_abs_diff(&got2[..9], &one) < 1e-14);
+    assert!(max_abs_diff(&got2[..9], &want[..9]) < 1e-12);
+    // Zero vector: Y0 = 1, the rest 0, zero gradient, no NaN.
+    let z = Var::from_slice(&[0.0f64, 0.0, 0.0], (1, 3), &dev).unwrap();
+    let y = edge_spherical_harmonics(&z, 3).unwrap();
+    let yv = to_vec(&y);
+    assert_eq!(yv[0], 1.0);
+    assert!(yv[1..].iter().all(|&v| v == 0.0));
+    let g = y.sum_all().unwrap().backward().unwrap();
+    assert!(to_vec(g.get(&z).unwrap()).iter().all(|&v| v == 0.0));
+    // Gradient vs central differences.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let m = 12;
+    let v: Vec<f64> = randn(&mut rng, m * 3);
+    let cot = randn(&mut rng, m * 16);
+    let loss = |v: &[f64]| -> f64 {
+        let y = edge_spherical_harmonics(&Tensor::from_slice(v, (m, 3), &dev).unwrap(), 3).unwrap();
+        to_vec(&y).iter().zip(&cot).map(|(a, b)| a * b).sum()
+    };
+    let var = Var::from_slice(&v, (m, 3), &dev).unwrap();
+    let y = edge_spherical_harmonics(&var, 3).unwrap();
+    let ct = Tensor::from_slice(&cot, (m, 16), &dev).unwrap();
+    let g = to_vec(
+        (y * ct)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+            .get(&var)
+            .unwrap(),
+    );
+    for i in 0..v.len() {
+        let mut p = v.clone();
+        p[i] += 1e-6;
+        let lp = loss(&p);
+        p[i] -= 2e-6;
+        let fd = (lp - loss(&p)) / 2e-6;
+        assert!(
+            (fd - g[i]).abs() < 1e-6 * (1.0 + fd.abs()),
+            "{i}: {fd} vs {}",
+            g[i]
+        );
+    }
+}
+
+#[test]
+fn segment_softmax_matches_brute_force_and_gradient() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let dev = Device::Cpu;
+    let (n_dst, n_e, h) = (6, 30, 3);
+    let edges = random_edges(&mut rng, 4, n_dst, n_e);
+    let z: Vec<f64> = randn(&mut rng, n_e * h).iter().map(|v| 30.0 * v).collect();
+    let zt = Tensor::from_slice(&z, (n_e, h), &dev).unwrap();
+    let a = to_vec(&segment_softmax(&zt, &edges).unwrap());
+    for d in 0..n_dst as u32 {
+        for k in 0..h {
+            let es: Vec<usize> = (0..n_e).filter(|&e| edges.dst()[e] == d).collect();
+            let m = es
+                .iter()
+                .map(|&e| z[e * h + k])
+                .fold(f64::NEG_INFINITY, f64::max);
+            let s: f64 = es.iter().map(|&e| (z[e * h + k] - m).exp()).sum();
+            for &e in &es {
+                assert!((a[e * h + k] - (z[e * h + k] - m).exp() / s).abs() < 1e-14);
+            }
+        }
+    }
+    // f32 with large logits stays finite.
+    let a32 = to_vec(
+        &segment_softmax(&(zt.to_dtype(DType::F32).unwrap() * 100.0).unwrap(), &edges).unwrap(),
+    );
+    assert!(a32.iter().all(|v| v.is_finite()));
+    // All −∞ in a segment gives zeros, not NaN.
+    let one = EdgeIndex::from_parts(vec![0, 0], vec![0, 0], 1, 1).unwrap();
+    let ninf = Tensor::from_slice(&[f64::NEG_INFINITY, f64::NEG_INFINITY], 2, &dev).unwrap();
+    assert_eq!(
+        to_vec(&segment_softmax(&ninf, &one).unwrap()),
+        vec![0.0, 0.0]
+    );
+    // Gradient.
+    let z: Vec<f64> = randn(&mut rng, n_e * h);
+    let cot = randn(&mut rng, n_e * h);
+    let loss = |z: &[f64]| -> f64 {
+        let a = segment_softmax(&Tensor::from_slice(z, (n_e, h), &dev).unwrap(), &edges).unwrap();
+        to_vec(&a).iter().zip(&cot).map(|(a, b)| a * b).sum()
+    };
+    let var = Var::from_slice(&z, (n_e, h), &dev).unwrap();
+    let a = segment_softmax(&var, &edges).unwrap();
+    let ct = Tensor::from_slice(&cot, (n_e, h), &dev).unwrap();
+    let g = to_vec(
+        (a * ct)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+            .get(&var)
+            .unwrap(),
+    );
+    for i in 0..z.len() {
+        let mut p = z.clone();
+        p[i] += 1e-6;
+        let lp = loss(&p);
+        p[i] -= 2e-6;
+        let fd = (lp - loss(&p)) / 2e-6;
+        assert!((fd - g[i]).abs() < 1e-7, "{i}: {fd} vs {}", g[i]);
+    }
+}
+
+#[test]
+fn kernels_reject_bad_shapes() {
+    let dev = Device::Cpu;
+    let plan = Arc::new(random_plans().remove(0));
+    let edges = EdgeIndex::identity(2);
+    let x1 = Tensor::zeros((2, plan.dim1() + 1), DType::F32, &dev).unwrap();
+    let x2 = Tensor::zeros((2, plan.dim2()), DType::F32, &dev).unwrap();
+    let w = Tensor::zeros(plan.weight_numel(), DType::F32, &dev).unwrap();
+    let err = fused_tensor_product(&x1, &x2, &w, &plan, &edges).unwrap_err();
+    assert!(err.to_string().contains("x1"), "{err}");
+    let v = Tensor::zeros((3, 2), DType::F32, &dev).unwrap();
+    assert!(edge_spherical_harmonics(&v, 2).is_err());
+    assert!(
+        edge_spherical_harmonics(&Tensor::zeros((3, 3), DType::F32, &dev).unwrap(), 4).is_err()
+    );
+    assert!(segment_softmax(&Tensor::zeros(5, DType::F32, &dev).unwrap(), &edges).is_err());
+    assert!(EdgeIndex::from_parts(vec![0], vec![3], 1, 2).is_err());
+}
