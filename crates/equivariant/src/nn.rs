@@ -25,12 +25,13 @@ pub mod tp;
 pub use activation::{Gate, smooth_leaky_relu};
 pub use attention::{
     EdgeGraph, EquiformerBlock, EquiformerBlockConfig, FeedForward, GraphAttention,
-    GraphAttentionConfig, gate_irreps,
+    GraphAttentionConfig, edge_geometry, gate_irreps,
 };
 pub use init::SeededVarMap;
 pub use linear::{EquivariantLinear, ScalarLinear};
 pub use norm::EquivariantLayerNorm;
 pub use radial::{
-    GaussianRadialBasis, RadialBasisConfig, RadialMlp, SinusoidalEmbedding, TimeEmbedding,
+    GaussianRadialBasis, RadialBasisConfig, RadialMlp, ScalarLayerNorm, SinusoidalEmbedding,
+    TimeEmbedding,
 };
 pub use tp::{DepthwiseTp, FullyConnectedTp, TpWeights, compile_plan};

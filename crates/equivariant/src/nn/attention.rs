@@ -27,6 +27,24 @@ pub struct EdgeGraph {
     pub post_weight: Option<Tensor>,
 }
 
+/// Edge lengths `(E,)` and spherical harmonics `(E, (lmax+1)²)` of the edge vectors
+/// `x_dst − x_src` for positions `(n_src, 3)` and `(n_dst, 3)`; differentiable in the positions.
+pub fn edge_geometry(
+    pos_src: &Tensor,
+    pos_dst: &Tensor,
+    index: &EdgeIndex,
+    lmax: usize,
+) -> Result<(Tensor, Tensor)> {
+    let e = index.n_edges();
+    let dev = pos_src.device();
+    let s = Tensor::from_slice(index.src(), e, dev)?;
+    let d = Tensor::from_slice(index.dst(), e, dev)?;
+    let v = (pos_dst.index_select(&d, 0)? - pos_src.index_select(&s, 0)?)?;
+    let len = v.sqr()?.sum(1)?.sqrt()?;
+    let sh = super::kernels::edge_spherical_harmonics(&v, lmax)?;
+    Ok((len, sh))
+}
+
 /// The irreps a [`Gate`] needs in front of it to produce `out`: `(scalars, gates, gated)`, with
 /// one `0e` gate per irrep copy of `l > 0`.
 pub fn gate_irreps(out: &Irreps) -> (Irreps, Irreps, Irreps) {

@@ -3,7 +3,7 @@
 //! embedding (method.md §3.3–3.4).
 
 use candle_core::{D, Result, Tensor, bail};
-use candle_nn::{Init, LayerNorm, Module, VarBuilder};
+use candle_nn::{Init, VarBuilder};
 
 use super::linear::ScalarLinear;
 
@@ -119,7 +119,13 @@ pub struct SinusoidalEmbedding {
 impl SinusoidalEmbedding {
     /// `dim` must be even and at least 4.
     pub fn new(dim: usize, max_val: f64, n: f64) -> Result<Self> {
-        if !dim.is_multiple_of(2) || dim < 4 || max_val.is_nan() || max_val <= 0.0 || n.is_nan() || n <= 1.0 {
+        if !dim.is_multiple_of(2)
+            || dim < 4
+            || max_val.is_nan()
+            || max_val <= 0.0
+            || n.is_nan()
+            || n <= 1.0
+        {
             bail!(
                 "SinusoidalEmbedding: need even dim >= 4, max_val > 0, n > 1; got {dim}, {max_val}, {n}"
             );
@@ -151,7 +157,7 @@ impl SinusoidalEmbedding {
 /// `Sequential` where SiLU takes an index too: linear `3i`, norm `3i+1`), `offset`.
 #[derive(Debug, Clone)]
 pub struct RadialMlp {
-    layers: Vec<(ScalarLinear, Option<LayerNorm>)>,
+    layers: Vec<(ScalarLinear, ScalarLayerNorm)>,
     last: ScalarLinear,
     offset: Tensor,
 }
@@ -167,8 +173,8 @@ impl RadialMlp {
         let mut idx = 0;
         for w in channels.windows(2).take(channels.len() - 2) {
             let lin = ScalarLinear::new(w[0], w[1], true, net.pp(idx))?;
-            let ln = candle_nn::layer_norm(w[1], 1e-5, net.pp(idx + 1))?;
-            layers.push((lin, Some(ln)));
+            let ln = ScalarLayerNorm::new(w[1], net.pp(idx + 1))?;
+            layers.push((lin, ln));
             idx += 3;
         }
         let (a, b) = (channels[channels.len() - 2], channels[channels.len() - 1]);
@@ -186,13 +192,37 @@ impl RadialMlp {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (lin, ln) in &self.layers {
-            h = lin.forward(&h)?;
-            if let Some(ln) = ln {
-                h = ln.forward(&h)?;
-            }
-            h = candle_nn::ops::silu(&h)?;
+            h = candle_nn::ops::silu(&ln.forward(&lin.forward(&h)?)?)?;
         }
         self.last.forward(&h)?.broadcast_add(&self.offset)
+    }
+}
+
+/// PyTorch's `LayerNorm` over the last dimension (ε = 1e-5), composed of differentiable tensor
+/// ops (candle's fused layer norm has no backward pass and no f64 kernel). Parameters `weight`
+/// (init 1) and `bias` (init 0).
+#[derive(Debug, Clone)]
+pub struct ScalarLayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl ScalarLayerNorm {
+    /// Builds the layer under `vb`.
+    pub fn new(dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            weight: vb.get_with_hints(dim, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(dim, "bias", Init::Const(0.0))?,
+        })
+    }
+
+    /// Normalizes `(N, dim)` rows.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let c = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
+        let var = c.sqr()?.mean_keepdim(D::Minus1)?;
+        c.broadcast_div(&(var + 1e-5)?.sqrt()?)?
+            .broadcast_mul(&self.weight)?
+            .broadcast_add(&self.bias)
     }
 }
 
