@@ -208,7 +208,9 @@ pub enum Problem {
     )]
     NotMcap,
     /// The MCAP layer failed, typically a truncated or corrupted file.
-    #[error("{0} (expected a complete MCAP file ending in a footer and the magic bytes)")]
+    #[error(
+        "{0} (expected an intact MCAP file ending in a footer and the magic bytes: truncated or corrupted?)"
+    )]
     Mcap(#[source] McapError),
     /// Records came before the `edf-data.dataset` metadata record.
     #[error(
@@ -792,9 +794,8 @@ struct StepParts {
     modes: Vec<String>,
 }
 
-#[derive(Default)]
 struct DemoParts {
-    meta: Option<DemoMeta>,
+    meta: DemoMeta,
     steps: [StepParts; 2],
 }
 
@@ -936,8 +937,8 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                         ));
                     }
                     let mut parts = DemoParts {
-                        meta: Some(meta),
-                        ..DemoParts::default()
+                        meta,
+                        steps: Default::default(),
                     };
                     for (s, m) in modes.into_iter().enumerate() {
                         parts.steps[s].modes = m;
@@ -1223,9 +1224,7 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
 }
 
 fn assemble(parts: DemoParts) -> Result<Demonstration, (String, Problem)> {
-    let meta = parts
-        .meta
-        .ok_or((DEMO_METADATA.to_string(), Problem::MissingDemoMetadata))?;
+    let meta = parts.meta;
     let [pick, place] = parts.steps;
     let mut steps = Vec::with_capacity(2);
     for (kind, s) in StepKind::ALL.into_iter().zip([pick, place]) {

@@ -178,7 +178,7 @@ fn truncated_file_names_the_record() {
                     msg.contains(&format!("record {index} (unreadable, after {after})")),
                     "{msg}"
                 );
-                assert!(msg.contains("expected a complete MCAP file"), "{msg}");
+                assert!(msg.contains("expected an intact MCAP file"), "{msg}");
             }
             other => panic!("cut at {cut}: unexpected {other:?}: {msg}"),
         }
