@@ -1,0 +1,590 @@
+//! Scripted demonstrations: multimodal pick and place poses computed from the procedural
+//! parameters (benchmark.md §3.5), human-like pose noise, and the demonstration records
+//! (scene cloud, grasp cloud, target TCP pose for a pick and a place step).
+//!
+//! **Grasp frame:** the TCP frame approaches along +z and closes along ±y. A grasp is planned
+//! in the object frame (`T_obj_tcp`), then mapped to the world with the object pose.
+//!
+//! **Modes** (the latent choice every record carries):
+//! * mug pick: 70 % `rim` pinch at an azimuth outside ±40° of the handle (top-down, closing
+//!   radially, TCP 1 cm under the rim), 30 % `handle` side grasp (closing across the handle
+//!   plane, either flip); mug place: `peg_k` with the peg threaded through the handle loop at
+//!   40–70 % of its length, the loop plane perpendicular to the peg, the centre of mass below
+//!   the loop ± 20° of swing, either face of the loop toward the post;
+//! * bowl pick: `rim` pinch at a uniform azimuth; bowl place: axis along the dish normal,
+//!   centre within 1 cm, any yaw, 5 mm above;
+//! * bottle pick: 75 % `side` grasp at 40–70 % of the body height, uniform azimuth,
+//!   horizontal approach; 25 % `cap` top-down grasp; bottle place: `board_k`, upright at least
+//!   `r + 2 cm` from the board edges, 5 mm above, yaw such that the gripper comes in from the
+//!   open front (± 30°).
+//!
+//! **Noise:** every TCP pose is perturbed in its own frame, `T ← T · (R(ω), δ)`, with
+//! `δ ~ N(0, σ_t² I₃ / 3)` and `ω ~ N(0, σ_r² I₃ / 3)`, so the RMS offsets are
+//! σ_t = 3 mm and σ_r = 5°. The place pose uses the *noisy* in-hand transform of the pick, as
+//! EDF's oracles used the measured one.
+//!
+//! **Filtering:** candidate poses are resampled (up to [`MAX_TRIES`] picks × [`PLACE_TRIES`]
+//! places) until the open
+//! gripper at the pick pose and 10 cm before it, and the gripper with the held object at the
+//! place pose, are free of interference with the scene ([`crate::collide`]). Executing each
+//! demonstration in the rapier evaluator and keeping only successes comes with issue 6.
+
+use crate::camera::{CameraError, CameraRig, CropBox, RayScene, RenderConfig};
+use crate::collide::StaticWorld;
+use crate::convert::ConvertError;
+use crate::geometry::{Part, RenderPart, pose, z_to};
+use crate::gripper::Gripper;
+use crate::objects::Semantics;
+use crate::scene::Scene;
+use crate::spec::{EpisodeSpec, ObjectKind, SpecError, Task, TaskStep};
+use edf_data::{DemoError, DemoMeta, DemoStep, Demonstration, PointCloud};
+use nalgebra::{
+    Isometry3, Matrix3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3,
+};
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use std::collections::BTreeMap;
+use std::f64::consts::{PI, TAU};
+use thiserror::Error;
+
+/// Resampling budget of pick candidates per step (as EDF retried IK 100 times).
+pub const MAX_TRIES: usize = 100;
+/// Place candidates tried per feasible pick.
+pub const PLACE_TRIES: usize = 20;
+/// Pre-grasp distance along the TCP's −z (Diffusion-EDFs `approach_len`).
+pub const APPROACH: f64 = 0.10;
+
+/// Errors of the demonstration generator.
+#[derive(Debug, Error)]
+pub enum DemoGenError {
+    /// The episode could not be generated.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// A shape could not be converted.
+    #[error(transparent)]
+    Convert(#[from] ConvertError),
+    /// Rendering failed.
+    #[error(transparent)]
+    Camera(#[from] CameraError),
+    /// The record was rejected by `edf-data`.
+    #[error(transparent)]
+    Record(#[from] DemoError),
+    /// No interference-free pose was found.
+    #[error(
+        "{task} episode {index}, step {step}: no interference-free {what} pose after {MAX_TRIES} tries"
+    )]
+    NoFeasiblePose {
+        /// Task.
+        task: Task,
+        /// Episode index.
+        index: u64,
+        /// Step within the episode.
+        step: usize,
+        /// `"pick"` or `"place"`.
+        what: &'static str,
+    },
+    /// The step's object or target is not of the family the task expects.
+    #[error("step {step}: object {object:?} / target {target:?} are not a pair the oracle knows")]
+    WrongFamilies {
+        /// Step.
+        step: usize,
+        /// Object name.
+        object: String,
+        /// Target name.
+        target: String,
+    },
+}
+
+/// Pose-noise magnitudes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseNoise {
+    /// RMS translation offset (m).
+    pub translation: f64,
+    /// RMS rotation angle (rad).
+    pub rotation: f64,
+}
+
+impl Default for PoseNoise {
+    /// 3 mm and 5° (benchmark.md §3.5).
+    fn default() -> Self {
+        Self {
+            translation: 0.003,
+            rotation: 5f64.to_radians(),
+        }
+    }
+}
+
+impl PoseNoise {
+    /// `T · (R(ω), δ)` with the distributions of the module docs.
+    pub fn apply(&self, t: &Isometry3<f64>, rng: &mut impl Rng) -> Isometry3<f64> {
+        let gauss = |s: f64, rng: &mut dyn rand::RngCore| -> Vector3<f64> {
+            if s <= 0.0 {
+                return Vector3::zeros();
+            }
+            let n = Normal::new(0.0, s / 3f64.sqrt()).expect("finite sigma");
+            Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng))
+        };
+        let d = gauss(self.translation, rng);
+        let w = gauss(self.rotation, rng);
+        t * Isometry3::from_parts(Translation3::from(d), UnitQuaternion::from_scaled_axis(w))
+    }
+}
+
+/// A planned grasp in the object frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspPlan {
+    /// Mode label (`"rim"`, `"handle"`, `"side"`, `"cap"`).
+    pub mode: String,
+    /// TCP pose in the object frame.
+    pub obj_tcp: Isometry3<f64>,
+    /// Finger opening when closed on the object (contact width).
+    pub closed_opening: f64,
+}
+
+/// One scripted pick-and-place step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScriptedStep {
+    /// The task step.
+    pub step: TaskStep,
+    /// Pick mode.
+    pub pick_mode: String,
+    /// Place mode.
+    pub place_mode: String,
+    /// TCP pose of the pick (world, noisy).
+    pub pick_tcp: Isometry3<f64>,
+    /// TCP pose of the place (world, noisy).
+    pub place_tcp: Isometry3<f64>,
+    /// Object pose in the TCP frame while held (from the noisy pick).
+    pub tcp_obj: Isometry3<f64>,
+    /// Finger opening while holding.
+    pub closed_opening: f64,
+    /// The object's pose after the place (the oracle's intended pose; the physics settle comes
+    /// with the evaluator).
+    pub placed_obj: Isometry3<f64>,
+}
+
+/// A frame from its approach (z) and closing (y) axes and its origin.
+fn frame(z: Vector3<f64>, y: Vector3<f64>, origin: Point3<f64>) -> Isometry3<f64> {
+    let z = z.normalize();
+    let y = (y - z * y.dot(&z)).normalize();
+    let x = y.cross(&z);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    Isometry3::from_parts(
+        origin.coords.into(),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
+}
+
+fn radial(phi: f64) -> Vector3<f64> {
+    Vector3::new(phi.cos(), phi.sin(), 0.0)
+}
+
+/// Wraps an angle to `(−π, π]`.
+fn wrap(a: f64) -> f64 {
+    let mut a = a.rem_euclid(TAU);
+    if a > PI {
+        a -= TAU;
+    }
+    a
+}
+
+/// Radii of a revolved wall's outer and inner profiles at height `z` (linear interpolation).
+fn wall_at(outer: &[(f64, f64)], inner: &[(f64, f64)], z: f64) -> (f64, f64) {
+    let interp = |p: &[(f64, f64)]| {
+        for w in p.windows(2) {
+            let ((r0, z0), (r1, z1)) = (w[0], w[1]);
+            if (z0 <= z && z <= z1) || (z1 <= z && z <= z0) {
+                let s = if (z1 - z0).abs() < 1e-12 {
+                    0.0
+                } else {
+                    (z - z0) / (z1 - z0)
+                };
+                return r0 + s * (r1 - r0);
+            }
+        }
+        p.last().map_or(0.0, |q| q.0)
+    };
+    (interp(outer), interp(inner))
+}
+
+/// Plans a grasp for a manipulated object (object frame).
+pub fn plan_grasp(kind: &ObjectKind, rng: &mut impl Rng) -> Option<GraspPlan> {
+    Some(match kind {
+        ObjectKind::Mug(m) => {
+            if rng.random_bool(0.7) {
+                let exclude = 40f64.to_radians();
+                let phi = loop {
+                    let phi = rng.random_range(0.0..TAU);
+                    if wrap(phi).abs() > exclude {
+                        break phi;
+                    }
+                };
+                let z = m.height - 0.01;
+                let r = m.outer_radius(z) - 0.5 * m.wall;
+                GraspPlan {
+                    mode: "rim".to_owned(),
+                    obj_tcp: frame(
+                        -Vector3::z(),
+                        radial(phi),
+                        Point3::from(radial(phi) * r + Vector3::z() * z),
+                    ),
+                    closed_opening: m.wall,
+                }
+            } else {
+                let c = m.centerline(40);
+                let p = c
+                    .iter()
+                    .copied()
+                    .fold(c[0], |a, b| if b.x > a.x { b } else { a });
+                let flip = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+                GraspPlan {
+                    mode: "handle".to_owned(),
+                    obj_tcp: frame(-Vector3::x(), Vector3::y() * flip, p),
+                    closed_opening: 2.0 * m.handle_radius,
+                }
+            }
+        }
+        ObjectKind::Bowl(b) => {
+            let phi = rng.random_range(0.0..TAU);
+            let z = b.height - 0.01;
+            let (ro, ri) = wall_at(&b.outer_profile(), &b.inner_profile(), z);
+            GraspPlan {
+                mode: "rim".to_owned(),
+                obj_tcp: frame(
+                    -Vector3::z(),
+                    radial(phi),
+                    Point3::from(radial(phi) * 0.5 * (ro + ri) + Vector3::z() * z),
+                ),
+                closed_opening: (ro - ri).abs(),
+            }
+        }
+        ObjectKind::Bottle(b) => {
+            let phi = rng.random_range(0.0..TAU);
+            if rng.random_bool(0.75) {
+                let z = rng.random_range(0.4..=0.7) * b.body_height;
+                let tangent = Vector3::new(-phi.sin(), phi.cos(), 0.0);
+                GraspPlan {
+                    mode: "side".to_owned(),
+                    obj_tcp: frame(-radial(phi), tangent, Point3::new(0.0, 0.0, z)),
+                    closed_opening: 2.0 * b.body_radius,
+                }
+            } else {
+                let Semantics::Bottle {
+                    cap_center,
+                    cap_radius,
+                    ..
+                } = b.geometry([0.0; 3]).semantics
+                else {
+                    return None;
+                };
+                GraspPlan {
+                    mode: "cap".to_owned(),
+                    obj_tcp: frame(-Vector3::z(), radial(phi), cap_center),
+                    closed_opening: 2.0 * cap_radius,
+                }
+            }
+        }
+        _ => return None,
+    })
+}
+
+/// Plans where the object goes (its world pose) given the target and the in-hand transform
+/// `obj_tcp` (TCP in the object frame). Returns `(mode, object pose)`.
+pub fn plan_place(
+    kind: &ObjectKind,
+    target: &crate::scene::SceneObject,
+    obj_tcp: &Isometry3<f64>,
+    rng: &mut impl Rng,
+) -> Option<(String, Isometry3<f64>)> {
+    let tp = target.pose;
+    match (kind, target.semantics()) {
+        (ObjectKind::Mug(m), Semantics::Hanger { pegs }) => {
+            let k = rng.random_range(0..pegs.len());
+            let s = &pegs[k];
+            let (a, b) = (tp * s.a, tp * s.b);
+            let d = (b - a).normalize();
+            let p = a + (b - a) * rng.random_range(0.4..=0.7);
+            // The loop plane is perpendicular to the peg (so the peg stays clear of the body on
+            // both sides of the loop), either face of the loop toward the post.
+            let flip = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let y_w = d * flip;
+            // Hanging: the centre of mass below the loop centre (gravity projected onto the
+            // loop plane), ± 20° of swing about the peg.
+            let lc = m.loop_center();
+            let com = Point3::new(0.0, 0.0, 0.5 * m.height);
+            let v = (com - lc).normalize(); // in the mug's x–z plane
+            let down = (-Vector3::z() + d * d.z).normalize();
+            let swing = rng.random_range(-20f64..=20.0).to_radians();
+            let t = UnitQuaternion::from_axis_angle(&Unit::new_normalize(y_w), swing) * down;
+            let src = Matrix3::from_columns(&[v, Vector3::y(), v.cross(&Vector3::y())]);
+            let dst = Matrix3::from_columns(&[t, y_w, t.cross(&y_w)]);
+            let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                dst * src.transpose(),
+            ));
+            // Lift along the peg normal by up to 1 cm while the peg stays 2 mm clear of the
+            // loop's inner boundary. Hanging, the loop's vertical extent is the handle
+            // clearance (the wall below, the handle tube above the peg).
+            let up = -down;
+            let inner_half = 0.5 * m.handle_clearance;
+            let lift = (inner_half - s.radius - 0.002).clamp(0.0, 0.01);
+            let origin = p + up * lift - r * lc.coords;
+            Some((format!("peg_{k}"), pose(r, origin.coords)))
+        }
+        (ObjectKind::Bowl(_), Semantics::Dish { center, normal, .. }) => {
+            let c = tp * center;
+            let n = tp.rotation * normal;
+            let r = z_to(&n)
+                * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..TAU));
+            let rho = 0.01 * rng.random::<f64>().sqrt();
+            let th = rng.random_range(0.0..TAU);
+            let off = tp.rotation * (radial(th) * rho);
+            Some(("dish".to_owned(), pose(r, (c + off + n * 0.005).coords)))
+        }
+        (ObjectKind::Bottle(b), Semantics::Shelf { boards }) => {
+            let k = rng.random_range(0..boards.len());
+            let bd = &boards[k];
+            let m = b.body_radius + 0.02;
+            let x = rng.random_range(-(bd.half_width - m)..=(bd.half_width - m));
+            let y = rng.random_range(-(bd.half_depth - m)..=(bd.half_depth - m));
+            let base = tp * (bd.center + Vector3::new(x, y, 0.0));
+            // Yaw so that the gripper's approach axis points into the shelf (+y of the shelf)
+            // ± 30°; any yaw for a vertical approach.
+            let a = obj_tcp.rotation * Vector3::z();
+            let yaw = if (a.x * a.x + a.y * a.y).sqrt() > 0.5 {
+                let want = tp.rotation * Vector3::y();
+                want.y.atan2(want.x) - a.y.atan2(a.x) + rng.random_range(-30f64..=30.0).to_radians()
+            } else {
+                rng.random_range(0.0..TAU)
+            };
+            let r = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+            Some((
+                format!("board_{k}"),
+                pose(r, base.coords + Vector3::z() * 0.005),
+            ))
+        }
+        _ => None,
+    }
+}
+
+/// Gripper collision parts in the world at TCP pose `tcp` and `opening`.
+fn gripper_world(g: &Gripper, tcp: &Isometry3<f64>, opening: f64) -> Vec<Part> {
+    g.collision_parts(opening)
+        .into_iter()
+        .map(|(_, p)| Part {
+            shape: p.shape,
+            pose: tcp * p.pose,
+        })
+        .collect()
+}
+
+/// Plans one step with resampling until the poses are interference-free.
+///
+/// # Errors
+/// [`DemoGenError::NoFeasiblePose`] after [`MAX_TRIES`] rejected candidates.
+pub fn script_step(
+    spec: &EpisodeSpec,
+    scene: &Scene,
+    step_index: usize,
+    gripper: &Gripper,
+    noise: &PoseNoise,
+    rng: &mut impl Rng,
+) -> Result<ScriptedStep, DemoGenError> {
+    let step = spec.steps[step_index];
+    let obj = &scene.objects[step.object];
+    let target = &scene.objects[step.target];
+    let wrong = || DemoGenError::WrongFamilies {
+        step: step_index,
+        object: obj.name.clone(),
+        target: target.name.clone(),
+    };
+    let infeasible = |what| DemoGenError::NoFeasiblePose {
+        task: spec.id.task,
+        index: spec.id.index,
+        step: step_index,
+        what,
+    };
+    let everything = StaticWorld::new(scene, &[])?;
+    let others = StaticWorld::new(scene, &[step.object])?;
+    let open = gripper.max_opening();
+    let back = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, -APPROACH),
+        UnitQuaternion::identity(),
+    );
+    // A pick that admits no place (e.g. a handle grasp whose fingers leave no room for the
+    // peg) is resampled too: up to `MAX_TRIES` picks, each with up to `PLACE_TRIES` places.
+    let mut any_pick = false;
+    for _ in 0..MAX_TRIES {
+        let g = plan_grasp(&obj.kind, rng).ok_or_else(wrong)?;
+        let pick_tcp = noise.apply(&(obj.pose * g.obj_tcp), rng);
+        if everything
+            .first_hit(&gripper_world(gripper, &pick_tcp, open))?
+            .is_some()
+            || everything
+                .first_hit(&gripper_world(gripper, &(pick_tcp * back), open))?
+                .is_some()
+        {
+            continue;
+        }
+        any_pick = true;
+        let tcp_obj = pick_tcp.inverse() * obj.pose;
+        let obj_tcp = tcp_obj.inverse();
+        for _ in 0..PLACE_TRIES {
+            let (mode, placed) = plan_place(&obj.kind, target, &obj_tcp, rng).ok_or_else(wrong)?;
+            let place_tcp = noise.apply(&(placed * obj_tcp), rng);
+            let held_at = place_tcp * tcp_obj;
+            let mut parts = gripper_world(gripper, &place_tcp, g.closed_opening);
+            parts.extend(obj.geometry.collision.iter().map(|p| Part {
+                shape: p.shape.clone(),
+                pose: held_at * p.pose,
+            }));
+            if others.first_hit(&parts)?.is_none() {
+                return Ok(ScriptedStep {
+                    step,
+                    pick_mode: g.mode,
+                    place_mode: mode,
+                    pick_tcp,
+                    place_tcp,
+                    tcp_obj,
+                    closed_opening: g.closed_opening,
+                    placed_obj: held_at,
+                });
+            }
+        }
+    }
+    Err(infeasible(if any_pick { "place" } else { "pick" }))
+}
+
+/// Demonstration rendering options.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemoConfig {
+    /// Scene cameras (the crop is replaced by the task's workspace).
+    pub scene: RenderConfig,
+    /// Grasp cameras.
+    pub grasp: RenderConfig,
+    /// Pose noise.
+    pub noise: PoseNoise,
+}
+
+impl Default for DemoConfig {
+    fn default() -> Self {
+        Self {
+            scene: RenderConfig::default(),
+            grasp: RenderConfig {
+                crop: Some(CropBox::cube(0.2)),
+                ..RenderConfig::default()
+            },
+            noise: PoseNoise::default(),
+        }
+    }
+}
+
+/// The scene workspace crop of a task (z up to 0.6 m; 0.8 m for the shelf, whose top board
+/// can stand higher).
+pub fn workspace(task: Task) -> CropBox {
+    match task {
+        Task::BottlesOnShelf => CropBox::workspace(0.8),
+        _ => CropBox::workspace(0.6),
+    }
+}
+
+/// Label of gripper points in grasp clouds; held-object points carry label 1.
+pub const GRIPPER_LABEL: usize = 0;
+
+/// The grasp cloud (TCP frame): the gripper at `opening`, plus the held object at `tcp_obj`.
+///
+/// # Errors
+/// [`CameraError`] if a shape cannot be built.
+pub fn grasp_cloud(
+    gripper: &Gripper,
+    opening: f64,
+    held: Option<(&crate::scene::SceneObject, &Isometry3<f64>)>,
+    cfg: &RenderConfig,
+) -> Result<PointCloud, CameraError> {
+    let mut parts: Vec<(usize, RenderPart)> = gripper
+        .render_parts(opening)
+        .into_iter()
+        .map(|r| (GRIPPER_LABEL, r))
+        .collect();
+    if let Some((o, tcp_obj)) = held {
+        for r in &o.geometry.render {
+            let mut r = r.clone();
+            r.part.pose = tcp_obj * r.part.pose;
+            parts.push((1, r));
+        }
+    }
+    let rs = RayScene::new(&parts)?;
+    let rig = CameraRig::grasp(cfg.width, cfg.height);
+    crate::camera::fuse(&rig.render(&rs, cfg), cfg.crop.as_ref())
+}
+
+/// All demonstrations of one episode: one per task step (three for bowls-on-dishes, in colour
+/// order; each later step sees the earlier bowls on their dishes).
+///
+/// # Errors
+/// [`DemoGenError`].
+pub fn episode_demos(
+    spec: &EpisodeSpec,
+    gripper: &Gripper,
+    cfg: &DemoConfig,
+) -> Result<Vec<Demonstration>, DemoGenError> {
+    let mut scene = Scene::build(spec);
+    let mut rng = spec.id.pose_rng();
+    // Skip the draws that laid out the scene: a separate, fixed stream offset keeps the
+    // oracle's choices independent of the layout sampler.
+    rng.set_word_pos(1 << 40);
+    let rig = CameraRig::ceiling(cfg.scene.width, cfg.scene.height);
+    let scene_cfg = RenderConfig {
+        crop: Some(workspace(spec.id.task)),
+        ..cfg.scene.clone()
+    };
+    let mut out = Vec::with_capacity(spec.steps.len());
+    for k in 0..spec.steps.len() {
+        let s = script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?;
+        let obj = s.step.object;
+        let pick_scene = rig.scene_cloud(&scene, &scene_cfg, &[])?;
+        let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &cfg.grasp)?;
+        let place_scene = rig.scene_cloud(&scene, &scene_cfg, &[obj])?;
+        let place_grasp = grasp_cloud(
+            gripper,
+            s.closed_opening,
+            Some((&scene.objects[obj], &s.tcp_obj)),
+            &cfg.grasp,
+        )?;
+        let pick = DemoStep::try_new(pick_scene, pick_grasp, vec![s.pick_tcp])?
+            .with_modes(vec![s.pick_mode.clone()])?;
+        let place = DemoStep::try_new(place_scene, place_grasp, vec![s.place_tcp])?
+            .with_modes(vec![s.place_mode.clone()])?;
+        let mut extra = BTreeMap::new();
+        extra.insert("object".to_owned(), scene.objects[obj].name.clone());
+        extra.insert(
+            "target".to_owned(),
+            scene.objects[s.step.target].name.clone(),
+        );
+        extra.insert("step".to_owned(), k.to_string());
+        extra.insert(
+            "filter".to_owned(),
+            "static interference check only; physics filtering comes with the rapier evaluator"
+                .to_owned(),
+        );
+        extra.insert(
+            "spec".to_owned(),
+            serde_json::to_string(spec).unwrap_or_default(),
+        );
+        out.push(Demonstration {
+            meta: DemoMeta {
+                task: spec.id.task.name().to_owned(),
+                scenario: spec.id.scenario.name().to_owned(),
+                split: spec.id.split.name().to_owned(),
+                episode: spec.id.index,
+                instance: spec.instance,
+                seed: spec.seed,
+                extra,
+            },
+            pick,
+            place,
+        });
+        // Later steps see this object where the oracle put it.
+        scene.objects[obj].pose = s.placed_obj;
+    }
+    Ok(out)
+}

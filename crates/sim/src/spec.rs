@@ -1,0 +1,1037 @@
+//! Episode specifications: tasks, scenarios, splits, and the seeded derivation of a
+//! serializable [`EpisodeSpec`] from `(task, scenario, split, index)`.
+//!
+//! **Seeds.** Demonstration episodes use ChaCha seeds `index` (`index < 10 000`), evaluation
+//! episodes `10 000 + index`, so the two never overlap (benchmark.md §3.3). The ChaCha *stream*
+//! separates tasks, scenarios and the two random sources of an episode: the instance stream
+//! (object parameters and colours; demonstrations `2k` and `2k + 1` share instance `k`, "five
+//! instances × two") and the pose stream (placements, distractors).
+
+use crate::geometry::{Part, min_z, pose};
+use crate::objects::bottle::{self, BottleParams};
+use crate::objects::bowl::BowlParams;
+use crate::objects::dish::DishParams;
+use crate::objects::distractor::DistractorParams;
+use crate::objects::hanger::{self, HangerParams};
+use crate::objects::mug::{self, MugParams};
+use crate::objects::shelf::{self, ShelfParams};
+use crate::objects::{InstanceBox, ObjectGeometry, jitter_color};
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha12Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_8, PI, TAU};
+use std::fmt;
+use std::str::FromStr;
+use thiserror::Error;
+
+/// Table top is at z = 0; the table is this big (x, y, thickness).
+pub const TABLE_SIZE: [f64; 3] = [1.2, 0.8, 0.05];
+/// Height of the floor half-space.
+pub const FLOOR_Z: f64 = -0.75;
+/// First evaluation seed; demonstration seeds are below it.
+pub const EVAL_SEED_OFFSET: u64 = 10_000;
+/// Table colour (wood brown).
+pub const TABLE_COLOR: [f32; 3] = [0.55, 0.4, 0.25];
+/// Pedestal colour.
+pub const PEDESTAL_COLOR: [f32; 3] = [0.6, 0.6, 0.62];
+/// Pedestal footprint (15 × 15 cm).
+pub const PEDESTAL_HALF: f64 = 0.075;
+
+/// Errors of the specification layer.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum SpecError {
+    /// A task name that is not one of the three.
+    #[error("unknown task {0:?} (expected mug-on-hanger, bowls-on-dishes or bottles-on-shelf)")]
+    UnknownTask(String),
+    /// A scenario name that is not one of the five.
+    #[error(
+        "unknown scenario {0:?} (expected default, unseen-instances, unseen-poses, unseen-distractors or combined)"
+    )]
+    UnknownScenario(String),
+    /// A split name that is not demo or eval.
+    #[error("unknown split {0:?} (expected demo or eval)")]
+    UnknownSplit(String),
+    /// A demonstration index that would reach into the evaluation seeds.
+    #[error("demonstration index {0} is out of range (expected < {EVAL_SEED_OFFSET})")]
+    DemoIndexOutOfRange(u64),
+    /// The placement sampler found no collision-free layout.
+    #[error("no collision-free layout for {0} after {1} attempts")]
+    NoLayout(String, usize),
+}
+
+/// A benchmark task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// Pick a mug, hang it by its handle on a peg of a mug tree.
+    MugOnHanger,
+    /// Three coloured bowls, each onto the dish of its colour, in the order red, green, blue.
+    BowlsOnDishes,
+    /// Pick a bottle, stand it upright on a shelf board.
+    BottlesOnShelf,
+}
+
+impl Task {
+    /// All tasks.
+    pub const ALL: [Task; 3] = [Task::MugOnHanger, Task::BowlsOnDishes, Task::BottlesOnShelf];
+
+    /// The kebab-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::MugOnHanger => "mug-on-hanger",
+            Task::BowlsOnDishes => "bowls-on-dishes",
+            Task::BottlesOnShelf => "bottles-on-shelf",
+        }
+    }
+
+    fn id(self) -> u64 {
+        self as u64
+    }
+}
+
+impl fmt::Display for Task {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Task {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
+        Task::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| SpecError::UnknownTask(s.to_owned()))
+    }
+}
+
+/// An evaluation scenario (Table 1 of the paper, benchmark.md §3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scenario {
+    /// Train instances, upright, small pose ranges, no distractors.
+    Default,
+    /// Unseen instances of the object and the target.
+    UnseenInstances,
+    /// Lying / raised / upside-down objects, wide target poses.
+    UnseenPoses,
+    /// 2–4 unseen distractors.
+    UnseenDistractors,
+    /// All of the above.
+    Combined,
+}
+
+impl Scenario {
+    /// All scenarios.
+    pub const ALL: [Scenario; 5] = [
+        Scenario::Default,
+        Scenario::UnseenInstances,
+        Scenario::UnseenPoses,
+        Scenario::UnseenDistractors,
+        Scenario::Combined,
+    ];
+
+    /// The kebab-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Default => "default",
+            Scenario::UnseenInstances => "unseen-instances",
+            Scenario::UnseenPoses => "unseen-poses",
+            Scenario::UnseenDistractors => "unseen-distractors",
+            Scenario::Combined => "combined",
+        }
+    }
+
+    fn id(self) -> u64 {
+        self as u64
+    }
+
+    /// Which parameter box the objects come from.
+    pub fn instance_box(self) -> InstanceBox {
+        match self {
+            Scenario::UnseenInstances | Scenario::Combined => InstanceBox::Unseen,
+            _ => InstanceBox::Train,
+        }
+    }
+
+    /// Whether objects take unseen poses.
+    pub fn unseen_poses(self) -> bool {
+        matches!(self, Scenario::UnseenPoses | Scenario::Combined)
+    }
+
+    /// Whether distractors are present.
+    pub fn distractors(self) -> bool {
+        matches!(self, Scenario::UnseenDistractors | Scenario::Combined)
+    }
+}
+
+impl fmt::Display for Scenario {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Scenario {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
+        Scenario::ALL
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| SpecError::UnknownScenario(s.to_owned()))
+    }
+}
+
+/// Demonstration or evaluation episodes (disjoint seed ranges).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Split {
+    /// Demonstrations: seeds `0..10 000`.
+    Demo,
+    /// Evaluation: seeds from `10 000`.
+    Eval,
+}
+
+impl Split {
+    /// The name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Demo => "demo",
+            Split::Eval => "eval",
+        }
+    }
+}
+
+impl fmt::Display for Split {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Split {
+    type Err = SpecError;
+    fn from_str(s: &str) -> Result<Self, SpecError> {
+        match s {
+            "demo" => Ok(Split::Demo),
+            "eval" => Ok(Split::Eval),
+            _ => Err(SpecError::UnknownSplit(s.to_owned())),
+        }
+    }
+}
+
+/// The identity of an episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct EpisodeId {
+    /// Task.
+    pub task: Task,
+    /// Scenario.
+    pub scenario: Scenario,
+    /// Split.
+    pub split: Split,
+    /// Index within the split.
+    pub index: u64,
+}
+
+impl EpisodeId {
+    /// A validated episode id.
+    ///
+    /// # Errors
+    /// [`SpecError::DemoIndexOutOfRange`] for a demonstration index ≥ 10 000.
+    pub fn try_new(
+        task: Task,
+        scenario: Scenario,
+        split: Split,
+        index: u64,
+    ) -> Result<Self, SpecError> {
+        if split == Split::Demo && index >= EVAL_SEED_OFFSET {
+            return Err(SpecError::DemoIndexOutOfRange(index));
+        }
+        Ok(Self {
+            task,
+            scenario,
+            split,
+            index,
+        })
+    }
+
+    /// The ChaCha seed of this episode (demo: `index`, eval: `10 000 + index`).
+    pub fn seed(&self) -> u64 {
+        match self.split {
+            Split::Demo => self.index,
+            Split::Eval => EVAL_SEED_OFFSET + self.index,
+        }
+    }
+
+    /// Which object instance the episode uses: demonstrations pair up (`index / 2`, five
+    /// instances × two for the ten demos), evaluation episodes each get a fresh one.
+    pub fn instance(&self) -> u64 {
+        match self.split {
+            Split::Demo => self.index / 2,
+            Split::Eval => self.index,
+        }
+    }
+
+    fn instance_seed(&self) -> u64 {
+        match self.split {
+            Split::Demo => self.instance(),
+            Split::Eval => EVAL_SEED_OFFSET + self.instance(),
+        }
+    }
+
+    /// The instance random stream (parameters and colours).
+    pub fn instance_rng(&self) -> ChaCha12Rng {
+        let box_id = match self.scenario.instance_box() {
+            InstanceBox::Train => 0,
+            InstanceBox::Unseen => 1,
+        };
+        let mut rng = ChaCha12Rng::seed_from_u64(self.instance_seed());
+        rng.set_stream(1000 + 10 * self.task.id() + box_id);
+        rng
+    }
+
+    /// The pose random stream (placements, distractors, demonstration choices).
+    pub fn pose_rng(&self) -> ChaCha12Rng {
+        let mut rng = ChaCha12Rng::seed_from_u64(self.seed());
+        rng.set_stream(10 * self.task.id() + self.scenario.id());
+        rng
+    }
+}
+
+/// Serde helpers: poses as `(qw, qx, qy, qz, x, y, z)` with `qw ≥ 0`.
+pub mod pose7 {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// The pose vector `(qw, qx, qy, qz, x, y, z)`, `qw ≥ 0`.
+    pub fn to_vec7(p: &Isometry3<f64>) -> [f64; 7] {
+        let q = p.rotation.quaternion();
+        let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+        let t = p.translation.vector;
+        [s * q.w, s * q.i, s * q.j, s * q.k, t.x, t.y, t.z]
+    }
+
+    /// The pose of a vector `(qw, qx, qy, qz, x, y, z)` (the quaternion is normalized).
+    pub fn from_vec7(v: &[f64; 7]) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(v[4], v[5], v[6]),
+            UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3])),
+        )
+    }
+
+    /// Serializes a pose as a 7-vector.
+    pub fn serialize<S: Serializer>(p: &Isometry3<f64>, s: S) -> Result<S::Ok, S::Error> {
+        to_vec7(p).serialize(s)
+    }
+
+    /// Deserializes a pose from a 7-vector.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Isometry3<f64>, D::Error> {
+        let v = <[f64; 7]>::deserialize(d)?;
+        Ok(from_vec7(&v))
+    }
+}
+
+/// The three bowl / dish colours, in task order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BowlColor {
+    /// Red, first.
+    Red,
+    /// Green, second.
+    Green,
+    /// Blue, third.
+    Blue,
+}
+
+impl BowlColor {
+    /// In task order.
+    pub const ORDER: [BowlColor; 3] = [BowlColor::Red, BowlColor::Green, BowlColor::Blue];
+
+    /// Bowl colour.
+    pub fn bowl_rgb(self) -> [f32; 3] {
+        match self {
+            BowlColor::Red => [0.85, 0.15, 0.15],
+            BowlColor::Green => [0.15, 0.7, 0.2],
+            BowlColor::Blue => [0.15, 0.3, 0.85],
+        }
+    }
+
+    /// Dish colour (a lighter shade of the same hue).
+    pub fn dish_rgb(self) -> [f32; 3] {
+        match self {
+            BowlColor::Red => [0.95, 0.45, 0.45],
+            BowlColor::Green => [0.5, 0.88, 0.5],
+            BowlColor::Blue => [0.45, 0.6, 0.95],
+        }
+    }
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BowlColor::Red => "red",
+            BowlColor::Green => "green",
+            BowlColor::Blue => "blue",
+        }
+    }
+}
+
+/// What an object is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "family")]
+pub enum ObjectKind {
+    /// The table (top at z = 0).
+    Table,
+    /// The floor half-space.
+    Floor,
+    /// A box standing on the table: a 15 × 15 cm pedestal under a raised object, or a plinth
+    /// under a raised shelf.
+    Pedestal {
+        /// Half extents in x and y.
+        half_extents: [f64; 2],
+        /// Height.
+        height: f64,
+    },
+    /// A mug.
+    Mug(MugParams),
+    /// A hanger.
+    Hanger(HangerParams),
+    /// A bowl.
+    Bowl(BowlParams),
+    /// A dish.
+    Dish(DishParams),
+    /// A bottle.
+    Bottle(BottleParams),
+    /// A shelf.
+    Shelf(ShelfParams),
+    /// A distractor.
+    Distractor(DistractorParams),
+}
+
+/// The role an object plays in the task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// An object the robot picks (mug, bowl, bottle).
+    Manipulated,
+    /// Where an object goes (hanger, dish, shelf).
+    Target,
+    /// A distractor.
+    Distractor,
+    /// Table, floor, pedestals.
+    Environment,
+}
+
+/// Rigid-body type for the physics evaluator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "type")]
+pub enum BodyKind {
+    /// Never moves (table, hanger, dish by default, shelf, pedestal, floor).
+    Fixed,
+    /// Moves under physics with this mass (kg).
+    Dynamic {
+        /// Mass.
+        mass: f64,
+    },
+}
+
+/// One object of an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectSpec {
+    /// Unique name within the episode (`"mug"`, `"bowl_red"`, `"distractor_1"`, ...).
+    pub name: String,
+    /// Family and parameters.
+    pub kind: ObjectKind,
+    /// Role.
+    pub role: Role,
+    /// Body type.
+    pub body: BodyKind,
+    /// Visual only: rendered, but no collisions with the gripper or the objects (EDF's
+    /// distractors); false by default.
+    pub visual_only: bool,
+    /// Base colour.
+    pub color: [f32; 3],
+    /// Pose of the object frame in the world, `(qw, qx, qy, qz, x, y, z)`.
+    #[serde(with = "pose7")]
+    pub pose: Isometry3<f64>,
+    /// How the pose was chosen (`"upright"`, `"lying"`, `"upside_down"`, `"tilted"`, ...).
+    pub pose_mode: String,
+}
+
+impl ObjectSpec {
+    /// Geometry in the object frame.
+    pub fn geometry(&self) -> ObjectGeometry {
+        use crate::geometry::{RenderPart, Shape};
+        use crate::objects::Semantics;
+        let boxed = |h: Vector3<f64>, c: Vector3<f64>, color| {
+            let p = Part::at(Shape::Cuboid { half_extents: h }, c);
+            ObjectGeometry {
+                collision: vec![p.clone()],
+                render: vec![RenderPart { part: p, color }],
+                semantics: Semantics::None,
+            }
+        };
+        match &self.kind {
+            ObjectKind::Table => boxed(
+                Vector3::new(
+                    0.5 * TABLE_SIZE[0],
+                    0.5 * TABLE_SIZE[1],
+                    0.5 * TABLE_SIZE[2],
+                ),
+                Vector3::new(0.0, 0.0, -0.5 * TABLE_SIZE[2]),
+                self.color,
+            ),
+            ObjectKind::Floor => ObjectGeometry {
+                collision: vec![Part::at_origin(Shape::HalfSpace {
+                    normal: Vector3::z(),
+                })],
+                render: Vec::new(),
+                semantics: Semantics::None,
+            },
+            ObjectKind::Pedestal {
+                half_extents,
+                height,
+            } => boxed(
+                Vector3::new(half_extents[0], half_extents[1], 0.5 * height),
+                Vector3::new(0.0, 0.0, 0.5 * height),
+                self.color,
+            ),
+            ObjectKind::Mug(p) => p.geometry(self.color),
+            ObjectKind::Hanger(p) => p.geometry(self.color),
+            ObjectKind::Bowl(p) => p.geometry(self.color),
+            ObjectKind::Dish(p) => p.geometry(self.color),
+            ObjectKind::Bottle(p) => p.geometry(self.color),
+            ObjectKind::Shelf(p) => p.geometry(self.color),
+            ObjectKind::Distractor(p) => p.geometry(),
+        }
+    }
+}
+
+/// One pick-and-place step of the task: which object goes onto which target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TaskStep {
+    /// Index of the manipulated object in [`EpisodeSpec::objects`].
+    pub object: usize,
+    /// Index of the target in [`EpisodeSpec::objects`].
+    pub target: usize,
+}
+
+/// A complete, serializable episode: every parameter and pose. The same spec always builds
+/// the same scene, bit for bit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeSpec {
+    /// Identity.
+    pub id: EpisodeId,
+    /// The ChaCha seed the spec was derived from.
+    pub seed: u64,
+    /// Instance index (shared by demonstrations `2k`, `2k + 1`).
+    pub instance: u64,
+    /// Objects, environment first.
+    pub objects: Vec<ObjectSpec>,
+    /// The task's pick-and-place steps, in order.
+    pub steps: Vec<TaskStep>,
+}
+
+/// Attempts of the layout sampler.
+const LAYOUT_ATTEMPTS: usize = 200;
+/// Clearance between the footprints of task objects.
+const OBJECT_GAP: f64 = 0.01;
+/// Clearance between distractors and everything else (benchmark.md §3.3).
+const DISTRACTOR_GAP: f64 = 0.08;
+
+/// An object waiting for a pose: its kind, static data and the hull points of its collision
+/// geometry (for footprints and resting heights).
+struct Pending {
+    spec: ObjectSpec,
+    parts: Vec<Part>,
+}
+
+impl Pending {
+    fn new(name: &str, kind: ObjectKind, role: Role, body: BodyKind, color: [f32; 3]) -> Self {
+        let spec = ObjectSpec {
+            name: name.to_owned(),
+            kind,
+            role,
+            body,
+            visual_only: false,
+            color,
+            pose: Isometry3::identity(),
+            pose_mode: "upright".to_owned(),
+        };
+        let parts = spec.geometry().collision;
+        Self { spec, parts }
+    }
+
+    /// Horizontal footprint for a rotation: the box `[x_lo, x_hi, y_lo, y_hi]` of the rotated
+    /// hull points around the object origin, and the radius of the circle around the box centre
+    /// that encloses them.
+    fn footprint(&self, rot: &UnitQuaternion<f64>) -> Footprint {
+        let mut pts = Vec::new();
+        let mut b = [
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for p in &self.parts {
+            for q in p.hull_points().unwrap_or_default() {
+                let w = rot * (p.pose * q);
+                b = [b[0].min(w.x), b[1].max(w.x), b[2].min(w.y), b[3].max(w.y)];
+                pts.push(w);
+            }
+        }
+        let (cx, cy) = (0.5 * (b[0] + b[1]), 0.5 * (b[2] + b[3]));
+        let r = pts
+            .iter()
+            .map(|w| ((w.x - cx).powi(2) + (w.y - cy).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        Footprint {
+            center: [cx, cy],
+            radius: r,
+            bounds: b,
+        }
+    }
+
+    /// Rests the object with rotation `rot` at `(x, y)` on a surface at height `z0`.
+    fn rest(&self, rot: UnitQuaternion<f64>, x: f64, y: f64, z0: f64) -> Isometry3<f64> {
+        let lowest = min_z(&self.parts, &pose(rot, Vector3::zeros()));
+        pose(rot, Vector3::new(x, y, z0 - lowest))
+    }
+}
+
+fn yaw(a: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a)
+}
+
+fn sym(rng: &mut impl Rng, half: f64) -> f64 {
+    rng.random_range(-half..=half)
+}
+
+/// A horizontal footprint relative to the object origin.
+#[derive(Debug, Clone, Copy)]
+struct Footprint {
+    center: [f64; 2],
+    radius: f64,
+    bounds: [f64; 4],
+}
+
+impl Footprint {
+    /// Grows the footprint to cover a square of half side `h` around its own centre (the
+    /// pedestal under a raised object).
+    fn cover_square(mut self, h: f64) -> Self {
+        let [cx, cy] = self.center;
+        let b = self.bounds;
+        self.bounds = [
+            b[0].min(cx - h),
+            b[1].max(cx + h),
+            b[2].min(cy - h),
+            b[3].max(cy + h),
+        ];
+        self.radius = self.radius.max(h * std::f64::consts::SQRT_2);
+        self
+    }
+}
+
+/// Placed footprints: (centre, radius, is_distractor).
+struct Layout {
+    discs: Vec<(Point3<f64>, f64, bool)>,
+}
+
+impl Layout {
+    /// Whether an object at `origin` with footprint `fp` fits; if so, records it.
+    fn place(&mut self, origin: Point3<f64>, fp: Footprint, distractor: bool) -> bool {
+        let (hx, hy) = (0.5 * TABLE_SIZE[0], 0.5 * TABLE_SIZE[1]);
+        let b = fp.bounds;
+        let c = Point3::new(origin.x + fp.center[0], origin.y + fp.center[1], 0.0);
+        let r = fp.radius;
+        if origin.x + b[0] < -hx
+            || origin.x + b[1] > hx
+            || origin.y + b[2] < -hy
+            || origin.y + b[3] > hy
+        {
+            return false;
+        }
+        let ok = self.discs.iter().all(|(o, ro, d)| {
+            let gap = if distractor || *d {
+                DISTRACTOR_GAP
+            } else {
+                OBJECT_GAP
+            };
+            let dx = c.x - o.x;
+            let dy = c.y - o.y;
+            (dx * dx + dy * dy).sqrt() >= r + ro + gap
+        });
+        if ok {
+            self.discs.push((c, r, distractor));
+        }
+        ok
+    }
+}
+
+impl EpisodeSpec {
+    /// Derives the episode from its id (deterministic: same id, same spec).
+    ///
+    /// # Errors
+    /// [`SpecError::NoLayout`] if no collision-free layout is found (never observed with the
+    /// benchmark's ranges).
+    pub fn generate(id: EpisodeId) -> Result<Self, SpecError> {
+        let mut irng = id.instance_rng();
+        let mut prng = id.pose_rng();
+        let which = id.scenario.instance_box();
+        let table = Pending::new(
+            "table",
+            ObjectKind::Table,
+            Role::Environment,
+            BodyKind::Fixed,
+            TABLE_COLOR,
+        );
+        let floor = Pending::new(
+            "floor",
+            ObjectKind::Floor,
+            Role::Environment,
+            BodyKind::Fixed,
+            [0.5; 3],
+        );
+        let mut objects = vec![table.spec, floor.spec];
+        objects[1].pose = pose(UnitQuaternion::identity(), Vector3::new(0.0, 0.0, FLOOR_Z));
+
+        // Task objects: (pending, nominal xy, role).
+        let mut movers: Vec<(Pending, [f64; 2])> = Vec::new();
+        let mut targets: Vec<(Pending, [f64; 2], f64)> = Vec::new(); // nominal yaw
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        match id.task {
+            Task::MugOnHanger => {
+                let m = MugParams::sample(which, &mut irng);
+                let h = HangerParams::sample(which, &mut irng);
+                let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
+                let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
+                movers.push((
+                    Pending::new(
+                        "mug",
+                        ObjectKind::Mug(m),
+                        Role::Manipulated,
+                        BodyKind::Dynamic { mass: m.mass },
+                        mc,
+                    ),
+                    [-0.12, -0.10],
+                ));
+                targets.push((
+                    Pending::new(
+                        "hanger",
+                        ObjectKind::Hanger(h),
+                        Role::Target,
+                        BodyKind::Fixed,
+                        hc,
+                    ),
+                    [0.12, 0.10],
+                    PI,
+                ));
+                pairs.push((0, 0));
+            }
+            Task::BowlsOnDishes => {
+                let bowls: Vec<BowlParams> = (0..3)
+                    .map(|_| BowlParams::sample(which, &mut irng))
+                    .collect();
+                let min_flat = bowls.iter().map(|b| b.foot_radius()).fold(0.0, f64::max) + 0.01;
+                let dishes: Vec<DishParams> = (0..3)
+                    .map(|_| DishParams::sample(which, min_flat, &mut irng))
+                    .collect();
+                // Slots are shuffled so that colour, not position, tells which dish is whose.
+                let bowl_slots = shuffled3(&mut prng);
+                let dish_slots = shuffled3(&mut prng);
+                for (k, c) in BowlColor::ORDER.iter().enumerate() {
+                    let b = bowls[k];
+                    let col = jitter_color(c.bowl_rgb(), 0.1, &mut irng);
+                    movers.push((
+                        Pending::new(
+                            &format!("bowl_{}", c.name()),
+                            ObjectKind::Bowl(b),
+                            Role::Manipulated,
+                            BodyKind::Dynamic { mass: b.mass },
+                            col,
+                        ),
+                        [[-0.22, 0.0, 0.22][bowl_slots[k]], -0.20],
+                    ));
+                }
+                for (k, c) in BowlColor::ORDER.iter().enumerate() {
+                    let col = jitter_color(c.dish_rgb(), 0.1, &mut irng);
+                    targets.push((
+                        Pending::new(
+                            &format!("dish_{}", c.name()),
+                            ObjectKind::Dish(dishes[k]),
+                            Role::Target,
+                            BodyKind::Fixed,
+                            col,
+                        ),
+                        [[-0.27, 0.0, 0.27][dish_slots[k]], 0.16],
+                        0.0,
+                    ));
+                    pairs.push((k, k));
+                }
+            }
+            Task::BottlesOnShelf => {
+                let b = BottleParams::sample(which, &mut irng);
+                let s = ShelfParams::sample(which, b.height() + 0.04, &mut irng);
+                let bc = jitter_color(bottle::COLOR, 0.1, &mut irng);
+                let sc = jitter_color(shelf::COLOR, 0.1, &mut irng);
+                movers.push((
+                    Pending::new(
+                        "bottle",
+                        ObjectKind::Bottle(b),
+                        Role::Manipulated,
+                        BodyKind::Dynamic { mass: b.mass },
+                        bc,
+                    ),
+                    [0.0, -0.20],
+                ));
+                targets.push((
+                    Pending::new(
+                        "shelf",
+                        ObjectKind::Shelf(s),
+                        Role::Target,
+                        BodyKind::Fixed,
+                        sc,
+                    ),
+                    [0.0, 0.18],
+                    0.0,
+                ));
+                pairs.push((0, 0));
+            }
+        }
+        let distractors: Vec<DistractorParams> = if id.scenario.distractors() {
+            let n = prng.random_range(2..=4);
+            (0..n)
+                .map(|_| DistractorParams::sample(&mut prng))
+                .collect()
+        } else {
+            Vec::new()
+        };
+
+        for _ in 0..LAYOUT_ATTEMPTS {
+            if let Some(mut placed) = try_layout(&id, &movers, &targets, &distractors, &mut prng) {
+                let base = objects.len();
+                let n_movers = movers.len();
+                objects.append(&mut placed);
+                let steps = pairs
+                    .iter()
+                    .map(|&(m, t)| TaskStep {
+                        object: base + m,
+                        target: base + n_movers + t,
+                    })
+                    .collect();
+                return Ok(Self {
+                    id,
+                    seed: id.seed(),
+                    instance: id.instance(),
+                    objects,
+                    steps,
+                });
+            }
+        }
+        Err(SpecError::NoLayout(
+            id.task.name().to_owned(),
+            LAYOUT_ATTEMPTS,
+        ))
+    }
+
+    /// The index of the object called `name`.
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.objects.iter().position(|o| o.name == name)
+    }
+}
+
+fn shuffled3(rng: &mut impl Rng) -> [usize; 3] {
+    let mut s = [0, 1, 2];
+    for i in (1..3).rev() {
+        let j = rng.random_range(0..=i);
+        s.swap(i, j);
+    }
+    s
+}
+
+/// One attempt at a full layout; `None` if footprints collide.
+fn try_layout(
+    id: &EpisodeId,
+    movers: &[(Pending, [f64; 2])],
+    targets: &[(Pending, [f64; 2], f64)],
+    distractors: &[DistractorParams],
+    rng: &mut impl Rng,
+) -> Option<Vec<ObjectSpec>> {
+    let wide = id.scenario.unseen_poses();
+    let mut layout = Layout { discs: Vec::new() };
+    let mut out = Vec::new();
+    let mut extra = Vec::new();
+    for (p, xy) in movers {
+        let x = xy[0] + sym(rng, 0.05);
+        let y = xy[1] + sym(rng, 0.05);
+        let psi = rng.random_range(0.0..TAU);
+        let mut spec = p.spec.clone();
+        let (rot, mode, support) = if wide {
+            unseen_object_pose(&spec.kind, psi, rng)
+        } else {
+            (yaw(psi), "upright".to_owned(), 0.0)
+        };
+        let mut fp = p.footprint(&rot);
+        if support > 0.0 {
+            fp = fp.cover_square(PEDESTAL_HALF);
+        }
+        let (px, py) = (x + fp.center[0], y + fp.center[1]);
+        if !layout.place(Point3::new(x, y, 0.0), fp, false) {
+            return None;
+        }
+        spec.pose = p.rest(rot, x, y, support);
+        spec.pose_mode = mode;
+        if support > 0.0 {
+            extra.push(pedestal(
+                &format!("pedestal_{}", spec.name),
+                px,
+                py,
+                support,
+            ));
+        }
+        out.push(spec);
+    }
+    for (p, xy, yaw0) in targets {
+        let (dxy, dyaw) = if wide {
+            (0.10, PI / 3.0)
+        } else {
+            (0.05, FRAC_PI_8)
+        };
+        // The hanger and shelf jitter in y only in the default scenario (EDF).
+        let dx = if wide || matches!(p.spec.kind, ObjectKind::Dish(_)) {
+            dxy
+        } else {
+            0.0
+        };
+        let x = xy[0] + sym(rng, dx);
+        let y = xy[1] + sym(rng, dxy);
+        let mut rot = yaw(yaw0 + sym(rng, dyaw));
+        let mut spec = p.spec.clone();
+        let mut raise = 0.0;
+        if wide {
+            match spec.kind {
+                ObjectKind::Dish(_) => {
+                    let tilt = rng.random_range(0.0..15.0f64.to_radians());
+                    let axis = rng.random_range(0.0..TAU);
+                    let ax = Vector3::new(axis.cos(), axis.sin(), 0.0);
+                    rot = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(ax), tilt)
+                        * rot;
+                    spec.pose_mode = "tilted".to_owned();
+                }
+                ObjectKind::Shelf(_) => {
+                    raise = rng.random_range(0.0..0.05);
+                    spec.pose_mode = "raised".to_owned();
+                }
+                _ => {}
+            }
+        }
+        if !layout.place(Point3::new(x, y, 0.0), p.footprint(&rot), false) {
+            return None;
+        }
+        spec.pose = p.rest(rot, x, y, raise);
+        if let ObjectKind::Shelf(s) = &spec.kind
+            && raise > 0.002
+        {
+            extra.push(plinth(&spec, s, raise));
+        }
+        out.push(spec);
+    }
+    for (k, d) in distractors.iter().enumerate() {
+        let p = Pending::new(
+            &format!("distractor_{k}"),
+            ObjectKind::Distractor(d.clone()),
+            Role::Distractor,
+            BodyKind::Dynamic { mass: d.mass },
+            d.color,
+        );
+        let mut placed = false;
+        for _ in 0..50 {
+            let x = rng.random_range(-0.5..0.5);
+            let y = rng.random_range(-0.35..0.35);
+            let rot = yaw(rng.random_range(0.0..TAU));
+            if layout.place(Point3::new(x, y, 0.0), p.footprint(&rot), true) {
+                let mut spec = p.spec.clone();
+                spec.pose = p.rest(rot, x, y, 0.0);
+                out.push(spec);
+                placed = true;
+                break;
+            }
+        }
+        if !placed {
+            return None;
+        }
+    }
+    out.extend(extra);
+    Some(out)
+}
+
+/// Unseen poses of a manipulated object: `(rotation, mode, support height)`.
+fn unseen_object_pose(
+    kind: &ObjectKind,
+    psi: f64,
+    rng: &mut impl Rng,
+) -> (UnitQuaternion<f64>, String, f64) {
+    let lay = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), FRAC_PI_2);
+    let raise = if rng.random_bool(0.5) {
+        rng.random_range(0.01..0.07)
+    } else {
+        0.0
+    };
+    match kind {
+        ObjectKind::Mug(_) => {
+            // Lying on its side with the handle up ± 30° (EDF "lying"), on the table or a
+            // pedestal.
+            let spin = FRAC_PI_2 + rng.random_range(-PI / 6.0..PI / 6.0);
+            (yaw(psi) * lay * yaw(spin), "lying".to_owned(), raise)
+        }
+        ObjectKind::Bottle(_) => (
+            yaw(psi) * lay * yaw(rng.random_range(0.0..TAU)),
+            "lying".to_owned(),
+            raise,
+        ),
+        ObjectKind::Bowl(_) => {
+            if rng.random_bool(0.5) {
+                let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI);
+                (yaw(psi) * flip, "upside_down".to_owned(), 0.0)
+            } else {
+                (yaw(psi), "raised".to_owned(), rng.random_range(0.02..0.07))
+            }
+        }
+        _ => (yaw(psi), "upright".to_owned(), 0.0),
+    }
+}
+
+fn pedestal(name: &str, x: f64, y: f64, height: f64) -> ObjectSpec {
+    ObjectSpec {
+        name: name.to_owned(),
+        kind: ObjectKind::Pedestal {
+            half_extents: [PEDESTAL_HALF, PEDESTAL_HALF],
+            height,
+        },
+        role: Role::Environment,
+        body: BodyKind::Fixed,
+        visual_only: false,
+        color: PEDESTAL_COLOR,
+        pose: pose(UnitQuaternion::identity(), Vector3::new(x, y, 0.0)),
+        pose_mode: "upright".to_owned(),
+    }
+}
+
+/// A plinth under a raised shelf: a box the size of the shelf footprint.
+fn plinth(shelf_spec: &ObjectSpec, s: &ShelfParams, height: f64) -> ObjectSpec {
+    let t = shelf_spec.pose.translation.vector;
+    ObjectSpec {
+        name: "plinth_shelf".to_owned(),
+        kind: ObjectKind::Pedestal {
+            half_extents: [0.5 * s.width + s.thickness, 0.5 * s.depth + s.thickness],
+            height,
+        },
+        role: Role::Environment,
+        body: BodyKind::Fixed,
+        visual_only: false,
+        color: PEDESTAL_COLOR,
+        pose: Isometry3::from_parts(
+            nalgebra::Translation3::new(t.x, t.y, 0.0),
+            shelf_spec.pose.rotation,
+        ),
+        pose_mode: "upright".to_owned(),
+    }
+}

@@ -1,0 +1,151 @@
+//! Scripted demonstrations: records are complete and the oracle's poses satisfy the task
+//! relations geometrically (the physics check comes with the evaluator).
+
+use edf_sim::camera::{CropBox, RenderConfig};
+use edf_sim::demo::{DemoConfig, PoseNoise, episode_demos, script_step};
+use edf_sim::gripper::Gripper;
+use edf_sim::objects::Semantics;
+use edf_sim::scene::Scene;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use nalgebra::{Point2, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn tiny() -> DemoConfig {
+    let r = RenderConfig {
+        width: 40,
+        height: 30,
+        ..RenderConfig::default()
+    };
+    DemoConfig {
+        scene: r.clone(),
+        grasp: RenderConfig {
+            crop: Some(CropBox::cube(0.2)),
+            ..r
+        },
+        noise: PoseNoise::default(),
+    }
+}
+
+fn spec(task: Task, scenario: Scenario, split: Split, i: u64) -> EpisodeSpec {
+    EpisodeSpec::generate(EpisodeId::try_new(task, scenario, split, i).unwrap()).unwrap()
+}
+
+fn inside(poly: &[Point2<f64>], p: Point2<f64>) -> bool {
+    let mut c = false;
+    let n = poly.len();
+    for i in 0..n {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        if (a.y > p.y) != (b.y > p.y) && p.x < (b.x - a.x) * (p.y - a.y) / (b.y - a.y) + a.x {
+            c = !c;
+        }
+    }
+    c
+}
+
+#[test]
+fn demonstrations_are_complete_and_deterministic() {
+    let g = Gripper::franka();
+    for task in Task::ALL {
+        let s = spec(task, Scenario::Default, Split::Demo, 0);
+        let a = episode_demos(&s, &g, &tiny()).unwrap();
+        let b = episode_demos(&s, &g, &tiny()).unwrap();
+        assert_eq!(a, b, "{task}");
+        assert_eq!(a.len(), if task == Task::BowlsOnDishes { 3 } else { 1 });
+        for d in &a {
+            assert!(d.pick.scene_cloud().len() > 100);
+            assert!(
+                d.place.grasp_cloud().len() > d.pick.grasp_cloud().len(),
+                "{task}: place grasp cloud holds the object"
+            );
+            assert_eq!(d.pick.modes().len(), 1);
+        }
+        if task == Task::BowlsOnDishes {
+            let order: Vec<&str> = a.iter().map(|d| d.meta.extra["object"].as_str()).collect();
+            assert_eq!(order, ["bowl_red", "bowl_green", "bowl_blue"]);
+        }
+    }
+}
+
+#[test]
+fn noise_free_oracle_poses_satisfy_the_task_relations() {
+    let g = Gripper::franka();
+    let mut modes = std::collections::BTreeSet::new();
+    for task in Task::ALL {
+        for i in 0..6 {
+            let s = spec(task, Scenario::Default, Split::Demo, i);
+            let scene = Scene::build(&s);
+            let mut rng = ChaCha8Rng::seed_from_u64(i);
+            for k in 0..s.steps.len() {
+                let exact = PoseNoise {
+                    translation: 0.0,
+                    rotation: 0.0,
+                };
+                let st = script_step(&s, &scene, k, &g, &exact, &mut rng).unwrap();
+                modes.insert(format!("{task}:{}:{}", st.pick_mode, st.place_mode));
+                let obj = &scene.objects[st.step.object];
+                let target = &scene.objects[st.step.target];
+                let placed = st.placed_obj;
+                // The place TCP holds the object where the oracle put it.
+                assert!(
+                    ((st.place_tcp * st.tcp_obj).translation.vector - placed.translation.vector)
+                        .norm()
+                        < 1e-9
+                );
+                match (obj.semantics(), target.semantics()) {
+                    (Semantics::Mug { handle_loop, .. }, Semantics::Hanger { pegs }) => {
+                        // Some peg axis pierces the handle-loop polygon.
+                        let inv = placed.inverse();
+                        let pierced = pegs.iter().any(|p| {
+                            let (a, b) = (inv * (target.pose * p.a), inv * (target.pose * p.b));
+                            if (a.y > 0.0) == (b.y > 0.0) {
+                                return false;
+                            }
+                            let x = a + (b - a) * (a.y / (a.y - b.y));
+                            let poly: Vec<Point2<f64>> =
+                                handle_loop.iter().map(|q| Point2::new(q.x, q.z)).collect();
+                            inside(&poly, Point2::new(x.x, x.z))
+                        });
+                        assert!(pierced, "{task} {i}: no peg through the handle loop");
+                    }
+                    (Semantics::Bowl { .. }, Semantics::Dish { center, normal, .. }) => {
+                        let axis = placed.rotation * Vector3::z();
+                        assert!(axis.dot(&(target.pose.rotation * normal)) > 0.999);
+                        let c = target.pose * center;
+                        let off = placed.translation.vector - c.coords;
+                        assert!(off.norm() < 0.0125, "bowl {i} off by {}", off.norm());
+                    }
+                    (Semantics::Bottle { .. }, Semantics::Shelf { boards }) => {
+                        let axis = placed.rotation * Vector3::z();
+                        assert!(axis.z > 0.999);
+                        let base = target.pose.inverse()
+                            * nalgebra::Point3::from(placed.translation.vector);
+                        assert!(boards.iter().any(|b| {
+                            (base.z - b.center.z - 0.005).abs() < 1e-9
+                                && (base.x - b.center.x).abs() < b.half_width
+                                && (base.y - b.center.y).abs() < b.half_depth
+                        }));
+                    }
+                    other => panic!("unexpected pair {other:?}"),
+                }
+            }
+        }
+    }
+    // Multimodality shows up across a handful of episodes.
+    assert!(
+        modes
+            .iter()
+            .filter(|m| m.starts_with("mug-on-hanger"))
+            .count()
+            >= 2,
+        "{modes:?}"
+    );
+    assert!(
+        modes
+            .iter()
+            .filter(|m| m.starts_with("bottles-on-shelf"))
+            .count()
+            >= 2,
+        "{modes:?}"
+    );
+}
