@@ -27,6 +27,7 @@ use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use mcap::McapError;
 use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use nalgebra::{Isometry3, Point3};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -868,12 +869,19 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
     if bytes.len() < mcap::MAGIC.len() || &bytes[..mcap::MAGIC.len()] != mcap::MAGIC {
         return Err(err(Location::File, Problem::NotMcap));
     }
-    let reader = mcap::read::ChunkFlattener::new_with_options(
-        bytes,
-        mcap::read::Options::ValidateChunkCrcs.into(),
-    )
-    .map_err(|e| err(Location::File, Problem::Mcap(e)))?;
-
+    // Every CRC the writer records is checked, and no record may claim more than
+    // `record_limit` bytes, so a corrupted length cannot trigger a huge allocation.
+    let record_limit = bytes.len().saturating_mul(64).max(1 << 30);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_check_finishes_after_end_magic(true)
+            .with_record_length_limit(record_limit),
+    );
+    let mut rest = bytes;
+    let mut index = 0usize;
     let mut dataset_meta: Option<(DatasetMeta, u64)> = None;
     let mut demos: Vec<DemoParts> = Vec::new();
     let mut demo_records: u64 = 0;
@@ -883,7 +891,18 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
     let mut message_count = 0usize;
     let mut last_read = String::from("the start magic");
 
-    for (index, record) in reader.enumerate() {
+    while let Some(event) = reader.next_event() {
+        let record = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+                continue;
+            }
+            Ok(LinearReadEvent::Record { data, opcode }) => mcap::parse_record(opcode, data),
+            Err(e) => Err(e),
+        };
         let record = record.map_err(|e| {
             err(
                 Location::Unreadable {
@@ -1018,6 +1037,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
             // Indexes, statistics, chunk framing and attachments carry nothing we need.
             _ => {}
         }
+        index += 1;
     }
 
     let Some((meta, declared)) = dataset_meta else {

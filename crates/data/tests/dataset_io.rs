@@ -540,3 +540,37 @@ fn overwriting_replaces_the_whole_file() {
     write_dataset(&path, &small, &WriteOptions::default()).unwrap();
     assert_eq!(read_dataset(&path).unwrap(), small);
 }
+
+#[test]
+fn corrupted_bytes_are_detected() {
+    let d = common::dataset(12, 2, 100);
+    // A flipped byte in a metadata value (outside any chunk): the data section CRC.
+    let mut bytes = encode(&d, Compression::Zstd);
+    let at = bytes
+        .windows(b"mug_on_hanger".len())
+        .position(|w| w == b"mug_on_hanger")
+        .expect("task name is stored verbatim");
+    bytes[at] = b'b';
+    let e = decode_dataset(&bytes, Path::new("flip.mcap")).unwrap_err();
+    assert!(
+        matches!(
+            *e.problem,
+            Problem::Mcap(mcap::McapError::BadDataCrc { .. })
+        ),
+        "{e}"
+    );
+
+    // A flipped byte in the middle of the file, inside compressed chunk data.
+    let mut bytes = encode(&d, Compression::Zstd);
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    let e = decode_dataset(&bytes, Path::new("flip2.mcap")).unwrap_err();
+    assert!(matches!(*e.problem, Problem::Mcap(_)), "{e}");
+    assert!(matches!(e.location, Location::Unreadable { .. }), "{e}");
+
+    // Bytes after the end magic.
+    let mut bytes = encode(&d, Compression::None);
+    bytes.extend_from_slice(b"junk");
+    let e = decode_dataset(&bytes, Path::new("tail.mcap")).unwrap_err();
+    assert!(matches!(*e.problem, Problem::Mcap(_)), "{e}");
+}
