@@ -163,6 +163,17 @@ impl DemoStep {
     pub fn modes(&self) -> &[String] {
         &self.modes
     }
+
+    /// Takes the step apart into `(scene_cloud, grasp_cloud, target_poses, modes)` without
+    /// copying the clouds.
+    pub fn into_parts(self) -> (PointCloud, PointCloud, Vec<Isometry3<f64>>, Vec<String>) {
+        (
+            self.scene_cloud,
+            self.grasp_cloud,
+            self.target_poses,
+            self.modes,
+        )
+    }
 }
 
 /// Where a demonstration comes from. Free-form strings, written verbatim to the dataset file.
@@ -275,6 +286,9 @@ mod tests {
             .with_modes(vec!["rim".into(), "handle".into()])
             .unwrap();
         assert_eq!(step.modes().len(), 2);
+        let (scene, grasp, poses, modes) = step.into_parts();
+        assert_eq!((scene.len(), grasp.len(), poses.len()), (1, 1, 2));
+        assert_eq!(modes, ["rim", "handle"]);
     }
 
     #[test]

@@ -68,7 +68,7 @@ pub mod pose;
 pub use cloud::{Aabb, CloudError, Labels, PointCloud, Rgb};
 pub use demo::{Dataset, DatasetMeta, DemoError, DemoMeta, DemoStep, Demonstration, StepKind};
 pub use mcap_io::{
-    Compression, Location, Problem, ReadError, WriteError, WriteOptions, decode_dataset,
+    Compression, Location, ReadError, ReadProblem, WriteError, WriteOptions, decode_dataset,
     encode_dataset, read_dataset, write_dataset,
 };
 pub use ply::{PlyError, PlyFormat, write_ply, write_ply_to};

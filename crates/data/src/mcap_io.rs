@@ -199,7 +199,7 @@ impl fmt::Display for Location {
 
 /// What is wrong at a [`Location`].
 #[derive(Debug, Error)]
-pub enum Problem {
+pub enum ReadProblem {
     /// The file could not be read.
     #[error("cannot read: {0}")]
     Io(#[source] io::Error),
@@ -443,7 +443,7 @@ pub struct ReadError {
     pub location: Location,
     /// What is wrong, including what was expected (boxed to keep `Result`s small).
     #[source]
-    pub problem: Box<Problem>,
+    pub problem: Box<ReadProblem>,
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -851,7 +851,7 @@ pub fn read_dataset(path: &Path) -> Result<Dataset, ReadError> {
     let bytes = std::fs::read(path).map_err(|e| ReadError {
         path: path.to_path_buf(),
         location: Location::File,
-        problem: Box::new(Problem::Io(e)),
+        problem: Box::new(ReadProblem::Io(e)),
     })?;
     decode_dataset(&bytes, path)
 }
@@ -861,13 +861,13 @@ pub fn read_dataset(path: &Path) -> Result<Dataset, ReadError> {
 /// # Errors
 /// As [`read_dataset`].
 pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
-    let err = |location: Location, problem: Problem| ReadError {
+    let err = |location: Location, problem: ReadProblem| ReadError {
         path: path.to_path_buf(),
         location,
         problem: Box::new(problem),
     };
     if bytes.len() < mcap::MAGIC.len() || &bytes[..mcap::MAGIC.len()] != mcap::MAGIC {
-        return Err(err(Location::File, Problem::NotMcap));
+        return Err(err(Location::File, ReadProblem::NotMcap));
     }
     // Every CRC the writer records is checked, and no record may claim more than
     // `record_limit` bytes, so a corrupted length cannot trigger a huge allocation.
@@ -909,7 +909,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                     index,
                     after: std::mem::take(&mut last_read),
                 },
-                Problem::Mcap(e),
+                ReadProblem::Mcap(e),
             )
         })?;
         let kind = record_kind(&record);
@@ -930,26 +930,26 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
             Record::Schema { .. } | Record::Channel(_) | Record::Message { .. }
         );
         if needs_header && dataset_meta.is_none() {
-            return Err(err(at(), Problem::NoDatasetHeader));
+            return Err(err(at(), ReadProblem::NoDatasetHeader));
         }
         match record {
             Record::Metadata(Metadata { name, metadata }) => {
                 if name == DATASET_METADATA {
                     if dataset_meta.is_some() {
-                        return Err(err(at(), Problem::DuplicateDatasetHeader));
+                        return Err(err(at(), ReadProblem::DuplicateDatasetHeader));
                     }
                     let (meta, n) = parse_dataset_metadata(&metadata).map_err(|p| err(at(), p))?;
                     dataset_meta = Some((meta, n));
                 } else if name == DEMO_METADATA {
                     let Some((_, declared)) = &dataset_meta else {
-                        return Err(err(at(), Problem::NoDatasetHeader));
+                        return Err(err(at(), ReadProblem::NoDatasetHeader));
                     };
                     let (k, meta, modes) =
                         parse_demo_metadata(&metadata, demo_records).map_err(|p| err(at(), p))?;
                     if k >= *declared {
                         return Err(err(
                             at(),
-                            Problem::DemoOutOfRange {
+                            ReadProblem::DemoOutOfRange {
                                 demo: k as u32,
                                 demos: *declared,
                             },
@@ -965,7 +965,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                     demos.push(parts);
                     demo_records += 1;
                 } else {
-                    return Err(err(at(), Problem::ForeignMetadata { name }));
+                    return Err(err(at(), ReadProblem::ForeignMetadata { name }));
                 }
             }
             Record::Schema { header, .. } => {
@@ -973,7 +973,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                 if !known.contains(&header.name.as_str()) || header.encoding != SCHEMA_ENCODING {
                     return Err(err(
                         at(),
-                        Problem::ForeignSchema {
+                        ReadProblem::ForeignSchema {
                             name: header.name,
                             encoding: header.encoding,
                         },
@@ -983,7 +983,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
             }
             Record::Channel(ch) => {
                 let Some(slot) = Slot::of_topic(&ch.topic) else {
-                    return Err(err(at(), Problem::ForeignTopic { topic: ch.topic }));
+                    return Err(err(at(), ReadProblem::ForeignTopic { topic: ch.topic }));
                 };
                 let schema = schemas
                     .get(&ch.schema_id)
@@ -991,7 +991,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                 if schema != slot.schema() || ch.message_encoding != MESSAGE_ENCODING {
                     return Err(err(
                         at(),
-                        Problem::ChannelSchema {
+                        ReadProblem::ChannelSchema {
                             topic: ch.topic,
                             schema,
                             encoding: ch.message_encoding,
@@ -1007,7 +1007,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                 let Some((topic, slot)) = channels.get(&header.channel_id) else {
                     return Err(err(
                         at(),
-                        Problem::UnknownChannel {
+                        ReadProblem::UnknownChannel {
                             channel: header.channel_id,
                         },
                     ));
@@ -1023,14 +1023,14 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                 if u64::from(demo) >= declared {
                     return Err(err(
                         at_msg,
-                        Problem::DemoOutOfRange {
+                        ReadProblem::DemoOutOfRange {
                             demo,
                             demos: declared,
                         },
                     ));
                 }
                 let Some(parts) = demos.get_mut(demo as usize) else {
-                    return Err(err(at_msg, Problem::MissingDemoMetadata));
+                    return Err(err(at_msg, ReadProblem::MissingDemoMetadata));
                 };
                 store_message(parts, *slot, &data).map_err(|p| err(at_msg, p))?;
             }
@@ -1041,12 +1041,12 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
     }
 
     let Some((meta, declared)) = dataset_meta else {
-        return Err(err(Location::File, Problem::MissingDatasetHeader));
+        return Err(err(Location::File, ReadProblem::MissingDatasetHeader));
     };
     if demo_records != declared {
         return Err(err(
             Location::File,
-            Problem::DemoCount {
+            ReadProblem::DemoCount {
                 declared,
                 found: demo_records,
             },
@@ -1067,8 +1067,8 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
     Ok(Dataset { meta, demos: out })
 }
 
-fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), Problem> {
-    let json_err = |schema| move |source| Problem::Json { schema, source };
+fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), ReadProblem> {
+    let json_err = |schema| move |source| ReadProblem::Json { schema, source };
     match slot {
         Slot::Scene(kind) | Slot::Grasp(kind) => {
             let msg: PointCloudJ<'_> =
@@ -1084,7 +1084,7 @@ fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), P
                 _ => &mut step.grasp,
             };
             if target.is_some() {
-                return Err(Problem::DuplicateMessage);
+                return Err(ReadProblem::DuplicateMessage);
             }
             *target = Some(decode_cloud(&msg)?);
         }
@@ -1094,7 +1094,7 @@ fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), P
             check_frame(&msg.frame_id, WORLD_FRAME)?;
             let step = &mut parts.steps[step_index(kind)];
             if step.poses.is_some() {
-                return Err(Problem::DuplicateMessage);
+                return Err(ReadProblem::DuplicateMessage);
             }
             let poses = msg
                 .poses
@@ -1102,7 +1102,7 @@ fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), P
                 .enumerate()
                 .map(|(index, p)| {
                     pose::try_from_vec7(vec7_of(&p.position, &p.orientation))
-                        .map_err(|source| Problem::Pose { index, source })
+                        .map_err(|source| ReadProblem::Pose { index, source })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             step.poses = Some(poses);
@@ -1115,7 +1115,7 @@ fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), P
                 "pick_tcp" => StepKind::Pick,
                 "place_tcp" => StepKind::Place,
                 other => {
-                    return Err(Problem::Frame {
+                    return Err(ReadProblem::Frame {
                         found: other.to_string(),
                         expected: "pick_tcp or place_tcp".to_string(),
                     });
@@ -1123,31 +1123,31 @@ fn store_message(parts: &mut DemoParts, slot: Slot, data: &[u8]) -> Result<(), P
             };
             let step = &mut parts.steps[step_index(kind)];
             if step.tf.is_some() {
-                return Err(Problem::DuplicateMessage);
+                return Err(ReadProblem::DuplicateMessage);
             }
             let v = vec7_of(&msg.translation, &msg.rotation);
-            pose::try_from_vec7(v).map_err(|source| Problem::Pose { index: 0, source })?;
+            pose::try_from_vec7(v).map_err(|source| ReadProblem::Pose { index: 0, source })?;
             step.tf = Some(v);
         }
     }
     Ok(())
 }
 
-fn check_frame(found: &str, expected: &str) -> Result<(), Problem> {
+fn check_frame(found: &str, expected: &str) -> Result<(), ReadProblem> {
     if found == expected {
         Ok(())
     } else {
-        Err(Problem::Frame {
+        Err(ReadProblem::Frame {
             found: found.to_string(),
             expected: expected.to_string(),
         })
     }
 }
 
-fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
+fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, ReadProblem> {
     let identity = pose::to_vec7(&Isometry3::identity()).map(f64::to_bits);
     if vec7_of(&msg.pose.position, &msg.pose.orientation).map(f64::to_bits) != identity {
-        return Err(Problem::CloudPose);
+        return Err(ReadProblem::CloudPose);
     }
     let stride = msg.point_stride;
     let mut float_offsets: [Option<usize>; 7] = [None; 7];
@@ -1155,12 +1155,12 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
     for f in &msg.fields {
         let size: u64 = if let Some(i) = FLOAT_FIELDS.iter().position(|n| *n == f.name) {
             if float_offsets[i].is_some() {
-                return Err(Problem::DuplicateField {
+                return Err(ReadProblem::DuplicateField {
                     name: f.name.to_string(),
                 });
             }
             if f.numeric_type != FLOAT32 {
-                return Err(Problem::FieldType {
+                return Err(ReadProblem::FieldType {
                     name: f.name.to_string(),
                     found: f.numeric_type,
                     expected: "7 (FLOAT32)",
@@ -1170,7 +1170,7 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
             4
         } else if f.name == "label" {
             if label.is_some() {
-                return Err(Problem::DuplicateField {
+                return Err(ReadProblem::DuplicateField {
                     name: f.name.to_string(),
                 });
             }
@@ -1178,7 +1178,7 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
                 UINT16 => 2,
                 UINT32 => 4,
                 t => {
-                    return Err(Problem::FieldType {
+                    return Err(ReadProblem::FieldType {
                         name: f.name.to_string(),
                         found: t,
                         expected: "3 (UINT16) or 5 (UINT32)",
@@ -1188,12 +1188,12 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
             label = Some((f.offset as usize, f.numeric_type));
             size
         } else {
-            return Err(Problem::UnexpectedField {
+            return Err(ReadProblem::UnexpectedField {
                 name: f.name.to_string(),
             });
         };
         if u64::from(f.offset) + size > u64::from(stride) {
-            return Err(Problem::FieldOutOfStride {
+            return Err(ReadProblem::FieldOutOfStride {
                 name: f.name.to_string(),
                 offset: f.offset,
                 stride,
@@ -1202,16 +1202,16 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
     }
     let mut offsets = [0usize; 7];
     for (i, o) in float_offsets.iter().enumerate() {
-        offsets[i] = o.ok_or(Problem::MissingField {
+        offsets[i] = o.ok_or(ReadProblem::MissingField {
             name: FLOAT_FIELDS[i],
         })?;
     }
     let bytes = BASE64
         .decode(msg.data.as_bytes())
-        .map_err(Problem::Base64)?;
+        .map_err(ReadProblem::Base64)?;
     let s = stride as usize;
     if s == 0 || bytes.len() % s != 0 {
-        return Err(Problem::DataLength {
+        return Err(ReadProblem::DataLength {
             len: bytes.len(),
             stride,
         });
@@ -1224,7 +1224,7 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
     for (index, rec) in bytes.chunks_exact(s).enumerate() {
         let v = offsets.map(|o| f32_at(rec, o));
         if v[6].to_bits() != 1.0f32.to_bits() {
-            return Err(Problem::Alpha { index, value: v[6] });
+            return Err(ReadProblem::Alpha { index, value: v[6] });
         }
         points.push(Point3::new(v[0], v[1], v[2]));
         colors.push([v[3], v[4], v[5]]);
@@ -1243,12 +1243,12 @@ fn decode_cloud(msg: &PointCloudJ<'_>) -> Result<PointCloud, Problem> {
     Ok(PointCloud::try_new(points, colors, labels)?)
 }
 
-fn assemble(parts: DemoParts) -> Result<Demonstration, (String, Problem)> {
+fn assemble(parts: DemoParts) -> Result<Demonstration, (String, ReadProblem)> {
     let meta = parts.meta;
     let [pick, place] = parts.steps;
     let mut steps = Vec::with_capacity(2);
     for (kind, s) in StepKind::ALL.into_iter().zip([pick, place]) {
-        let missing = |slot| (topic_of(slot).to_string(), Problem::MissingMessage);
+        let missing = |slot| (topic_of(slot).to_string(), ReadProblem::MissingMessage);
         let scene = s.scene.ok_or_else(|| missing(Slot::Scene(kind)))?;
         let grasp = s.grasp.ok_or_else(|| missing(Slot::Grasp(kind)))?;
         let poses = s.poses.ok_or_else(|| missing(Slot::Poses(kind)))?;
@@ -1256,11 +1256,11 @@ fn assemble(parts: DemoParts) -> Result<Demonstration, (String, Problem)> {
         let poses_topic = topic_of(Slot::Poses(kind)).to_string();
         let step = DemoStep::try_new(scene, grasp, poses)
             .and_then(|st| st.with_modes(s.modes))
-            .map_err(|e| (poses_topic, Problem::Demo(e)))?;
+            .map_err(|e| (poses_topic, ReadProblem::Demo(e)))?;
         if pose::to_vec7(&step.target_poses()[0]).map(f64::to_bits) != tf.map(f64::to_bits) {
             return Err((
                 TOPICS[6].to_string(),
-                Problem::TransformMismatch {
+                ReadProblem::TransformMismatch {
                     frame: tcp_frame(kind),
                 },
             ));
@@ -1272,18 +1272,20 @@ fn assemble(parts: DemoParts) -> Result<Demonstration, (String, Problem)> {
     Ok(Demonstration { meta, pick, place })
 }
 
-fn take<'m>(m: &'m BTreeMap<String, String>, key: &str) -> Result<&'m str, Problem> {
-    m.get(key).map(String::as_str).ok_or(Problem::MissingKey {
-        key: key.to_string(),
-    })
+fn take<'m>(m: &'m BTreeMap<String, String>, key: &str) -> Result<&'m str, ReadProblem> {
+    m.get(key)
+        .map(String::as_str)
+        .ok_or(ReadProblem::MissingKey {
+            key: key.to_string(),
+        })
 }
 
-fn take_u64(m: &BTreeMap<String, String>, key: &str) -> Result<u64, Problem> {
+fn take_u64(m: &BTreeMap<String, String>, key: &str) -> Result<u64, ReadProblem> {
     let v = take(m, key)?;
     // Canonical decimal only, so that reading then writing gives the same bytes.
     match v.parse::<u64>() {
         Ok(n) if n.to_string() == v => Ok(n),
-        _ => Err(Problem::BadValue {
+        _ => Err(ReadProblem::BadValue {
             key: key.to_string(),
             value: v.to_string(),
             expected: "an unsigned decimal integer without sign or leading zeros",
@@ -1294,23 +1296,23 @@ fn take_u64(m: &BTreeMap<String, String>, key: &str) -> Result<u64, Problem> {
 fn extras(
     m: &BTreeMap<String, String>,
     known: &[&str],
-) -> Result<BTreeMap<String, String>, Problem> {
+) -> Result<BTreeMap<String, String>, ReadProblem> {
     let mut extra = BTreeMap::new();
     for (k, v) in m {
         if let Some(rest) = k.strip_prefix("extra.") {
             extra.insert(rest.to_string(), v.clone());
         } else if !known.contains(&k.as_str()) {
-            return Err(Problem::UnexpectedKey { key: k.clone() });
+            return Err(ReadProblem::UnexpectedKey { key: k.clone() });
         }
     }
     Ok(extra)
 }
 
-fn parse_dataset_metadata(m: &BTreeMap<String, String>) -> Result<(DatasetMeta, u64), Problem> {
+fn parse_dataset_metadata(m: &BTreeMap<String, String>) -> Result<(DatasetMeta, u64), ReadProblem> {
     let format = take(m, "format")?;
     let version = take(m, "version")?;
     if format != FORMAT || version != FORMAT_VERSION.to_string() {
-        return Err(Problem::UnsupportedFormat {
+        return Err(ReadProblem::UnsupportedFormat {
             format: format.to_string(),
             version: version.to_string(),
         });
@@ -1318,7 +1320,7 @@ fn parse_dataset_metadata(m: &BTreeMap<String, String>) -> Result<(DatasetMeta, 
     let name = take(m, "name")?.to_string();
     let demos = take_u64(m, "demos")?;
     if demos > u64::from(u32::MAX) {
-        return Err(Problem::BadValue {
+        return Err(ReadProblem::BadValue {
             key: "demos".to_string(),
             value: demos.to_string(),
             expected: "at most 4294967295",
@@ -1333,10 +1335,10 @@ type DemoMetaParts = (u64, DemoMeta, [Vec<String>; 2]);
 fn parse_demo_metadata(
     m: &BTreeMap<String, String>,
     expected: u64,
-) -> Result<DemoMetaParts, Problem> {
+) -> Result<DemoMetaParts, ReadProblem> {
     let index = take_u64(m, "index")?;
     if index != expected {
-        return Err(Problem::DemoOrder {
+        return Err(ReadProblem::DemoOrder {
             found: index,
             expected,
         });
@@ -1367,7 +1369,7 @@ fn parse_demo_metadata(
     for (s, kind) in StepKind::ALL.into_iter().enumerate() {
         let key = format!("{kind}.modes");
         let v = take(m, &key)?;
-        modes[s] = serde_json::from_str(v).map_err(|_| Problem::BadValue {
+        modes[s] = serde_json::from_str(v).map_err(|_| ReadProblem::BadValue {
             key,
             value: v.to_string(),
             expected: "a JSON array of strings",

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use edf_data::mcap_io::{DATASET_METADATA, DEMO_METADATA, TOPICS};
 use edf_data::{
-    Compression, Location, Problem, ReadError, WriteError, WriteOptions, decode_dataset,
+    Compression, Location, ReadError, ReadProblem, WriteError, WriteOptions, decode_dataset,
     encode_dataset, read_dataset, write_dataset,
 };
 use mcap::records::{MessageHeader, Metadata};
@@ -137,7 +137,7 @@ fn read_err(path: &Path) -> ReadError {
 fn missing_file_names_the_file() {
     let path = common::scratch_dir("missing").join("nope.mcap");
     let e = read_err(&path);
-    assert!(matches!(*e.problem, Problem::Io(_)), "{e}");
+    assert!(matches!(*e.problem, ReadProblem::Io(_)), "{e}");
     assert_eq!(e.location, Location::File);
     assert!(e.to_string().contains("nope.mcap"), "{e}");
 }
@@ -152,7 +152,7 @@ fn non_mcap_file_is_rejected() {
         let path = dir.join(name);
         fs::write(&path, content).unwrap();
         let e = read_err(&path);
-        assert!(matches!(*e.problem, Problem::NotMcap), "{e}");
+        assert!(matches!(*e.problem, ReadProblem::NotMcap), "{e}");
         let msg = e.to_string();
         assert!(
             msg.contains(name) && msg.contains("expected the MCAP magic"),
@@ -173,7 +173,7 @@ fn truncated_file_names_the_record() {
         let msg = e.to_string();
         assert!(msg.contains(&format!("cut{cut}.mcap")), "{msg}");
         match (&e.location, &*e.problem) {
-            (Location::Unreadable { index, after }, Problem::Mcap(_)) => {
+            (Location::Unreadable { index, after }, ReadProblem::Mcap(_)) => {
                 assert!(
                     msg.contains(&format!("record {index} (unreadable, after {after})")),
                     "{msg}"
@@ -213,7 +213,7 @@ fn foreign_mcap_is_rejected() {
         w.finish().unwrap();
     }
     let e = decode_dataset(buf.get_ref(), Path::new("ros.mcap")).unwrap_err();
-    assert!(matches!(*e.problem, Problem::NoDatasetHeader), "{e}");
+    assert!(matches!(*e.problem, ReadProblem::NoDatasetHeader), "{e}");
     assert!(
         matches!(e.location, Location::Record { kind: "Schema", .. }),
         "{e}"
@@ -235,7 +235,7 @@ fn foreign_mcap_is_rejected() {
     }
     let e = decode_dataset(buf.get_ref(), Path::new("mixed.mcap")).unwrap_err();
     match &*e.problem {
-        Problem::ForeignSchema { name, .. } => assert_eq!(name, "sensor_msgs/msg/PointCloud2"),
+        ReadProblem::ForeignSchema { name, .. } => assert_eq!(name, "sensor_msgs/msg/PointCloud2"),
         other => panic!("{other:?}"),
     }
 
@@ -247,7 +247,10 @@ fn foreign_mcap_is_rejected() {
         .finish()
         .unwrap();
     let e = decode_dataset(buf.get_ref(), Path::new("bare.mcap")).unwrap_err();
-    assert!(matches!(*e.problem, Problem::MissingDatasetHeader), "{e}");
+    assert!(
+        matches!(*e.problem, ReadProblem::MissingDatasetHeader),
+        "{e}"
+    );
 }
 
 fn dataset_header(demos: u32) -> Metadata {
@@ -344,7 +347,10 @@ fn bad_message_content_names_topic_message_and_expectation() {
         v["data"] = engine.encode(&data).into();
     })
     .unwrap_err();
-    assert!(matches!(*e.problem, Problem::Alpha { index: 1, .. }), "{e}");
+    assert!(
+        matches!(*e.problem, ReadProblem::Alpha { index: 1, .. }),
+        "{e}"
+    );
     match &e.location {
         Location::Message { topic, demo, .. } => {
             assert_eq!((topic.as_str(), *demo), ("/pick/grasp_cloud", 0));
@@ -370,7 +376,7 @@ fn bad_message_content_names_topic_message_and_expectation() {
     assert!(
         matches!(
             *e.problem,
-            Problem::Cloud(edf_data::CloudError::ColorOutOfRange {
+            ReadProblem::Cloud(edf_data::CloudError::ColorOutOfRange {
                 index: 0,
                 channel: "red",
                 ..
@@ -385,7 +391,7 @@ fn bad_message_content_names_topic_message_and_expectation() {
     })
     .unwrap_err();
     assert!(
-        matches!(&*e.problem, Problem::UnexpectedField { name } if name == "intensity"),
+        matches!(&*e.problem, ReadProblem::UnexpectedField { name } if name == "intensity"),
         "{e}"
     );
 
@@ -395,7 +401,7 @@ fn bad_message_content_names_topic_message_and_expectation() {
     })
     .unwrap_err();
     assert!(
-        matches!(&*e.problem, Problem::Frame { found, .. } if found == "map"),
+        matches!(&*e.problem, ReadProblem::Frame { found, .. } if found == "map"),
         "{e}"
     );
 
@@ -404,7 +410,10 @@ fn bad_message_content_names_topic_message_and_expectation() {
         v["poses"][0]["orientation"]["w"] = 3.0.into();
     })
     .unwrap_err();
-    assert!(matches!(*e.problem, Problem::Pose { index: 0, .. }), "{e}");
+    assert!(
+        matches!(*e.problem, ReadProblem::Pose { index: 0, .. }),
+        "{e}"
+    );
 
     // Not JSON of the schema.
     let e = edit_json(&bytes, "/pick/target_poses", |v| {
@@ -414,7 +423,7 @@ fn bad_message_content_names_topic_message_and_expectation() {
     assert!(
         matches!(
             *e.problem,
-            Problem::Json {
+            ReadProblem::Json {
                 schema: "foxglove.PosesInFrame",
                 ..
             }
@@ -429,7 +438,10 @@ fn bad_message_content_names_topic_message_and_expectation() {
     })
     .unwrap_err();
     assert!(
-        matches!(*e.problem, Problem::TransformMismatch { frame: "pick_tcp" }),
+        matches!(
+            *e.problem,
+            ReadProblem::TransformMismatch { frame: "pick_tcp" }
+        ),
         "{e}"
     );
     assert_eq!(
@@ -455,7 +467,7 @@ fn missing_message_names_demo_and_topic() {
         Some(body)
     });
     let e = decode_dataset(&bytes, Path::new("gap.mcap")).unwrap_err();
-    assert!(matches!(*e.problem, Problem::MissingMessage), "{e}");
+    assert!(matches!(*e.problem, ReadProblem::MissingMessage), "{e}");
     assert_eq!(
         e.location,
         Location::Demo {
@@ -508,7 +520,7 @@ fn duplicate_message_is_rejected() {
         w.finish().unwrap();
     }
     let e = decode_dataset(out.get_ref(), Path::new("dup.mcap")).unwrap_err();
-    assert!(matches!(*e.problem, Problem::DuplicateMessage), "{e}");
+    assert!(matches!(*e.problem, ReadProblem::DuplicateMessage), "{e}");
     assert!(matches!(&e.location, Location::Message { topic, .. } if topic == "/pick/scene_cloud"));
 }
 
@@ -555,7 +567,7 @@ fn corrupted_bytes_are_detected() {
     assert!(
         matches!(
             *e.problem,
-            Problem::Mcap(mcap::McapError::BadDataCrc { .. })
+            ReadProblem::Mcap(mcap::McapError::BadDataCrc { .. })
         ),
         "{e}"
     );
@@ -565,12 +577,12 @@ fn corrupted_bytes_are_detected() {
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0x40;
     let e = decode_dataset(&bytes, Path::new("flip2.mcap")).unwrap_err();
-    assert!(matches!(*e.problem, Problem::Mcap(_)), "{e}");
+    assert!(matches!(*e.problem, ReadProblem::Mcap(_)), "{e}");
     assert!(matches!(e.location, Location::Unreadable { .. }), "{e}");
 
     // Bytes after the end magic.
     let mut bytes = encode(&d, Compression::None);
     bytes.extend_from_slice(b"junk");
     let e = decode_dataset(&bytes, Path::new("tail.mcap")).unwrap_err();
-    assert!(matches!(*e.problem, Problem::Mcap(_)), "{e}");
+    assert!(matches!(*e.problem, ReadProblem::Mcap(_)), "{e}");
 }
