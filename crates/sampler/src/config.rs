@@ -15,7 +15,7 @@ pub const DEFAULT_K1: f64 = 0.5;
 pub const DEFAULT_K2: f64 = 1.0;
 
 /// One piece of a schedule: `steps` diffusion times log-spaced from `t_max` down to `t_min`
-/// (both included; `t_max == t_min` repeats one time), all with step scale `dtau` (`Δτ`, the
+/// (both included; `t_max == t_min` repeats exactly that time), all with step scale `dtau` (`Δτ`, the
 /// reference's `timestep`) and base temperature `temperature` (`T_base`; 0 = noise-free).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Piece {
@@ -51,7 +51,7 @@ impl Piece {
     /// The diffusion time of step `i < steps`: `exp(ln t_max + i/(steps−1) · (ln t_min − ln
     /// t_max))` (`torch.logspace`), exactly `t_max` at `i = 0` and `t_min` at the last step.
     pub fn time(&self, i: usize) -> f64 {
-        if self.steps <= 1 || i == 0 {
+        if self.steps <= 1 || i == 0 || self.t_max == self.t_min {
             self.t_max
         } else if i + 1 >= self.steps {
             self.t_min
