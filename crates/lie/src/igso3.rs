@@ -17,7 +17,7 @@
 //! f = √π/(2ε^{3/2}) e^{ε/4} / sin(ω/2) · Σ_k (−1)^k u_k e^{−u_k²/(4ε)},   u_k = ω + 2πk,
 //! ```
 //!
-//! with `|k| ≤ 2` (the neglected terms are below 1e-30 relative), evaluated in log space so that
+//! with `|k| ≤ 1` (the neglected terms are below 1e-34 relative), evaluated in log space so that
 //! `log f` stays finite where `f` underflows; near `ω = 0` its closed-form limit is used. For
 //! `ε ≥ 0.25` the l-series converges in at most 14 terms without cancellation and is used as is.
 //! Sampling is by exact inverse-CDF: a cumulative table of Gauss–Legendre cell integrals locates
@@ -36,8 +36,11 @@ use crate::so3::So3;
 
 /// ε at and above which the l-series is used instead of the Poisson form.
 const SERIES_EPS: f64 = 0.25;
-/// Largest Poisson index `|k|`.
-const POISSON_K: i32 = 2;
+/// Largest l the series branch can need (at ε = 0.25, lmax = 13).
+const MAX_SERIES_L: usize = 15;
+/// Largest Poisson index `|k|`: for ε < 0.25 the |k| = 2 terms are below e^{−2π²/ε} < 1e-34
+/// relative to the k ∈ {0, −1} terms.
+const POISSON_K: i32 = 1;
 /// Below `SMALL_OMEGA · √ε` the small-angle closed forms are used (Poisson branch).
 const SMALL_OMEGA: f64 = 0.1;
 /// Cells of the sampler's cumulative table.
@@ -88,7 +91,10 @@ enum Repr {
     /// Poisson form; `log_c = log(√π / (2 ε^{3/2})) + ε/4`.
     Poisson { log_c: f64 },
     /// l-series with weights `(2l+1) e^{−l(l+1)ε}` for `l ≤ lmax`.
-    Series { lmax: usize },
+    Series {
+        lmax: usize,
+        weights: [f64; MAX_SERIES_L + 1],
+    },
 }
 
 /// IGSO(3)(ε): density, its derivative, the angle marginal and the score.
@@ -114,7 +120,12 @@ impl Igso3 {
             while ((lmax + 1) * (lmax + 2)) as f64 * eps <= 46.0 {
                 lmax += 1;
             }
-            Repr::Series { lmax }
+            let mut weights = [0.0; MAX_SERIES_L + 1];
+            for (l, w) in weights.iter_mut().enumerate().take(lmax + 1) {
+                let lf = l as f64;
+                *w = (2.0 * lf + 1.0) * (-lf * (lf + 1.0) * eps).exp();
+            }
+            Repr::Series { lmax, weights }
         };
         Ok(Self { eps, repr })
     }
@@ -182,7 +193,7 @@ impl Igso3 {
                     base + (s / omega).ln()
                 }
             }
-            Repr::Series { lmax } => self.series_sums(omega, lmax).0.ln(),
+            Repr::Series { lmax, .. } => self.series_sums(omega, lmax).0.ln(),
         }
     }
 
@@ -209,7 +220,7 @@ impl Igso3 {
                     (ds / s - 0.5 / (0.5 * omega).tan()) / omega
                 }
             }
-            Repr::Series { lmax } => {
+            Repr::Series { lmax, .. } => {
                 let (f, _, df_over) = self.series_sums(omega, lmax);
                 df_over / f
             }
@@ -217,14 +228,40 @@ impl Igso3 {
     }
 
     /// The angle marginal `p(ω) = f(ω)(1 − cos ω)/π` on `[0, π]`.
+    ///
+    /// Evaluated without logarithms: `p = (2/π) sin(ω/2) Σ_l w_l sin((l+½)ω)` (series, by the
+    /// sine recurrence) or `p = (2C/π) sin(ω/2) Σ_k (−1)^k u_k e^{−u_k²/(4ε)}` (Poisson).
     pub fn angle_pdf(&self, omega: f64) -> f64 {
         let omega = omega.abs();
         if omega > PI {
             return 0.0;
         }
-        let s = (0.5 * omega).sin();
-        // 1 − cos ω = 2 sin²(ω/2)
-        (self.log_density(omega) + (2.0 * s * s / PI).ln()).exp()
+        let half_sin = (0.5 * omega).sin();
+        match self.repr {
+            Repr::Poisson { log_c } => {
+                let inv4e = 0.25 / self.eps;
+                let mut s = 0.0;
+                for k in -POISSON_K..=POISSON_K {
+                    let u = omega + 2.0 * PI * f64::from(k);
+                    let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                    s += sign * u * (log_c - u * u * inv4e).exp();
+                }
+                2.0 / PI * half_sin * s
+            }
+            Repr::Series { lmax, weights } => {
+                // s_l = sin((l+½)ω): s_{l+1} = 2 cos ω s_l − s_{l−1}, s_{−1} = −s_0.
+                let two_cos = 2.0 * omega.cos();
+                let (mut prev, mut cur) = (-half_sin, half_sin);
+                let mut sum = 0.0;
+                for w in weights.iter().take(lmax + 1) {
+                    sum += w * cur;
+                    let next = two_cos * cur - prev;
+                    prev = cur;
+                    cur = next;
+                }
+                2.0 / PI * half_sin * sum
+            }
+        }
     }
 
     /// The angle CDF `P(angle ≤ ω)`, by Gauss–Legendre quadrature of the marginal.
@@ -288,22 +325,28 @@ impl Igso3 {
         r.rotate(&self.score_right_centered(r0, r))
     }
 
-    /// An exact inverse-CDF sampler (builds a small cumulative table, O(2000) density
+    /// An exact inverse-CDF sampler (builds a small cumulative table, about 2600 density
     /// evaluations).
     pub fn sampler(&self) -> Igso3Sampler {
         let hi = self.table_end();
         let h = hi / CDF_CELLS as f64;
         let mut cum = Vec::with_capacity(CDF_CELLS + 1);
+        let mut nodes = Vec::with_capacity(2 * CDF_CELLS + 1);
         cum.push(0.0);
         let mut sum = 0.0;
         for i in 0..CDF_CELLS {
-            sum += self.integrate(i as f64 * h, (i + 1) as f64 * h);
+            let a = i as f64 * h;
+            sum += self.integrate(a, a + h);
             cum.push(sum);
+            nodes.push(self.angle_pdf(a));
+            nodes.push(self.angle_pdf(a + 0.5 * h));
         }
+        nodes.push(self.angle_pdf(hi));
         Igso3Sampler {
             dist: *self,
             h,
             cum,
+            nodes,
         }
     }
 }
@@ -333,8 +376,12 @@ fn gauss_legendre(a: f64, b: f64, g: impl Fn(f64) -> f64) -> f64 {
 #[derive(Debug, Clone)]
 pub struct Igso3Sampler {
     dist: Igso3,
+    /// Cell width.
     h: f64,
+    /// `cum[i]` = mass of `[0, i·h]`.
     cum: Vec<f64>,
+    /// The density at every cell's start and midpoint, and at the end.
+    nodes: Vec<f64>,
 }
 
 impl Igso3Sampler {
@@ -344,28 +391,51 @@ impl Igso3Sampler {
     }
 
     /// Draws a rotation angle in `[0, π]`.
+    ///
+    /// A uniform `u` is located in the cumulative table; within the cell, the quadratic
+    /// interpolant of the density gives a starting point, and Newton's method on the exact
+    /// (Gauss–Legendre) in-cell integral polishes it to machine precision.
     pub fn sample_angle<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
         let total = *self.cum.last().expect("table is non-empty");
         let target = rng.random::<f64>() * total;
         // Cell i with cum[i] <= target < cum[i + 1].
-        let i = match self
+        let i = self
             .cum
-            .binary_search_by(|c| c.partial_cmp(&target).expect("finite table"))
-        {
-            Ok(i) => i.min(CDF_CELLS - 1),
-            Err(i) => i.saturating_sub(1).min(CDF_CELLS - 1),
-        };
+            .partition_point(|&c| c <= target)
+            .saturating_sub(1)
+            .min(CDF_CELLS - 1);
         let a = i as f64 * self.h;
-        let b = a + self.h;
         let want = target - self.cum[i];
         let cell = self.cum[i + 1] - self.cum[i];
         if cell <= 0.0 {
             return a;
         }
-        // Newton on F(ω) = ∫_a^ω p, bracketed in [lo, hi].
-        let (mut lo, mut hi) = (a, b);
-        let mut w = a + self.h * (want / cell).clamp(0.0, 1.0);
-        for _ in 0..50 {
+        // Quadratic interpolant q(s) = p0 + b s + c s² on s ∈ [0, 1]; Q(s) = h ∫_0^s q.
+        let (p0, pm, p1) = (
+            self.nodes[2 * i],
+            self.nodes[2 * i + 1],
+            self.nodes[2 * i + 2],
+        );
+        let b = -3.0 * p0 + 4.0 * pm - p1;
+        let c = 2.0 * p0 - 4.0 * pm + 2.0 * p1;
+        let mut s = (want / cell).clamp(0.0, 1.0);
+        for _ in 0..8 {
+            let q = self.h * (s * (p0 + s * (0.5 * b + s * c / 3.0)));
+            let dq = self.h * (p0 + s * (b + s * c));
+            if dq <= 0.0 {
+                break;
+            }
+            let next = (s - (q - want) / dq).clamp(0.0, 1.0);
+            let done = (next - s).abs() < 1e-12;
+            s = next;
+            if done {
+                break;
+            }
+        }
+        // Newton on the exact F(ω) = ∫_a^ω p, bracketed in [lo, hi].
+        let (mut lo, mut hi) = (a, a + self.h);
+        let mut w = a + self.h * s;
+        for _ in 0..60 {
             let f = gauss_legendre(a, w, |x| self.dist.angle_pdf(x)) - want;
             if f > 0.0 {
                 hi = w;
@@ -374,10 +444,10 @@ impl Igso3Sampler {
             }
             let p = self.dist.angle_pdf(w);
             let mut next = if p > 0.0 { w - f / p } else { f64::NAN };
-            if !(next > lo && next < hi) {
+            if !(next >= lo && next <= hi) {
                 next = 0.5 * (lo + hi);
             }
-            if (next - w).abs() <= 1e-15 * (1.0 + w) {
+            if (next - w).abs() <= 1e-14 * self.h.max(w) {
                 return next;
             }
             w = next;

@@ -249,17 +249,17 @@ impl Se3 {
 impl std::ops::Mul for Se3 {
     type Output = Se3;
     fn mul(self, rhs: Se3) -> Se3 {
-        &self * &rhs
+        Se3::new(
+            self.rotation * rhs.rotation,
+            self.rotation.rotate(&rhs.translation) + self.translation,
+        )
     }
 }
 
 impl std::ops::Mul<&Se3> for &Se3 {
     type Output = Se3;
     fn mul(self, rhs: &Se3) -> Se3 {
-        Se3::new(
-            self.rotation * rhs.rotation,
-            self.rotation.rotate(&rhs.translation) + self.translation,
-        )
+        *self * *rhs
     }
 }
 
