@@ -478,3 +478,61 @@ impl Distribution<So3> for Igso3Sampler {
         Igso3Sampler::sample(self, rng)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn poisson(eps: f64) -> Igso3 {
+        Igso3 {
+            eps,
+            repr: Repr::Poisson {
+                log_c: 0.5 * PI.ln() - std::f64::consts::LN_2 - 1.5 * eps.ln() + 0.25 * eps,
+            },
+        }
+    }
+
+    /// Both branches agree where both are accurate (around the switch at ε = 0.25).
+    #[test]
+    fn poisson_and_series_agree_near_the_switch() {
+        for eps in [0.2, 0.249, 0.25] {
+            // The series constructor at ε' ≥ 0.25, re-targeted to ε (more terms than needed).
+            let mut series = Igso3::new(0.25).unwrap();
+            if let Repr::Series { lmax, weights } = &mut series.repr {
+                for (l, w) in weights.iter_mut().enumerate().take(*lmax + 1) {
+                    let lf = l as f64;
+                    *w = (2.0 * lf + 1.0) * (-lf * (lf + 1.0) * eps).exp();
+                }
+            }
+            series.eps = eps;
+            let p = poisson(eps);
+            for k in 0..=40 {
+                let w = PI * k as f64 / 40.0;
+                let (a, b) = (series.log_density(w), p.log_density(w));
+                assert!((a - b).abs() < 1e-12, "eps {eps} omega {w}: {a} vs {b}");
+                let (a, b) = (series.dlog_density(w), p.dlog_density(w));
+                assert!(
+                    (a - b).abs() < 1e-10 * a.abs().max(1.0),
+                    "eps {eps} omega {w}"
+                );
+                let (a, b) = (series.angle_pdf(w), p.angle_pdf(w));
+                assert!(
+                    (a - b).abs() < 1e-12 * a.abs().max(1e-300),
+                    "eps {eps} omega {w}"
+                );
+            }
+        }
+    }
+
+    /// The marginal integrates to one over the documented range ε ∈ [1e-4, 10].
+    #[test]
+    fn normalized_from_1e4_to_10() {
+        for eps in [1e-4, 3e-4, 1e-3, 0.01, 0.1, 0.249, 0.25, 1.0, 3.0, 10.0] {
+            let d = Igso3::new(eps).unwrap();
+            let total = d.angle_cdf(PI);
+            assert!((total - 1.0).abs() < 1e-12, "eps {eps}: total mass {total}");
+            assert!(d.log_density(PI).is_finite() && d.dlog_density(PI).abs() < 1e-6 / eps);
+            assert!(d.dlog_density_over_omega(0.0).is_finite());
+        }
+    }
+}
