@@ -590,3 +590,55 @@ fn ranking_with_a_closed_form_critic() {
         Err(RankError::TooFewSamples { samples: 3, .. })
     ));
 }
+
+// ---------------------------------------------------------------- properties
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn vec3(r: f64) -> impl Strategy<Value = Vector3<f64>> {
+        (-r..r, -r..r, -r..r).prop_map(|(x, y, z)| Vector3::new(x, y, z))
+    }
+
+    proptest! {
+        /// The update keeps a unit quaternion with qw ≥ 0 and is `g · exp(ξ)` to first order.
+        #[test]
+        fn update_is_first_order_exp(
+            axis in vec3(1.0), angle in 0.0..std::f64::consts::PI, p in vec3(1.0),
+            omega in vec3(1.0), nu in vec3(1.0), scale in 1e-4..1e-2f64,
+        ) {
+            prop_assume!(axis.norm() > 1e-3);
+            let g = pose([axis.x, axis.y, axis.z], angle, [p.x, p.y, p.z]);
+            let xi = Twist::new(omega, nu).scale(scale);
+            let out = first_order_update(&g, &xi);
+            let q = out.rotation().quaternion();
+            prop_assert!((q.iter().map(|a| a * a).sum::<f64>() - 1.0).abs() < 1e-12);
+            prop_assert!(q[0] >= 0.0);
+            let gap = (out.inverse() * (g * Se3::exp(&xi))).log().to_rot_first().norm();
+            let size = xi.to_rot_first().norm();
+            prop_assert!(gap <= 2.0 * size * size + 1e-14, "gap {} for |ξ| {}", gap, size);
+        }
+
+        /// Ranking keeps `n − drops` indices, sorted by energy, each input at most once.
+        #[test]
+        fn ranking_is_a_sorted_window(
+            energies in proptest::collection::vec(-10.0..10.0f64, 6..40),
+            lo in 0usize..3, hi in 0usize..3,
+        ) {
+            let cfg = RankConfig { drop_lowest: lo, drop_highest: hi };
+            let kept = rank_energies(&energies, &cfg).unwrap();
+            prop_assert_eq!(kept.len(), energies.len() - lo - hi);
+            for w in kept.windows(2) {
+                prop_assert!(energies[w[0]] <= energies[w[1]]);
+            }
+            let mut sorted = energies.clone();
+            sorted.sort_by(f64::total_cmp);
+            prop_assert_eq!(energies[kept[0]], sorted[lo]);
+            let mut uniq = kept.clone();
+            uniq.sort_unstable();
+            uniq.dedup();
+            prop_assert_eq!(uniq.len(), kept.len());
+        }
+    }
+}
