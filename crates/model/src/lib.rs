@@ -1,0 +1,59 @@
+//! # edf-model
+//!
+//! The bi-equivariant EDF score model of Diffusion-EDFs (Ryu et al., CVPR 2024) on candle, and
+//! its denoising score-matching training (method.md §2.4–2.6, §2.8, §3, §5).
+//!
+//! **What it owns.** Preprocessing of scene and grasp clouds ([`preprocess`]), the multiscale
+//! equivariant scene encoder ([`encoder`]), the multiscale tensor field `φ_t(x | O_s)`
+//! ([`field`]), the grasp side (static pick queries or an encoded grasp cloud), the score head
+//! and the batched score API ([`EdfModel`]), the sampler adapter ([`ModelScoreField`], an
+//! [`edf_sampler::ScoreField`]).
+//!
+//! **What it is not for.** Sampling (that is `edf-sampler`, which never sees candle), Lie-group
+//! maths and the diffusion kernel (`edf-lie`), the irreps layers (`edf-equivariant`), datasets
+//! on disk (`edf-data`) and pipelines (the CLI).
+//!
+//! **Key design decision.** The network outputs the *dimensionless* score
+//! `ŝ = (A√t s_ω, L√t s_ν)`; only [`ModelScoreField`] converts it to physical units (with
+//! [`edf_lie::Se3Kernel::to_physical`], and metres ↔ internal units), so training targets and
+//! network outputs never mix units. The orbital lever defaults to `A·q/L`, which makes the
+//! *physical* score exactly right-equivariant for any `A` (method.md §11 item 2); the
+//! reference's `q/L` is [`OrbitalLever::Reference`].
+//!
+//! **Conventions.** Poses `g = (R, p)` are [`edf_lie::Se3`]; scores are body-frame, rotation
+//! first `(ω, ν)`. Inside the model, lengths are in the internal unit
+//! (`PreprocessConfig::unit_per_metre`, 100 = cm as the reference); at the sampler boundary they
+//! are metres. Features are e3nn mul-major irreps in f32.
+//!
+//! ```no_run
+//! use candle_core::{DType, Device};
+//! use edf_equivariant::nn::SeededVarMap;
+//! use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task};
+//! use edf_lie::Se3;
+//! use rand::SeedableRng;
+//!
+//! let cfg = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
+//! let vars = SeededVarMap::new(0);
+//! let model = EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu))?;
+//! let scene = Cloud::try_new("scene cloud", vec![[0.0, 0.0, 0.0]; 1], vec![[0.5; 3]; 1])?;
+//! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+//! let enc = model.encode_scene(&scene, &mut rng)?;
+//! let grasp = model.encode_grasp(&scene, &mut rng)?;
+//! let s = model.score_twists(&enc, &grasp, &[Se3::identity()], 0.5)?;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+pub mod config;
+pub mod encoder;
+mod error;
+pub mod field;
+mod model;
+pub mod preprocess;
+
+pub use config::{
+    AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, OrbitalLever,
+    PreprocessConfig, Preset, QueryConfig, Resolution, Task, TimeEmbeddingConfig, TrainConfig,
+};
+pub use error::{ModelError, TrainError};
+pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelScoreField};
+pub use preprocess::{Cloud, preprocess_grasp, preprocess_scene};

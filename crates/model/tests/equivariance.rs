@@ -1,0 +1,131 @@
+//! Bi-equivariance of the score model (Proposition 5, Supp. Eq. 71) on randomly initialised
+//! models in f32: moving the scene and the pose together leaves the score unchanged (left), and
+//! moving the grasp side by Δg maps the score like a body wrench (right).
+
+mod common;
+
+use candle_core::{DType, Device};
+use edf_equivariant::nn::SeededVarMap;
+use edf_lie::{Se3, Twist};
+use edf_model::{EdfModel, OrbitalLever, Task};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn rel_err(a: &[Twist], b: &[Twist]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        num += (x.to_rot_first() - y.to_rot_first()).norm_squared();
+        den += y.to_rot_first().norm_squared();
+    }
+    (num / den).sqrt()
+}
+
+fn model(task: Task, lever: OrbitalLever, seed: u64) -> EdfModel {
+    let mut cfg = common::tiny(task);
+    cfg.head.lever = lever;
+    let vars = SeededVarMap::new(seed);
+    EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).unwrap()
+}
+
+fn physical(m: &EdfModel, s: &[Twist], t: f64) -> Vec<Twist> {
+    s.iter()
+        .map(|x| m.kernel().to_physical(t, x).unwrap())
+        .collect()
+}
+
+fn check_left(task: Task) {
+    let m = model(task, OrbitalLever::AngMultOverLinMult, 3);
+    let scene = common::random_cloud(160, 10.0, 1);
+    let grasp = common::random_cloud(120, 6.0, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let poses: Vec<Se3> = (0..5).map(|_| common::random_pose(&mut rng, 3.0)).collect();
+    let dg = common::random_pose(&mut rng, 20.0);
+    let t = 0.3;
+    let enc = m
+        .encode_scene(&scene, &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap();
+    let gr = m
+        .encode_grasp(&grasp, &mut ChaCha8Rng::seed_from_u64(6))
+        .unwrap();
+    let s = m.score_twists(&enc, &gr, &poses, t).unwrap();
+    let enc2 = m
+        .encode_scene(&scene.transformed(&dg), &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap();
+    let moved: Vec<Se3> = poses.iter().map(|g| &dg * g).collect();
+    let s2 = m.score_twists(&enc2, &gr, &moved, t).unwrap();
+    let e = rel_err(&s2, &s);
+    eprintln!("{task:?}: left relative error {e:.2e}");
+    assert!(
+        s.iter().all(|x| x.to_rot_first().norm() > 1e-6),
+        "degenerate score {s:?}"
+    );
+    assert!(e < 1e-3, "{task:?}: left relative error {e}");
+}
+
+fn right_error(task: Task, through_encoder: bool, lever: OrbitalLever) -> f64 {
+    let m = model(task, lever, 4);
+    let scene = common::random_cloud(160, 10.0, 1);
+    let grasp = common::random_cloud(120, 6.0, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(10);
+    let poses: Vec<Se3> = (0..5).map(|_| common::random_pose(&mut rng, 3.0)).collect();
+    let dg = common::random_pose(&mut rng, 4.0);
+    let t = 0.2;
+    let enc = m
+        .encode_scene(&scene, &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap();
+    let gr = m
+        .encode_grasp(&grasp, &mut ChaCha8Rng::seed_from_u64(6))
+        .unwrap();
+    let gr2 = if through_encoder {
+        m.encode_grasp(&grasp.transformed(&dg), &mut ChaCha8Rng::seed_from_u64(6))
+            .unwrap()
+    } else {
+        gr.transformed(&dg).unwrap()
+    };
+    let s = physical(&m, &m.score_twists(&enc, &gr, &poses, t).unwrap(), t);
+    let moved: Vec<Se3> = poses.iter().map(|g| g * &dg.inverse()).collect();
+    let s2 = physical(&m, &m.score_twists(&enc, &gr2, &moved, t).unwrap(), t);
+    let r = dg.rotation();
+    let expect: Vec<Twist> = s
+        .iter()
+        .map(|x| {
+            let nu = r.rotate(&x.nu);
+            Twist::new(r.rotate(&x.omega) + dg.translation().cross(&nu), nu)
+        })
+        .collect();
+    rel_err(&s2, &expect)
+}
+
+fn check_right(task: Task, through_encoder: bool) {
+    let e = right_error(task, through_encoder, OrbitalLever::AngMultOverLinMult);
+    eprintln!("{task:?}: right relative error {e:.2e}");
+    assert!(e < 1e-3, "{task:?}: right relative error {e}");
+}
+
+#[test]
+fn pick_score_is_left_invariant() {
+    check_left(Task::Pick);
+}
+
+#[test]
+fn place_score_is_left_invariant() {
+    check_left(Task::Place);
+}
+
+#[test]
+fn pick_score_transforms_as_a_body_wrench_under_query_motion() {
+    check_right(Task::Pick, false);
+}
+
+#[test]
+fn place_score_transforms_as_a_body_wrench_under_grasp_cloud_motion() {
+    check_right(Task::Place, true);
+}
+
+#[test]
+fn reference_lever_breaks_the_physical_right_law_when_a_is_not_one() {
+    // With the reference's q/L lever and A = 2.5 the orbital term is off by 1/A (§11 item 2), so
+    // the exact law fails for a translated grasp side; this shows the test above can fail and
+    // guards the default lever.
+    assert!(right_error(Task::Pick, false, OrbitalLever::Reference) > 1e-2);
+}
