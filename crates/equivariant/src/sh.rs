@@ -172,18 +172,12 @@ impl SphericalHarmonics {
 
     /// The harmonics of one vector and their gradient: `grad[i]` is `∂Y_i/∂v`.
     pub fn eval_with_grad<T: Real>(&self, v: [T; 3]) -> (Vec<T>, Vec<[T; 3]>) {
-        let mut out = vec![T::ZERO; self.dim()];
-        let mut grad = vec![[T::ZERO; 3]; self.dim()];
         let c = self.coeffs();
-        grad_kernel(
-            self.lmax as usize,
-            self.normalize,
-            &c,
-            v,
-            &mut out,
-            &mut grad,
-        );
-        (out, grad)
+        let mut res = (Vec::new(), Vec::new());
+        grad_loop(self.lmax as usize, self.normalize, &c, &[v], |_, o, g| {
+            res = (o.to_vec(), g.to_vec());
+        });
+        res
     }
 
     /// Harmonics of `vectors.len()` vectors into `out` (row-major, `n × dim`).
@@ -234,17 +228,12 @@ impl SphericalHarmonics {
         let c = self.coeffs();
         let lmax = self.lmax as usize;
         let run = |v: &[[T; 3]], o: &mut [T], g: &mut [T]| {
-            let mut gbuf = vec![[T::ZERO; 3]; d];
-            for ((v, o), g) in v
-                .iter()
-                .zip(o.chunks_exact_mut(d))
-                .zip(g.chunks_exact_mut(3 * d))
-            {
-                grad_kernel(lmax, self.normalize, &c, *v, o, &mut gbuf);
-                for (gi, gb) in g.chunks_exact_mut(3).zip(&gbuf) {
+            grad_loop(lmax, self.normalize, &c, v, |i, yo, yg| {
+                o[i * d..(i + 1) * d].copy_from_slice(yo);
+                for (gi, gb) in g[i * 3 * d..(i + 1) * 3 * d].chunks_exact_mut(3).zip(yg) {
                     gi.copy_from_slice(gb);
                 }
-            }
+            });
         };
         match par {
             Parallelism::Rayon if n > CHUNK => out
@@ -281,18 +270,15 @@ impl SphericalHarmonics {
         let c = self.coeffs();
         let lmax = self.lmax as usize;
         let run = |v: &[[T; 3]], go: &[T], gv: &mut [[T; 3]]| {
-            let mut obuf = vec![T::ZERO; d];
-            let mut gbuf = vec![[T::ZERO; 3]; d];
-            for ((v, go), gv) in v.iter().zip(go.chunks_exact(d)).zip(gv.iter_mut()) {
-                grad_kernel(lmax, self.normalize, &c, *v, &mut obuf, &mut gbuf);
+            grad_loop(lmax, self.normalize, &c, v, |i, _, yg| {
                 let mut acc = [T::ZERO; 3];
-                for (g, &w) in gbuf.iter().zip(go) {
+                for (g, &w) in yg.iter().zip(&go[i * d..(i + 1) * d]) {
                     for k in 0..3 {
                         acc[k] += w * g[k];
                     }
                 }
-                *gv = acc;
-            }
+                gv[i] = acc;
+            });
         };
         match par {
             Parallelism::Rayon if n > CHUNK => grad_vectors
@@ -388,16 +374,62 @@ fn fwd_kernel<T: Real>(lmax: usize, k: &[T], c1: &[T], c2: &[T], u: [T; 3], out:
     }
 }
 
-/// Forward and gradient at one point; `grad[j]` is `∂Y_j/∂v` in e3nn coordinates.
-fn grad_kernel<T: Real>(
+/// Runs [`grad_kernel`] over `v`, handing each row's values and gradients to `sink`, with
+/// the degree and the normalization as compile-time constants for `lmax ≤ 4`.
+#[inline(always)]
+fn grad_loop<T: Real, F: FnMut(usize, &[T], &[[T; 3]])>(
     lmax: usize,
     normalize: bool,
+    c: &Coeffs<T>,
+    v: &[[T; 3]],
+    mut sink: F,
+) {
+    match (lmax, normalize) {
+        (0, true) => grad_loop_inner::<T, true, F>(0, c, v, &mut sink),
+        (1, true) => grad_loop_inner::<T, true, F>(1, c, v, &mut sink),
+        (2, true) => grad_loop_inner::<T, true, F>(2, c, v, &mut sink),
+        (3, true) => grad_loop_inner::<T, true, F>(3, c, v, &mut sink),
+        (4, true) => grad_loop_inner::<T, true, F>(4, c, v, &mut sink),
+        (0, false) => grad_loop_inner::<T, false, F>(0, c, v, &mut sink),
+        (1, false) => grad_loop_inner::<T, false, F>(1, c, v, &mut sink),
+        (2, false) => grad_loop_inner::<T, false, F>(2, c, v, &mut sink),
+        (3, false) => grad_loop_inner::<T, false, F>(3, c, v, &mut sink),
+        (4, false) => grad_loop_inner::<T, false, F>(4, c, v, &mut sink),
+        (l, true) => grad_loop_inner::<T, true, F>(l, c, v, &mut sink),
+        (l, false) => grad_loop_inner::<T, false, F>(l, c, v, &mut sink),
+    }
+}
+
+#[inline(always)]
+fn grad_loop_inner<T: Real, const NORMALIZE: bool, F: FnMut(usize, &[T], &[[T; 3]])>(
+    lmax: usize,
+    c: &Coeffs<T>,
+    v: &[[T; 3]],
+    sink: &mut F,
+) {
+    let d = (lmax + 1) * (lmax + 1);
+    let mut out = vec![T::ZERO; d];
+    let mut grad = vec![[T::ZERO; 3]; d];
+    for (i, v) in v.iter().enumerate() {
+        grad_kernel::<T, NORMALIZE>(lmax, c, *v, &mut out, &mut grad);
+        sink(i, &out, &grad);
+    }
+}
+
+/// Forward and gradient at one point; `grad[j]` is `∂Y_j/∂v` in e3nn coordinates.
+#[inline(always)]
+fn grad_kernel<T: Real, const NORMALIZE: bool>(
+    lmax: usize,
     c: &Coeffs<T>,
     v: [T; 3],
     out: &mut [T],
     grad: &mut [[T; 3]],
 ) {
-    let (u, norm) = if normalize {
+    let d = (lmax + 1) * (lmax + 1);
+    let n = tri(lmax, lmax) + 1;
+    let (out, grad) = (&mut out[..d], &mut grad[..d]);
+    let (k, c1, c2) = (&c.k[..n], &c.c1[..n], &c.c2[..n]);
+    let (u, norm) = if NORMALIZE {
         normalized(v)
     } else {
         (v, T::ONE)
@@ -428,7 +460,7 @@ fn grad_kernel<T: Real>(
             let (q, qz, qs) = if l == m {
                 (T::ONE, T::ZERO, T::ZERO)
             } else {
-                let (e1, e2) = (c.c1[t], c.c2[t]);
+                let (e1, e2) = (c1[t], c2[t]);
                 (
                     e1 * sz * q1 - e2 * s * q2,
                     e1 * (q1 + sz * q1z) - e2 * s * q2z,
@@ -436,7 +468,7 @@ fn grad_kernel<T: Real>(
                 )
             };
             let gq = [two * sx * qs, two * sy * qs, qz + two * sz * qs];
-            let kk = c.k[t];
+            let kk = k[t];
             let base = l * l + l;
             let mut emit = |idx: usize, f: T, gf: &[T; 3]| {
                 out[idx] = kk * q * f;
@@ -460,7 +492,7 @@ fn grad_kernel<T: Real>(
             }
         }
     }
-    if normalize {
+    if NORMALIZE {
         // d/dv P(v/|v|) = (∇P(u) − (u·∇P(u)) u) / |v|.
         let inv = T::ONE / norm;
         for g in grad.iter_mut() {
