@@ -71,7 +71,7 @@ fn check_two_modes(n_samples: usize, n_high: usize, n_low: usize, seed: u64) {
 
 #[test]
 fn two_mode_mixture_recovers_weights_and_means() {
-    check_two_modes(1000, 100, 300, 11);
+    check_two_modes(1000, 200, 600, 11);
 }
 
 #[test]
@@ -80,7 +80,7 @@ fn two_mode_mixture_recovers_weights_and_means_long() {
         return;
     }
     for seed in [1, 2, 3] {
-        check_two_modes(4000, 300, 600, seed);
+        check_two_modes(4000, 300, 900, seed);
     }
 }
 
