@@ -7,7 +7,7 @@
 //! equivariant scene encoder ([`encoder`]), the multiscale tensor field `φ_t(x | O_s)`
 //! ([`field`]), the grasp side (static pick queries or an encoded grasp cloud), the score head
 //! and the batched score API ([`EdfModel`]), the sampler adapter ([`ModelScoreField`], an
-//! [`edf_sampler::ScoreField`]).
+//! [`edf_sampler::ScoreField`]), and DSM training with checkpoints ([`train`]).
 //!
 //! **What it is not for.** Sampling (that is `edf-sampler`, which never sees candle), Lie-group
 //! maths and the diffusion kernel (`edf-lie`), the irreps layers (`edf-equivariant`), datasets
@@ -49,6 +49,7 @@ mod error;
 pub mod field;
 mod model;
 pub mod preprocess;
+pub mod train;
 
 pub use config::{
     AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, OrbitalLever,
@@ -57,3 +58,4 @@ pub use config::{
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelScoreField};
 pub use preprocess::{Cloud, preprocess_grasp, preprocess_scene};
+pub use train::{StepLoss, TrainEvent, Trainer, TrainingExample};

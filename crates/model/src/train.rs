@@ -1,0 +1,557 @@
+//! Denoising score-matching training (method.md §2.4–2.5, §2.8, §5).
+//!
+//! One optimizer step uses one demonstration (`n_batches: 1`). For every time interval
+//! `[t_max, t_min]` of the [`TrainConfig`], one `t ~ U[t_min, t_max]` is drawn, and
+//! `n_origins` diffusion origins `x_ref` are drawn among the grasp points in contact with the
+//! scene at the demonstrated pose `g0` (weights = number of scene points within the contact
+//! radius of the grasp point, scene moved into the end-effector frame by `g0⁻¹`; without
+//! replacement as the reference's `torch.multinomial`). Each origin gives one noisy pose
+//! `g = g0·Tr(x)·δ·Tr(−x)`, `δ ~ B_t`, and its target score carried to the end-effector origin
+//! (`edf_lie::KernelSampler::diffuse`). The loss is
+//!
+//! ```text
+//! L = mean_samples( ‖A√t s*_ω − ŝ_ω‖² + ‖L√t s*_ν − ŝ_ν‖² )
+//! ```
+//!
+//! reported split into its angular and linear parts. Adam follows `torch.optim.Adam` with
+//! coupled L2 weight decay and AMSGrad.
+//!
+//! **Fallback (documented):** when fewer grasp points than `n_origins` touch the scene, the
+//! remaining origins are drawn again from the touching points with replacement (the reference
+//! would raise inside `multinomial`). When none touches, [`TrainError::NoContact`] names the
+//! demonstration.
+//!
+//! **Determinism and resume:** every random choice of step `k` comes from
+//! `ChaCha8Rng::seed_from_u64(seed)` on stream `k` (the demonstration order of epoch `e` from
+//! stream `2⁶³ + e`), so a run resumed from the checkpoint of step `k` (parameters, Adam moments
+//! and the step counter) reproduces the uninterrupted run exactly.
+//!
+//! **Not applied:** the reference's dropout (alpha and projection dropout 0.1) — the layers of
+//! `edf-equivariant` have inference semantics — and the colour/position augmentations.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor, Var};
+use edf_data::DemoStep;
+use edf_equivariant::nn::SeededVarMap;
+use edf_equivariant::pointcloud::radius_bipartite;
+use edf_lie::{Se3, Twist};
+use nalgebra::Vector3;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{AdamConfig, ModelConfig, TrainConfig};
+use crate::error::{ModelError, TrainError};
+use crate::model::EdfModel;
+use crate::preprocess::{Cloud, preprocess_grasp, preprocess_scene};
+
+/// One training demonstration step, preprocessed into internal units.
+#[derive(Debug, Clone)]
+pub struct TrainingExample {
+    /// Name used in error messages (e.g. `mug_on_hanger/train/3/pick`).
+    pub name: String,
+    /// Scene cloud (world frame).
+    pub scene: Cloud,
+    /// Grasp cloud (end-effector frame).
+    pub grasp: Cloud,
+    /// Demonstrated end-effector pose (internal units).
+    pub target: Se3,
+}
+
+impl TrainingExample {
+    /// Preprocesses a demonstration step with the model's [`crate::PreprocessConfig`]; the
+    /// first target pose is the demonstrated one.
+    pub fn from_step(name: &str, step: &DemoStep, cfg: &ModelConfig) -> Result<Self, ModelError> {
+        let scene = preprocess_scene(step.scene_cloud(), &cfg.preprocess)?;
+        let grasp = preprocess_grasp(step.grasp_cloud(), &cfg.preprocess)?;
+        let g = Se3::from_isometry(&step.target_poses()[0]);
+        let target = Se3::new(
+            *g.rotation(),
+            g.translation() * cfg.preprocess.unit_per_metre,
+        );
+        Ok(Self {
+            name: name.into(),
+            scene,
+            grasp,
+            target,
+        })
+    }
+}
+
+/// For every grasp point, the number of scene points within `radius` at the pose `g0`.
+pub fn contact_counts(scene: &Cloud, grasp: &Cloud, g0: &Se3, radius: f64) -> Vec<usize> {
+    let inv = g0.inverse();
+    let local: Vec<[f64; 3]> = scene
+        .positions()
+        .iter()
+        .map(|p| {
+            let v = inv.transform_point(&Vector3::from(*p));
+            [v.x, v.y, v.z]
+        })
+        .collect();
+    let mut counts = vec![0; grasp.len()];
+    if let Ok(e) = radius_bipartite(&local, grasp.positions(), radius, None) {
+        for &d in &e.dst {
+            counts[d as usize] += 1;
+        }
+    }
+    counts
+}
+
+/// Draws `n` diffusion origins among the grasp points with weights `counts` (see the
+/// [module docs](self) for the without-replacement rule and its fallback).
+pub fn sample_origins(
+    ex: &TrainingExample,
+    counts: &[usize],
+    n: usize,
+    radius: f64,
+    rng: &mut impl Rng,
+) -> Result<Vec<Vector3<f64>>, TrainError> {
+    let mut pool: Vec<(usize, f64)> = counts
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| **c > 0)
+        .map(|(i, c)| (i, *c as f64))
+        .collect();
+    if pool.is_empty() {
+        return Err(TrainError::NoContact {
+            demo: ex.name.clone(),
+            radius,
+        });
+    }
+    let all = pool.clone();
+    let draw = |pool: &[(usize, f64)], rng: &mut dyn rand::RngCore| {
+        let total: f64 = pool.iter().map(|p| p.1).sum();
+        let mut u = rng.random::<f64>() * total;
+        for (k, p) in pool.iter().enumerate() {
+            if u < p.1 {
+                return k;
+            }
+            u -= p.1;
+        }
+        pool.len() - 1
+    };
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..n {
+        let k = if pool.is_empty() {
+            draw(&all, rng)
+        } else {
+            draw(&pool, rng)
+        };
+        let i = if pool.is_empty() {
+            all[k].0
+        } else {
+            pool.remove(k).0
+        };
+        out.push(Vector3::from(ex.grasp.positions()[i]));
+    }
+    Ok(out)
+}
+
+/// A progress event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum TrainEvent {
+    /// An optimizer step finished.
+    Step {
+        /// The step (0-based).
+        step: u64,
+        /// Total loss.
+        loss: f64,
+        /// Angular part `mean ‖A√t s*_ω − ŝ_ω‖²`.
+        angular: f64,
+        /// Linear part `mean ‖L√t s*_ν − ŝ_ν‖²`.
+        linear: f64,
+        /// Steps per second since the run started.
+        steps_per_second: f64,
+    },
+    /// A checkpoint was written.
+    Checkpoint {
+        /// Steps completed.
+        step: u64,
+        /// The manifest file.
+        path: String,
+    },
+}
+
+/// The losses of one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepLoss {
+    /// Total loss.
+    pub loss: f64,
+    /// Angular part.
+    pub angular: f64,
+    /// Linear part.
+    pub linear: f64,
+}
+
+/// `torch.optim.Adam` with coupled L2 weight decay and optional AMSGrad, over named variables
+/// (updated in name order).
+struct Adam {
+    cfg: AdamConfig,
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    vmax: Vec<Tensor>,
+    t: u64,
+}
+
+impl Adam {
+    fn new(cfg: AdamConfig, vars: &SeededVarMap) -> candle_core::Result<Self> {
+        let data = vars.varmap.data().lock().expect("varmap lock");
+        let mut named: Vec<(String, Var)> =
+            data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        drop(data);
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let zeros = |v: &Var| v.as_tensor().zeros_like();
+        let m = named
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        let vv = named
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        let vmax = named
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self {
+            cfg,
+            vars: named,
+            m,
+            v: vv,
+            vmax,
+            t: 0,
+        })
+    }
+
+    /// Checks every gradient, then updates.
+    fn step(
+        &mut self,
+        grads: &candle_core::backprop::GradStore,
+        step: u64,
+    ) -> Result<(), TrainError> {
+        let mut gs = Vec::with_capacity(self.vars.len());
+        for (name, var) in &self.vars {
+            let g = grads.get(var.as_tensor()).cloned();
+            if let Some(g) = &g {
+                let s = g
+                    .sqr()?
+                    .sum_all()?
+                    .to_dtype(DType::F64)?
+                    .to_scalar::<f64>()?;
+                if !s.is_finite() {
+                    return Err(TrainError::NonFinite {
+                        what: format!("gradient of {name}"),
+                        step,
+                    });
+                }
+            }
+            gs.push(g);
+        }
+        self.t += 1;
+        let c = &self.cfg;
+        let bc1 = 1.0 - c.beta1.powi(self.t as i32);
+        let bc2 = 1.0 - c.beta2.powi(self.t as i32);
+        for (k, g) in gs.into_iter().enumerate() {
+            let Some(g) = g else { continue };
+            let theta = self.vars[k].1.as_tensor();
+            let g = (g + (theta * c.weight_decay)?)?;
+            self.m[k] = ((&self.m[k] * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
+            self.v[k] = ((&self.v[k] * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
+            let second = if c.amsgrad {
+                self.vmax[k] = self.vmax[k].maximum(&self.v[k])?;
+                &self.vmax[k]
+            } else {
+                &self.v[k]
+            };
+            let denom = ((second.sqrt()? / bc2.sqrt())? + c.eps)?;
+            let upd = ((&self.m[k] / denom)? * (c.lr / bc1))?;
+            self.vars[k].1.set(&(theta - upd)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// The checkpoint manifest (`checkpoint.json`), written after its tensor file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointManifest {
+    /// Steps completed.
+    pub step: u64,
+    /// The safetensors file (relative to the manifest's directory).
+    pub tensors: String,
+    /// The full model configuration.
+    pub model: ModelConfig,
+    /// The training configuration.
+    pub train: TrainConfig,
+}
+
+/// The manifest's file name inside a checkpoint directory.
+pub const MANIFEST: &str = "checkpoint.json";
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let res = (|| {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if res.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    res
+}
+
+/// A model with its optimizer and step counter.
+pub struct Trainer {
+    model: EdfModel,
+    adam: Adam,
+    cfg: TrainConfig,
+    step: u64,
+}
+
+impl Trainer {
+    /// A fresh model initialized from `train.seed`.
+    pub fn new(model: &ModelConfig, train: TrainConfig) -> Result<Self, TrainError> {
+        train.validate()?;
+        let vars = SeededVarMap::new(train.seed);
+        let m = EdfModel::new(model, vars.var_builder(DType::F32, &Device::Cpu))?;
+        let adam = Adam::new(train.adam.clone(), &vars)?;
+        Ok(Self {
+            model: m,
+            adam,
+            cfg: train,
+            step: 0,
+        })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &EdfModel {
+        &self.model
+    }
+
+    /// Steps completed.
+    pub fn steps_done(&self) -> u64 {
+        self.step
+    }
+
+    /// The training configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// The loss of step `step` on `ex` as a differentiable scalar, with its parts.
+    fn loss(&self, ex: &TrainingExample, step: u64) -> Result<(Tensor, StepLoss), TrainError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
+        rng.set_stream(step);
+        let mcfg = self.model.config();
+        let radius = self.cfg.contact_radius_m * mcfg.preprocess.unit_per_metre;
+        let counts = contact_counts(&ex.scene, &ex.grasp, &ex.target, radius);
+        let kernel = self.model.kernel();
+        let scene = self.model.encode_scene(&ex.scene, &mut rng)?;
+        let grasp = self.model.encode_grasp(&ex.grasp, &mut rng)?;
+        let mut ang_terms = Vec::new();
+        let mut lin_terms = Vec::new();
+        for &[t_max, t_min] in &self.cfg.time_intervals {
+            let t = if t_max > t_min {
+                rng.random_range(t_min..t_max)
+            } else {
+                t_min
+            };
+            let origins = sample_origins(ex, &counts, self.cfg.n_origins, radius, &mut rng)?;
+            let at = kernel.at(t)?;
+            let sampler = at.sampler();
+            let mut poses = Vec::with_capacity(origins.len());
+            let mut targets = Vec::with_capacity(origins.len() * 6);
+            for x in &origins {
+                let (g, s) = sampler.diffuse(&at, &ex.target, x, &mut rng)?;
+                let d: Twist = kernel.to_dimensionless(t, &s)?;
+                poses.push(g);
+                targets.extend(d.to_rot_first().iter().copied());
+            }
+            let pred = self.model.scores(&scene, &grasp, &poses, t)?;
+            let target = Tensor::from_vec(targets, (poses.len(), 6), pred.device())?
+                .to_dtype(pred.dtype())?;
+            let diff = (pred - target)?.sqr()?;
+            ang_terms.push(diff.narrow(1, 0, 3)?.sum(1)?);
+            lin_terms.push(diff.narrow(1, 3, 3)?.sum(1)?);
+        }
+        let ang = Tensor::cat(&ang_terms, 0)?.mean_all()?;
+        let lin = Tensor::cat(&lin_terms, 0)?.mean_all()?;
+        let loss = (&ang + &lin)?;
+        let f = |x: &Tensor| -> Result<f64, TrainError> {
+            Ok(x.to_dtype(DType::F64)?.to_scalar::<f64>()?)
+        };
+        let parts = StepLoss {
+            loss: f(&loss)?,
+            angular: f(&ang)?,
+            linear: f(&lin)?,
+        };
+        Ok((loss, parts))
+    }
+
+    /// The loss on `ex` with the random draws (times, origins, noise, FPS starts) of step
+    /// `stream`, without updating anything: a fixed set of streams gives a fixed evaluation.
+    pub fn evaluate(&self, ex: &TrainingExample, stream: u64) -> Result<StepLoss, TrainError> {
+        Ok(self.loss(ex, stream)?.1)
+    }
+
+    /// One optimizer step on `ex`. A non-finite loss or gradient returns
+    /// [`TrainError::NonFinite`] naming the step and leaves the parameters untouched.
+    pub fn step(&mut self, ex: &TrainingExample) -> Result<StepLoss, TrainError> {
+        let (loss, parts) = self.loss(ex, self.step)?;
+        if !parts.loss.is_finite() {
+            return Err(TrainError::NonFinite {
+                what: "loss".into(),
+                step: self.step,
+            });
+        }
+        let grads = loss.backward()?;
+        self.adam.step(&grads, self.step)?;
+        self.step += 1;
+        Ok(parts)
+    }
+
+    /// The demonstration used at step `k` (a seeded permutation per epoch).
+    fn example_index(&self, n: usize, k: u64) -> usize {
+        let epoch = k / n as u64;
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
+        rng.set_stream((1u64 << 63) + epoch);
+        let mut order: Vec<usize> = (0..n).collect();
+        order.shuffle(&mut rng);
+        order[(k % n as u64) as usize]
+    }
+
+    /// Trains until `config().steps` steps are done, reporting every step through `on_event`.
+    /// With `checkpoint_dir`, writes a checkpoint every `checkpoint_every` steps and at the end.
+    pub fn run(
+        &mut self,
+        data: &[TrainingExample],
+        checkpoint_dir: Option<&Path>,
+        mut on_event: impl FnMut(&TrainEvent),
+    ) -> Result<(), TrainError> {
+        if data.is_empty() {
+            return Err(TrainError::EmptyDataset);
+        }
+        let start = Instant::now();
+        let first = self.step;
+        while self.step < self.cfg.steps {
+            let ex = &data[self.example_index(data.len(), self.step)];
+            let l = self.step(ex)?;
+            let el = start.elapsed().as_secs_f64();
+            on_event(&TrainEvent::Step {
+                step: self.step - 1,
+                loss: l.loss,
+                angular: l.angular,
+                linear: l.linear,
+                steps_per_second: (self.step - first) as f64 / el.max(1e-9),
+            });
+            let periodic = self.cfg.checkpoint_every > 0
+                && self.step.is_multiple_of(self.cfg.checkpoint_every);
+            if let Some(dir) = checkpoint_dir
+                && (periodic || self.step == self.cfg.steps)
+            {
+                let path = self.save_checkpoint(dir)?;
+                on_event(&TrainEvent::Checkpoint {
+                    step: self.step,
+                    path: path.display().to_string(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes parameters and Adam state (`model.*`, `adam.{m,v,vmax}.*`, `adam.t`) as
+    /// safetensors, then the manifest with the full configs, both atomically; returns the
+    /// manifest path.
+    pub fn save_checkpoint(&self, dir: &Path) -> Result<PathBuf, TrainError> {
+        let err = |path: &Path, problem: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            problem,
+        };
+        std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
+        let mut map: BTreeMap<String, Tensor> = BTreeMap::new();
+        for (k, (name, var)) in self.adam.vars.iter().enumerate() {
+            map.insert(format!("model.{name}"), var.as_tensor().clone());
+            map.insert(format!("adam.m.{name}"), self.adam.m[k].clone());
+            map.insert(format!("adam.v.{name}"), self.adam.v[k].clone());
+            map.insert(format!("adam.vmax.{name}"), self.adam.vmax[k].clone());
+        }
+        map.insert(
+            "adam.t".into(),
+            Tensor::new(&[self.adam.t as i64], &Device::Cpu)?,
+        );
+        let file = format!("step_{:08}.safetensors", self.step);
+        let tpath = dir.join(&file);
+        let tmp = dir.join(format!(".{file}.{}.tmp", std::process::id()));
+        let map: std::collections::HashMap<String, Tensor> = map.into_iter().collect();
+        let written = candle_core::safetensors::save(&map, &tmp)
+            .map_err(|e| e.to_string())
+            .and_then(|()| {
+                std::fs::File::open(&tmp)
+                    .and_then(|f| f.sync_all())
+                    .and_then(|()| std::fs::rename(&tmp, &tpath))
+                    .map_err(|e| e.to_string())
+            });
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(err(&tpath, e));
+        }
+        let manifest = CheckpointManifest {
+            step: self.step,
+            tensors: file,
+            model: self.model.config().clone(),
+            train: self.cfg.clone(),
+        };
+        let mpath = dir.join(MANIFEST);
+        let json = serde_json::to_vec_pretty(&manifest).map_err(|e| err(&mpath, e.to_string()))?;
+        write_atomic(&mpath, &json).map_err(|e| err(&mpath, e.to_string()))?;
+        Ok(mpath)
+    }
+
+    /// Rebuilds a trainer from the checkpoint in `dir` (its manifest names the tensors).
+    pub fn resume(dir: &Path) -> Result<Self, TrainError> {
+        let mpath = dir.join(MANIFEST);
+        let err = |path: &Path, problem: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            problem,
+        };
+        let text = std::fs::read(&mpath).map_err(|e| err(&mpath, e.to_string()))?;
+        let m: CheckpointManifest =
+            serde_json::from_slice(&text).map_err(|e| err(&mpath, e.to_string()))?;
+        let mut tr = Self::new(&m.model, m.train.clone())?;
+        let tpath = dir.join(&m.tensors);
+        let tensors = candle_core::safetensors::load(&tpath, &Device::Cpu)
+            .map_err(|e| err(&tpath, e.to_string()))?;
+        let get = |key: &str| {
+            tensors
+                .get(key)
+                .cloned()
+                .ok_or_else(|| err(&tpath, format!("missing tensor `{key}`")))
+        };
+        for k in 0..tr.adam.vars.len() {
+            let name = tr.adam.vars[k].0.clone();
+            let p = get(&format!("model.{name}"))?;
+            tr.adam.vars[k]
+                .1
+                .set(&p)
+                .map_err(|e| err(&tpath, format!("`model.{name}`: {e}")))?;
+            tr.adam.m[k] = get(&format!("adam.m.{name}"))?;
+            tr.adam.v[k] = get(&format!("adam.v.{name}"))?;
+            tr.adam.vmax[k] = get(&format!("adam.vmax.{name}"))?;
+        }
+        let t = get("adam.t")?.to_vec1::<i64>()?;
+        tr.adam.t = t[0] as u64;
+        tr.step = m.step;
+        Ok(tr)
+    }
+}

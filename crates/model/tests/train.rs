@@ -1,0 +1,128 @@
+//! Denoising score-matching training on tiny synthetic scenes.
+
+mod common;
+
+use edf_lie::{Se3, So3};
+use edf_model::train::{TrainEvent, Trainer, TrainingExample};
+use edf_model::{Cloud, ModelConfig, Resolution, Task, TrainConfig, TrainError};
+use nalgebra::Vector3;
+
+/// A scene of 160 random points in a 20 cm cube and a gripper-like grasp cloud around
+/// `(0, 0, 10)` cm in the end-effector frame; the demonstrated pose puts the grasp cloud at the
+/// scene's centre.
+fn example(name: &str) -> TrainingExample {
+    let scene = common::random_cloud(160, 10.0, 1);
+    let g = common::random_cloud(40, 2.0, 2);
+    let grasp = Cloud::try_new(
+        "grasp cloud",
+        g.positions()
+            .iter()
+            .map(|p| [p[0], p[1], p[2] + 10.0])
+            .collect(),
+        g.colors().to_vec(),
+    )
+    .unwrap();
+    TrainingExample {
+        name: name.into(),
+        scene,
+        grasp,
+        target: Se3::new(
+            So3::exp(&Vector3::new(0.3, -0.2, 0.1)),
+            Vector3::new(0.0, 0.0, -10.0),
+        ),
+    }
+}
+
+fn train_cfg(steps: u64) -> TrainConfig {
+    let mut c = TrainConfig::reference(Resolution::Low, steps, 7);
+    c.contact_radius_m = 0.03;
+    c.n_origins = 4;
+    c
+}
+
+fn model_cfg() -> ModelConfig {
+    common::tiny(Task::Pick)
+}
+
+#[test]
+fn one_training_step_on_a_tiny_scene_changes_the_loss() {
+    let ex = example("tiny/0/pick");
+    let mut tr = Trainer::new(&model_cfg(), train_cfg(1)).unwrap();
+    let before = tr.evaluate(&ex, 100).unwrap();
+    let l = tr.step(&ex).unwrap();
+    assert!(l.loss.is_finite() && l.loss > 0.0);
+    assert!((l.loss - (l.angular + l.linear)).abs() < 1e-5 * l.loss);
+    let after = tr.evaluate(&ex, 100).unwrap();
+    assert_ne!(
+        before.loss, after.loss,
+        "the step did not move the parameters"
+    );
+    assert_eq!(tr.steps_done(), 1);
+}
+
+#[test]
+fn loss_decreases_on_a_small_fixture() {
+    let ex = example("tiny/0/pick");
+    let mut tc = train_cfg(40);
+    tc.adam.lr = 3e-3;
+    tc.time_intervals = vec![[0.3, 0.1]];
+    let mut tr = Trainer::new(&model_cfg(), tc).unwrap();
+    let eval = |tr: &Trainer| -> f64 {
+        (1000..1006)
+            .map(|s| tr.evaluate(&ex, s).unwrap().loss)
+            .sum::<f64>()
+            / 6.0
+    };
+    let before = eval(&tr);
+    tr.run(std::slice::from_ref(&ex), None, |_| {}).unwrap();
+    let after = eval(&tr);
+    eprintln!("held-out loss {before:.4} -> {after:.4}");
+    assert!(after < 0.8 * before, "loss {before} -> {after}");
+}
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("edf-model-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn resuming_from_a_checkpoint_reproduces_the_loss_curve() {
+    let ex = example("tiny/0/pick");
+    let data = [ex.clone()];
+    let mut full = Trainer::new(&model_cfg(), train_cfg(4)).unwrap();
+    let mut curve = Vec::new();
+    full.run(&data, None, |e| {
+        if let TrainEvent::Step { loss, .. } = e {
+            curve.push(*loss);
+        }
+    })
+    .unwrap();
+    let dir = temp_dir("resume");
+    let mut first = Trainer::new(&model_cfg(), train_cfg(4)).unwrap();
+    let mut resumed = vec![first.step(&ex).unwrap().loss, first.step(&ex).unwrap().loss];
+    let manifest = first.save_checkpoint(&dir).unwrap();
+    assert!(manifest.exists());
+    let mut second = Trainer::resume(&dir).unwrap();
+    assert_eq!(second.steps_done(), 2);
+    second
+        .run(&data, Some(&dir), |e| {
+            if let TrainEvent::Step { loss, .. } = e {
+                resumed.push(*loss);
+            }
+        })
+        .unwrap();
+    assert_eq!(curve, resumed);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_grasp_cloud_that_touches_nothing_names_the_demonstration() {
+    let mut ex = example("far/3/pick");
+    ex.target = Se3::from_translation(Vector3::new(0.0, 0.0, 500.0));
+    let mut tr = Trainer::new(&model_cfg(), train_cfg(1)).unwrap();
+    match tr.step(&ex) {
+        Err(TrainError::NoContact { demo, .. }) => assert_eq!(demo, "far/3/pick"),
+        other => panic!("expected NoContact, got {other:?}"),
+    }
+}
