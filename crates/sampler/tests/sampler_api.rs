@@ -642,3 +642,57 @@ mod properties {
         }
     }
 }
+
+// ---------------------------------------------------------------- initial-pose policies
+
+#[test]
+fn prior_draws_have_the_configured_moments() {
+    let n = 20_000;
+    let mut r = rng(77);
+    let gaussian = InitialPoses::Prior {
+        centre: [0.1, -0.2, 0.5],
+        translation: TranslationPrior::Gaussian {
+            std: [0.1, 0.2, 0.05],
+        },
+    };
+    let draws: Vec<Se3> = (0..n).map(|_| gaussian.draw(&mut r)).collect();
+    let (mean, std) = common::translation_moments(&draws);
+    for (i, (c, s)) in [(0.1, 0.1), (-0.2, 0.2), (0.5, 0.05)].iter().enumerate() {
+        assert!(
+            (mean[i] - c).abs() < 4.0 * s / (n as f64).sqrt(),
+            "axis {i}: {}",
+            mean[i]
+        );
+        assert!((std[i] / s - 1.0).abs() < 0.03, "axis {i}: {}", std[i]);
+    }
+    // Haar rotations: E[angle] = π/2 + 2/π.
+    let angle = draws.iter().map(|g| g.rotation().angle()).sum::<f64>() / n as f64;
+    let haar = std::f64::consts::FRAC_PI_2 + 2.0 / std::f64::consts::PI;
+    assert!((angle - haar).abs() < 0.01, "mean angle {angle} vs {haar}");
+
+    let boxed = InitialPoses::Prior {
+        centre: [0.0, 0.0, 0.3],
+        translation: TranslationPrior::Box {
+            half_extents: [0.2, 0.1, 0.0],
+        },
+    };
+    let draws: Vec<Se3> = (0..n).map(|_| boxed.draw(&mut r)).collect();
+    assert!(draws.iter().all(|g| {
+        let p = g.translation();
+        p.x.abs() <= 0.2 && p.y.abs() <= 0.1 && p.z == 0.3
+    }));
+    let (_, std) = common::translation_moments(&draws);
+    assert!(
+        (std.x / (0.2 / 3f64.sqrt()) - 1.0).abs() < 0.03,
+        "{}",
+        std.x
+    );
+
+    let fixed = InitialPoses::reference_sim();
+    let before = r.clone();
+    assert_eq!(
+        fixed.draw(&mut r).to_vec7(),
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.8]
+    );
+    assert_eq!(r, before, "a fixed pose consumes no randomness");
+}
