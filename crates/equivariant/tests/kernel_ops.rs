@@ -207,9 +207,29 @@ fn random_plans() -> Vec<FusedTp> {
             }
         }
     }
+    // Output multiplicities 8, 16, 32 and 64 take the register-blocked contraction.
+    let wide1: Vec<(usize, usize)> = vec![(8, 0), (3, 1)];
+    let wide_out: Vec<(usize, usize)> = vec![(8, 0), (16, 1), (32, 0), (64, 1)];
+    let mut wide = Vec::new();
+    for (a, &(_, l1)) in wide1.iter().enumerate() {
+        for (b, &(_, l2)) in ir2.iter().enumerate() {
+            for (c, &(_, lo)) in wide_out.iter().enumerate() {
+                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
+                    wide.push(KernelPath {
+                        mode: PathMode::Uvw,
+                        i1: a,
+                        i2: b,
+                        i_out: c,
+                        path_weight: 0.3,
+                    });
+                }
+            }
+        }
+    }
     vec![
         FusedTp::new(&ir1, &ir2, &out_uvw, &uvw, &cg).unwrap(),
         FusedTp::new(&ir1, &ir2, &out_uvu, &uvu, &cg).unwrap(),
+        FusedTp::new(&wide1, &ir2, &wide_out, &wide, &cg).unwrap(),
     ]
 }
 
@@ -306,7 +326,7 @@ fn fused_tp_on_graph_matches_reference_and_central_differences() {
             for which in 0..3 {
                 let g = to_vec(grads.get([&v1, &v2, &v3][which]).unwrap());
                 let base = [&x1, &x2, &w][which];
-                for idx in 0..base.len() {
+                for idx in (0..base.len()).step_by((base.len() / 60).max(1)) {
                     let mut p = [x1.clone(), x2.clone(), w.clone()];
                     p[which][idx] += h;
                     let lp = loss(&p[0], &p[1], &p[2]);

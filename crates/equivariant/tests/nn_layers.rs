@@ -5,6 +5,7 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarBuilder;
+use edf_equivariant::equivariance::{EquivarianceCheck, Slot, assert_equivariant};
 use edf_equivariant::irreps::Irreps;
 use edf_equivariant::nn::kernels::EdgeIndex;
 use edf_equivariant::nn::{
@@ -14,7 +15,6 @@ use edf_equivariant::nn::{
     TpWeights, edge_geometry, gate_irreps,
 };
 use edf_equivariant::pointcloud::radius_graph;
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
@@ -43,33 +43,6 @@ fn flat(v: &Value) -> Vec<f64> {
     }
 }
 
-fn rotation(rng: &mut impl Rng) -> Matrix3<f64> {
-    let q = Quaternion::new(
-        rng.random::<f64>() - 0.5,
-        rng.random::<f64>() - 0.5,
-        rng.random::<f64>() - 0.5,
-        rng.random::<f64>() - 0.5,
-    );
-    UnitQuaternion::from_quaternion(q)
-        .to_rotation_matrix()
-        .into_inner()
-}
-
-/// Rows of `x` (N × irreps.dim) transformed by D(R): `x D(R)ᵀ`.
-fn rotate_features(x: &Tensor, irreps: &Irreps, r: &Matrix3<f64>) -> Tensor {
-    let d = irreps.wigner_d(r);
-    let n = irreps.dim();
-    let dt: Vec<f64> = (0..n)
-        .flat_map(|i| (0..n).map(move |j| (i, j)))
-        .map(|(i, j)| d[(j, i)])
-        .collect();
-    let dt = Tensor::from_vec(dt, (n, n), &DEV)
-        .unwrap()
-        .to_dtype(x.dtype())
-        .unwrap();
-    x.matmul(&dt).unwrap()
-}
-
 fn randn(rng: &mut impl Rng, shape: (usize, usize), dtype: DType) -> Tensor {
     let v: Vec<f64> = (0..shape.0 * shape.1)
         .map(|_| rng.random::<f64>() * 2.0 - 1.0)
@@ -80,21 +53,9 @@ fn randn(rng: &mut impl Rng, shape: (usize, usize), dtype: DType) -> Tensor {
         .unwrap()
 }
 
-fn rel_err(a: &Tensor, b: &Tensor) -> f64 {
-    let (a, b) = (to_vec(a), to_vec(b));
-    let num: f64 = a
-        .iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    let den: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
-    assert!(den > 1e-6, "degenerate output");
-    num / den
-}
-
-/// Equivariance of `f(features, positions)`: `f(x Dᵀ, R p + t) = f(x, p) D_outᵀ` in f32 within
-/// 1e-4 relative error.
+/// Equivariance of `f(features, positions)` through the crate's `assert_equivariant`: rotations
+/// (with and without inversion) of the features and rotations plus translations of the positions,
+/// in f32, within 1e-4 (relative to the output scale).
 fn assert_equivariant_f32(
     irreps_in: &Irreps,
     irreps_out: &Irreps,
@@ -102,32 +63,34 @@ fn assert_equivariant_f32(
     f: impl Fn(&Tensor, &[[f64; 3]]) -> Tensor,
 ) {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
-    let x = randn(&mut rng, (n, irreps_in.dim()), DType::F32);
-    let pos: Vec<[f64; 3]> = (0..n)
-        .map(|_| {
-            [
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-            ]
-        })
+    let x: Vec<f32> = (0..n * irreps_in.dim())
+        .map(|_| rng.random::<f32>() * 2.0 - 1.0)
         .collect();
-    for _ in 0..3 {
-        let r = rotation(&mut rng);
-        let t = [0.3, -1.2, 2.0];
-        let pos_r: Vec<[f64; 3]> = pos
-            .iter()
-            .map(|p| {
-                let v = r * nalgebra::Vector3::new(p[0], p[1], p[2]);
-                [v[0] + t[0], v[1] + t[1], v[2] + t[2]]
-            })
-            .collect();
-        let y = f(&x, &pos);
-        let y_r = f(&rotate_features(&x, irreps_in, &r), &pos_r);
-        let want = rotate_features(&y, irreps_out, &r);
-        let e = rel_err(&y_r, &want);
-        assert!(e < 1e-4, "equivariance error {e}");
-    }
+    let pos: Vec<f32> = (0..n * 3).map(|_| rng.random::<f32>()).collect();
+    let check = EquivarianceCheck {
+        tolerance: Some(1e-4),
+        ..EquivarianceCheck::default()
+    };
+    let dim = irreps_in.dim();
+    let report = assert_equivariant(
+        |inputs: &[Vec<f32>]| {
+            let xt = Tensor::from_slice(&inputs[0], (n, dim), &DEV).unwrap();
+            let p: Vec<[f64; 3]> = inputs[1]
+                .chunks(3)
+                .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+                .collect();
+            let y = f(&xt, &p);
+            vec![y.flatten_all().unwrap().to_vec1::<f32>().unwrap()]
+        },
+        &[
+            (Slot::Features(irreps_in.clone()), x),
+            (Slot::Positions, pos),
+        ],
+        &[Slot::Features(irreps_out.clone())],
+        &check,
+        &mut rng,
+    );
+    assert!(report.transforms >= 6);
 }
 
 fn new_vb(seed: u64, dtype: DType) -> (SeededVarMap, VarBuilder<'static>) {

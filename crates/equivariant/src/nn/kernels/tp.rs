@@ -388,6 +388,104 @@ fn uvw_t<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], a: &[T], b: &[T], t: &mu
     }
 }
 
+/// `orow[w] += Σ_{u,v} t[v][u] · W[(u·mul2 + v)·mulo + w]` for one output component `k`
+/// (`t` is that component's `[v][u]` slice), dispatched to a register-blocked copy for the common
+/// output multiplicities.
+#[inline(always)]
+fn contract_w<T: Real>(orow: &mut [T], t: &[T], w: &[T], mul1: usize, mul2: usize, mulo: usize) {
+    macro_rules! fixed {
+        ($n:literal) => {{
+            let mut acc = [T::zero(); $n];
+            for u in 0..mul1 {
+                for v in 0..mul2 {
+                    let tk = t[v * mul1 + u];
+                    let r = (u * mul2 + v) * $n;
+                    let wr: &[T; $n] = w[r..r + $n].try_into().expect("row");
+                    for j in 0..$n {
+                        acc[j] += tk * wr[j];
+                    }
+                }
+            }
+            for j in 0..$n {
+                orow[j] += acc[j];
+            }
+        }};
+    }
+    match mulo {
+        8 => fixed!(8),
+        16 => fixed!(16),
+        32 => fixed!(32),
+        64 => fixed!(64),
+        _ => {
+            for u in 0..mul1 {
+                for v in 0..mul2 {
+                    let r = (u * mul2 + v) * mulo;
+                    axpy(orow, t[v * mul1 + u], &w[r..r + mulo]);
+                }
+            }
+        }
+    }
+}
+
+/// Backward of [`contract_w`] over all output components `k < dout` at once:
+/// `gt[k][v][u] = Σ_w W[uv][w] g[k][w]` and `gW[uv][w] += Σ_k t[k][v][u] g[k][w]`, holding one
+/// weight row and its gradient in registers while sweeping `k`.
+#[inline(always)]
+fn contract_w_backward<T: Real>(
+    gt: &mut [T],
+    gw: &mut [T],
+    t: &[T],
+    g: &[T],
+    w: &[T],
+    mul1: usize,
+    mul2: usize,
+    mulo: usize,
+    dout: usize,
+) {
+    macro_rules! fixed {
+        ($n:literal) => {{
+            for u in 0..mul1 {
+                for v in 0..mul2 {
+                    let r = (u * mul2 + v) * $n;
+                    let wr: [T; $n] = w[r..r + $n].try_into().expect("row");
+                    let mut acc: [T; $n] = gw[r..r + $n].try_into().expect("row");
+                    for k in 0..dout {
+                        let gk: &[T; $n] = g[k * $n..(k + 1) * $n].try_into().expect("row");
+                        let idx = (k * mul2 + v) * mul1 + u;
+                        let tk = t[idx];
+                        let mut d = [T::zero(); 8];
+                        for j in 0..$n {
+                            acc[j] += tk * gk[j];
+                            d[j % 8] += wr[j] * gk[j];
+                        }
+                        gt[idx] = ((d[0] + d[4]) + (d[1] + d[5])) + ((d[2] + d[6]) + (d[3] + d[7]));
+                    }
+                    gw[r..r + $n].copy_from_slice(&acc);
+                }
+            }
+        }};
+    }
+    match mulo {
+        8 => fixed!(8),
+        16 => fixed!(16),
+        32 => fixed!(32),
+        64 => fixed!(64),
+        _ => {
+            for k in 0..dout {
+                let grow = &g[k * mulo..(k + 1) * mulo];
+                for v in 0..mul2 {
+                    for u in 0..mul1 {
+                        let r = (u * mul2 + v) * mulo;
+                        let idx = (k * mul2 + v) * mul1 + u;
+                        gt[idx] = dot(&w[r..r + mulo], grow);
+                        axpy(&mut gw[r..r + mulo], t[idx], grow);
+                    }
+                }
+            }
+        }
+    }
+}
+
 struct Inputs<'a, T> {
     x1t: &'a [T],
     x2: &'a [T],
@@ -434,13 +532,8 @@ fn fwd_node_impl<T: Real>(
                     uvw_t(p, ijk, cc, a, b, tt);
                     for k in 0..dout {
                         let orow = &mut o[k * mulo..(k + 1) * mulo];
-                        for v in 0..mul2 {
-                            for u in 0..mul1 {
-                                let tk = tt[(k * mul2 + v) * mul1 + u];
-                                let wr = (u * mul2 + v) * mulo;
-                                axpy(orow, tk, &w[wr..wr + mulo]);
-                            }
-                        }
+                        let trow = &tt[k * mul2 * mul1..(k + 1) * mul2 * mul1];
+                        contract_w(orow, trow, w, mul1, mul2, mulo);
                     }
                 }
                 PathMode::Uvu => {
@@ -524,17 +617,7 @@ fn bwd_node_impl<T: Real>(
                     tt.fill(T::zero());
                     uvw_t(p, ijk, cc, a, b, tt);
                     let gt = &mut gtt[..n];
-                    for k in 0..dout {
-                        let grow = &g[k * mulo..(k + 1) * mulo];
-                        for v in 0..mul2 {
-                            for u in 0..mul1 {
-                                let wr = (u * mul2 + v) * mulo;
-                                let idx = (k * mul2 + v) * mul1 + u;
-                                gt[idx] = dot(&w[wr..wr + mulo], grow);
-                                axpy(&mut gw[wr..wr + mulo], tt[idx], grow);
-                            }
-                        }
-                    }
+                    contract_w_backward(gt, gw, tt, g, w, mul1, mul2, mulo, dout);
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
                         let (i, j, k) = (i as usize, j as usize, k as usize);
                         let arow = &a[i * mul1..(i + 1) * mul1];
