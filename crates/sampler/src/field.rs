@@ -16,7 +16,8 @@
 //! [`edf_lie::Se3Kernel::to_physical`] before writing it here. If the network runs in another
 //! unit (the reference works in centimetres), the implementation converts poses in and scores
 //! out (`s_ν[m⁻¹] = 100 · s_ν[cm⁻¹]`, `L[m] = L[cm]/100`); the sampler's update is
-//! unit-covariant, so a consistent choice gives identical poses up to the unit change.
+//! unit-covariant, so a consistent choice gives the same poses up to the unit change (and
+//! rounding).
 
 use edf_lie::{Se3, Se3Kernel, Twist};
 
