@@ -83,6 +83,9 @@ pub struct EncoderConfig {
     pub n_layers: Vec<usize>,
     /// Blocks on the coarsest graph after the down path.
     pub n_layers_midstream: usize,
+    /// Run the U-Net's up path (coarse-to-fine blocks and skips); `false` keeps the down path
+    /// only (like the reference's `ForwardOnlyFeatureExtractor` for one scale).
+    pub up_path: bool,
     /// Radial MLP widths per scale; the first entry is the number of radial basis functions.
     pub fc_neurons: Vec<Vec<usize>>,
     /// Attention heads.
@@ -259,6 +262,7 @@ impl ModelConfig {
             radius: radius.iter().map(|&r| Some(r)).collect(),
             n_layers: vec![2; 4],
             n_layers_midstream: 2,
+            up_path: true,
             fc_neurons: vec![fc_fine.clone(), fc_fine, fc_coarse.clone(), fc_coarse],
             num_heads: heads,
             mlp_mid_mul: mlp_mid,

@@ -6,14 +6,19 @@
 //! (old → new within `r_n`, self edges removed, destination features = the kept points' old
 //! features), then `n_layers[n] − 1` blocks run on the radius graph of the kept points. After the
 //! coarsest scale, `n_layers_midstream` blocks run on its graph followed by the skip
-//! `(f + f_down)/√3`. Every scale is projected (layer norm + linear) to `irreps_out` when its
-//! embedding irreps differ, giving one featured point set per scale.
+//! `(f + f_down)/√3`. With `up_path` (the U-Net), scales are then revisited coarsest first: an
+//! unpooling block carries the features from scale `n + 1` to scale `n` over the swapped pooling
+//! edges (destination features = scale `n`'s down-path features), `n_layers[n] − 1` blocks run
+//! over the swapped radius edges, and the skip `(f + f_down)/√3` closes the level. Reversed edges
+//! get their harmonics recomputed from the reversed vectors, which is the reference's sign flip
+//! of odd `l` (`ParityInversionSh`). Every scale is finally projected (layer norm + linear) to
+//! `irreps_out` when its embedding irreps differ, giving one featured point set per scale.
 //!
-//! **Not implemented yet:** the U-Net's up path (coarse-to-fine blocks reusing the swapped
-//! down-path edges with parity-flipped harmonics and `1/√3` skips). Each scale's output is its
-//! down-path feature (the coarsest one after the midstream), so fine scales see no coarse
-//! context. The block is the tensor-field Equiformer block with its pre-norms applied; the
-//! reference's U-Net block discards them (§11 item 10).
+//! **Differences from the reference:** the block is the tensor-field Equiformer block with its
+//! pre-norms applied (the reference's U-Net block discards them, §11 item 10); dropout is not
+//! applied; the number of up-path graph blocks per scale (`n_layers[n] − 1`) and the absence of
+//! extra graph blocks at the coarsest level on the way up follow method.md §3.3 as read here, not
+//! the reference source.
 
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
@@ -74,8 +79,29 @@ struct Scale {
     rbf: GaussianRadialBasis,
     pool: EquiformerBlock,
     blocks: Vec<EquiformerBlock>,
+    /// Up path: the unpooling block from scale `n + 1` into this one (none at the coarsest).
+    unpool: Option<EquiformerBlock>,
+    /// Up path: graph blocks after unpooling.
+    up_blocks: Vec<EquiformerBlock>,
     radius: f64,
     ratio: f64,
+}
+
+/// What the down path keeps of scale `n` for the up path.
+struct DownScale {
+    /// Points of the previous (finer) level and the pooling edges from them to this level.
+    prev_pos: Vec<[f64; 3]>,
+    pool_edges: Edges,
+    pos: Vec<[f64; 3]>,
+    graph_edges: Edges,
+    features: Tensor,
+}
+
+fn swapped(e: &Edges) -> Edges {
+    Edges {
+        src: e.dst.clone(),
+        dst: e.src.clone(),
+    }
 }
 
 /// The multiscale encoder (see the [module docs](self)).
@@ -143,10 +169,35 @@ impl MultiscaleEncoder {
             let blocks = (1..cfg.n_layers[n])
                 .map(|k| block(emb, vs.pp("layers").pp(k - 1)))
                 .collect::<Result<Vec<_>>>()?;
+            let coarsest = n + 1 == embs.len();
+            let (unpool, up_blocks) = if cfg.up_path && !coarsest {
+                let vu = vb.pp("up").pp(n);
+                let unpool = EquiformerBlock::new(
+                    &EquiformerBlockConfig {
+                        irreps_src: embs[n + 1].clone(),
+                        irreps_dst: Some(emb.clone()),
+                        irreps_edge: sh.clone(),
+                        irreps_emb: emb.clone(),
+                        irreps_out: emb.clone(),
+                        fc_neurons: cfg.fc_neurons[n + 1].clone(),
+                        num_heads: cfg.num_heads,
+                        mlp_mid_mul: cfg.mlp_mid_mul,
+                    },
+                    vu.pp("unpool"),
+                )?;
+                let ups = (1..cfg.n_layers[n])
+                    .map(|k| block(emb, vu.pp("layers").pp(k - 1)))
+                    .collect::<Result<Vec<_>>>()?;
+                (Some(unpool), ups)
+            } else {
+                (None, Vec::new())
+            };
             scales.push(Scale {
                 rbf,
                 pool,
                 blocks,
+                unpool,
+                up_blocks,
                 radius: radii[n],
                 ratio: cfg.pool_ratio[n],
             });
@@ -236,7 +287,7 @@ impl MultiscaleEncoder {
         let colors = positions_tensor(cloud.colors(), self.dtype, &self.device)?;
         let mut f = self.embed.forward(&colors)?;
         let mut pos = cloud.positions().to_vec();
-        let mut outs: Vec<(Vec<[f64; 3]>, Tensor)> = Vec::new();
+        let mut down: Vec<DownScale> = Vec::new();
         for s in &self.scales {
             let m = fps_count(pos.len(), s.ratio);
             let idx = farthest_point_sampling(&pos, m, rng).map_err(pc)?;
@@ -254,40 +305,70 @@ impl MultiscaleEncoder {
             let mut k = keep.iter();
             e.dst.retain(|_| *k.next().expect("flag per edge"));
             let g = self.graph(&s.rbf, &pos, &new_pos, &e)?;
-            let sel: Vec<u32> = idx.clone();
-            let sel = Tensor::from_vec(sel, idx.len(), &self.device)?;
+            let sel = Tensor::from_vec(idx.clone(), idx.len(), &self.device)?;
             let f_dst = f.index_select(&sel, 0)?;
             f = s.pool.forward(&f, Some(&f_dst), &g)?;
-            pos = new_pos;
+            let ge = radius_graph(&new_pos, s.radius, Some(self.max_neighbors)).map_err(pc)?;
             if !s.blocks.is_empty() {
-                let e = radius_graph(&pos, s.radius, Some(self.max_neighbors)).map_err(pc)?;
-                let g = self.graph(&s.rbf, &pos, &pos, &e)?;
+                let g = self.graph(&s.rbf, &new_pos, &new_pos, &ge)?;
                 for b in &s.blocks {
                     f = b.forward(&f, Some(&f), &g)?;
                 }
             }
-            outs.push((pos.clone(), f.clone()));
+            down.push(DownScale {
+                prev_pos: std::mem::replace(&mut pos, new_pos.clone()),
+                pool_edges: e,
+                pos: new_pos,
+                graph_edges: ge,
+                features: f.clone(),
+            });
         }
+        let n_s = down.len();
+        let mut outs: Vec<Tensor> = down.iter().map(|d| d.features.clone()).collect();
         if !self.mid.is_empty() {
-            let s = self.scales.last().expect("at least one scale");
-            let e = radius_graph(&pos, s.radius, Some(self.max_neighbors)).map_err(pc)?;
-            let g = self.graph(&s.rbf, &pos, &pos, &e)?;
-            let f_down = f.clone();
+            let s = &self.scales[n_s - 1];
+            let d = &down[n_s - 1];
+            let g = self.graph(&s.rbf, &d.pos, &d.pos, &d.graph_edges)?;
             for b in &self.mid {
                 f = b.forward(&f, Some(&f), &g)?;
             }
-            let f = ((f + f_down)? / 3f64.sqrt())?;
-            outs.last_mut().expect("at least one scale").1 = f;
+            f = ((&f + &d.features)? / 3f64.sqrt())?;
+            outs[n_s - 1] = f.clone();
         }
-        outs.into_iter()
+        // Up path, coarsest first: unpool n+1 → n over the swapped pooling edges (the edge
+        // vectors reverse, so their odd-l harmonics flip sign), graph blocks over the swapped
+        // radius edges, then the skip (f + f_down)/√3.
+        for n in (0..n_s.saturating_sub(1)).rev() {
+            let s = &self.scales[n];
+            let Some(unpool) = &s.unpool else { break };
+            let coarse = &down[n + 1];
+            let fine = &down[n];
+            let g = self.graph(
+                &self.scales[n + 1].rbf,
+                &coarse.pos,
+                &coarse.prev_pos,
+                &swapped(&coarse.pool_edges),
+            )?;
+            f = unpool.forward(&f, Some(&fine.features), &g)?;
+            if !s.up_blocks.is_empty() {
+                let g = self.graph(&s.rbf, &fine.pos, &fine.pos, &swapped(&fine.graph_edges))?;
+                for b in &s.up_blocks {
+                    f = b.forward(&f, Some(&f), &g)?;
+                }
+            }
+            f = ((&f + &fine.features)? / 3f64.sqrt())?;
+            outs[n] = f.clone();
+        }
+        down.into_iter()
+            .zip(outs)
             .zip(&self.proj)
-            .map(|((positions, f), p)| {
+            .map(|((d, f), p)| {
                 let features = match p {
                     Some((norm, lin)) => lin.forward(&norm.forward(&f)?)?,
                     None => f,
                 };
                 Ok(FeaturedPoints {
-                    positions,
+                    positions: d.pos,
                     features,
                 })
             })
