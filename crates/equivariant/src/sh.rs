@@ -270,15 +270,7 @@ impl SphericalHarmonics {
         let c = self.coeffs();
         let lmax = self.lmax as usize;
         let run = |v: &[[T; 3]], go: &[T], gv: &mut [[T; 3]]| {
-            grad_loop(lmax, self.normalize, &c, v, |i, _, yg| {
-                let mut acc = [T::ZERO; 3];
-                for (g, &w) in yg.iter().zip(&go[i * d..(i + 1) * d]) {
-                    for k in 0..3 {
-                        acc[k] += w * g[k];
-                    }
-                }
-                gv[i] = acc;
-            });
+            vjp_loop(lmax, self.normalize, &c, v, go, gv)
         };
         match par {
             Parallelism::Rayon if n > CHUNK => grad_vectors
@@ -414,6 +406,130 @@ fn grad_loop_inner<T: Real, const NORMALIZE: bool, F: FnMut(usize, &[T], &[[T; 3
         grad_kernel::<T, NORMALIZE>(lmax, c, *v, &mut out, &mut grad);
         sink(i, &out, &grad);
     }
+}
+
+/// [`vjp_kernel`] over a batch, with constant degree and normalization for `lmax ≤ 4`.
+#[inline(always)]
+fn vjp_loop<T: Real>(
+    lmax: usize,
+    normalize: bool,
+    c: &Coeffs<T>,
+    v: &[[T; 3]],
+    go: &[T],
+    gv: &mut [[T; 3]],
+) {
+    #[inline(always)]
+    fn inner<T: Real, const NORMALIZE: bool>(
+        lmax: usize,
+        c: &Coeffs<T>,
+        v: &[[T; 3]],
+        go: &[T],
+        gv: &mut [[T; 3]],
+    ) {
+        let d = (lmax + 1) * (lmax + 1);
+        for ((v, go), gv) in v.iter().zip(go.chunks_exact(d)).zip(gv.iter_mut()) {
+            *gv = vjp_kernel::<T, NORMALIZE>(lmax, c, *v, go);
+        }
+    }
+    match (lmax, normalize) {
+        (0, true) => inner::<T, true>(0, c, v, go, gv),
+        (1, true) => inner::<T, true>(1, c, v, go, gv),
+        (2, true) => inner::<T, true>(2, c, v, go, gv),
+        (3, true) => inner::<T, true>(3, c, v, go, gv),
+        (4, true) => inner::<T, true>(4, c, v, go, gv),
+        (0, false) => inner::<T, false>(0, c, v, go, gv),
+        (1, false) => inner::<T, false>(1, c, v, go, gv),
+        (2, false) => inner::<T, false>(2, c, v, go, gv),
+        (3, false) => inner::<T, false>(3, c, v, go, gv),
+        (4, false) => inner::<T, false>(4, c, v, go, gv),
+        (l, true) => inner::<T, true>(l, c, v, go, gv),
+        (l, false) => inner::<T, false>(l, c, v, go, gv),
+    }
+}
+
+/// Vector–Jacobian product at one point, `Σ_j go[j] ∂Y_j/∂v`, without forming the Jacobian:
+/// with `Y_{l,±m} = K q_l^m (a_m | b_m)`, the `a/b` part contributes
+/// `Σ_m (S⁺_m ∇a_m + S⁻_m ∇b_m)` (`S^±_m = Σ_l go_{l,±m} K q_l^m`) and the `q` part
+/// `Σ_{l,m} (go_{l,+m} a_m + go_{l,−m} b_m) K (∂_Z q, ∂_s q)`, with `∇s = 2(X, Y, Z)`.
+#[inline(always)]
+fn vjp_kernel<T: Real, const NORMALIZE: bool>(
+    lmax: usize,
+    c: &Coeffs<T>,
+    v: [T; 3],
+    go: &[T],
+) -> [T; 3] {
+    let d = (lmax + 1) * (lmax + 1);
+    let n = tri(lmax, lmax) + 1;
+    let go = &go[..d];
+    let (k, c1, c2) = (&c.k[..n], &c.c1[..n], &c.c2[..n]);
+    let (u, norm) = if NORMALIZE {
+        normalized(v)
+    } else {
+        (v, T::ONE)
+    };
+    let (sx, sy, sz) = (u[2], u[0], u[1]);
+    let s = sx * sx + sy * sy + sz * sz;
+    let (mut a, mut b) = (T::ONE, T::ZERO);
+    let (mut gx, mut gy, mut gz, mut gs) = (T::ZERO, T::ZERO, T::ZERO, T::ZERO);
+    for m in 0..=lmax {
+        let (pa, pb) = (a, b);
+        if m > 0 {
+            let na = sx * a - sy * b;
+            b = sx * b + sy * a;
+            a = na;
+        }
+        let (mut sa, mut sb) = (T::ZERO, T::ZERO);
+        let (mut q1, mut q1z, mut q1s) = (T::ONE, T::ZERO, T::ZERO);
+        let (mut q2, mut q2z, mut q2s) = (T::ZERO, T::ZERO, T::ZERO);
+        for l in m..=lmax {
+            let t = tri(l, m);
+            let (q, qz, qs) = if l == m {
+                (T::ONE, T::ZERO, T::ZERO)
+            } else {
+                let (e1, e2) = (c1[t], c2[t]);
+                (
+                    e1 * sz * q1 - e2 * s * q2,
+                    e1 * (q1 + sz * q1z) - e2 * s * q2z,
+                    e1 * sz * q1s - e2 * (q2 + s * q2s),
+                )
+            };
+            let base = l * l + l;
+            let coef = if m == 0 {
+                let w = go[base] * k[t];
+                sa += w * q;
+                w
+            } else {
+                let (wa, wb) = (go[base + m] * k[t], go[base - m] * k[t]);
+                sa += wa * q;
+                sb += wb * q;
+                wa * a + wb * b
+            };
+            gz += coef * qz;
+            gs += coef * qs;
+            if l > m {
+                (q2, q2z, q2s) = (q1, q1z, q1s);
+                (q1, q1z, q1s) = (q, qz, qs);
+            }
+        }
+        if m > 0 {
+            // ∇a_m = m (a_{m-1}, −b_{m-1}), ∇b_m = m (b_{m-1}, a_{m-1}).
+            let mf = T::from_f64(m as f64);
+            gx += mf * (sa * pa + sb * pb);
+            gy += mf * (sb * pa - sa * pb);
+        }
+    }
+    let two = T::from_f64(2.0);
+    let std = [gx + two * sx * gs, gy + two * sy * gs, gz + two * sz * gs];
+    // Standard (X, Y, Z) = e3nn (z, x, y).
+    let mut g = [std[1], std[2], std[0]];
+    if NORMALIZE {
+        let inv = T::ONE / norm;
+        let dot = u[0] * g[0] + u[1] * g[1] + u[2] * g[2];
+        for i in 0..3 {
+            g[i] = (g[i] - dot * u[i]) * inv;
+        }
+    }
+    g
 }
 
 /// Forward and gradient at one point; `grad[j]` is `∂Y_j/∂v` in e3nn coordinates.

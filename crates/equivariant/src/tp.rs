@@ -746,7 +746,8 @@ impl<T: Real> PathKernel<T> {
 }
 
 impl fmt::Display for TensorProductPlan {
-    /// One line per path: `i1:4x1o ⊗ i2:1x1o → o:4x0e  uvw  pw=0.316228  w[64..80]`.
+    /// A header, then one line per path: `  1:4x1o x 0:1x1o -> 0:4x0e  uvw  pw=0.316228  w[64..80]`
+    /// (block index:block of each operand, mode, path weight, weight range).
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
@@ -776,5 +777,52 @@ impl fmt::Display for TensorProductPlan {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plan_prints_as_a_path_table() {
+        let plan = TensorProductPlan::fully_connected(
+            &"1x0e+1x1o".parse().unwrap(),
+            &"1x1o".parse().unwrap(),
+            &"1x1o+1x0e".parse().unwrap(),
+            TpNormalization::default(),
+        );
+        assert_eq!(
+            plan.to_string(),
+            "TensorProductPlan 1x0e+1x1o x 1x1o -> 1x1o+1x0e (2 weights)\n  \
+             0:1x0e x 0:1x1o -> 0:1x1o  uvw  pw=1.732051  w[0..1]\n  \
+             1:1x1o x 0:1x1o -> 1:1x0e  uvw  pw=1.000000  w[1..2]\n"
+        );
+    }
+
+    #[test]
+    fn invalid_paths_are_typed_errors() {
+        let a: Irreps = "2x0e+1x1o".parse().unwrap();
+        let b: Irreps = "1x1o".parse().unwrap();
+        let o: Irreps = "2x1o+1x2e+1x1o".parse().unwrap();
+        let norm = TpNormalization::default();
+        let bad = |spec: PathSpec| TensorProductPlan::new(&a, &b, &o, &[spec], norm).unwrap_err();
+        assert!(matches!(
+            bad(PathSpec::weighted(0, 0, 1, ConnectionMode::Uvw)),
+            TpError::Forbidden { .. }
+        ));
+        assert!(matches!(
+            bad(PathSpec::weighted(0, 3, 0, ConnectionMode::Uvw)),
+            TpError::BlockOutOfRange { which: "in2", .. }
+        ));
+        assert!(matches!(
+            bad(PathSpec::weighted(0, 0, 2, ConnectionMode::Uvu)),
+            TpError::MulMismatch { .. }
+        ));
+        let unweighted = PathSpec {
+            has_weight: false,
+            ..PathSpec::weighted(0, 0, 0, ConnectionMode::Uvw)
+        };
+        assert!(matches!(bad(unweighted), TpError::UnweightedUvw { .. }));
     }
 }

@@ -203,3 +203,37 @@ fn linear_backward_matches_central_differences() {
     let off = lin.irreps_out().offsets()[3];
     assert!(out[off..off + 3].iter().all(|&v| v == 0.0));
 }
+
+#[test]
+fn sh_backward_equals_jacobian_contraction_for_every_degree() {
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let n = 50;
+    let v: Vec<[f64; 3]> = (0..n)
+        .map(|_| [gaussian(&mut rng), gaussian(&mut rng), gaussian(&mut rng)])
+        .collect();
+    for lmax in 0..=7 {
+        for normalize in [true, false] {
+            let sh = SphericalHarmonics::new(lmax, ShNormalization::Integral, normalize);
+            let d = sh.dim();
+            let (mut y, mut jac) = (vec![0.0; n * d], vec![0.0; n * d * 3]);
+            sh.eval_batch_with_grad(&v, &mut y, &mut jac, Parallelism::Sequential)
+                .unwrap();
+            let go = randn(&mut rng, n * d);
+            let mut gv = vec![[0.0; 3]; n];
+            sh.backward_batch(&v, &go, &mut gv, Parallelism::Sequential)
+                .unwrap();
+            for i in 0..n {
+                for k in 0..3 {
+                    let expect: f64 = (0..d)
+                        .map(|j| go[i * d + j] * jac[(i * d + j) * 3 + k])
+                        .sum();
+                    let scale = 1.0 + expect.abs();
+                    assert!(
+                        (gv[i][k] - expect).abs() / scale < 1e-12,
+                        "lmax {lmax}, normalize {normalize}"
+                    );
+                }
+            }
+        }
+    }
+}
