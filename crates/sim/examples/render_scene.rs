@@ -1,6 +1,6 @@
 //! Renders one episode from one ceiling camera to a PNG.
 //!
-//! `cargo run --release -p edf-sim --example render_scene -- TASK SCENARIO INDEX CAMERA OUT.png [WIDTH HEIGHT]`
+//! `cargo run --release -p edf-sim --example render_scene -- TASK SCENARIO SPLIT INDEX CAMERA OUT.png [WIDTH HEIGHT]`
 //! (camera 0–8 row-major over the 3 × 3 grid, 4 is the centre one).
 
 use anyhow::{Context, Result};
@@ -12,14 +12,15 @@ use std::path::PathBuf;
 fn main() -> Result<()> {
     let a: Vec<String> = std::env::args().skip(1).collect();
     anyhow::ensure!(
-        a.len() >= 5,
-        "usage: TASK SCENARIO INDEX CAMERA OUT.png [WIDTH HEIGHT]"
+        a.len() >= 6,
+        "usage: TASK SCENARIO SPLIT INDEX CAMERA OUT.png [WIDTH HEIGHT]"
     );
-    let id = EpisodeId::try_new(a[0].parse()?, a[1].parse()?, Split::Eval, a[2].parse()?)?;
-    let cam: usize = a[3].parse()?;
-    let out = PathBuf::from(&a[4]);
-    let (w, h) = if a.len() >= 7 {
-        (a[5].parse()?, a[6].parse()?)
+    let split: Split = a[2].parse()?;
+    let id = EpisodeId::try_new(a[0].parse()?, a[1].parse()?, split, a[3].parse()?)?;
+    let cam: usize = a[4].parse()?;
+    let out = PathBuf::from(&a[5]);
+    let (w, h) = if a.len() >= 8 {
+        (a[6].parse()?, a[7].parse()?)
     } else {
         (640, 480)
     };

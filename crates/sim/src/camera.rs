@@ -345,11 +345,12 @@ impl RayScene {
             if matches!(rp.part.shape, crate::geometry::Shape::HalfSpace { .. }) {
                 continue;
             }
-            let (pose, shape) = convert::part(&rp.part).map_err(|source| CameraError::Shape {
-                object: *obj,
-                part: k,
-                source,
-            })?;
+            let (pose, shape) =
+                convert::render_part(&rp.part).map_err(|source| CameraError::Shape {
+                    object: *obj,
+                    part: k,
+                    source,
+                })?;
             aabbs.push(shape.compute_aabb(&pose));
             shapes.push((pose, shape));
             meta.push((*obj as u32, rp.color));

@@ -107,6 +107,46 @@ pub(crate) fn part(part: &Part) -> Result<(Pose, SharedShape), ConvertError> {
     Ok((pose(&iso), shape))
 }
 
+/// A part as a parry shape for **ray casting**: like [`part`], but convex hulls and cylinders
+/// become triangle meshes of the same surface (parry casts rays on meshes through their BVH,
+/// which is robust and fast; the support-map cast on thin or nearly flat hulls is neither).
+/// Cylinders are faceted with 48 sides (the facets sit on the circle at their vertices).
+///
+/// # Errors
+/// [`ConvertError`] for a degenerate hull or a mesh parry rejects.
+pub(crate) fn render_part(p: &Part) -> Result<(Pose, SharedShape), ConvertError> {
+    match &p.shape {
+        Shape::ConvexHull { points } => {
+            let pts: Vec<Vector> = points.iter().map(point).collect();
+            let (v, t) = parry3d::transformation::try_convex_hull(&pts).map_err(|_| {
+                ConvertError::DegenerateHull {
+                    points: points.len(),
+                }
+            })?;
+            if t.is_empty() {
+                return Err(ConvertError::DegenerateHull {
+                    points: points.len(),
+                });
+            }
+            let n = (v.len(), t.len());
+            let shape = SharedShape::trimesh(v, t).map_err(|e| ConvertError::BadMesh {
+                vertices: n.0,
+                triangles: n.1,
+                reason: format!("{e:?}"),
+            })?;
+            Ok((pose(&p.pose), shape))
+        }
+        Shape::Cylinder {
+            half_height,
+            radius,
+        } => part(&Part {
+            shape: crate::geometry::cylinder_mesh(*radius, -half_height, *half_height, 48),
+            pose: p.pose,
+        }),
+        _ => part(p),
+    }
+}
+
 /// The parts of one body as a single parry compound (the collider shape of a dynamic object).
 ///
 /// # Errors

@@ -149,3 +149,24 @@ fn noise_free_oracle_poses_satisfy_the_task_relations() {
         "{modes:?}"
     );
 }
+
+#[test]
+fn a_dataset_round_trips_through_mcap() {
+    let g = Gripper::franka();
+    let s = spec(Task::BowlsOnDishes, Scenario::Default, Split::Demo, 1);
+    let demos = episode_demos(&s, &g, &tiny()).unwrap();
+    let dataset = edf_data::Dataset {
+        meta: edf_data::DatasetMeta {
+            name: "test".into(),
+            extra: Default::default(),
+        },
+        demos,
+    };
+    let dir = std::env::temp_dir().join(format!("edf-sim-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("demos.mcap");
+    edf_data::write_dataset(&path, &dataset, &edf_data::WriteOptions::default()).unwrap();
+    let back = edf_data::read_dataset(&path).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(back, dataset);
+}

@@ -1,0 +1,111 @@
+//! `edf-demos`: writes a task's scripted demonstration dataset.
+//!
+//! ```text
+//! cargo run --release -p edf-sim --bin edf-demos -- --task mug-on-hanger --out DIR \
+//!     [--episodes 10] [--width 320] [--height 240]
+//! ```
+//!
+//! Writes, into `DIR/<task>/`: `episode_XXXX.json` (the full [`EpisodeSpec`], enough to rebuild
+//! the scene bit for bit) and `demos.mcap`, the demonstration dataset in `edf-data`'s MCAP
+//! format (docs/DATA_FORMAT.md; bowls-on-dishes gives three records per episode). Demonstrations
+//! come from the default scenario, demo split (seeds 0..episodes; instance = index / 2), as in
+//! docs/BENCHMARK.md. Filtering them through the rapier evaluator comes with issue 6.
+
+use anyhow::{Context, Result, bail};
+use edf_sim::demo::{DemoConfig, episode_demos};
+use edf_sim::gripper::Gripper;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use std::path::{Path, PathBuf};
+
+struct Args {
+    task: Task,
+    out: PathBuf,
+    episodes: u64,
+    width: usize,
+    height: usize,
+}
+
+fn parse() -> Result<Args> {
+    let mut task = None;
+    let mut out = None;
+    let (mut episodes, mut width, mut height) = (10, 320, 240);
+    let mut it = std::env::args().skip(1);
+    while let Some(a) = it.next() {
+        let mut val = || it.next().with_context(|| format!("{a} needs a value"));
+        match a.as_str() {
+            "--task" => task = Some(val()?.parse::<Task>()?),
+            "--out" => out = Some(PathBuf::from(val()?)),
+            "--episodes" => episodes = val()?.parse()?,
+            "--width" => width = val()?.parse()?,
+            "--height" => height = val()?.parse()?,
+            other => bail!(
+                "unknown argument {other:?} (expected --task, --out, --episodes, --width, --height)"
+            ),
+        }
+    }
+    Ok(Args {
+        task: task
+            .context("--task is required (mug-on-hanger, bowls-on-dishes, bottles-on-shelf)")?,
+        out: out.context("--out DIR is required")?,
+        episodes,
+        width,
+        height,
+    })
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let args = parse()?;
+    let dir = args.out.join(args.task.name());
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let gripper = Gripper::franka();
+    let mut cfg = DemoConfig::default();
+    (cfg.scene.width, cfg.scene.height) = (args.width, args.height);
+    (cfg.grasp.width, cfg.grasp.height) = (args.width, args.height);
+    let mut demos = Vec::new();
+    for i in 0..args.episodes {
+        let id = EpisodeId::try_new(args.task, Scenario::Default, Split::Demo, i)?;
+        let spec = EpisodeSpec::generate(id)?;
+        let d = episode_demos(&spec, &gripper, &cfg)?;
+        write_atomic(
+            &dir.join(format!("episode_{i:04}.json")),
+            serde_json::to_string_pretty(&spec)?.as_bytes(),
+        )?;
+        eprintln!(
+            "episode {i}: {} step(s), scene cloud {} points, modes {:?}",
+            d.len(),
+            d[0].pick.scene_cloud().len(),
+            d.iter()
+                .map(|x| (x.pick.modes()[0].clone(), x.place.modes()[0].clone()))
+                .collect::<Vec<_>>()
+        );
+        demos.extend(d);
+    }
+    let dataset = edf_data::Dataset {
+        meta: edf_data::DatasetMeta {
+            name: format!("edf-sim {} demonstrations", args.task.name()),
+            extra: Default::default(),
+        },
+        demos,
+    };
+    write_dataset(&dir, &dataset)?;
+    Ok(())
+}
+
+/// Writes the dataset as `DIR/<task>/demos.mcap` with `edf-data` (atomic).
+fn write_dataset(dir: &Path, dataset: &edf_data::Dataset) -> Result<()> {
+    let path = dir.join("demos.mcap");
+    edf_data::write_dataset(&path, dataset, &edf_data::WriteOptions::default())?;
+    eprintln!(
+        "wrote {} ({} demonstrations)",
+        path.display(),
+        dataset.demos.len()
+    );
+    Ok(())
+}
