@@ -81,6 +81,10 @@ fn block_at(sh: &SphericalHarmonics, l: u32, points: &[[f64; 3]]) -> DMatrix<f64
 
 /// `D_l(R)`, `(2l+1) × (2l+1)`, in e3nn's real basis, for a proper rotation matrix `R`.
 ///
+/// The matrix is defined through the harmonics, `Y_l(R x) = D_l(R) Y_l(x)`, so for an improper
+/// `R` (`det R = −1`) it returns `(−1)^l D_l(−R)`, the action on the harmonics. For the
+/// parity-aware representation of arbitrary irreps use [`crate::Irreps::wigner_d`].
+///
 /// # Panics
 /// If `l > MAX_LMAX`.
 pub fn wigner_d(l: u32, r: &Matrix3<f64>) -> DMatrix<f64> {
