@@ -286,7 +286,7 @@ impl SphericalHarmonics {
     fn dispatch_fwd<T: Real>(&self, c: &Coeffs<T>, v: &[[T; 3]], out: &mut [T]) {
         // Constant `lmax` arguments let the compiler unroll the recursion for l ≤ 4.
         match (self.lmax, self.normalize) {
-            (0, _) => out.fill(T::ONE),
+            (0, _) => out.fill(c.k[0]),
             (1, true) => fwd_loop::<T, true>(1, c, v, out),
             (2, true) => fwd_loop::<T, true>(2, c, v, out),
             (3, true) => fwd_loop::<T, true>(3, c, v, out),
@@ -643,6 +643,29 @@ mod tests {
         ];
         for (a, b) in out.iter().zip(expect) {
             assert!((a - b).abs() < 1e-14, "{out:?}");
+        }
+    }
+
+    #[test]
+    fn every_lmax_agrees_with_the_leading_blocks_of_a_larger_one() {
+        let v = [0.2_f64, -0.9, 0.4];
+        for norm in [
+            ShNormalization::Component,
+            ShNormalization::Integral,
+            ShNormalization::Norm,
+        ] {
+            for normalize in [true, false] {
+                let big = SphericalHarmonics::new(6, norm, normalize).eval(v);
+                for lmax in 0..6 {
+                    let small = SphericalHarmonics::new(lmax, norm, normalize);
+                    let mut out = vec![0.0; small.dim()];
+                    small
+                        .eval_batch(&[v], &mut out, Parallelism::Sequential)
+                        .unwrap();
+                    assert_eq!(&out[..], &big[..small.dim()], "{norm:?}, lmax {lmax}");
+                    assert_eq!(small.eval_with_grad(v).0, out);
+                }
+            }
         }
     }
 
