@@ -56,6 +56,6 @@ pub use config::{
     PreprocessConfig, Preset, QueryConfig, Resolution, Task, TimeEmbeddingConfig, TrainConfig,
 };
 pub use error::{ModelError, TrainError};
-pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelScoreField};
+pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};
 pub use preprocess::{Cloud, preprocess_grasp, preprocess_scene};
 pub use train::{StepLoss, TrainEvent, Trainer, TrainingExample};

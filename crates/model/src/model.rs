@@ -118,6 +118,36 @@ fn rotate_features(feats: &Tensor, irreps: &Irreps, poses: &[Se3]) -> Result<Ten
     Tensor::cat(&parts, 2)?.reshape((b * q, dim))
 }
 
+/// `G_k ψ` for every query feature (per block, `G_k` the e3nn so(3) generator of degree `l`).
+fn generator_apply(feats: &Tensor, irreps: &Irreps, k: usize) -> Result<Tensor> {
+    let q = feats.dim(0)?;
+    let mut parts = Vec::new();
+    let mut off = 0;
+    for blk in irreps.iter() {
+        let d = blk.ir.dim();
+        let x = feats.narrow(1, off, blk.mul * d)?;
+        off += blk.mul * d;
+        if blk.ir.l() == 0 {
+            parts.push(x.zeros_like()?);
+            continue;
+        }
+        let g = &edf_equivariant::wigner::so3_generators(blk.ir.l())[k];
+        let mut gt = Vec::with_capacity(d * d);
+        for i in 0..d {
+            for j in 0..d {
+                gt.push(g[(j, i)]);
+            }
+        }
+        let gt = Tensor::from_vec(gt, (d, d), feats.device())?.to_dtype(feats.dtype())?;
+        parts.push(
+            x.reshape((q * blk.mul, d))?
+                .matmul(&gt)?
+                .reshape((q, blk.mul * d))?,
+        );
+    }
+    Tensor::cat(&parts, 1)
+}
+
 /// Cross product of `(…, 3)` tensors (broadcasting).
 fn cross(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let c = |t: &Tensor, i: usize| t.narrow(D::Minus1, i, 1);
@@ -445,6 +475,132 @@ impl EdfModel {
             .collect())
     }
 
+    /// The energy critic on the same encoders (method.md §2.9):
+    /// `E(g) = (1/dim_φ) Σ_q w_q ‖φ_t(Rq + p) − D(R)ψ_q‖²` for every pose, `(B,)`.
+    /// `t` is passed to the scene field (ignored when it is time-independent, as the reference
+    /// critic's). Requires the field's and the queries' irreps to agree.
+    pub fn energies(
+        &self,
+        scene: &EncodedScene,
+        grasp: &EncodedGrasp,
+        poses: &[Se3],
+        t: f64,
+    ) -> Result<Tensor> {
+        self.energy_graph(scene, grasp, poses, t, None)
+    }
+
+    /// Energies and their scores `−∂E` along the body-frame directions `g·exp(ξ)`, by candle's
+    /// autodiff: the pose enters to first order in `ξ = (ω, ν)` at `ξ = 0`,
+    /// `x = R(q + ω × q + ν) + p` and `D(R)(I + Σ_k ω_k G_k)ψ` (`G_k` the so(3) generators of each
+    /// degree), which has the exact first derivative. Returns the energies and the dimensionless
+    /// scores `(A·(−∂_ω E), L·(−∂_ν E))` of the reference's critic (`score_head_ebm.py`).
+    ///
+    /// Training the critic with the DSM loss needs the gradient of this score with respect to
+    /// the parameters (a second derivative), which candle's detached gradients and the fused
+    /// kernels' first-order backward passes do not provide; see the crate report.
+    pub fn energy_scores(
+        &self,
+        scene: &EncodedScene,
+        grasp: &EncodedGrasp,
+        poses: &[Se3],
+        t: f64,
+    ) -> Result<(Vec<f64>, Vec<Twist>)> {
+        let b = poses.len();
+        let xi = candle_core::Var::zeros((b, 6), self.dtype, &self.device)?;
+        let e = self.energy_graph(scene, grasp, poses, t, Some(xi.as_tensor()))?;
+        let grads = e.sum_all()?.backward()?;
+        let g = grads
+            .get(xi.as_tensor())
+            .cloned()
+            .unwrap_or(xi.as_tensor().zeros_like()?)
+            .to_dtype(DType::F64)?
+            .to_vec2::<f64>()?;
+        let (a, l) = (self.cfg.ang_mult, self.cfg.lin_mult);
+        let scores = g
+            .iter()
+            .map(|r| {
+                Twist::new(
+                    Vector3::new(-r[0], -r[1], -r[2]) * a,
+                    Vector3::new(-r[3], -r[4], -r[5]) * l,
+                )
+            })
+            .collect();
+        let e = e.to_dtype(DType::F64)?.to_vec1::<f64>()?;
+        Ok((e, scores))
+    }
+
+    fn energy_graph(
+        &self,
+        scene: &EncodedScene,
+        grasp: &EncodedGrasp,
+        poses: &[Se3],
+        t: f64,
+        xi: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        if self.field.irreps_out() != &grasp.irreps {
+            candle_core::bail!(
+                "energy critic: field irreps {} differ from query irreps {}",
+                self.field.irreps_out(),
+                grasp.irreps
+            );
+        }
+        let b = poses.len();
+        let q = grasp.points.len();
+        let dim = grasp.irreps.dim();
+        let mut x = Vec::with_capacity(b * q);
+        for g in poses {
+            for p in &grasp.points {
+                let v = g.transform_point(&Vector3::from(*p));
+                x.push([v.x, v.y, v.z]);
+            }
+        }
+        let mut xt = positions_tensor(&x, self.dtype, &self.device)?;
+        let mut psi = rotate_features(&grasp.features, &grasp.irreps, poses)?;
+        if let Some(xi) = xi {
+            let omega = xi.narrow(1, 0, 3)?.unsqueeze(1)?; // (B, 1, 3)
+            let nu = xi.narrow(1, 3, 3)?.unsqueeze(1)?;
+            let qs = positions_tensor(&grasp.points, self.dtype, &self.device)?.unsqueeze(0)?;
+            let local = (cross(&omega, &qs)?.broadcast_add(&nu))?; // (B, Q, 3) body frame
+            let mut rt = Vec::with_capacity(b * 9);
+            for g in poses {
+                let m = g.rotation().matrix();
+                for i in 0..3 {
+                    for j in 0..3 {
+                        rt.push(m[(j, i)]);
+                    }
+                }
+            }
+            let rt = Tensor::from_vec(rt, (b, 3, 3), &self.device)?.to_dtype(self.dtype)?;
+            xt = (xt + local.matmul(&rt)?.reshape((b * q, 3))?)?;
+            for k in 0..3 {
+                let gk = generator_apply(&grasp.features, &grasp.irreps, k)?;
+                let rotated = rotate_features(&gk, &grasp.irreps, poses)?.reshape((b, q, dim))?;
+                let wk = xi.narrow(1, k, 1)?.unsqueeze(2)?; // (B, 1, 1)
+                psi = (psi + rotated.broadcast_mul(&wk)?.reshape((b * q, dim))?)?;
+            }
+        }
+        let phi = self.field.forward(&scene.sources, &x, &xt, Some(t))?;
+        let d2 = (phi - psi)?.sqr()?.sum(1)?.reshape((b, q))?;
+        let w = grasp.weights.reshape((1, q))?;
+        let e = (d2.broadcast_mul(&w)?.sum(1)? / dim as f64)?;
+        Ok(e)
+    }
+
+    /// An [`edf_sampler::EnergyField`] over this model's critic at the fixed time `t`.
+    pub fn energy_field<'a>(
+        &'a self,
+        scene: EncodedScene,
+        grasp: EncodedGrasp,
+        t: f64,
+    ) -> ModelEnergyField<'a> {
+        ModelEnergyField {
+            model: self,
+            scene,
+            grasp,
+            t,
+        }
+    }
+
     /// A [`edf_sampler::ScoreField`] over this model with the scene and grasp encoded once.
     pub fn score_field<'a>(
         &'a self,
@@ -501,6 +657,43 @@ impl edf_sampler::ScoreField for ModelScoreField<'_> {
             let p = k.to_physical(t, h)?;
             *o = Twist::new(p.omega, p.nu * s);
         }
+        Ok(())
+    }
+}
+
+/// The critic as the sampler's energy field (poses in metres), at a fixed diffusion time.
+pub struct ModelEnergyField<'a> {
+    model: &'a EdfModel,
+    scene: EncodedScene,
+    grasp: EncodedGrasp,
+    t: f64,
+}
+
+impl edf_sampler::EnergyField for ModelEnergyField<'_> {
+    fn energy(
+        &mut self,
+        poses: &[Se3],
+        out: &mut [f64],
+    ) -> std::result::Result<(), edf_sampler::FieldError> {
+        if out.len() != poses.len() {
+            return Err(format!(
+                "energy: out has {} entries for {} poses",
+                out.len(),
+                poses.len()
+            )
+            .into());
+        }
+        let s = self.model.cfg.preprocess.unit_per_metre;
+        let internal: Vec<Se3> = poses
+            .iter()
+            .map(|g| Se3::new(*g.rotation(), g.translation() * s))
+            .collect();
+        let e = self
+            .model
+            .energies(&self.scene, &self.grasp, &internal, self.t)?
+            .to_dtype(DType::F64)?
+            .to_vec1::<f64>()?;
+        out.copy_from_slice(&e);
         Ok(())
     }
 }
