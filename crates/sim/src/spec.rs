@@ -114,7 +114,7 @@ pub enum Scenario {
     Default,
     /// Unseen instances of the object and the target.
     UnseenInstances,
-    /// Lying / raised / upside-down objects, wide target poses.
+    /// Lying or raised objects, wide target poses.
     UnseenPoses,
     /// 2–4 unseen distractors.
     UnseenDistractors,
@@ -452,7 +452,7 @@ pub struct ObjectSpec {
     /// Pose of the object frame in the world, `(qw, qx, qy, qz, x, y, z)`.
     #[serde(with = "pose7")]
     pub pose: Isometry3<f64>,
-    /// How the pose was chosen (`"upright"`, `"lying"`, `"upside_down"`, `"tilted"`, ...).
+    /// How the pose was chosen (`"upright"`, `"lying"`, `"raised"`, `"tilted"`).
     pub pose_mode: String,
 }
 
@@ -987,14 +987,9 @@ fn unseen_object_pose(
             "lying".to_owned(),
             raise,
         ),
-        ObjectKind::Bowl(_) => {
-            if rng.random_bool(0.5) {
-                let flip = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI);
-                (yaw(psi) * flip, "upside_down".to_owned(), 0.0)
-            } else {
-                (yaw(psi), "raised".to_owned(), rng.random_range(0.02..0.07))
-            }
-        }
+        // A bowl upside down could only be pinched by its foot ring and never be set upright
+        // on a dish with one grasp, so unseen bowl poses raise it on a pedestal instead.
+        ObjectKind::Bowl(_) => (yaw(psi), "raised".to_owned(), rng.random_range(0.02..0.07)),
         _ => (yaw(psi), "upright".to_owned(), 0.0),
     }
 }
