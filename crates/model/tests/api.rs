@@ -1,0 +1,157 @@
+//! The batched API at the crate's boundaries: preprocessing, the sampler adapter (units), a
+//! short Langevin run on the model, and the non-finite guard of training.
+
+mod common;
+
+use candle_core::{DType, Device};
+use edf_data::PointCloud;
+use edf_equivariant::nn::SeededVarMap;
+use edf_lie::{Se3, Twist};
+use edf_model::train::{Trainer, TrainingExample};
+use edf_model::{
+    BoxBounds, Cloud, EdfModel, PreprocessConfig, Resolution, Task, TrainConfig, TrainError,
+    preprocess_scene,
+};
+use edf_sampler::{EnergyField, Piece, Sampler, SamplerConfig, ScoreField, StageSchedule};
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+#[test]
+fn preprocessing_crops_voxelizes_and_scales() {
+    let pts = vec![
+        Point3::new(0.001f32, 0.001, 0.001),
+        Point3::new(0.004, 0.002, 0.003),
+        Point3::new(0.5, 0.5, 0.5),
+        Point3::new(2.0, 0.0, 0.0),
+    ];
+    let cols = vec![
+        [0.0f32, 0.0, 0.0],
+        [1.0, 1.0, 1.0],
+        [0.5, 0.5, 0.5],
+        [0.2; 3],
+    ];
+    let cloud = PointCloud::try_new(pts, cols, None).unwrap();
+    let cfg = PreprocessConfig {
+        scene_crop_m: Some(BoxBounds {
+            min: [-1.0; 3],
+            max: [1.0; 3],
+        }),
+        voxel_size_m: Some(0.01),
+        unit_per_metre: 100.0,
+    };
+    let c = preprocess_scene(&cloud, &cfg).unwrap();
+    assert_eq!(
+        c.len(),
+        2,
+        "crop drops (2, 0, 0); the first two share a 1 cm voxel"
+    );
+    let p = c.positions()[0];
+    assert!((p[0] - 0.25).abs() < 1e-5 && (p[1] - 0.15).abs() < 1e-5 && (p[2] - 0.2).abs() < 1e-5);
+    assert!((c.colors()[0][0] - 0.5).abs() < 1e-6);
+    assert!((c.positions()[1][0] - 50.0).abs() < 1e-4);
+    let empty = PreprocessConfig {
+        scene_crop_m: Some(BoxBounds {
+            min: [5.0; 3],
+            max: [6.0; 3],
+        }),
+        ..cfg
+    };
+    assert!(preprocess_scene(&cloud, &empty).is_err());
+}
+
+fn model() -> EdfModel {
+    let vars = SeededVarMap::new(2);
+    EdfModel::new(
+        &common::tiny(Task::Pick),
+        vars.var_builder(DType::F32, &Device::Cpu),
+    )
+    .unwrap()
+}
+
+#[test]
+fn score_field_converts_to_physical_scores_in_metres() {
+    let m = model();
+    let scene = common::random_cloud(160, 10.0, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let enc = m.encode_scene(&scene, &mut rng).unwrap();
+    let gr = m.encode_grasp(&scene, &mut rng).unwrap();
+    let poses_cm: Vec<Se3> = (0..4).map(|_| common::random_pose(&mut rng, 3.0)).collect();
+    let t = 0.05;
+    let hat = m.score_twists(&enc, &gr, &poses_cm, t).unwrap();
+    let mut field = m.score_field(enc, gr);
+    assert!((field.kernel().lin_mult() - 0.15).abs() < 1e-12);
+    let poses_m: Vec<Se3> = poses_cm
+        .iter()
+        .map(|g| Se3::new(*g.rotation(), g.translation() / 100.0))
+        .collect();
+    let mut out = vec![Twist::zero(); 4];
+    field.score(&poses_m, t, &mut out).unwrap();
+    let (a, l) = (2.5, 0.15);
+    for (o, h) in out.iter().zip(&hat) {
+        // ŝ = (A√t s_ω, L√t s_ν) with L in metres.
+        let back = Twist::new(o.omega * (a * t.sqrt()), o.nu * (l * t.sqrt()));
+        assert!(
+            (back.to_rot_first() - h.to_rot_first()).norm()
+                < 1e-9 * (1.0 + h.to_rot_first().norm())
+        );
+    }
+}
+
+#[test]
+fn the_sampler_runs_on_the_model_and_the_critic_ranks() {
+    let m = model();
+    let scene = common::random_cloud(160, 10.0, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let enc = m.encode_scene(&scene, &mut rng).unwrap();
+    let gr = m.encode_grasp(&scene, &mut rng).unwrap();
+    let mut field = m.score_field(enc.clone(), gr.clone());
+    let mut config = SamplerConfig::new(vec![StageSchedule::new(
+        "low",
+        vec![Piece::new(1.0, 0.1, 4, 0.02, 1.0)],
+    )]);
+    config.initial = edf_sampler::InitialPoses::Fixed {
+        pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    };
+    let sampler = Sampler::new(config).unwrap();
+    let out = sampler
+        .sample(&mut [&mut field as &mut dyn ScoreField], 3, &mut rng)
+        .unwrap();
+    assert_eq!(out.poses.len(), 3);
+    assert!(out.poses.iter().all(|g| g.translation().norm().is_finite()));
+    let mut critic = m.energy_field(enc, gr, 1.0);
+    let mut e = vec![0.0; 3];
+    critic.energy(&out.poses, &mut e).unwrap();
+    assert!(e.iter().all(|x| x.is_finite() && *x > 0.0));
+}
+
+#[test]
+fn a_diverging_run_stops_with_the_step_and_keeps_the_last_checkpoint() {
+    let scene = common::random_cloud(160, 10.0, 1);
+    let ex = TrainingExample {
+        name: "diverge".into(),
+        grasp: Cloud::try_new("grasp cloud", vec![[0.0, 0.0, 10.0]], vec![[0.5; 3]]).unwrap(),
+        scene,
+        target: Se3::from_translation(Vector3::new(0.0, 0.0, -10.0)),
+    };
+    let mut tc = TrainConfig::reference(Resolution::Low, 5, 1);
+    tc.contact_radius_m = 0.05;
+    tc.n_origins = 2;
+    tc.adam.lr = 1e30;
+    tc.checkpoint_every = 1;
+    let dir = std::env::temp_dir().join(format!("edf-model-{}-diverge", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut tr = Trainer::new(&common::tiny(Task::Pick), tc).unwrap();
+    let err = tr.run(&[ex], Some(&dir), |_| {}).unwrap_err();
+    let TrainError::NonFinite { step, .. } = &err else {
+        panic!("expected NonFinite, got {err:?}")
+    };
+    assert!(err.to_string().contains(&format!("step {step}")));
+    let resumed = Trainer::resume(&dir).unwrap();
+    assert_eq!(
+        resumed.steps_done(),
+        *step,
+        "the last good checkpoint is the step before"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
