@@ -156,3 +156,29 @@ pub(crate) fn compound(parts: &[Part]) -> Result<SharedShape, ConvertError> {
     let shapes = parts.iter().map(part).collect::<Result<Vec<_>, _>>()?;
     Ok(SharedShape::compound(shapes))
 }
+
+/// glam vector → nalgebra point.
+#[allow(dead_code)] // Used by the rapier evaluator (`eval`).
+pub(crate) fn from_point(v: Vector) -> Point3<f64> {
+    Point3::from(from_vector(v))
+}
+
+/// glam quaternion → nalgebra rotation (renormalized in `f64`).
+#[allow(dead_code)] // Used by the rapier evaluator (`eval`).
+pub(crate) fn from_rotation(q: &Rotation) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        f64::from(q.w),
+        f64::from(q.x),
+        f64::from(q.y),
+        f64::from(q.z),
+    ))
+}
+
+/// parry/rapier pose → nalgebra isometry.
+#[allow(dead_code)] // Used by the rapier evaluator (`eval`).
+pub(crate) fn from_pose(p: &Pose) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        nalgebra::Translation3::from(from_vector(p.translation)),
+        from_rotation(&p.rotation),
+    )
+}
