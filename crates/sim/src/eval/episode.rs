@@ -1,0 +1,1031 @@
+//! The pick test, the place test, the object-only place check and the legacy z-drop test.
+
+use super::EvalError;
+use super::checks;
+use super::world::{EvalParams, Include, Owner, SimWorld, Trace, held_parts, interp, shift};
+use crate::convert;
+use crate::demo::{PoseNoise, ScriptedStep, script_step};
+use crate::gripper::Gripper;
+use crate::scene::Scene;
+use crate::spec::{EpisodeSpec, Role, Task};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use parry3d::query::{self, ShapeCastOptions};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{PI, TAU};
+
+/// Why a pick failed (benchmark.md §3.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PickFailure {
+    /// A gripper collider penetrates the scene by more than 2 mm at the pre-grasp pose.
+    PregraspCollision,
+    /// The gripper penetrates the fixed environment by more than 5 mm on the approach.
+    ApproachCollision,
+    /// Not both fingers on the target after closing.
+    NoGrasp,
+    /// Both fingers on another object.
+    WrongObject,
+    /// Lost during the lift.
+    DroppedLift,
+    /// Lost during the shake.
+    DroppedShake,
+    /// Held, but moved in the hand beyond the slip thresholds.
+    Slipped,
+}
+
+impl PickFailure {
+    /// The snake-case label.
+    pub fn label(self) -> &'static str {
+        match self {
+            PickFailure::PregraspCollision => "pregrasp_collision",
+            PickFailure::ApproachCollision => "approach_collision",
+            PickFailure::NoGrasp => "no_grasp",
+            PickFailure::WrongObject => "wrong_object",
+            PickFailure::DroppedLift => "dropped_lift",
+            PickFailure::DroppedShake => "dropped_shake",
+            PickFailure::Slipped => "slipped",
+        }
+    }
+}
+
+/// Why a place failed (benchmark.md §3.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlaceFailure {
+    /// Object or gripper more than 5 mm inside the environment at the place pose.
+    PlacePenetration,
+    /// The object left with the retreating gripper.
+    StuckInGripper,
+    /// Still moving or creeping at the end of the settle.
+    Unstable,
+    /// Touches the table, the floor or a pedestal.
+    Fell,
+    /// Rests on a distractor, another object or another target.
+    WrongSupport,
+    /// Mug: not touching a peg, or the peg does not pass through the handle loop.
+    NotByHandle,
+    /// Bowl: tilted against the dish normal or upside down.
+    Orientation,
+    /// Bowl: centre farther than half the dish radius from the dish centre.
+    OffCenter,
+    /// Bowl: less than 80 % of the bowl–dish normal impulse is vertical.
+    Leaning,
+    /// Bowl or bottle: not touching its target.
+    NotOnTarget,
+    /// Bottle: more than 15° from upright, or upside down.
+    Tilt,
+    /// Bottle: base centre not inside a board with a 1 cm margin.
+    OffBoard,
+    /// Bottle: touches a second board.
+    WrongLevel,
+}
+
+impl PlaceFailure {
+    /// The snake-case label.
+    pub fn label(self) -> &'static str {
+        match self {
+            PlaceFailure::PlacePenetration => "place_penetration",
+            PlaceFailure::StuckInGripper => "stuck_in_gripper",
+            PlaceFailure::Unstable => "unstable",
+            PlaceFailure::Fell => "fell",
+            PlaceFailure::WrongSupport => "wrong_support",
+            PlaceFailure::NotByHandle => "not_by_handle",
+            PlaceFailure::Orientation => "orientation",
+            PlaceFailure::OffCenter => "off_center",
+            PlaceFailure::Leaning => "leaning",
+            PlaceFailure::NotOnTarget => "not_on_target",
+            PlaceFailure::Tilt => "tilt",
+            PlaceFailure::OffBoard => "off_board",
+            PlaceFailure::WrongLevel => "wrong_level",
+        }
+    }
+}
+
+/// Result of the pick test.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PickOutcome {
+    /// `None` on success.
+    pub failure: Option<PickFailure>,
+    /// Deepest gripper penetration at the pre-grasp pose (m).
+    pub pregrasp_penetration: f64,
+    /// Deepest gripper–environment penetration on the approach (m).
+    pub approach_penetration: f64,
+    /// In-hand slip between the end of the lift and the end of the shake (m; NaN when the
+    /// test stopped earlier).
+    pub slip_translation: f64,
+    /// In-hand slip (rad; NaN when the test stopped earlier).
+    pub slip_rotation: f64,
+}
+
+impl PickOutcome {
+    /// Whether the pick succeeded.
+    pub fn success(&self) -> bool {
+        self.failure.is_none()
+    }
+}
+
+/// Result of the legacy z-drop test.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ZDropOutcome {
+    /// The object stayed above the table top with table, floor, pedestals and gripper gone.
+    pub success: bool,
+    /// Height of the object origin after 2 s (m).
+    pub final_z: f64,
+}
+
+/// Result of the place test.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlaceOutcome {
+    /// `None` on success.
+    pub failure: Option<PlaceFailure>,
+    /// No collision-free pre-place sweep was found; the gripper was teleported to the place
+    /// pose (not a failure by itself).
+    pub no_free_approach: bool,
+    /// Deepest object/gripper–environment penetration at the place pose (m).
+    pub penetration: f64,
+    /// The object's final pose, `(qw, qx, qy, qz, x, y, z)`.
+    pub final_pose: [f64; 7],
+    /// Legacy z-drop on the snapshot at the place pose.
+    pub zdrop: ZDropOutcome,
+}
+
+impl PlaceOutcome {
+    /// Whether the place succeeded.
+    pub fn success(&self) -> bool {
+        self.failure.is_none()
+    }
+}
+
+/// One pick-and-place step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepOutcome {
+    /// The pick.
+    pub pick: PickOutcome,
+    /// The place (only when the pick succeeded).
+    pub place: Option<PlaceOutcome>,
+}
+
+impl StepOutcome {
+    /// Pick and place both succeeded.
+    pub fn success(&self) -> bool {
+        self.pick.success() && self.place.as_ref().is_some_and(PlaceOutcome::success)
+    }
+}
+
+/// Every step of an episode (steps after a failed one are not run).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    /// Episode index.
+    pub index: u64,
+    /// Steps in order.
+    pub steps: Vec<StepOutcome>,
+    /// Number of steps the task has.
+    pub n_steps: usize,
+}
+
+impl EpisodeOutcome {
+    /// Every step's pick succeeded.
+    pub fn pick_success(&self) -> bool {
+        self.steps.len() == self.n_steps && self.steps.iter().all(|s| s.pick.success())
+    }
+
+    /// Every step succeeded.
+    pub fn place_success(&self) -> bool {
+        self.steps.len() == self.n_steps && self.steps.iter().all(StepOutcome::success)
+    }
+
+    /// Every step's z-drop succeeded (the legacy metric).
+    pub fn zdrop_success(&self) -> bool {
+        self.steps.len() == self.n_steps
+            && self
+                .steps
+                .iter()
+                .all(|s| s.place.as_ref().is_some_and(|p| p.zdrop.success))
+    }
+
+    /// The first failure label, if any.
+    pub fn failure_label(&self) -> Option<&'static str> {
+        for s in &self.steps {
+            if let Some(f) = s.pick.failure {
+                return Some(f.label());
+            }
+            if let Some(f) = s.place.as_ref().and_then(|p| p.failure) {
+                return Some(f.label());
+            }
+        }
+        None
+    }
+}
+
+/// Checks that a pose is finite with a unit quaternion (`what` names it in the error).
+///
+/// # Errors
+/// [`EvalError::NonFinitePose`], [`EvalError::NonUnitQuaternion`].
+pub fn validate_pose(what: &'static str, p: &Isometry3<f64>) -> Result<(), EvalError> {
+    let q = p.rotation.quaternion();
+    let t = p.translation.vector;
+    let v = [q.w, q.i, q.j, q.k, t.x, t.y, t.z];
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(EvalError::NonFinitePose { what, value: v });
+    }
+    let norm = q.norm();
+    if (norm - 1.0).abs() > 1e-6 {
+        return Err(EvalError::NonUnitQuaternion { what, norm });
+    }
+    Ok(())
+}
+
+/// The evaluator of one task.
+#[derive(Debug, Clone)]
+pub struct Evaluator {
+    task: Task,
+    params: EvalParams,
+    gripper: Gripper,
+}
+
+/// The pick's state handed to the place.
+pub(crate) struct Held {
+    pub tcp_obj: Isometry3<f64>,
+}
+
+impl Evaluator {
+    /// An evaluator for `task` with the bundled Franka-sized gripper.
+    pub fn new(task: Task, params: EvalParams) -> Self {
+        Self::with_gripper(task, params, Gripper::franka())
+    }
+
+    /// An evaluator with another gripper description.
+    pub fn with_gripper(task: Task, params: EvalParams, gripper: Gripper) -> Self {
+        Self {
+            task,
+            params,
+            gripper,
+        }
+    }
+
+    /// The task.
+    pub fn task(&self) -> Task {
+        self.task
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &EvalParams {
+        &self.params
+    }
+
+    /// The gripper.
+    pub fn gripper(&self) -> &Gripper {
+        &self.gripper
+    }
+
+    fn check_inputs(
+        &self,
+        spec: &EpisodeSpec,
+        scene: &Scene,
+        step: usize,
+    ) -> Result<usize, EvalError> {
+        if spec.id.task != self.task {
+            return Err(EvalError::WrongTask {
+                expected: self.task,
+                found: spec.id.task,
+            });
+        }
+        if scene.objects.len() != spec.objects.len() {
+            return Err(EvalError::SceneMismatch {
+                scene: scene.objects.len(),
+                spec: spec.objects.len(),
+            });
+        }
+        let s = spec.steps.get(step).ok_or(EvalError::StepOutOfRange {
+            step,
+            steps: spec.steps.len(),
+        })?;
+        let o = &scene.objects[s.object];
+        if !matches!(o.body, crate::spec::BodyKind::Dynamic { .. }) || o.visual_only {
+            return Err(EvalError::NotDynamic(o.name.clone()));
+        }
+        Ok(s.object)
+    }
+
+    /// Runs the pick test from `pick_tcp` and, if it succeeds, the place test to `place_tcp`,
+    /// in `scene` (the spec's scene, possibly with earlier steps' objects moved). With
+    /// `trace`, poses are recorded every 8 steps (30 Hz).
+    ///
+    /// # Errors
+    /// [`EvalError`] for invalid poses, a spec of another task, a bad step or scene.
+    pub fn evaluate_step(
+        &self,
+        spec: &EpisodeSpec,
+        scene: &Scene,
+        step: usize,
+        pick_tcp: &Isometry3<f64>,
+        place_tcp: &Isometry3<f64>,
+        trace: Option<&mut Trace>,
+    ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
+        validate_pose("place_tcp", place_tcp)?;
+        self.run_step(spec, scene, step, pick_tcp, &|_| *place_tcp, trace)
+    }
+
+    /// Like [`Evaluator::evaluate_step`], but the place TCP pose is computed from the
+    /// measured in-hand transform (object pose in the TCP frame after the pick), as EDF's
+    /// oracles did: `place_of(tcp_obj)`.
+    ///
+    /// # Errors
+    /// As [`Evaluator::evaluate_step`].
+    pub fn evaluate_step_with(
+        &self,
+        spec: &EpisodeSpec,
+        scene: &Scene,
+        step: usize,
+        pick_tcp: &Isometry3<f64>,
+        place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
+    ) -> Result<StepOutcome, EvalError> {
+        Ok(self
+            .run_step(spec, scene, step, pick_tcp, place_of, None)?
+            .0)
+    }
+
+    fn run_step(
+        &self,
+        spec: &EpisodeSpec,
+        scene: &Scene,
+        step: usize,
+        pick_tcp: &Isometry3<f64>,
+        place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
+        trace: Option<&mut Trace>,
+    ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
+        validate_pose("pick_tcp", pick_tcp)?;
+        let obj = self.check_inputs(spec, scene, step)?;
+        let target = spec.steps[step].target;
+        let mut sim = SimWorld::new(
+            scene,
+            None,
+            &self.params,
+            &self.gripper,
+            &Include {
+                skip: &[],
+                skip_environment: false,
+            },
+        )?;
+        if trace.is_some() {
+            sim.record(8);
+        }
+        let (pick, held) = self.pick(&mut sim, obj, pick_tcp);
+        let place = match held {
+            Some(h) => {
+                let place_tcp = place_of(&h.tcp_obj);
+                validate_pose("place_tcp", &place_tcp)?;
+                Some(self.place(&mut sim, scene, obj, target, &place_tcp, &h)?)
+            }
+            None => None,
+        };
+        let poses = (0..scene.objects.len())
+            .map(|i| sim.object_pose(i).unwrap_or(scene.objects[i].pose))
+            .collect();
+        if let (Some(t), Some(rec)) = (trace, sim.trace.take()) {
+            *t = rec;
+        }
+        Ok((StepOutcome { pick, place }, poses))
+    }
+
+    /// The place check without a gripper (the "teleport" mode of benchmark.md §3.8): the
+    /// object is set at `object_pose` at rest, then the penetration gate, the z-drop on that
+    /// snapshot, the settle and the task relation run as in the place test.
+    ///
+    /// # Errors
+    /// As [`Evaluator::evaluate_step`].
+    pub fn evaluate_object_place(
+        &self,
+        spec: &EpisodeSpec,
+        scene: &Scene,
+        step: usize,
+        object_pose: &Isometry3<f64>,
+    ) -> Result<PlaceOutcome, EvalError> {
+        validate_pose("object_pose", object_pose)?;
+        let obj = self.check_inputs(spec, scene, step)?;
+        let target = spec.steps[step].target;
+        let mut sim = SimWorld::new(
+            scene,
+            None,
+            &self.params,
+            &self.gripper,
+            &Include {
+                skip: &[],
+                skip_environment: false,
+            },
+        )?;
+        sim.set_object_pose(obj, object_pose);
+        sim.step_to(None);
+        let statics = static_depth(&sim, &scene.objects[obj].geometry.collision, object_pose)?;
+        let pen = statics.max(sim.object_penetration(obj, |o| sim.is_fixed(o)));
+        let snapshot = snapshot(&sim, scene);
+        let zd = zdrop(&self.params, &self.gripper, scene, &snapshot, obj)?;
+        if pen > self.params.max_penetration {
+            return Ok(PlaceOutcome {
+                failure: Some(PlaceFailure::PlacePenetration),
+                no_free_approach: false,
+                penetration: pen,
+                final_pose: crate::spec::pose7::to_vec7(object_pose),
+                zdrop: zd,
+            });
+        }
+        let failure = self.settle_and_check(&mut sim, scene, obj, target);
+        Ok(PlaceOutcome {
+            failure,
+            no_free_approach: false,
+            penetration: pen,
+            final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
+            zdrop: zd,
+        })
+    }
+
+    /// The scripted oracle on every step of `spec` (noise `noise`), each step executed in
+    /// physics from the scene the earlier steps left behind.
+    ///
+    /// # Errors
+    /// [`EvalError`] (invalid input, or the oracle found no interference-free pose).
+    pub fn oracle_episode(
+        &self,
+        spec: &EpisodeSpec,
+        noise: &PoseNoise,
+    ) -> Result<EpisodeOutcome, EvalError> {
+        if spec.id.task != self.task {
+            return Err(EvalError::WrongTask {
+                expected: self.task,
+                found: spec.id.task,
+            });
+        }
+        let mut scene = Scene::build(spec);
+        let mut rng = spec.id.pose_rng();
+        rng.set_word_pos(1 << 40);
+        let mut steps = Vec::new();
+        for k in 0..spec.steps.len() {
+            let s: ScriptedStep = script_step(spec, &scene, k, &self.gripper, noise, &mut rng)?;
+            // The oracle places from the measured in-hand transform (benchmark.md §3.5:
+            // `T_tcp = T_obj_place · T_obj→tcp`), as EDF's oracles did.
+            let placed = s.placed_obj;
+            let (out, poses) = self.run_step(
+                spec,
+                &scene,
+                k,
+                &s.pick_tcp,
+                &|tcp_obj| placed * tcp_obj.inverse(),
+                None,
+            )?;
+            if std::env::var("EDF_EVAL_DEBUG").is_ok() {
+                eprintln!("step {k}: modes {} {}", s.pick_mode, s.place_mode);
+            }
+            let ok = out.success();
+            steps.push(out);
+            if !ok {
+                break;
+            }
+            let obj = s.step.object;
+            scene.objects[obj].pose = poses[obj];
+        }
+        Ok(EpisodeOutcome {
+            index: spec.id.index,
+            steps,
+            n_steps: spec.steps.len(),
+        })
+    }
+
+    /// The pick test (benchmark.md §3.6 "Pick").
+    pub(crate) fn pick(
+        &self,
+        sim: &mut SimWorld,
+        obj: usize,
+        tcp: &Isometry3<f64>,
+    ) -> (PickOutcome, Option<Held>) {
+        let p = self.params.clone();
+        let open = self.gripper.left.limits.1;
+        let mut out = PickOutcome {
+            failure: None,
+            pregrasp_penetration: 0.0,
+            approach_penetration: 0.0,
+            slip_translation: f64::NAN,
+            slip_rotation: f64::NAN,
+        };
+        // 1. Pre-grasp.
+        sim.phase = "pregrasp";
+        let pre = tcp * shift(Vector3::new(0.0, 0.0, -p.approach));
+        sim.add_gripper(&pre, open);
+        // One step computes the contacts (rapier registers bodies in its islands on the
+        // first physics step, so a collision-only pass must not come first).
+        sim.step_to(Some(&pre));
+        out.pregrasp_penetration = sim.gripper_penetration(|o| !matches!(o, Owner::Gripper(_)));
+        if out.pregrasp_penetration > p.pregrasp_penetration {
+            out.failure = Some(PickFailure::PregraspCollision);
+            return (out, None);
+        }
+        sim.hold(0.2);
+        // 2. Approach.
+        sim.phase = "approach";
+        let n = sim.n_steps(0.5);
+        for i in 1..=n {
+            let t = interp(&pre, tcp, i as f64 / n as f64);
+            sim.step_to(Some(&t));
+            let d = sim.gripper_penetration(|o| sim.is_fixed(o));
+            out.approach_penetration = out.approach_penetration.max(d);
+            if d > p.max_penetration {
+                out.failure = Some(PickFailure::ApproachCollision);
+                return (out, None);
+            }
+        }
+        // 3. Close: the motor target runs to fully closed and beyond, so a blocked finger
+        // pushes with the force cap.
+        sim.phase = "close";
+        let n = sim.n_steps(1.5);
+        let q_min = self.gripper.left.limits.0 - 0.02;
+        for i in 1..=n {
+            let t = i as f64 * p.dt;
+            sim.set_finger_target((open - p.finger_speed * t).max(q_min));
+            sim.step_to(Some(tcp));
+            let q = sim.finger_q();
+            if std::env::var("EDF_EVAL_DEBUG").is_ok() && i % 20 == 0 {
+                let g = sim.gripper.as_ref().unwrap();
+                let fc = g.finger_colliders[0][0];
+                let oc = sim.objects[obj].as_ref().unwrap().colliders[0];
+                let pair = sim.w.narrow_phase.contact_pair(fc, oc);
+                eprintln!(
+                    "  t {:.3} q {:?} target {:.4} pair {:?} active {:?} pen {:.4}",
+                    t,
+                    q,
+                    g.target,
+                    pair.map(|p| p.manifolds().len()),
+                    pair.map(|p| p.has_any_active_contact()),
+                    sim.object_penetration(obj, |o| matches!(o, Owner::Gripper(_)))
+                );
+            }
+            if t > 0.2 && sim.finger_speed() < 0.001 && (q[0] < open - 0.002) {
+                break;
+            }
+        }
+        sim.set_finger_target(q_min);
+        sim.hold(0.1);
+        let (l, r) = (sim.finger_touches(0), sim.finger_touches(1));
+        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
+            eprintln!(
+                "closed: q {:?} touches {l:?} {r:?} obj {obj} t {}",
+                sim.finger_q(),
+                sim.time
+            );
+            let g = sim.gripper.as_ref().unwrap();
+            for k in 0..2 {
+                let fc = g.finger_colliders[k][0];
+                let oc = sim.objects[obj].as_ref().unwrap().colliders[0];
+                if let Some(pair) = sim.w.narrow_phase.contact_pair(fc, oc) {
+                    let d: Vec<Vec<f32>> = pair
+                        .manifolds()
+                        .iter()
+                        .map(|m| m.points.iter().map(|p| p.dist).collect())
+                        .collect();
+                    let ds: Vec<Vec<f32>> = pair
+                        .solver_manifolds()
+                        .iter()
+                        .map(|m| m.points.iter().map(|p| p.dist).collect())
+                        .collect();
+                    eprintln!(
+                        "   finger {k}: active {} dists {d:?} solver {ds:?}",
+                        pair.has_any_active_contact()
+                    );
+                }
+            }
+        }
+        if !(l.contains(&obj) && r.contains(&obj)) {
+            let other = l
+                .iter()
+                .find(|j| r.contains(j) && sim.objects[**j].as_ref().is_some_and(|b| b.dynamic));
+            out.failure = Some(if other.is_some() {
+                PickFailure::WrongObject
+            } else {
+                PickFailure::NoGrasp
+            });
+            return (out, None);
+        }
+        // 4. Lift 0.2 m over 1 s, hold 0.5 s.
+        sim.phase = "lift";
+        let lifted = shift(Vector3::new(0.0, 0.0, 0.20)) * tcp;
+        let n = sim.n_steps(1.0);
+        for i in 1..=n {
+            sim.step_to(Some(&interp(tcp, &lifted, i as f64 / n as f64)));
+        }
+        sim.hold(0.5);
+        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
+            eprintln!(
+                "lift: q {:?} touches {:?} {:?} minz {} obj {:?} tcp {:?}",
+                sim.finger_q(),
+                sim.finger_touches(0),
+                sim.finger_touches(1),
+                sim.object_min_z(obj),
+                sim.object_pose(obj).map(|p| p.translation.vector),
+                sim.tcp().translation.vector
+            );
+        }
+        if !self.holding(sim, obj) {
+            out.failure = Some(PickFailure::DroppedLift);
+            return (out, None);
+        }
+        let in_hand_lift = sim.tcp().inverse() * sim.object_pose(obj).expect("object");
+        // 5. Shake: ±5 cm along x, then y, at 1.5 Hz; ±20° about the TCP x axis at 1 Hz.
+        sim.phase = "shake";
+        for axis in [Vector3::x(), Vector3::y()] {
+            let n = sim.n_steps(1.0 / 1.5);
+            for i in 1..=n {
+                let u = i as f64 / n as f64;
+                let off = 0.05 * wave(u);
+                sim.step_to(Some(&(shift(axis * off) * lifted)));
+            }
+        }
+        let n = sim.n_steps(1.0);
+        for i in 1..=n {
+            let u = i as f64 / n as f64;
+            let a = 20f64.to_radians() * wave(u);
+            let r = Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), a),
+            );
+            sim.step_to(Some(&(lifted * r)));
+        }
+        sim.hold(0.5);
+        if !self.holding(sim, obj) {
+            out.failure = Some(PickFailure::DroppedShake);
+            return (out, None);
+        }
+        let in_hand = sim.tcp().inverse() * sim.object_pose(obj).expect("object");
+        let slip = in_hand_lift.inverse() * in_hand;
+        out.slip_translation = slip.translation.vector.norm();
+        out.slip_rotation = slip.rotation.angle();
+        if out.slip_translation > p.max_slip_translation || out.slip_rotation > p.max_slip_rotation
+        {
+            out.failure = Some(PickFailure::Slipped);
+            return (out, None);
+        }
+        (out, Some(Held { tcp_obj: in_hand }))
+    }
+
+    fn holding(&self, sim: &SimWorld, obj: usize) -> bool {
+        sim.finger_touches(0).contains(&obj)
+            && sim.finger_touches(1).contains(&obj)
+            && sim.object_min_z(obj) > self.params.min_lift_height
+    }
+
+    /// The place test (benchmark.md §3.6 "Place").
+    fn place(
+        &self,
+        sim: &mut SimWorld,
+        scene: &Scene,
+        obj: usize,
+        target: usize,
+        place_tcp: &Isometry3<f64>,
+        held: &Held,
+    ) -> Result<PlaceOutcome, EvalError> {
+        let p = self.params.clone();
+        let parts = &scene.objects[obj].geometry.collision;
+        let q = sim.finger_q();
+        let in_hand = held_parts(&self.gripper, q, Some((parts, &held.tcp_obj)));
+        // 1. A collision-free straight sweep out of the place pose.
+        sim.phase = "carry";
+        let dir = free_direction(sim, &in_hand, place_tcp, p.preplace_distance)?;
+        let no_free_approach = dir.is_none();
+        match dir {
+            Some(d) => {
+                let pre = shift(d * p.preplace_distance) * place_tcp;
+                sim.teleport(&pre, Some((obj, &held.tcp_obj)));
+                sim.hold(0.1);
+                sim.phase = "place_approach";
+                let n = sim.n_steps(0.5);
+                for i in 1..=n {
+                    sim.step_to(Some(&interp(&pre, place_tcp, i as f64 / n as f64)));
+                }
+            }
+            None => {
+                sim.teleport(place_tcp, Some((obj, &held.tcp_obj)));
+                sim.step_to(Some(place_tcp));
+            }
+        }
+        // 2. Penetration gate: the rigidly carried gripper + object at the place pose, and the
+        // simulated ones.
+        let statics = static_depth(sim, &in_hand, place_tcp)?;
+        let dynamic = sim
+            .object_penetration(obj, |o| sim.is_fixed(o))
+            .max(sim.gripper_penetration(|o| sim.is_fixed(o)));
+        let pen = statics.max(dynamic);
+        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
+            eprintln!(
+                "gate: statics {statics:.4} obj {:.4} grip {:.4} dir {dir:?}",
+                sim.object_penetration(obj, |o| sim.is_fixed(o)),
+                sim.gripper_penetration(|o| sim.is_fixed(o))
+            );
+            let env = sim.fixed_shapes();
+            let g = sim.gripper.as_ref().unwrap();
+            for c in &g.colliders {
+                let col = &sim.w.colliders[*c];
+                eprintln!("   sim collider aabb {:?}", col.compute_aabb());
+                for pair in sim.w.narrow_phase.contact_pairs_with(*c) {
+                    eprintln!(
+                        "      pair {:?}-{:?} manifolds {}",
+                        sim.owner(pair.collider1),
+                        sim.owner(pair.collider2),
+                        pair.manifolds().len()
+                    );
+                }
+            }
+            for part in in_hand.iter().take(5) {
+                let (pp, sh) = convert::part(&crate::geometry::Part {
+                    shape: part.shape.clone(),
+                    pose: place_tcp * part.pose,
+                })?;
+                eprintln!("   static aabb {:?}", sh.compute_aabb(&pp));
+            }
+            for (k, part) in in_hand.iter().enumerate() {
+                let one = static_depth(sim, std::slice::from_ref(part), place_tcp)?;
+                if one > 0.001 {
+                    eprintln!(
+                        "   part {k}/{} {:?} depth {one:.4} (env {})",
+                        in_hand.len(),
+                        std::mem::discriminant(&part.shape),
+                        env.len()
+                    );
+                }
+            }
+        }
+        let snap = snapshot(sim, scene);
+        let zd = zdrop(&p, &self.gripper, scene, &snap, obj)?;
+        let final_now = sim.object_pose(obj).expect("object");
+        if pen > p.max_penetration {
+            return Ok(PlaceOutcome {
+                failure: Some(PlaceFailure::PlacePenetration),
+                no_free_approach,
+                penetration: pen,
+                final_pose: crate::spec::pose7::to_vec7(&final_now),
+                zdrop: zd,
+            });
+        }
+        // 3. Release over 0.3 s, retreat 10 cm along −TCP z over 0.5 s.
+        sim.phase = "release";
+        let open = self.gripper.left.limits.1;
+        let q0 = sim.finger_q()[0];
+        let n = sim.n_steps(0.3);
+        for i in 1..=n {
+            let u = i as f64 / n as f64;
+            sim.set_finger_target(q0 + (open - q0) * u);
+            sim.step_to(Some(place_tcp));
+        }
+        sim.phase = "retreat";
+        let before = sim.object_pose(obj).expect("object").translation.vector;
+        let back = place_tcp * shift(Vector3::new(0.0, 0.0, -0.10));
+        let n = sim.n_steps(0.5);
+        for i in 1..=n {
+            sim.step_to(Some(&interp(place_tcp, &back, i as f64 / n as f64)));
+        }
+        let retreat_dir = place_tcp.rotation * -Vector3::z();
+        let moved =
+            (sim.object_pose(obj).expect("object").translation.vector - before).dot(&retreat_dir);
+        let touching = sim.finger_touches(0).contains(&obj) || sim.finger_touches(1).contains(&obj);
+        if moved > 0.05 && touching {
+            return Ok(PlaceOutcome {
+                failure: Some(PlaceFailure::StuckInGripper),
+                no_free_approach,
+                penetration: pen,
+                final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
+                zdrop: zd,
+            });
+        }
+        let failure = self.settle_and_check(sim, scene, obj, target);
+        Ok(PlaceOutcome {
+            failure,
+            no_free_approach,
+            penetration: pen,
+            final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
+            zdrop: zd,
+        })
+    }
+
+    /// Settle, stability, support and task relation (steps 4–6 of the place test).
+    fn settle_and_check(
+        &self,
+        sim: &mut SimWorld,
+        scene: &Scene,
+        obj: usize,
+        target: usize,
+    ) -> Option<PlaceFailure> {
+        let p = &self.params.clone();
+        sim.phase = "settle";
+        let n = sim.n_steps(p.settle);
+        let n_last_speed = sim.n_steps(0.5);
+        let n_last_drift = sim.n_steps(1.0);
+        let (mut vmax, mut wmax) = (0.0f64, 0.0f64);
+        let mut start_drift = None;
+        for i in 1..=n {
+            sim.step_to(None);
+            if n - i < n_last_speed {
+                let (v, w) = sim.object_speed(obj);
+                vmax = vmax.max(v);
+                wmax = wmax.max(w);
+            }
+            if n - i == n_last_drift {
+                start_drift = sim.object_pose(obj);
+            }
+        }
+        let end = sim.object_pose(obj).expect("object");
+        let drift = start_drift.map_or(Isometry3::identity(), |s| s.inverse() * end);
+        let fall_through = end.translation.vector.z < crate::spec::FLOOR_Z + 0.05;
+        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
+            eprintln!(
+                "settle: vmax {vmax:.4} wmax {wmax:.4} drift {:.4} {:.4} touches {:?}",
+                drift.translation.vector.norm(),
+                drift.rotation.angle(),
+                sim.object_touches(obj)
+            );
+        }
+        if !fall_through
+            && (vmax > p.max_settle_speed
+                || wmax > p.max_settle_spin
+                || drift.translation.vector.norm() > p.max_drift_translation
+                || drift.rotation.angle() > p.max_drift_rotation)
+        {
+            return Some(PlaceFailure::Unstable);
+        }
+        let touches = sim.object_touches(obj);
+        let owners: Vec<usize> = touches
+            .iter()
+            .filter_map(|o| match o {
+                Owner::Object { index, .. } => Some(*index),
+                Owner::Gripper(_) => None,
+            })
+            .collect();
+        if fall_through
+            || owners
+                .iter()
+                .any(|&j| scene.objects[j].role == Role::Environment)
+        {
+            return Some(PlaceFailure::Fell);
+        }
+        if owners.iter().any(|&j| {
+            j != target
+                && matches!(
+                    scene.objects[j].role,
+                    Role::Distractor | Role::Manipulated | Role::Target
+                )
+        }) {
+            return Some(PlaceFailure::WrongSupport);
+        }
+        checks::relation(sim, scene, obj, target, &touches, p)
+    }
+}
+
+/// A smooth one-cycle wave on `u ∈ [0, 1]`: `(sin 2πu − ½ sin 4πu) / (3√3/4)`, which starts
+/// and ends at rest and peaks at ±1.
+fn wave(u: f64) -> f64 {
+    let th = TAU * u;
+    (th.sin() - 0.5 * (2.0 * th).sin()) / (0.75 * 3f64.sqrt())
+}
+
+/// Poses of every scene object now (objects not in the world keep their scene pose).
+fn snapshot(sim: &SimWorld, scene: &Scene) -> Vec<Isometry3<f64>> {
+    (0..scene.objects.len())
+        .map(|i| sim.object_pose(i).unwrap_or(scene.objects[i].pose))
+        .collect()
+}
+
+/// The deepest penetration of `parts` (at `frame`) into the fixed environment, by exact
+/// parry contact queries (unsupported pairs count as 0).
+fn static_depth(
+    sim: &SimWorld,
+    parts: &[crate::geometry::Part],
+    frame: &Isometry3<f64>,
+) -> Result<f64, EvalError> {
+    let env = sim.fixed_shapes();
+    let mut d: f64 = 0.0;
+    for part in parts {
+        let world = crate::geometry::Part {
+            shape: part.shape.clone(),
+            pose: frame * part.pose,
+        };
+        let (pose, shape) = convert::part(&world)?;
+        let aabb = shape.compute_aabb(&pose);
+        for (epose, eshape) in &env {
+            if !parry3d::bounding_volume::BoundingVolume::intersects(
+                &aabb,
+                &eshape.compute_aabb(epose),
+            ) {
+                continue;
+            }
+            // The environment shape goes first: parry 0.31's support-map–half-space contact
+            // is wrong when the half-space is the second shape (it passes the inverse pose).
+            if let Ok(Some(c)) = query::contact(epose, eshape.as_ref(), &pose, shape.as_ref(), 0.0)
+            {
+                d = d.max(-f64::from(c.dist));
+            }
+        }
+    }
+    Ok(d)
+}
+
+/// Candidate sweep directions: world +z, −TCP z, then 48 directions spread over the
+/// hemisphere around −TCP z (a Fibonacci spiral).
+fn candidate_directions(tcp: &Isometry3<f64>) -> Vec<Vector3<f64>> {
+    let back = tcp.rotation * -Vector3::z();
+    let mut out = vec![Vector3::z(), back];
+    let frame = crate::geometry::z_to(&back);
+    let golden = PI * (3.0 - 5f64.sqrt());
+    for k in 0..48 {
+        let z = 1.0 - (k as f64 + 0.5) / 48.0;
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        let phi = golden * k as f64;
+        out.push(frame * Vector3::new(r * phi.cos(), r * phi.sin(), z));
+    }
+    out
+}
+
+/// The first candidate direction whose straight sweep of `parts` (TCP frame) from `tcp` over
+/// `dist` is free of the fixed environment (exact parry shape casts; initial contacts that
+/// the sweep moves out of are ignored).
+fn free_direction(
+    sim: &SimWorld,
+    parts: &[crate::geometry::Part],
+    tcp: &Isometry3<f64>,
+    dist: f64,
+) -> Result<Option<Vector3<f64>>, EvalError> {
+    let env = sim.fixed_shapes();
+    let env_aabbs: Vec<_> = env.iter().map(|(p, s)| s.compute_aabb(p)).collect();
+    let shapes = parts
+        .iter()
+        .map(|part| {
+            convert::part(&crate::geometry::Part {
+                shape: part.shape.clone(),
+                pose: tcp * part.pose,
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let opts = ShapeCastOptions {
+        max_time_of_impact: 1.0,
+        target_distance: 0.0,
+        stop_at_penetration: false,
+        compute_impact_geometry_on_penetration: false,
+    };
+    'dirs: for d in candidate_directions(tcp) {
+        let vel = convert::vector(&(d * dist));
+        for (pose, shape) in &shapes {
+            let a0 = shape.compute_aabb(pose);
+            let moved = parry3d::math::Pose::from_parts(pose.translation + vel, pose.rotation);
+            let a =
+                parry3d::bounding_volume::BoundingVolume::merged(&a0, &shape.compute_aabb(&moved));
+            for (k, (epose, eshape)) in env.iter().enumerate() {
+                if !parry3d::bounding_volume::BoundingVolume::intersects(&a, &env_aabbs[k]) {
+                    continue;
+                }
+                // Environment first, as in `static_depth`.
+                match query::cast_shapes(
+                    epose,
+                    parry3d::math::Vector::ZERO,
+                    eshape.as_ref(),
+                    pose,
+                    vel,
+                    shape.as_ref(),
+                    opts,
+                ) {
+                    Ok(None) => {}
+                    _ => continue 'dirs,
+                }
+            }
+        }
+        return Ok(Some(d));
+    }
+    Ok(None)
+}
+
+/// The legacy z-drop test (EDF's `check_place_success`): from the snapshot `poses`, with the
+/// table, floor, pedestals and gripper removed, 2 s of gravity; success iff the object's
+/// origin is still above the table top (z = 0).
+///
+/// # Errors
+/// [`EvalError::Convert`] for a shape parry cannot represent.
+pub fn zdrop(
+    params: &EvalParams,
+    gripper: &Gripper,
+    scene: &Scene,
+    poses: &[Isometry3<f64>],
+    obj: usize,
+) -> Result<ZDropOutcome, EvalError> {
+    let mut sim = SimWorld::new(
+        scene,
+        Some(poses),
+        params,
+        gripper,
+        &Include {
+            skip: &[],
+            skip_environment: true,
+        },
+    )?;
+    let n = sim.n_steps(2.0);
+    for _ in 0..n {
+        sim.step_to(None);
+    }
+    let z = sim.object_pose(obj).expect("object").translation.vector.z;
+    Ok(ZDropOutcome {
+        success: z > 0.0,
+        final_z: z,
+    })
+}
