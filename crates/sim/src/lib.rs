@@ -38,6 +38,7 @@ pub mod camera;
 pub mod collide;
 pub(crate) mod convert;
 pub mod demo;
+pub mod eval;
 pub mod geometry;
 pub mod gripper;
 pub mod image;
