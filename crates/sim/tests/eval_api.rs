@@ -1,0 +1,101 @@
+//! The evaluator's input validation, determinism and basic failure labels.
+
+use edf_sim::eval::{EvalError, EvalParams, Evaluator, PickFailure};
+use edf_sim::scene::Scene;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use nalgebra::{Isometry3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
+
+fn spec(task: Task, index: u64) -> EpisodeSpec {
+    EpisodeSpec::generate(EpisodeId::try_new(task, Scenario::Default, Split::Eval, index).unwrap())
+        .unwrap()
+}
+
+/// A top-down TCP pose (approach −z) at `p`.
+fn top_down(p: Vector3<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(p),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+    )
+}
+
+#[test]
+fn invalid_inputs_are_errors() {
+    let s = spec(Task::MugOnHanger, 0);
+    let scene = Scene::build(&s);
+    let ev = Evaluator::new(Task::MugOnHanger, EvalParams::default());
+    let ok = top_down(Vector3::new(0.0, 0.0, 0.3));
+    let mut nan = ok;
+    nan.translation.vector.x = f64::NAN;
+    assert!(matches!(
+        ev.evaluate_step(&s, &scene, 0, &nan, &ok, None),
+        Err(EvalError::NonFinitePose {
+            what: "pick_tcp",
+            ..
+        })
+    ));
+    let skew = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, 0.3),
+        Unit::new_unchecked(Quaternion::new(0.9, 0.0, 0.0, 0.0)),
+    );
+    assert!(matches!(
+        ev.evaluate_step(&s, &scene, 0, &ok, &skew, None),
+        Err(EvalError::NonUnitQuaternion {
+            what: "place_tcp",
+            ..
+        })
+    ));
+    assert!(matches!(
+        ev.evaluate_step(&s, &scene, 3, &ok, &ok, None),
+        Err(EvalError::StepOutOfRange { step: 3, steps: 1 })
+    ));
+    let other = spec(Task::BottlesOnShelf, 0);
+    let other_scene = Scene::build(&other);
+    assert!(matches!(
+        ev.evaluate_step(&other, &other_scene, 0, &ok, &ok, None),
+        Err(EvalError::WrongTask {
+            expected: Task::MugOnHanger,
+            found: Task::BottlesOnShelf
+        })
+    ));
+    assert!(matches!(
+        ev.oracle_episode(&other, &Default::default()),
+        Err(EvalError::WrongTask { .. })
+    ));
+}
+
+#[test]
+fn empty_air_and_table_collisions_are_labelled() {
+    let s = spec(Task::MugOnHanger, 1);
+    let scene = Scene::build(&s);
+    let ev = Evaluator::new(Task::MugOnHanger, EvalParams::default());
+    // Far from every object: the fingers close on nothing.
+    let air = top_down(Vector3::new(-0.45, 0.3, 0.15));
+    let (out, _) = ev.evaluate_step(&s, &scene, 0, &air, &air, None).unwrap();
+    assert_eq!(out.pick.failure, Some(PickFailure::NoGrasp));
+    assert!(out.place.is_none());
+    // The TCP 3 cm into the table: the approach must be refused.
+    let deep = top_down(Vector3::new(-0.45, 0.3, -0.03));
+    let (out, _) = ev.evaluate_step(&s, &scene, 0, &deep, &deep, None).unwrap();
+    assert_eq!(out.pick.failure, Some(PickFailure::ApproachCollision));
+    assert!(out.pick.approach_penetration > 0.005);
+    // Spawning inside the table is a pre-grasp collision.
+    let buried = top_down(Vector3::new(-0.45, 0.3, -0.12));
+    let (out, _) = ev
+        .evaluate_step(&s, &scene, 0, &buried, &buried, None)
+        .unwrap();
+    assert_eq!(out.pick.failure, Some(PickFailure::PregraspCollision));
+}
+
+#[test]
+fn outcomes_are_bit_for_bit_deterministic() {
+    let s = spec(Task::BottlesOnShelf, 0);
+    let ev = Evaluator::new(Task::BottlesOnShelf, EvalParams::default());
+    let a = ev.oracle_episode(&s, &Default::default()).unwrap();
+    let b = ev.oracle_episode(&s, &Default::default()).unwrap();
+    // Serialized floats print in shortest round-trip form: equal strings, equal bits.
+    assert_eq!(
+        serde_json::to_string(&a).unwrap(),
+        serde_json::to_string(&b).unwrap()
+    );
+    assert!(a.steps[0].pick.slip_translation.is_finite() || a.steps[0].pick.failure.is_some());
+}
