@@ -541,14 +541,22 @@ pub fn episode_demos(
     for k in 0..spec.steps.len() {
         let s = script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?;
         let obj = s.step.object;
-        let pick_scene = rig.scene_cloud(&scene, &scene_cfg, &[])?;
-        let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &cfg.grasp)?;
-        let place_scene = rig.scene_cloud(&scene, &scene_cfg, &[obj])?;
+        // Every render of the episode draws its own depth-noise streams (when noise is on).
+        let salt = |c: &RenderConfig, j: u64| RenderConfig {
+            noise_seed: c.noise_seed.map(|n| {
+                n ^ spec.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    ^ (4 * k as u64 + j).wrapping_mul(0xD1B5_4A32_D192_ED03)
+            }),
+            ..c.clone()
+        };
+        let pick_scene = rig.scene_cloud(&scene, &salt(&scene_cfg, 0), &[])?;
+        let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &salt(&cfg.grasp, 1))?;
+        let place_scene = rig.scene_cloud(&scene, &salt(&scene_cfg, 2), &[obj])?;
         let place_grasp = grasp_cloud(
             gripper,
             s.closed_opening,
             Some((&scene.objects[obj], &s.tcp_obj)),
-            &cfg.grasp,
+            &salt(&cfg.grasp, 3),
         )?;
         let pick = DemoStep::try_new(pick_scene, pick_grasp, vec![s.pick_tcp])?
             .with_modes(vec![s.pick_mode.clone()])?;

@@ -51,6 +51,12 @@ fn demonstrations_are_complete_and_deterministic() {
         let a = episode_demos(&s, &g, &tiny()).unwrap();
         let b = episode_demos(&s, &g, &tiny()).unwrap();
         assert_eq!(a, b, "{task}");
+        // With depth noise: still deterministic, and different from the perfect clouds.
+        let mut noisy = tiny();
+        noisy.scene.noise_seed = Some(5);
+        let n1 = episode_demos(&s, &g, &noisy).unwrap();
+        assert_eq!(n1, episode_demos(&s, &g, &noisy).unwrap());
+        assert_ne!(n1[0].pick.scene_cloud(), a[0].pick.scene_cloud());
         assert_eq!(a.len(), if task == Task::BowlsOnDishes { 3 } else { 1 });
         for d in &a {
             assert!(d.pick.scene_cloud().len() > 100);

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! cargo run --release -p edf-sim --bin edf-demos -- --task mug-on-hanger --out DIR \
-//!     [--episodes 10] [--width 320] [--height 240]
+//!     [--episodes 10] [--width 320] [--height 240] [--depth-noise SEED]
 //! ```
 //!
 //! Writes, into `DIR/<task>/`: `episode_XXXX.json` (the full [`EpisodeSpec`], enough to rebuild
@@ -23,12 +23,14 @@ struct Args {
     episodes: u64,
     width: usize,
     height: usize,
+    depth_noise: Option<u64>,
 }
 
 fn parse() -> Result<Args> {
     let mut task = None;
     let mut out = None;
     let (mut episodes, mut width, mut height) = (10, 320, 240);
+    let mut depth_noise = None;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         let mut val = || it.next().with_context(|| format!("{a} needs a value"));
@@ -38,8 +40,9 @@ fn parse() -> Result<Args> {
             "--episodes" => episodes = val()?.parse()?,
             "--width" => width = val()?.parse()?,
             "--height" => height = val()?.parse()?,
+            "--depth-noise" => depth_noise = Some(val()?.parse()?),
             other => bail!(
-                "unknown argument {other:?} (expected --task, --out, --episodes, --width, --height)"
+                "unknown argument {other:?} (expected --task, --out, --episodes, --width, --height, --depth-noise)"
             ),
         }
     }
@@ -50,6 +53,7 @@ fn parse() -> Result<Args> {
         episodes,
         width,
         height,
+        depth_noise,
     })
 }
 
@@ -68,6 +72,10 @@ fn main() -> Result<()> {
     let mut cfg = DemoConfig::default();
     (cfg.scene.width, cfg.scene.height) = (args.width, args.height);
     (cfg.grasp.width, cfg.grasp.height) = (args.width, args.height);
+    // Perfect depth by default (the paper's SAPIEN cameras); `--depth-noise SEED` turns on the
+    // seeded noise model of the cameras (scene and grasp cameras draw different streams).
+    cfg.scene.noise_seed = args.depth_noise;
+    cfg.grasp.noise_seed = args.depth_noise.map(|s| s ^ 0x6772_6173_705f_6361);
     let mut demos = Vec::new();
     for i in 0..args.episodes {
         let id = EpisodeId::try_new(args.task, Scenario::Default, Split::Demo, i)?;
