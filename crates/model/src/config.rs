@@ -203,6 +203,23 @@ pub struct ModelConfig {
     pub ang_mult: f64,
     /// Spherical-harmonics degree of the edge attributes (2).
     pub sh_lmax: usize,
+    /// Whether the model is trained as a score model or as an energy critic.
+    pub kind: ModelKind,
+}
+
+/// What the model's output is trained as.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// The score head `ŝ` (method.md §2.6).
+    Score,
+    /// The energy critic `E(g)` (method.md §2.9); its training score is the Lie derivative
+    /// `−∂E` by central differences of step `fd_step` (radians / internal units) along each
+    /// body-frame direction, which keeps the loss differentiable with first-order autodiff.
+    Critic {
+        /// The central-difference step `h`.
+        fd_step: f64,
+    },
 }
 
 fn irreps3(a: usize, b: usize, c: usize) -> String {
@@ -340,7 +357,18 @@ impl ModelConfig {
             lin_mult: edf_lie::REFERENCE_LIN_MULT_CM,
             ang_mult: edf_lie::REFERENCE_ANG_MULT,
             sh_lmax: 2,
+            kind: ModelKind::Score,
         }
+    }
+
+    /// The energy-critic preset of method.md §4 (`pick_ebm` / `place_ebm`): the high-resolution
+    /// pick architecture (pool 0.25, key-field radii 3.5–8 cm) or the place architecture, with
+    /// the time encoding switched off, as a [`ModelKind::Critic`] with `h = 1e-3`.
+    pub fn critic_preset(preset: Preset, task: Task) -> Self {
+        let mut c = Self::preset(preset, task, Resolution::High);
+        c.field.time = None;
+        c.kind = ModelKind::Critic { fd_step: 1e-3 };
+        c
     }
 
     /// Checks the structural constraints the layers need (per-scale lists of equal length,
@@ -366,6 +394,17 @@ impl ModelConfig {
         }
         if self.head.n_vectors == 0 {
             return bad("head.n_vectors", "at least 1");
+        }
+        if let ModelKind::Critic { fd_step } = self.kind {
+            if !(fd_step.is_finite() && fd_step > 0.0) {
+                return bad("kind.critic.fd_step", "a positive finite step");
+            }
+            if self.field.irreps_out != self.psi_irreps_string() {
+                return bad(
+                    "field.irreps_out",
+                    "the same irreps as the query features (the critic compares them)",
+                );
+            }
         }
         self.encoder.validate("encoder")?;
         self.field
@@ -400,6 +439,15 @@ impl ModelConfig {
             }
         }
         Ok(())
+    }
+}
+
+impl ModelConfig {
+    fn psi_irreps_string(&self) -> String {
+        match &self.query {
+            QueryConfig::Static { .. } => self.field.irreps_out.clone(),
+            QueryConfig::Grasp { field, .. } => field.irreps_out.clone(),
+        }
     }
 }
 

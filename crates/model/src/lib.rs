@@ -52,8 +52,9 @@ pub mod preprocess;
 pub mod train;
 
 pub use config::{
-    AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, OrbitalLever,
-    PreprocessConfig, Preset, QueryConfig, Resolution, Task, TimeEmbeddingConfig, TrainConfig,
+    AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, ModelKind,
+    OrbitalLever, PreprocessConfig, Preset, QueryConfig, Resolution, Task, TimeEmbeddingConfig,
+    TrainConfig,
 };
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};

@@ -497,7 +497,8 @@ impl EdfModel {
     ///
     /// Training the critic with the DSM loss needs the gradient of this score with respect to
     /// the parameters (a second derivative), which candle's detached gradients and the fused
-    /// kernels' first-order backward passes do not provide; see the crate report.
+    /// kernels' first-order backward passes do not provide; training therefore uses
+    /// [`EdfModel::critic_scores`] (central differences of the same first-order map).
     pub fn energy_scores(
         &self,
         scene: &EncodedScene,
@@ -527,6 +528,42 @@ impl EdfModel {
             .collect();
         let e = e.to_dtype(DType::F64)?.to_vec1::<f64>()?;
         Ok((e, scores))
+    }
+
+    /// The critic's dimensionless training scores `(A·(−∂_ω E), L·(−∂_ν E))` `(B, 6)`, with each
+    /// derivative a central difference of step `h` of the first-order pose map
+    /// `ξ ↦ (R(q + ω × q + ν) + p, D(R)(I + Σ ω_k G_k)ψ)` (error `O(h²)`), differentiable in the
+    /// parameters with first-order autodiff.
+    pub fn critic_scores(
+        &self,
+        scene: &EncodedScene,
+        grasp: &EncodedGrasp,
+        poses: &[Se3],
+        t: f64,
+        h: f64,
+    ) -> Result<Tensor> {
+        let b = poses.len();
+        let mut all = Vec::with_capacity(12 * b);
+        let mut xi = Vec::with_capacity(12 * b * 6);
+        for k in 0..6 {
+            for sign in [1.0, -1.0] {
+                for g in poses {
+                    all.push(*g);
+                    let mut v = [0.0; 6];
+                    v[k] = sign * h;
+                    xi.extend_from_slice(&v);
+                }
+            }
+        }
+        let xi = Tensor::from_vec(xi, (12 * b, 6), &self.device)?.to_dtype(self.dtype)?;
+        let e = self
+            .energy_graph(scene, grasp, &all, t, Some(&xi))?
+            .reshape((6, 2, b))?;
+        let d = ((e.narrow(1, 0, 1)? - e.narrow(1, 1, 1)?)? / (-2.0 * h))?.reshape((6, b))?;
+        let (a, l) = (self.cfg.ang_mult, self.cfg.lin_mult);
+        let scale =
+            Tensor::from_vec(vec![a, a, a, l, l, l], (6, 1), &self.device)?.to_dtype(self.dtype)?;
+        d.broadcast_mul(&scale)?.t()?.contiguous()
     }
 
     fn energy_graph(

@@ -378,7 +378,12 @@ impl Trainer {
                 poses.push(g);
                 targets.extend(d.to_rot_first().iter().copied());
             }
-            let pred = self.model.scores(&scene, &grasp, &poses, t)?;
+            let pred = match mcfg.kind {
+                crate::config::ModelKind::Score => self.model.scores(&scene, &grasp, &poses, t)?,
+                crate::config::ModelKind::Critic { fd_step } => self
+                    .model
+                    .critic_scores(&scene, &grasp, &poses, t, fd_step)?,
+            };
             let target = Tensor::from_vec(targets, (poses.len(), 6), pred.device())?
                 .to_dtype(pred.dtype())?;
             let diff = (pred - target)?.sqr()?;

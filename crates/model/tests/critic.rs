@@ -79,3 +79,45 @@ fn critic_energy_is_left_invariant() {
         assert!((x - y).abs() < 1e-3 * x.abs(), "{x} vs {y}");
     }
 }
+
+#[test]
+fn critic_training_scores_match_the_autodiff_scores() {
+    let m = model(DType::F64);
+    let scene = common::random_cloud(160, 10.0, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let enc = m.encode_scene(&scene, &mut rng).unwrap();
+    let gr = m.encode_grasp(&scene, &mut rng).unwrap();
+    let poses: Vec<Se3> = (0..3).map(|_| common::random_pose(&mut rng, 3.0)).collect();
+    let (_, exact) = m.energy_scores(&enc, &gr, &poses, 1.0).unwrap();
+    let fd = m.critic_scores(&enc, &gr, &poses, 1.0, 1e-4).unwrap();
+    let fd = fd.to_vec2::<f64>().unwrap();
+    for (x, y) in exact.iter().zip(&fd) {
+        let y = Vector6::from_column_slice(y);
+        let err = (x.to_rot_first() - y).norm() / y.norm();
+        // O(h²) truncation of the central difference (the soft cutoffs have large higher
+        // derivatives near the radii).
+        assert!(err < 1e-4, "relative error {err}");
+    }
+}
+
+#[test]
+fn a_critic_trains_with_the_dsm_loss_at_a_fixed_time() {
+    use edf_model::train::{Trainer, TrainingExample};
+    let mut cfg = common::tiny(Task::Pick);
+    cfg.field.time = None;
+    cfg.kind = edf_model::ModelKind::Critic { fd_step: 1e-3 };
+    let mut tc = edf_model::TrainConfig::critic(1, 5);
+    tc.n_origins = 3;
+    tc.contact_radius_m = 0.05;
+    let ex = TrainingExample {
+        name: "critic/0".into(),
+        scene: common::random_cloud(160, 10.0, 1),
+        grasp: common::random_cloud(20, 2.0, 3),
+        target: Se3::identity(),
+    };
+    let mut tr = Trainer::new(&cfg, tc).unwrap();
+    let before = tr.evaluate(&ex, 50).unwrap().loss;
+    let l = tr.step(&ex).unwrap();
+    assert!(l.loss.is_finite());
+    assert_ne!(tr.evaluate(&ex, 50).unwrap().loss, before);
+}
