@@ -1,0 +1,57 @@
+//! Presets validate, build, and round-trip through JSON.
+
+use candle_core::{DType, Device};
+use edf_equivariant::nn::SeededVarMap;
+use edf_model::{EdfModel, ModelConfig, ModelError, Preset, Resolution, Task};
+
+fn all() -> Vec<ModelConfig> {
+    let mut v = Vec::new();
+    for p in [Preset::Reference, Preset::Cpu] {
+        for t in [Task::Pick, Task::Place] {
+            for r in [Resolution::Low, Resolution::High] {
+                v.push(ModelConfig::preset(p, t, r));
+            }
+            v.push(ModelConfig::critic_preset(p, t));
+        }
+    }
+    v
+}
+
+#[test]
+fn presets_validate_and_round_trip_through_json() {
+    for c in all() {
+        c.validate().unwrap();
+        let json = serde_json::to_string(&c).unwrap();
+        let back: ModelConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, c);
+    }
+}
+
+#[test]
+fn reference_radii_follow_method_section_4() {
+    let c = ModelConfig::preset(Preset::Reference, Task::Pick, Resolution::Low);
+    let r = c.encoder.radii();
+    for (got, want) in r.iter().zip([3.0, 6.708, 15.0, 33.54]) {
+        assert!((got - want).abs() < 1e-2, "{r:?}");
+    }
+    assert_eq!(c.encoder.irreps_out, "64x0e+32x1e+16x2e");
+    assert_eq!(c.encoder.num_heads, 4);
+}
+
+#[test]
+fn cpu_presets_build() {
+    for c in all().into_iter().filter(|c| c.encoder.num_heads == 2) {
+        let vars = SeededVarMap::new(0);
+        EdfModel::new(&c, vars.var_builder(DType::F32, &Device::Cpu)).unwrap();
+    }
+}
+
+#[test]
+fn a_bad_config_names_its_field() {
+    let mut c = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
+    c.field.r_cluster.pop();
+    match c.validate() {
+        Err(ModelError::Config { field, .. }) => assert_eq!(field, "field.r_cluster"),
+        other => panic!("{other:?}"),
+    }
+}
