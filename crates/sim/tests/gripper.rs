@@ -77,3 +77,45 @@ fn the_fixture_file_is_the_bundled_description() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/gripper/franka_hand.urdf");
     assert_eq!(Gripper::from_urdf_file(&path).unwrap(), Gripper::franka());
 }
+
+#[test]
+fn grasp_cloud_lies_on_the_gripper_boxes_in_the_tcp_frame() {
+    use edf_sim::camera::{CropBox, RenderConfig};
+    use edf_sim::geometry::Shape;
+    let g = Gripper::franka();
+    let cfg = RenderConfig {
+        width: 48,
+        height: 36,
+        crop: Some(CropBox::cube(0.2)),
+        ..RenderConfig::default()
+    };
+    for opening in [0.08, 0.02] {
+        let cloud = edf_sim::demo::grasp_cloud(&g, opening, None, &cfg).unwrap();
+        assert!(cloud.len() > 500, "{} points", cloud.len());
+        let boxes: Vec<_> = g
+            .render_parts(opening)
+            .into_iter()
+            .map(|r| match r.part.shape {
+                Shape::Cuboid { half_extents } => (r.part.pose, half_extents),
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        for p in cloud.points() {
+            let p = nalgebra::Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
+            // Distance to the nearest box surface (0 inside).
+            let d = boxes
+                .iter()
+                .map(|(pose, h)| {
+                    let q = pose.inverse() * p;
+                    let out = nalgebra::Vector3::new(
+                        (q.x.abs() - h.x).max(0.0),
+                        (q.y.abs() - h.y).max(0.0),
+                        (q.z.abs() - h.z).max(0.0),
+                    );
+                    out.norm()
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(d < 1e-3, "point {p} is {d} m off the gripper");
+        }
+    }
+}
