@@ -245,13 +245,18 @@ impl TensorField {
             all_src.extend(edges.src.iter().map(|&i| i + off));
             all_dst.extend_from_slice(&edges.dst);
         }
+        let mut post_weight = None;
         if attrs.is_empty() {
-            // No query sees any source point: the block's output for featureless, edgeless
-            // destinations (its biases), computed through an empty graph is not supported by the
-            // kernels, so report it instead of guessing.
-            return Err(candle_core::Error::Msg(
-                "tensor field: no query point has a source point within any scale's radius".into(),
-            ));
+            // No query sees any source point: every query gets the block's output for zero
+            // messages. The kernels need at least one edge, so a single edge with post-softmax
+            // weight 0 stands in (its message is multiplied by 0).
+            let f = self.scales[0].lin.weight().dim(0)?;
+            all_src.push(0);
+            all_dst.push(0);
+            attrs.push(Tensor::zeros((1, dim_sh), self.dtype, &self.device)?);
+            scalars.push(Tensor::zeros((1, f), self.dtype, &self.device)?);
+            biases.push(Tensor::zeros(1, self.dtype, &self.device)?);
+            post_weight = Some(Tensor::zeros(1, self.dtype, &self.device)?);
         }
         let n_src = src.positions.dim(0)?;
         let index = EdgeIndex::new(
@@ -268,7 +273,7 @@ impl TensorField {
             attr: Tensor::cat(&attrs, 0)?,
             scalars: Tensor::cat(&scalars, 0)?,
             logit_bias: Some(Tensor::cat(&biases, 0)?),
-            post_weight: None,
+            post_weight,
         };
         self.block.forward(&src.features, None, &graph)
     }

@@ -129,3 +129,26 @@ fn reference_lever_breaks_the_physical_right_law_when_a_is_not_one() {
     // guards the default lever.
     assert!(right_error(Task::Pick, false, OrbitalLever::Reference) > 1e-2);
 }
+
+#[test]
+fn queries_out_of_every_radius_get_the_zero_message_field() {
+    // All scales finite: poses far from the scene see no source point at all; the field is then
+    // the block's response to zero messages, identical for every such pose.
+    let mut cfg = common::tiny(Task::Pick);
+    cfg.field.r_cluster = vec![Some(3.0), Some(5.0)];
+    let vars = SeededVarMap::new(1);
+    let m = EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).unwrap();
+    let scene = common::random_cloud(100, 5.0, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let enc = m.encode_scene(&scene, &mut rng).unwrap();
+    let gr = m.encode_grasp(&scene, &mut rng).unwrap();
+    let far = |x: f64| Se3::from_translation(nalgebra::Vector3::new(x, 500.0, 0.0));
+    let s = m
+        .score_twists(&enc, &gr, &[far(0.0), far(100.0)], 0.1)
+        .unwrap();
+    assert!(
+        s.iter()
+            .all(|x| x.to_rot_first().iter().all(|v| v.is_finite()))
+    );
+    assert!((s[0].nu - s[1].nu).norm() < 1e-5 * (1.0 + s[0].nu.norm()));
+}
