@@ -1,0 +1,118 @@
+//! Times DSM training steps of a preset on a synthetic 1 cm-voxel scene (a 60 × 60 cm table and a
+//! 12 cm box, ≈4100 points) and reports the peak resident memory of the process.
+//!
+//! `cargo run --profile bench -p edf-model --example train_steps -- <cpu|reference> <pick|place> [steps]`
+
+use std::time::Instant;
+
+use edf_lie::{Se3, So3};
+use edf_model::train::{Trainer, TrainingExample};
+use edf_model::{Cloud, ModelConfig, Preset, Resolution, Task, TrainConfig};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+
+fn scene() -> Cloud {
+    let mut p = Vec::new();
+    for i in -30..30 {
+        for j in -30..30 {
+            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
+        }
+    }
+    for a in -6..6 {
+        for b in 0..12 {
+            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
+            p.extend([[x, -6.0, z], [x, 6.0, z], [-6.0, x, z], [6.0, x, z]]);
+        }
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let c = p
+        .iter()
+        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
+        .collect();
+    Cloud::try_new("scene cloud", p, c).expect("valid cloud")
+}
+
+fn grasp() -> Cloud {
+    let mut p = Vec::new();
+    for k in 0..10 {
+        for s in [-4.0, 4.0] {
+            p.extend([[s, 0.0, k as f64], [s, 1.0, k as f64]]);
+        }
+    }
+    for a in 0..8 {
+        for b in 0..8 {
+            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
+            p.extend([
+                [x, y, 10.5],
+                [x, y, 17.5],
+                [x, -3.5, 10.5 + b as f64],
+                [x, 3.5, 10.5 + b as f64],
+            ]);
+        }
+    }
+    let c = vec![[0.5; 3]; p.len()];
+    Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
+}
+
+fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let preset = match args.get(1).map(String::as_str) {
+        Some("reference") => Preset::Reference,
+        _ => Preset::Cpu,
+    };
+    let task = match args.get(2).map(String::as_str) {
+        Some("place") => Task::Place,
+        _ => Task::Pick,
+    };
+    let steps: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let cfg = ModelConfig::preset(preset, task, Resolution::Low);
+    let mut tc = TrainConfig::reference(Resolution::Low, steps, 0);
+    tc.contact_radius_m = 0.05;
+    let ex = TrainingExample {
+        name: "synthetic".into(),
+        scene: scene(),
+        grasp: grasp(),
+        target: Se3::new(
+            So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
+            Vector3::new(0.0, 0.0, 22.0),
+        ),
+    };
+    let rss0 = peak_rss_mib().unwrap_or(f64::NAN);
+    let mut tr = Trainer::new(&cfg, tc)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let t0 = Instant::now();
+    let enc = tr.model().encode_scene(&ex.scene, &mut rng)?;
+    let t_enc = t0.elapsed().as_secs_f64();
+    let gr = tr.model().encode_grasp(&ex.grasp, &mut rng)?;
+    let poses: Vec<Se3> = (0..20).map(|_| ex.target).collect();
+    let t0 = Instant::now();
+    let _ = tr.model().scores(&enc, &gr, &poses, 0.1)?;
+    let t_score = t0.elapsed().as_secs_f64();
+    eprintln!(
+        "forward: encode scene {t_enc:.3} s ({:?} points per scale), scores of 20 poses {t_score:.3} s",
+        enc.counts()
+    );
+    let mut times = Vec::new();
+    for _ in 0..steps {
+        let t0 = Instant::now();
+        let l = tr.step(&ex)?;
+        times.push(t0.elapsed().as_secs_f64());
+        eprintln!("loss {:.4} ({:.3} s)", l.loss, times.last().unwrap());
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{preset:?} {task:?}: {} scene points; median step {:.3} s over {steps} steps; peak RSS {:.0} MiB (before model {:.0} MiB)",
+        ex.scene.len(),
+        times[times.len() / 2],
+        peak_rss_mib().unwrap_or(f64::NAN),
+        rss0
+    );
+    Ok(())
+}
