@@ -6,8 +6,9 @@
 //! **What it owns.** Preprocessing of scene and grasp clouds ([`preprocess`]), the multiscale
 //! equivariant scene encoder ([`encoder`]), the multiscale tensor field `φ_t(x | O_s)`
 //! ([`field`]), the grasp side (static pick queries or an encoded grasp cloud), the score head
-//! and the batched score API ([`EdfModel`]), the sampler adapter ([`ModelScoreField`], an
-//! [`edf_sampler::ScoreField`]), and DSM training with checkpoints ([`train`]).
+//! and the batched score API ([`EdfModel`]), the energy critic on the same encoders
+//! ([`EdfModel::energies`], [`EdfModel::energy_scores`]), the sampler adapters
+//! ([`ModelScoreField`], [`ModelEnergyField`]), and DSM training with checkpoints ([`train`]).
 //!
 //! **What it is not for.** Sampling (that is `edf-sampler`, which never sees candle), Lie-group
 //! maths and the diffusion kernel (`edf-lie`), the irreps layers (`edf-equivariant`), datasets
@@ -25,7 +26,7 @@
 //! (`PreprocessConfig::unit_per_metre`, 100 = cm as the reference); at the sampler boundary they
 //! are metres. Features are e3nn mul-major irreps in f32.
 //!
-//! ```no_run
+//! ```
 //! use candle_core::{DType, Device};
 //! use edf_equivariant::nn::SeededVarMap;
 //! use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task};
@@ -39,7 +40,8 @@
 //! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
 //! let enc = model.encode_scene(&scene, &mut rng)?;
 //! let grasp = model.encode_grasp(&scene, &mut rng)?;
-//! let s = model.score_twists(&enc, &grasp, &[Se3::identity()], 0.5)?;
+//! let s = model.score_twists(&enc, &grasp, &[Se3::identity()], 0.5)?; // dimensionless (ω, ν)
+//! assert!(s[0].to_rot_first().iter().all(|v| v.is_finite()));
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
