@@ -155,3 +155,26 @@ fn a_diverging_run_stops_with_the_step_and_keeps_the_last_checkpoint() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_demonstration_step_becomes_a_training_example_in_model_units() {
+    use edf_data::DemoStep;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    let cloud = |n: usize, off: f32| {
+        let p = (0..n)
+            .map(|i| Point3::new(0.02 * i as f32 + off, 0.0, 0.0))
+            .collect();
+        PointCloud::try_new(p, vec![[0.5; 3]; n], None).unwrap()
+    };
+    let pose = Isometry3::from_parts(
+        Translation3::new(0.1, 0.2, 0.3),
+        UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
+    );
+    let step = DemoStep::try_new(cloud(10, 0.0), cloud(3, 0.5), vec![pose]).unwrap();
+    let cfg = common::tiny(Task::Place);
+    let ex = TrainingExample::from_step("demo/0/place", &step, &cfg).unwrap();
+    assert_eq!(ex.name, "demo/0/place");
+    assert_eq!(ex.scene.len(), 10);
+    assert!((ex.target.translation() - Vector3::new(10.0, 20.0, 30.0)).norm() < 1e-9);
+    assert!((ex.grasp.positions()[0][0] - 50.0).abs() < 1e-3);
+}

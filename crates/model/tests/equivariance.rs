@@ -27,6 +27,23 @@ fn model(task: Task, lever: OrbitalLever, seed: u64) -> EdfModel {
     EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).unwrap()
 }
 
+/// A tiny model after three DSM steps on a synthetic demonstration.
+fn trained(task: Task) -> edf_model::Trainer {
+    let mut tc = edf_model::TrainConfig::reference(edf_model::Resolution::Low, 3, 8);
+    tc.n_origins = 3;
+    tc.contact_radius_m = 0.05;
+    tc.adam.lr = 3e-3;
+    let ex = edf_model::TrainingExample {
+        name: "brief".into(),
+        scene: common::random_cloud(160, 10.0, 1),
+        grasp: common::random_cloud(120, 6.0, 2),
+        target: Se3::identity(),
+    };
+    let mut tr = edf_model::Trainer::new(&common::tiny(task), tc).unwrap();
+    tr.run(&[ex], None, |_| {}).unwrap();
+    tr
+}
+
 fn physical(m: &EdfModel, s: &[Twist], t: f64) -> Vec<Twist> {
     s.iter()
         .map(|x| m.kernel().to_physical(t, x).unwrap())
@@ -34,7 +51,10 @@ fn physical(m: &EdfModel, s: &[Twist], t: f64) -> Vec<Twist> {
 }
 
 fn check_left(task: Task) {
-    let m = model(task, OrbitalLever::AngMultOverLinMult, 3);
+    check_left_on(&model(task, OrbitalLever::AngMultOverLinMult, 3), task);
+}
+
+fn check_left_on(m: &EdfModel, task: Task) {
     let scene = common::random_cloud(160, 10.0, 1);
     let grasp = common::random_cloud(120, 6.0, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
@@ -63,7 +83,10 @@ fn check_left(task: Task) {
 }
 
 fn right_error(task: Task, through_encoder: bool, lever: OrbitalLever) -> f64 {
-    let m = model(task, lever, 4);
+    right_error_on(&model(task, lever, 4), through_encoder)
+}
+
+fn right_error_on(m: &EdfModel, through_encoder: bool) -> f64 {
     let scene = common::random_cloud(160, 10.0, 1);
     let grasp = common::random_cloud(120, 6.0, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(10);
@@ -82,9 +105,9 @@ fn right_error(task: Task, through_encoder: bool, lever: OrbitalLever) -> f64 {
     } else {
         gr.transformed(&dg).unwrap()
     };
-    let s = physical(&m, &m.score_twists(&enc, &gr, &poses, t).unwrap(), t);
+    let s = physical(m, &m.score_twists(&enc, &gr, &poses, t).unwrap(), t);
     let moved: Vec<Se3> = poses.iter().map(|g| g * &dg.inverse()).collect();
-    let s2 = physical(&m, &m.score_twists(&enc, &gr2, &moved, t).unwrap(), t);
+    let s2 = physical(m, &m.score_twists(&enc, &gr2, &moved, t).unwrap(), t);
     let r = dg.rotation();
     let expect: Vec<Twist> = s
         .iter()
@@ -151,4 +174,14 @@ fn queries_out_of_every_radius_get_the_zero_message_field() {
             .all(|x| x.to_rot_first().iter().all(|v| v.is_finite()))
     );
     assert!((s[0].nu - s[1].nu).norm() < 1e-5 * (1.0 + s[0].nu.norm()));
+}
+
+#[test]
+fn bi_equivariance_holds_after_brief_training() {
+    for (task, through_encoder) in [(Task::Pick, false), (Task::Place, true)] {
+        let tr = trained(task);
+        check_left_on(tr.model(), task);
+        let e = right_error_on(tr.model(), through_encoder);
+        assert!(e < 1e-3, "{task:?} trained: right relative error {e}");
+    }
 }
