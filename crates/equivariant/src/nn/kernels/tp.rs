@@ -373,10 +373,63 @@ fn dot<T: Real>(x: &[T], y: &[T]) -> T {
     (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]) + s
 }
 
+/// Largest `(2l1+1)·(2l_out+1)` handled by the coupling-matrix fast path (l ≤ 3).
+const SMAX: usize = 49;
+
+/// `y += a·x` with the length dispatched to a fixed-size copy for common multiplicities.
+#[inline(always)]
+fn axpy_fixed<T: Real>(y: &mut [T], a: T, x: &[T]) {
+    macro_rules! fixed {
+        ($n:literal) => {{
+            let y: &mut [T; $n] = (&mut y[..$n]).try_into().expect("len");
+            let x: &[T; $n] = x[..$n].try_into().expect("len");
+            for j in 0..$n {
+                y[j] += a * x[j];
+            }
+        }};
+    }
+    match y.len() {
+        4 => fixed!(4),
+        8 => fixed!(8),
+        16 => fixed!(16),
+        32 => fixed!(32),
+        64 => fixed!(64),
+        _ => axpy(y, a, x),
+    }
+}
+
+/// The coupling matrix of one path with `mul2 = 1`: `s[i][k] = Σ_j C[i,j,k] b[j]` (row-major
+/// `d1 × dout`), so that `t[k][u] = Σ_i s[i][k] a[i][u]`. Returns false when the degrees are too
+/// large for the stack buffer (the caller then uses the sparse loop).
+#[inline(always)]
+fn coupling<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], b: &[T], s: &mut [T; SMAX]) -> bool {
+    if p.mul2 != 1 || p.d1 * p.dout > SMAX {
+        return false;
+    }
+    s[..p.d1 * p.dout].fill(T::zero());
+    for (n, &[i, j, k]) in ijk.iter().enumerate() {
+        s[i as usize * p.dout + k as usize] += c[n] * b[j as usize];
+    }
+    true
+}
+
 /// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path.
 #[inline(always)]
 fn uvw_t<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], a: &[T], b: &[T], t: &mut [T]) {
     let (mul1, mul2) = (p.mul1, p.mul2);
+    let mut s = [T::zero(); SMAX];
+    if coupling(p, ijk, c, b, &mut s) {
+        for k in 0..p.dout {
+            let trow = &mut t[k * mul1..(k + 1) * mul1];
+            for i in 0..p.d1 {
+                let sik = s[i * p.dout + k];
+                if sik != T::zero() {
+                    axpy_fixed(trow, sik, &a[i * mul1..(i + 1) * mul1]);
+                }
+            }
+        }
+        return;
+    }
     for (n, &[i, j, k]) in ijk.iter().enumerate() {
         let (i, j, k) = (i as usize, j as usize, k as usize);
         let arow = &a[i * mul1..(i + 1) * mul1];
@@ -538,6 +591,25 @@ fn fwd_node_impl<T: Real>(
                 }
                 PathMode::Uvu => {
                     let (mul1, mul2) = (p.mul1, p.mul2);
+                    let mut sm = [T::zero(); SMAX];
+                    if coupling(p, ijk, cc, b, &mut sm) {
+                        // out[k][u] += w[u] Σ_i s[i][k] a[i][u]
+                        let tk = &mut t[..mul1];
+                        for k in 0..p.dout {
+                            tk.fill(T::zero());
+                            for i in 0..p.d1 {
+                                let sik = sm[i * p.dout + k];
+                                if sik != T::zero() {
+                                    axpy_fixed(tk, sik, &a[i * mul1..(i + 1) * mul1]);
+                                }
+                            }
+                            let orow = &mut o[k * mul1..(k + 1) * mul1];
+                            for u in 0..mul1 {
+                                orow[u] += w[u] * tk[u];
+                            }
+                        }
+                        continue;
+                    }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
                         let (i, j, k) = (i as usize, j as usize, k as usize);
                         let arow = &a[i * mul1..(i + 1) * mul1];
@@ -618,6 +690,27 @@ fn bwd_node_impl<T: Real>(
                     uvw_t(p, ijk, cc, a, b, tt);
                     let gt = &mut gtt[..n];
                     contract_w_backward(gt, gw, tt, g, w, mul1, mul2, mulo, dout);
+                    let mut sm = [T::zero(); SMAX];
+                    if coupling(p, ijk, cc, b, &mut sm) {
+                        // ga[i] += Σ_k s[i][k] gt[k];  D[i][k] = a[i]·gt[k];
+                        // gb[j] += Σ_{(i,j,k)} C D[i][k].
+                        let mut dd = [T::zero(); SMAX];
+                        for i in 0..p.d1 {
+                            let arow = &a[i * mul1..(i + 1) * mul1];
+                            for k in 0..dout {
+                                let trow = &gt[k * mul1..(k + 1) * mul1];
+                                let sik = sm[i * dout + k];
+                                if sik != T::zero() {
+                                    axpy_fixed(&mut ga[i * mul1..(i + 1) * mul1], sik, trow);
+                                }
+                                dd[i * dout + k] = dot(arow, trow);
+                            }
+                        }
+                        for (n, &[i, j, k]) in ijk.iter().enumerate() {
+                            gb[j as usize] += cc[n] * dd[i as usize * dout + k as usize];
+                        }
+                        continue;
+                    }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
                         let (i, j, k) = (i as usize, j as usize, k as usize);
                         let arow = &a[i * mul1..(i + 1) * mul1];
@@ -634,6 +727,39 @@ fn bwd_node_impl<T: Real>(
                     }
                 }
                 PathMode::Uvu => {
+                    let mut sm = [T::zero(); SMAX];
+                    if coupling(p, ijk, cc, b, &mut sm) {
+                        let dout = p.dout;
+                        let mut dd = [T::zero(); SMAX];
+                        let tk = &mut t[..mul1];
+                        let gk = &mut gtt[..mul1];
+                        for k in 0..dout {
+                            // T[k] = Σ_i s[i][k] a[i]; gw += g[k]·T[k]; gT[k] = w·g[k].
+                            tk.fill(T::zero());
+                            for i in 0..p.d1 {
+                                let sik = sm[i * dout + k];
+                                if sik != T::zero() {
+                                    axpy_fixed(tk, sik, &a[i * mul1..(i + 1) * mul1]);
+                                }
+                            }
+                            let grow = &g[k * mul1..(k + 1) * mul1];
+                            for u in 0..mul1 {
+                                gw[u] += grow[u] * tk[u];
+                                gk[u] = w[u] * grow[u];
+                            }
+                            for i in 0..p.d1 {
+                                let sik = sm[i * dout + k];
+                                if sik != T::zero() {
+                                    axpy_fixed(&mut ga[i * mul1..(i + 1) * mul1], sik, gk);
+                                }
+                                dd[i * dout + k] = dot(&a[i * mul1..(i + 1) * mul1], gk);
+                            }
+                        }
+                        for (n, &[i, j, k]) in ijk.iter().enumerate() {
+                            gb[j as usize] += cc[n] * dd[i as usize * dout + k as usize];
+                        }
+                        continue;
+                    }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
                         let (i, j, k) = (i as usize, j as usize, k as usize);
                         let arow = &a[i * mul1..(i + 1) * mul1];
