@@ -497,3 +497,86 @@ fn kernels_reject_bad_shapes() {
     assert!(segment_softmax(&Tensor::zeros(5, DType::F32, &dev).unwrap(), &edges).is_err());
     assert!(EdgeIndex::from_parts(vec![0], vec![3], 1, 2).is_err());
 }
+
+#[test]
+fn fused_tp_matches_the_f64_plan_reference_of_crate_tp() {
+    use edf_equivariant::irreps::Irreps;
+    use edf_equivariant::tp::{TensorProductPlan, TpNormalization, Weights};
+    let ir = |s: &str| -> Irreps { s.parse().unwrap() };
+    let (a, b) = (ir("3x0e+2x1o+2x2e+1x1e"), ir("1x0e+1x1o+2x2e"));
+    let plans = [
+        TensorProductPlan::fully_connected(
+            &a,
+            &b,
+            &ir("2x0e+3x1o+2x2e+1x1e"),
+            TpNormalization::default(),
+        ),
+        TensorProductPlan::depthwise(&a, &b, |_| true, TpNormalization::default()),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let dev = Device::Cpu;
+    let (n_src, n_dst, n_e) = (6, 4, 17);
+    let edges = random_edges(&mut rng, n_src, n_dst, n_e);
+    for plan in &plans {
+        let fused = Arc::new(FusedTp::from_plan(plan).unwrap());
+        let (d1, d2, dout, nw) = (
+            a.dim(),
+            b.dim(),
+            plan.irreps_out().dim(),
+            plan.weight_numel(),
+        );
+        assert_eq!(fused.weight_numel(), nw);
+        let x1 = randn(&mut rng, n_src * d1);
+        let x2 = randn(&mut rng, n_e * d2);
+        let w = randn(&mut rng, n_e * nw);
+        let g = randn(&mut rng, n_dst * dout);
+        // Reference: gather per edge, the plan's f64 forward/backward, scatter.
+        let xg: Vec<f64> = (0..n_e)
+            .flat_map(|e| x1[edges.src()[e] as usize * d1..][..d1].to_vec())
+            .collect();
+        let mut per_edge = vec![0.0; n_e * dout];
+        plan.forward(&xg, &x2, Weights::PerSample(&w), &mut per_edge)
+            .unwrap();
+        let mut want = vec![0.0; n_dst * dout];
+        let mut ge = vec![0.0; n_e * dout];
+        for e in 0..n_e {
+            let d = edges.dst()[e] as usize;
+            for c in 0..dout {
+                want[d * dout + c] += per_edge[e * dout + c];
+                ge[e * dout + c] = g[d * dout + c];
+            }
+        }
+        let (mut gx, mut g2, mut gw) = (
+            vec![0.0; n_e * d1],
+            vec![0.0; n_e * d2],
+            vec![0.0; n_e * nw],
+        );
+        plan.backward(
+            &xg,
+            &x2,
+            Weights::PerSample(&w),
+            &ge,
+            &mut gx,
+            &mut g2,
+            &mut gw,
+        )
+        .unwrap();
+        let mut g1 = vec![0.0; n_src * d1];
+        for e in 0..n_e {
+            let s = edges.src()[e] as usize;
+            for c in 0..d1 {
+                g1[s * d1 + c] += gx[e * d1 + c];
+            }
+        }
+        let v1 = Var::from_slice(&x1, (n_src, d1), &dev).unwrap();
+        let v2 = Var::from_slice(&x2, (n_e, d2), &dev).unwrap();
+        let v3 = Var::from_slice(&w, (n_e, nw), &dev).unwrap();
+        let out = fused_tensor_product(&v1, &v2, &v3, &fused, &edges).unwrap();
+        assert!(max_abs_diff(&to_vec(&out), &want) < 1e-12);
+        let gt = Tensor::from_slice(&g, (n_dst, dout), &dev).unwrap();
+        let grads = (out * gt).unwrap().sum_all().unwrap().backward().unwrap();
+        assert!(max_abs_diff(&to_vec(grads.get(&v1).unwrap()), &g1) < 1e-12);
+        assert!(max_abs_diff(&to_vec(grads.get(&v2).unwrap()), &g2) < 1e-12);
+        assert!(max_abs_diff(&to_vec(grads.get(&v3).unwrap()), &gw) < 1e-12);
+    }
+}

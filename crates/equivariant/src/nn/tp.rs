@@ -5,8 +5,9 @@ use candle_core::{Result, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
-use super::kernels::{EdgeIndex, FusedTp, KernelPath, PathMode, fused_tensor_product};
-use crate::irreps::{Irrep, Irreps, MulIrrep};
+use super::kernels::{EdgeIndex, FusedTp, KernelPath, fused_tensor_product};
+use crate::irreps::{Irrep, Irreps};
+use crate::tp::{TensorProductPlan, TpNormalization};
 
 /// The irreps of `a ⊗ b`: degrees `|l1 − l2| ..= l1 + l2`, parity `p1·p2`.
 pub(crate) fn irrep_product(a: Irrep, b: Irrep) -> impl Iterator<Item = Irrep> {
@@ -66,8 +67,9 @@ pub enum TpWeights {
 /// Equiformer's `DepthwiseTensorProduct`: for every input block `(mul, ir_in)` and every edge
 /// attribute block `ir_e`, one `uvu` path to each `ir_out ∈ ir_in ⊗ ir_e` that appears in
 /// `irreps_target` or is `0e`, keeping `mul`. The output irreps are those blocks sorted even
-/// first (not simplified). Path weights follow e3nn (`component`/`element`):
-/// `√((2l_out+1)/mul_e)`.
+/// first (not simplified). The plan is [`crate::tp::TensorProductPlan::depthwise`] with e3nn's
+/// default normalization (`component`/`element`: `√((2l_out+1)/mul_e)`), output permuted, then
+/// compiled by [`FusedTp::from_plan`].
 #[derive(Debug, Clone)]
 pub struct DepthwiseTp {
     plan: Arc<FusedTp>,
@@ -85,30 +87,16 @@ impl DepthwiseTp {
         vb: VarBuilder,
     ) -> Result<Self> {
         let scalar = Irrep::new(0, 1);
-        let mut out = Vec::new();
-        let mut raw = Vec::new();
-        for (i, a) in irreps_in.iter().enumerate() {
-            for (j, e) in irreps_edge.iter().enumerate() {
-                for ir in irrep_product(a.ir, e.ir) {
-                    if irreps_target.contains(ir) || ir == scalar {
-                        raw.push((i, j, out.len(), e.mul, ir.l()));
-                        out.push(MulIrrep::new(a.mul, ir));
-                    }
-                }
-            }
-        }
-        let sorted = Irreps::new(out).sort_even_first();
-        let paths: Vec<KernelPath> = raw
-            .iter()
-            .map(|&(i, j, k, mul_e, lo)| KernelPath {
-                mode: PathMode::Uvu,
-                i1: i,
-                i2: j,
-                i_out: sorted.p[k],
-                path_weight: ((2 * lo + 1) as f64 / mul_e.max(1) as f64).sqrt(),
-            })
-            .collect();
-        let plan = compile_plan(irreps_in, irreps_edge, &sorted.irreps, &paths)?;
+        let raw = TensorProductPlan::depthwise(
+            irreps_in,
+            irreps_edge,
+            |ir| irreps_target.contains(ir) || ir == scalar,
+            TpNormalization::default(),
+        );
+        let sorted = raw.irreps_out().sort_even_first();
+        let plan = raw.permute_output(&sorted.p);
+        let plan = FusedTp::from_plan(&plan)
+            .map_err(|e| candle_core::Error::Msg(format!("DepthwiseTp: {e}")))?;
         let weight = match weights {
             TpWeights::Shared => Some(vb.get_with_hints(
                 plan.weight_numel(),
@@ -172,7 +160,8 @@ fn pick_weights<'a>(
 
 /// e3nn's `FullyConnectedTensorProduct`: one `uvw` path for every `(i1, i2, i_out)` with
 /// `ir_out ∈ ir1 ⊗ ir2` (loops nested i1 → i2 → i_out), path weight
-/// `√((2l_out+1) / Σ_{paths into i_out} mul1·mul2)`.
+/// `√((2l_out+1) / Σ_{paths into i_out} mul1·mul2)`: the plan of
+/// [`crate::tp::TensorProductPlan::fully_connected`], compiled by [`FusedTp::from_plan`].
 #[derive(Debug, Clone)]
 pub struct FullyConnectedTp {
     plan: Arc<FusedTp>,
@@ -189,31 +178,14 @@ impl FullyConnectedTp {
         weights: TpWeights,
         vb: VarBuilder,
     ) -> Result<Self> {
-        let mut raw = Vec::new();
-        for (i, a) in irreps1.iter().enumerate() {
-            for (j, b) in irreps2.iter().enumerate() {
-                for (k, o) in irreps_out.iter().enumerate() {
-                    if couples(a.ir, b.ir, o.ir) && a.mul > 0 && b.mul > 0 && o.mul > 0 {
-                        raw.push((i, j, k, a.mul * b.mul));
-                    }
-                }
-            }
-        }
-        let mut fan = vec![0usize; irreps_out.len()];
-        for &(_, _, k, n) in &raw {
-            fan[k] += n;
-        }
-        let paths: Vec<KernelPath> = raw
-            .iter()
-            .map(|&(i, j, k, _)| KernelPath {
-                mode: PathMode::Uvw,
-                i1: i,
-                i2: j,
-                i_out: k,
-                path_weight: (irreps_out.blocks()[k].ir.dim() as f64 / fan[k] as f64).sqrt(),
-            })
-            .collect();
-        let plan = compile_plan(irreps1, irreps2, irreps_out, &paths)?;
+        let plan = TensorProductPlan::fully_connected(
+            irreps1,
+            irreps2,
+            irreps_out,
+            TpNormalization::default(),
+        );
+        let plan = FusedTp::from_plan(&plan)
+            .map_err(|e| candle_core::Error::Msg(format!("FullyConnectedTp: {e}")))?;
         let weight = match weights {
             TpWeights::Shared => Some(vb.get_with_hints(
                 plan.weight_numel(),

@@ -88,6 +88,12 @@ pub enum FusedTpError {
         /// Output multiplicity.
         mul_out: usize,
     },
+    /// A path of the plan has no weights (the fused kernel always takes weights).
+    #[error("path {path} is unweighted; the fused kernel needs weighted paths")]
+    Unweighted {
+        /// Path number.
+        path: usize,
+    },
     /// The CG tensor given for a path has the wrong size.
     #[error("path {path}: CG tensor has {got} entries, expected {expected}")]
     CgSize {
@@ -264,6 +270,53 @@ impl FusedTp {
             weight_numel: woff,
             scratch,
         })
+    }
+
+    /// Compiles a tensor-product plan of [`crate::tp`] (its paths, path weights, weight layout and
+    /// Clebsch–Gordan tensors) into the flattened sparse form the kernels run.
+    pub fn from_plan(
+        plan: &crate::tp::TensorProductPlan,
+    ) -> std::result::Result<Self, FusedTpError> {
+        let ls = |ir: &crate::irreps::Irreps| -> Vec<(usize, usize)> {
+            ir.iter().map(|b| (b.mul, b.ir.l() as usize)).collect()
+        };
+        let mut paths = Vec::with_capacity(plan.paths().len());
+        for (n, p) in plan.paths().iter().enumerate() {
+            if !p.has_weight {
+                return Err(FusedTpError::Unweighted { path: n });
+            }
+            paths.push(KernelPath {
+                mode: match p.mode {
+                    crate::tp::ConnectionMode::Uvw => PathMode::Uvw,
+                    crate::tp::ConnectionMode::Uvu => PathMode::Uvu,
+                },
+                i1: p.i_in1,
+                i2: p.i_in2,
+                i_out: p.i_out,
+                path_weight: p.path_weight,
+            });
+        }
+        let compiled = Self::new(
+            &ls(plan.irreps_in1()),
+            &ls(plan.irreps_in2()),
+            &ls(plan.irreps_out()),
+            &paths,
+            |l1, l2, l3| {
+                plan.paths()
+                    .iter()
+                    .find(|p| p.l == [l1 as u32, l2 as u32, l3 as u32])
+                    .map(|p| p.cg().data.clone())
+                    .unwrap_or_default()
+            },
+        )?;
+        // The plan's weight layout must be the one the kernel derives (paths in order).
+        debug_assert!(
+            plan.paths()
+                .iter()
+                .zip(&compiled.paths)
+                .all(|(a, b)| a.weight_offset == b.woff)
+        );
+        Ok(compiled)
     }
 
     /// Width of input 1 (node features).
