@@ -503,3 +503,42 @@ fn radial_and_time_encodings_follow_their_formulas() {
         .unwrap();
     assert_eq!(t.dims(), &[2, 4]);
 }
+
+#[test]
+fn shared_fctp_gemm_route_matches_the_fused_kernel() {
+    use edf_equivariant::nn::kernels::fused_tensor_product;
+    let (_m, vb) = new_vb(11, DType::F64);
+    let (a, sh) = (ir("5x0e+3x1o+2x2e"), ir("1x0e+1x1o+1x2e"));
+    let out = ir("4x0e+2x1o+3x2e+1x1e");
+    let tp = FullyConnectedTp::new(&a, &sh, &out, TpWeights::Shared, vb).unwrap();
+    assert!(tp.plan().gemm_paths().is_some());
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let (n, e) = (7, 19);
+    let src: Vec<u32> = (0..e).map(|_| rng.random_range(0..n as u32)).collect();
+    let dst: Vec<u32> = (0..e).map(|_| rng.random_range(0..n as u32)).collect();
+    let index = EdgeIndex::from_parts(src, dst, n, n).unwrap();
+    let x = Var::from_tensor(&randn(&mut rng, (n, a.dim()), DType::F64)).unwrap();
+    let attr = Var::from_tensor(&randn(&mut rng, (e, sh.dim()), DType::F64)).unwrap();
+    let cot = randn(&mut rng, (n, out.dim()), DType::F64);
+    let w = tp.weight().unwrap();
+    let y1 = tp.forward(&x, &attr, None, &index).unwrap();
+    let y2 = fused_tensor_product(&x, &attr, w, tp.plan(), &index).unwrap();
+    let (v1, v2) = (to_vec(&y1), to_vec(&y2));
+    let err = v1
+        .iter()
+        .zip(&v2)
+        .map(|(p, q)| (p - q).abs())
+        .fold(0.0, f64::max);
+    assert!(err < 1e-12, "{err}");
+    let g1 = (y1 * &cot).unwrap().sum_all().unwrap().backward().unwrap();
+    let g2 = (y2 * &cot).unwrap().sum_all().unwrap().backward().unwrap();
+    for t in [x.as_tensor(), attr.as_tensor(), w] {
+        let (p, q) = (to_vec(g1.get(t).unwrap()), to_vec(g2.get(t).unwrap()));
+        let err = p
+            .iter()
+            .zip(&q)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-12, "{err}");
+    }
+}

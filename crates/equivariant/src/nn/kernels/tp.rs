@@ -1170,3 +1170,278 @@ impl CustomOp3 for FusedTpOp {
         Ok((Some(g1), Some(g2), Some(g3)))
     }
 }
+
+/// One `uvw` path as the GEMM route sees it (see [`FusedTp::gemm_paths`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GemmPath {
+    /// Input-1 multiplicity (rows of the path's weight matrix).
+    pub mul1: usize,
+    /// Output multiplicity (columns of the weight matrix).
+    pub mul_out: usize,
+    /// `2 l_out + 1`.
+    pub d_out: usize,
+    /// Output block index.
+    pub i_out: usize,
+    /// Offset of the path's `(mul1, mul_out)` weights in the flat weight vector.
+    pub weight_offset: usize,
+}
+
+impl FusedTp {
+    /// The paths for the GEMM route of shared-weight products, when it applies: every path is
+    /// `uvw` with `mul2 = 1` and `(2l1+1)(2l_out+1) ≤ 49`. The route computes, per path,
+    /// `S_p[i] = Σ_{e→i} T_p(x1[src e], x2[e])` with [`cg_expand`] (`T[k][u] = Σ C b a`) and then
+    /// `S_p W_p` as one matrix product, which is exact because shared weights commute with the
+    /// sum over edges.
+    pub fn gemm_paths(&self) -> Option<Vec<GemmPath>> {
+        self.paths
+            .iter()
+            .map(|p| {
+                (p.mode == PathMode::Uvw && p.mul2 == 1 && p.d1 * p.dout <= SMAX).then(|| {
+                    GemmPath {
+                        mul1: p.mul1,
+                        mul_out: p.mulo,
+                        d_out: p.dout,
+                        i_out: self.out.iter().position(|b| b.off == p.offo).unwrap_or(0),
+                        weight_offset: p.woff,
+                    }
+                })
+            })
+            .collect()
+    }
+
+    /// Output blocks as `(mul, 2l+1)`.
+    pub fn out_blocks(&self) -> Vec<(usize, usize)> {
+        self.out.iter().map(|b| (b.mul, b.dim)).collect()
+    }
+}
+
+/// `S[i][k][u] = Σ_{e: src→i} Σ_{(i',j)} C[i',j,k] x2[e][j] x1[src e][u][i']` for path `path` of
+/// `plan` (which must be `uvw` with `mul2 = 1`, see [`FusedTp::gemm_paths`]): returns
+/// `(n_dst, (2l_out+1)·mul1)`, component-major. Differentiable in `x1` and `x2`. CPU only.
+pub fn cg_expand(
+    x1: &Tensor,
+    x2: &Tensor,
+    plan: &Arc<FusedTp>,
+    path: usize,
+    edges: &EdgeIndex,
+) -> Result<Tensor> {
+    match plan.paths.get(path) {
+        Some(p) if p.mul2 == 1 && p.d1 * p.dout <= SMAX => {}
+        _ => bail!("cg_expand: path {path} is not a mul2 = 1 path of small degree"),
+    }
+    x1.contiguous()?.apply_op2(
+        &x2.contiguous()?,
+        CgExpand {
+            plan: plan.clone(),
+            path,
+            edges: edges.clone(),
+        },
+    )
+}
+
+struct CgExpand {
+    plan: Arc<FusedTp>,
+    path: usize,
+    edges: EdgeIndex,
+}
+
+impl CgExpand {
+    /// Block `off1` of `x1`, transposed to `[node][i][u]`.
+    fn block_t<T: Real>(&self, x1: &[T]) -> Vec<T> {
+        let tp = &self.plan;
+        let p = &tp.paths[self.path];
+        let (m, d) = (p.mul1, p.d1);
+        let n_rows = x1.len().checked_div(tp.dim1).unwrap_or(0);
+        let mut out = vec![T::zero(); n_rows * m * d];
+        if m * d == 0 {
+            return out;
+        }
+        out.par_chunks_mut(m * d)
+            .zip(x1.par_chunks(tp.dim1))
+            .for_each(|(o, r)| {
+                for u in 0..m {
+                    for i in 0..d {
+                        o[i * m + u] = r[p.off1 + u * d + i];
+                    }
+                }
+            });
+        out
+    }
+
+    fn forward<T: Real>(&self, x1: &[T], x2: &[T]) -> Vec<T> {
+        let tp = &self.plan;
+        let p = &tp.paths[self.path];
+        let (cs, ce) = p.cg;
+        let (ijk, c) = (&tp.ijk[cs..ce], &tp.coefficients::<T>()[cs..ce]);
+        let at = self.block_t(x1);
+        let (m, d1, dout) = (p.mul1, p.d1, p.dout);
+        let width = dout * m;
+        let mut out = vec![T::zero(); self.edges.n_dst() * width];
+        if width == 0 {
+            return out;
+        }
+        let src = &self.edges.inner.src;
+        out.par_chunks_mut(width)
+            .enumerate()
+            .for_each(|(node, row)| {
+                let mut s = [T::zero(); SMAX];
+                for &e in self.edges.inner.by_dst.row(node) {
+                    let e = e as usize;
+                    let b = &x2[e * tp.dim2 + p.off2..];
+                    coupling(p, ijk, c, b, &mut s);
+                    let a = &at[src[e] as usize * m * d1..][..m * d1];
+                    for k in 0..dout {
+                        let orow = &mut row[k * m..(k + 1) * m];
+                        for i in 0..d1 {
+                            let sik = s[i * dout + k];
+                            if sik != T::zero() {
+                                axpy_fixed(orow, sik, &a[i * m..(i + 1) * m]);
+                            }
+                        }
+                    }
+                }
+            });
+        out
+    }
+
+    /// Gradients of `Σ S·g` with respect to `x1` and `x2`.
+    fn backward<T: Real>(&self, x1: &[T], x2: &[T], g: &[T]) -> (Vec<T>, Vec<T>) {
+        let tp = &self.plan;
+        let p = &tp.paths[self.path];
+        let (cs, ce) = p.cg;
+        let (ijk, c) = (&tp.ijk[cs..ce], &tp.coefficients::<T>()[cs..ce]);
+        let at = self.block_t(x1);
+        let (m, d1, dout) = (p.mul1, p.d1, p.dout);
+        let width = dout * m;
+        let n_src = self.edges.n_src();
+        let mut gx1 = vec![T::zero(); n_src * tp.dim1];
+        let mut gx2 = vec![T::zero(); self.edges.n_edges() * tp.dim2];
+        if width == 0 || tp.dim1 == 0 {
+            return (gx1, gx2);
+        }
+        let gb_ptr = SyncPtr(gx2.as_mut_ptr());
+        let dst = &self.edges.inner.dst;
+        gx1.par_chunks_mut(tp.dim1)
+            .enumerate()
+            .for_each(|(node, grow)| {
+                let mut s = [T::zero(); SMAX];
+                let mut dd = [T::zero(); SMAX];
+                let mut ga = [T::zero(); 64 * 7];
+                let use_stack = m * d1 <= ga.len();
+                let mut ga_heap = if use_stack {
+                    Vec::new()
+                } else {
+                    vec![T::zero(); m * d1]
+                };
+                let ga: &mut [T] = if use_stack {
+                    &mut ga[..m * d1]
+                } else {
+                    &mut ga_heap
+                };
+                let a = &at[node * m * d1..][..m * d1];
+                for &e in self.edges.inner.by_src.row(node) {
+                    let e = e as usize;
+                    let b = &x2[e * tp.dim2 + p.off2..];
+                    coupling(p, ijk, c, b, &mut s);
+                    let gs = &g[dst[e] as usize * width..][..width];
+                    for i in 0..d1 {
+                        for k in 0..dout {
+                            let gk = &gs[k * m..(k + 1) * m];
+                            let sik = s[i * dout + k];
+                            if sik != T::zero() {
+                                axpy_fixed(&mut ga[i * m..(i + 1) * m], sik, gk);
+                            }
+                            dd[i * dout + k] = dot(&a[i * m..(i + 1) * m], gk);
+                        }
+                    }
+                    for (n, &[i, j, k]) in ijk.iter().enumerate() {
+                        let idx = e * tp.dim2 + p.off2 + j as usize;
+                        // SAFETY: edge `e` has one source, so only this worker writes row `e`.
+                        unsafe {
+                            *gb_ptr.get().add(idx) += c[n] * dd[i as usize * dout + k as usize];
+                        }
+                    }
+                }
+                for u in 0..m {
+                    for i in 0..d1 {
+                        grow[p.off1 + u * d1 + i] = ga[i * m + u];
+                    }
+                }
+            });
+        (gx1, gx2)
+    }
+}
+
+impl candle_core::CustomOp2 for CgExpand {
+    fn name(&self) -> &'static str {
+        "cg-expand"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let n = self.name();
+        let tp = &self.plan;
+        super::common::expect_dims(n, "x1", l1, self.edges.n_src(), tp.dim1)?;
+        super::common::expect_dims(n, "x2", l2, self.edges.n_edges(), tp.dim2)?;
+        let p = &tp.paths[self.path];
+        let out = match (s1, s2) {
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(self.forward(
+                cpu_slice::<f32>(n, "x1", s1, l1)?,
+                cpu_slice::<f32>(n, "x2", s2, l2)?,
+            )),
+            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(self.forward(
+                cpu_slice::<f64>(n, "x1", s1, l1)?,
+                cpu_slice::<f64>(n, "x2", s2, l2)?,
+            )),
+            _ => bail!("{n}: x1 and x2 must share one float dtype (f32 or f64)"),
+        };
+        Ok((out, Shape::from((self.edges.n_dst(), p.dout * p.mul1))))
+    }
+
+    fn bwd(
+        &self,
+        x1: &Tensor,
+        x2: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let n = self.name();
+        let g = grad.contiguous()?;
+        let (s1, l1) = x1.storage_and_layout();
+        let (s2, l2) = x2.storage_and_layout();
+        let (sg, lg) = g.storage_and_layout();
+        let (c1, c2, cg) = (cpu_of(n, &s1)?, cpu_of(n, &s2)?, cpu_of(n, &sg)?);
+        let dev = x1.device();
+        let (a, b) = match (c1, c2, cg) {
+            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                let (a, b) = self.backward(
+                    cpu_slice::<f32>(n, "x1", c1, l1)?,
+                    cpu_slice::<f32>(n, "x2", c2, l2)?,
+                    cpu_slice::<f32>(n, "grad", cg, lg)?,
+                );
+                (
+                    Tensor::from_vec(a, l1.shape(), dev)?,
+                    Tensor::from_vec(b, l2.shape(), dev)?,
+                )
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                let (a, b) = self.backward(
+                    cpu_slice::<f64>(n, "x1", c1, l1)?,
+                    cpu_slice::<f64>(n, "x2", c2, l2)?,
+                    cpu_slice::<f64>(n, "grad", cg, lg)?,
+                );
+                (
+                    Tensor::from_vec(a, l1.shape(), dev)?,
+                    Tensor::from_vec(b, l2.shape(), dev)?,
+                )
+            }
+            _ => bail!("{n}: x1, x2 and grad must share one float dtype"),
+        };
+        Ok((Some(a), Some(b)))
+    }
+}
