@@ -19,9 +19,7 @@ mod tp;
 pub use common::{EdgeIndex, EdgeIndexError, Real};
 pub use sh::{MAX_SH_L, edge_spherical_harmonics, spherical_harmonics_f64};
 pub use softmax::segment_softmax;
-pub use tp::{
-    FusedTp, FusedTpError, GemmPath, KernelPath, PathMode, cg_expand, fused_tensor_product,
-};
+pub use tp::{FusedTp, FusedTpError, KernelPath, PathMode, fused_tensor_product};
 
 /// A raw pointer that may cross threads; users guarantee disjoint writes.
 #[derive(Clone, Copy)]

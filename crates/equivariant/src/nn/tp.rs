@@ -5,7 +5,7 @@ use candle_core::{Result, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
-use super::kernels::{EdgeIndex, FusedTp, GemmPath, KernelPath, cg_expand, fused_tensor_product};
+use super::kernels::{EdgeIndex, FusedTp, KernelPath, fused_tensor_product};
 use crate::irreps::{Irrep, Irreps};
 use crate::tp::{TensorProductPlan, TpNormalization};
 
@@ -219,14 +219,7 @@ impl FullyConnectedTp {
         &self.plan
     }
 
-    /// The shared weight vector, when the layer has one.
-    pub fn weight(&self) -> Option<&Tensor> {
-        self.weight.as_ref()
-    }
-
-    /// As [`DepthwiseTp::forward`]. With shared weights and edge attributes of multiplicity 1
-    /// (harmonics), the product runs as [`cg_expand`] per path followed by one matrix product
-    /// per path (GEMM); otherwise as one [`fused_tensor_product`].
+    /// As [`DepthwiseTp::forward`].
     pub fn forward(
         &self,
         x: &Tensor,
@@ -235,52 +228,6 @@ impl FullyConnectedTp {
         index: &EdgeIndex,
     ) -> Result<Tensor> {
         let w = pick_weights(&self.weight, weights, "FullyConnectedTp")?;
-        match (&self.weight, weights, self.plan.gemm_paths()) {
-            (Some(_), None, Some(paths)) if !paths.is_empty() => {
-                self.forward_gemm(x, attr, w, index, &paths)
-            }
-            _ => fused_tensor_product(x, attr, w, &self.plan, index),
-        }
-    }
-
-    fn forward_gemm(
-        &self,
-        x: &Tensor,
-        attr: &Tensor,
-        w: &Tensor,
-        index: &EdgeIndex,
-        paths: &[GemmPath],
-    ) -> Result<Tensor> {
-        let n = index.n_dst();
-        let blocks = self.plan.out_blocks();
-        let mut acc: Vec<Option<Tensor>> = vec![None; blocks.len()];
-        for (pi, gp) in paths.iter().enumerate() {
-            // S_p: (n, dout·mul1) component-major → rows (node, k), columns u.
-            let s = cg_expand(x, attr, &self.plan, pi, index)?.reshape((n * gp.d_out, gp.mul1))?;
-            let wp = w
-                .narrow(0, gp.weight_offset, gp.mul1 * gp.mul_out)?
-                .reshape((gp.mul1, gp.mul_out))?;
-            let y = s.matmul(&wp)?;
-            acc[gp.i_out] = Some(match acc[gp.i_out].take() {
-                Some(a) => (a + y)?,
-                None => y,
-            });
-        }
-        let parts = blocks
-            .iter()
-            .zip(acc)
-            .filter(|((mul, d), _)| mul * d > 0)
-            .map(|(&(mul, d), a)| match a {
-                Some(y) => y
-                    .reshape((n, d, mul))?
-                    .transpose(1, 2)?
-                    .reshape((n, mul * d)),
-                None => Tensor::zeros((n, mul * d), x.dtype(), x.device()),
-            })
-            .collect::<Result<Vec<_>>>()?;
-        if parts.is_empty() {
-            return Tensor::zeros((n, 0), x.dtype(), x.device());
-        }
-        Tensor::cat(&parts, 1)
+        fused_tensor_product(x, attr, w, &self.plan, index)
     }
 }
