@@ -234,10 +234,19 @@ pub fn negative_controls(
         .iter()
         .map(|&kind| {
             let ev = Evaluator::new(kind.task(), params.clone());
-            let runs: Vec<Option<Trial>> = (0..(4 * trials) as u64)
-                .into_par_iter()
-                .map(|i| control_trial(&ev, kind, i, noise))
-                .collect::<Result<_, _>>()?;
+            // Chunks of `trials` episodes until enough fit the control (or 4 chunks).
+            let mut runs: Vec<Trial> = Vec::new();
+            for chunk in 0..4u64 {
+                let lo = chunk * trials as u64;
+                let got: Vec<Option<Trial>> = (lo..lo + trials as u64)
+                    .into_par_iter()
+                    .map(|i| control_trial(&ev, kind, i, noise))
+                    .collect::<Result<_, _>>()?;
+                runs.extend(got.into_iter().flatten());
+                if runs.len() >= trials {
+                    break;
+                }
+            }
             let mut r = ControlResult {
                 kind,
                 trials: 0,
@@ -247,7 +256,7 @@ pub fn negative_controls(
                 placed: 0,
                 labels: BTreeMap::new(),
             };
-            for (label, zdrop, placed) in runs.into_iter().flatten().take(trials) {
+            for (label, zdrop, placed) in runs.into_iter().take(trials) {
                 r.trials += 1;
                 match label {
                     None => r.successes += 1,

@@ -4,7 +4,7 @@ use super::EvalError;
 use super::checks;
 use super::world::{EvalParams, Include, Owner, SimWorld, Trace, held_parts, interp, shift};
 use crate::convert;
-use crate::demo::{PoseNoise, ScriptedStep, script_step};
+use crate::demo::{DemoGenError, PoseNoise, ScriptedStep, script_step};
 use crate::gripper::Gripper;
 use crate::scene::Scene;
 use crate::spec::{EpisodeSpec, Role, Task};
@@ -181,6 +181,9 @@ pub struct EpisodeOutcome {
     pub steps: Vec<StepOutcome>,
     /// Number of steps the task has.
     pub n_steps: usize,
+    /// The scripted oracle found no interference-free pose for a step (labelled
+    /// `oracle_no_pose`; an oracle failure, not an evaluator one).
+    pub oracle_infeasible: bool,
 }
 
 impl EpisodeOutcome {
@@ -205,6 +208,9 @@ impl EpisodeOutcome {
 
     /// The first failure label, if any.
     pub fn failure_label(&self) -> Option<&'static str> {
+        if self.oracle_infeasible && self.steps.iter().all(StepOutcome::success) {
+            return Some("oracle_no_pose");
+        }
         for s in &self.steps {
             if let Some(f) = s.pick.failure {
                 return Some(f.label());
@@ -459,8 +465,17 @@ impl Evaluator {
         let mut rng = spec.id.pose_rng();
         rng.set_word_pos(1 << 40);
         let mut steps = Vec::new();
+        let mut oracle_infeasible = false;
         for k in 0..spec.steps.len() {
-            let s: ScriptedStep = script_step(spec, &scene, k, &self.gripper, noise, &mut rng)?;
+            let s: ScriptedStep = match script_step(spec, &scene, k, &self.gripper, noise, &mut rng)
+            {
+                Ok(s) => s,
+                Err(DemoGenError::NoFeasiblePose { .. }) => {
+                    oracle_infeasible = true;
+                    break;
+                }
+                Err(e) => return Err(e.into()),
+            };
             // The oracle places from the measured in-hand transform (benchmark.md §3.5:
             // `T_tcp = T_obj_place · T_obj→tcp`), as EDF's oracles did.
             let placed = s.placed_obj;
@@ -472,9 +487,6 @@ impl Evaluator {
                 &|tcp_obj| placed * tcp_obj.inverse(),
                 None,
             )?;
-            if std::env::var("EDF_EVAL_DEBUG").is_ok() {
-                eprintln!("step {k}: modes {} {}", s.pick_mode, s.place_mode);
-            }
             let ok = out.success();
             steps.push(out);
             if !ok {
@@ -487,6 +499,7 @@ impl Evaluator {
             index: spec.id.index,
             steps,
             n_steps: spec.steps.len(),
+            oracle_infeasible,
         })
     }
 
@@ -542,21 +555,6 @@ impl Evaluator {
             sim.set_finger_target((open - p.finger_speed * t).max(q_min));
             sim.step_to(Some(tcp));
             let q = sim.finger_q();
-            if std::env::var("EDF_EVAL_DEBUG").is_ok() && i % 20 == 0 {
-                let g = sim.gripper.as_ref().unwrap();
-                let fc = g.finger_colliders[0][0];
-                let oc = sim.objects[obj].as_ref().unwrap().colliders[0];
-                let pair = sim.w.narrow_phase.contact_pair(fc, oc);
-                eprintln!(
-                    "  t {:.3} q {:?} target {:.4} pair {:?} active {:?} pen {:.4}",
-                    t,
-                    q,
-                    g.target,
-                    pair.map(|p| p.manifolds().len()),
-                    pair.map(|p| p.has_any_active_contact()),
-                    sim.object_penetration(obj, |o| matches!(o, Owner::Gripper(_)))
-                );
-            }
             if t > 0.2 && sim.finger_speed() < 0.001 && (q[0] < open - 0.002) {
                 break;
             }
@@ -564,34 +562,6 @@ impl Evaluator {
         sim.set_finger_target(q_min);
         sim.hold(0.1);
         let (l, r) = (sim.finger_touches(0), sim.finger_touches(1));
-        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
-            eprintln!(
-                "closed: q {:?} touches {l:?} {r:?} obj {obj} t {}",
-                sim.finger_q(),
-                sim.time
-            );
-            let g = sim.gripper.as_ref().unwrap();
-            for k in 0..2 {
-                let fc = g.finger_colliders[k][0];
-                let oc = sim.objects[obj].as_ref().unwrap().colliders[0];
-                if let Some(pair) = sim.w.narrow_phase.contact_pair(fc, oc) {
-                    let d: Vec<Vec<f32>> = pair
-                        .manifolds()
-                        .iter()
-                        .map(|m| m.points.iter().map(|p| p.dist).collect())
-                        .collect();
-                    let ds: Vec<Vec<f32>> = pair
-                        .solver_manifolds()
-                        .iter()
-                        .map(|m| m.points.iter().map(|p| p.dist).collect())
-                        .collect();
-                    eprintln!(
-                        "   finger {k}: active {} dists {d:?} solver {ds:?}",
-                        pair.has_any_active_contact()
-                    );
-                }
-            }
-        }
         if !(l.contains(&obj) && r.contains(&obj)) {
             let other = l
                 .iter()
@@ -611,42 +581,27 @@ impl Evaluator {
             sim.step_to(Some(&interp(tcp, &lifted, i as f64 / n as f64)));
         }
         sim.hold(0.5);
-        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
-            eprintln!(
-                "lift: q {:?} touches {:?} {:?} minz {} obj {:?} tcp {:?}",
-                sim.finger_q(),
-                sim.finger_touches(0),
-                sim.finger_touches(1),
-                sim.object_min_z(obj),
-                sim.object_pose(obj).map(|p| p.translation.vector),
-                sim.tcp().translation.vector
-            );
-        }
         if !self.holding(sim, obj) {
             out.failure = Some(PickFailure::DroppedLift);
             return (out, None);
         }
         let in_hand_lift = sim.tcp().inverse() * sim.object_pose(obj).expect("object");
-        // 5. Shake: ±5 cm along x, then y, at 1.5 Hz; ±20° about the TCP x axis at 1 Hz.
+        // 5. Shake: ±5 cm along x, then y, at 1.5 Hz; ±20° about the TCP x axis at 1 Hz. Each
+        // is one cosine cycle from the +amplitude extreme (so it starts and ends at rest and
+        // peaks at A(2πf)², 4.4 m/s² for the translations), reached from and left back to the
+        // centre by smoothstep moves of a quarter period.
         sim.phase = "shake";
         for axis in [Vector3::x(), Vector3::y()] {
-            let n = sim.n_steps(1.0 / 1.5);
-            for i in 1..=n {
-                let u = i as f64 / n as f64;
-                let off = 0.05 * wave(u);
-                sim.step_to(Some(&(shift(axis * off) * lifted)));
-            }
+            self.shake(sim, 1.5, &|x| shift(axis * (0.05 * x)) * lifted);
         }
-        let n = sim.n_steps(1.0);
-        for i in 1..=n {
-            let u = i as f64 / n as f64;
-            let a = 20f64.to_radians() * wave(u);
-            let r = Isometry3::from_parts(
-                Translation3::identity(),
-                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), a),
-            );
-            sim.step_to(Some(&(lifted * r)));
-        }
+        let rot = |x: f64| {
+            lifted
+                * Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 20f64.to_radians() * x),
+                )
+        };
+        self.shake(sim, 1.0, &rot);
         sim.hold(0.5);
         if !self.holding(sim, obj) {
             out.failure = Some(PickFailure::DroppedShake);
@@ -662,6 +617,25 @@ impl Evaluator {
             return (out, None);
         }
         (out, Some(Held { tcp_obj: in_hand }))
+    }
+
+    /// One shake cycle at `freq` Hz along the path `at(x)`, `x ∈ [−1, 1]` the normalized
+    /// amplitude (`at(0)` is the rest pose).
+    fn shake(&self, sim: &mut SimWorld, freq: f64, at: &dyn Fn(f64) -> Isometry3<f64>) {
+        let quarter = sim.n_steps(0.25 / freq);
+        for i in 1..=quarter {
+            let u = i as f64 / quarter as f64;
+            sim.step_to(Some(&at(u * u * (3.0 - 2.0 * u))));
+        }
+        let n = sim.n_steps(1.0 / freq);
+        for i in 1..=n {
+            let th = TAU * i as f64 / n as f64;
+            sim.step_to(Some(&at(th.cos())));
+        }
+        for i in 1..=quarter {
+            let u = i as f64 / quarter as f64;
+            sim.step_to(Some(&at(1.0 - u * u * (3.0 - 2.0 * u))));
+        }
     }
 
     fn holding(&self, sim: &SimWorld, obj: usize) -> bool {
@@ -711,45 +685,6 @@ impl Evaluator {
             .object_penetration(obj, |o| sim.is_fixed(o))
             .max(sim.gripper_penetration(|o| sim.is_fixed(o)));
         let pen = statics.max(dynamic);
-        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
-            eprintln!(
-                "gate: statics {statics:.4} obj {:.4} grip {:.4} dir {dir:?}",
-                sim.object_penetration(obj, |o| sim.is_fixed(o)),
-                sim.gripper_penetration(|o| sim.is_fixed(o))
-            );
-            let env = sim.fixed_shapes();
-            let g = sim.gripper.as_ref().unwrap();
-            for c in &g.colliders {
-                let col = &sim.w.colliders[*c];
-                eprintln!("   sim collider aabb {:?}", col.compute_aabb());
-                for pair in sim.w.narrow_phase.contact_pairs_with(*c) {
-                    eprintln!(
-                        "      pair {:?}-{:?} manifolds {}",
-                        sim.owner(pair.collider1),
-                        sim.owner(pair.collider2),
-                        pair.manifolds().len()
-                    );
-                }
-            }
-            for part in in_hand.iter().take(5) {
-                let (pp, sh) = convert::part(&crate::geometry::Part {
-                    shape: part.shape.clone(),
-                    pose: place_tcp * part.pose,
-                })?;
-                eprintln!("   static aabb {:?}", sh.compute_aabb(&pp));
-            }
-            for (k, part) in in_hand.iter().enumerate() {
-                let one = static_depth(sim, std::slice::from_ref(part), place_tcp)?;
-                if one > 0.001 {
-                    eprintln!(
-                        "   part {k}/{} {:?} depth {one:.4} (env {})",
-                        in_hand.len(),
-                        std::mem::discriminant(&part.shape),
-                        env.len()
-                    );
-                }
-            }
-        }
         let snap = snapshot(sim, scene);
         let zd = zdrop(&p, &self.gripper, scene, &snap, obj)?;
         let final_now = sim.object_pose(obj).expect("object");
@@ -831,14 +766,6 @@ impl Evaluator {
         let end = sim.object_pose(obj).expect("object");
         let drift = start_drift.map_or(Isometry3::identity(), |s| s.inverse() * end);
         let fall_through = end.translation.vector.z < crate::spec::FLOOR_Z + 0.05;
-        if std::env::var("EDF_EVAL_DEBUG").is_ok() {
-            eprintln!(
-                "settle: vmax {vmax:.4} wmax {wmax:.4} drift {:.4} {:.4} touches {:?}",
-                drift.translation.vector.norm(),
-                drift.rotation.angle(),
-                sim.object_touches(obj)
-            );
-        }
         if !fall_through
             && (vmax > p.max_settle_speed
                 || wmax > p.max_settle_spin
@@ -873,13 +800,6 @@ impl Evaluator {
         }
         checks::relation(sim, scene, obj, target, &touches, p)
     }
-}
-
-/// A smooth one-cycle wave on `u ∈ [0, 1]`: `(sin 2πu − ½ sin 4πu) / (3√3/4)`, which starts
-/// and ends at rest and peaks at ±1.
-fn wave(u: f64) -> f64 {
-    let th = TAU * u;
-    (th.sin() - 0.5 * (2.0 * th).sin()) / (0.75 * 3f64.sqrt())
 }
 
 /// Poses of every scene object now (objects not in the world keep their scene pose).

@@ -23,10 +23,13 @@ pub struct EvalParams {
     /// Rapier's length unit (m): scales the allowed penetration and prediction distance to the
     /// size of the objects.
     pub length_unit: f64,
-    /// Natural frequency of the contact constraints (Hz; rapier's default is 30). Rapier's
-    /// contact softness is mass-scaled, so light fingers squeezing with 20 N need stiffer
-    /// contacts; contacts with fixed bodies use twice this.
+    /// Natural frequency of contacts between moving bodies (Hz; rapier's default is 30).
+    /// Rapier's contact softness is mass-scaled, so fingers squeezing a 5 mm wall with 20 N
+    /// need stiffer contacts than the default (at 30 Hz they sink several millimetres in).
     pub contact_frequency: f64,
+    /// Natural frequency of contacts with fixed bodies (Hz; rapier's default, 60). Stiffer
+    /// static contacts make resting objects chatter at this time step.
+    pub static_contact_frequency: f64,
     /// Angular damping of dynamic objects (1/s): stands in for the pivot and rolling friction
     /// rapier's point contacts lack (a mug swinging on a peg otherwise rings for seconds).
     pub object_angular_damping: f64,
@@ -84,7 +87,8 @@ impl Default for EvalParams {
             dt: 1.0 / 240.0,
             solver_iterations: 8,
             length_unit: 0.1,
-            contact_frequency: 60.0,
+            contact_frequency: 30.0,
+            static_contact_frequency: 60.0,
             object_angular_damping: 1.0,
             finger_friction: 1.0,
             object_friction: 0.7,
@@ -93,7 +97,7 @@ impl Default for EvalParams {
             finger_force: 20.0,
             finger_stiffness: 2000.0,
             finger_damping: 40.0,
-            finger_mass: 0.2,
+            finger_mass: 0.5,
             finger_speed: 0.05,
             approach: 0.10,
             touch_tolerance: 0.001,

@@ -1,0 +1,168 @@
+//! `edf-calibrate`: the scripted oracle's success rates under the rapier evaluator, and the
+//! negative controls, for every task × scenario (benchmark.md §3.7).
+//!
+//! ```text
+//! cargo run --release -p edf-sim --bin edf-calibrate -- [--episodes 100] [--controls 10] \
+//!     [--tasks all|mug-on-hanger,...] [--scenarios all|default,...] [--out report.json] \
+//!     [--replay DIR]
+//! ```
+//!
+//! Prints one line per task × scenario (pick rate, place rate conditional on the pick, legacy
+//! z-drop rate, first-failure-label histogram, wall time) and one per negative control, and
+//! writes the full [`CalibrationReport`] as JSON when `--out` is given. `--replay DIR` writes an
+//! MCAP replay of the first episode of each task × scenario (Foxglove). Evaluation episodes
+//! `0..episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
+
+use anyhow::{Context, Result, bail};
+use edf_sim::camera::{CameraRig, RenderConfig};
+use edf_sim::demo::{PoseNoise, script_step, workspace};
+use edf_sim::eval::replay::write_replay;
+use edf_sim::eval::{
+    CalibrationReport, ControlKind, EvalParams, Evaluator, Trace, calibrate_scenario,
+    negative_controls,
+};
+use edf_sim::scene::Scene;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use std::path::PathBuf;
+use std::time::Instant;
+
+struct Args {
+    episodes: u64,
+    controls: usize,
+    tasks: Vec<Task>,
+    scenarios: Vec<Scenario>,
+    out: Option<PathBuf>,
+    replay: Option<PathBuf>,
+}
+
+fn list<T>(s: &str, all: &[T]) -> Result<Vec<T>>
+where
+    T: Copy + std::str::FromStr,
+    T::Err: std::error::Error + Send + Sync + 'static,
+{
+    if s == "all" {
+        return Ok(all.to_vec());
+    }
+    s.split(',')
+        .map(|x| x.parse::<T>().map_err(anyhow::Error::from))
+        .collect()
+}
+
+fn parse() -> Result<Args> {
+    let mut a = Args {
+        episodes: 100,
+        controls: 10,
+        tasks: Task::ALL.to_vec(),
+        scenarios: Scenario::ALL.to_vec(),
+        out: None,
+        replay: None,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let mut val = || it.next().with_context(|| format!("{k} needs a value"));
+        match k.as_str() {
+            "--episodes" => a.episodes = val()?.parse()?,
+            "--controls" => a.controls = val()?.parse()?,
+            "--tasks" => a.tasks = list(&val()?, &Task::ALL)?,
+            "--scenarios" => a.scenarios = list(&val()?, &Scenario::ALL)?,
+            "--out" => a.out = Some(PathBuf::from(val()?)),
+            "--replay" => a.replay = Some(PathBuf::from(val()?)),
+            other => bail!(
+                "unknown argument {other:?} (expected --episodes, --controls, --tasks, --scenarios, --out, --replay)"
+            ),
+        }
+    }
+    Ok(a)
+}
+
+fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path) -> Result<()> {
+    let spec = EpisodeSpec::generate(EpisodeId::try_new(task, scenario, Split::Eval, 0)?)?;
+    let scene = Scene::build(&spec);
+    let mut rng = spec.id.pose_rng();
+    rng.set_word_pos(1 << 40);
+    let s = script_step(
+        &spec,
+        &scene,
+        0,
+        ev.gripper(),
+        &PoseNoise::default(),
+        &mut rng,
+    )?;
+    let mut trace = Trace::default();
+    ev.evaluate_step(
+        &spec,
+        &scene,
+        0,
+        &s.pick_tcp,
+        &s.place_tcp,
+        Some(&mut trace),
+    )?;
+    let cfg = RenderConfig {
+        width: 160,
+        height: 120,
+        crop: Some(workspace(task)),
+        ..RenderConfig::default()
+    };
+    let cloud = CameraRig::ceiling(cfg.width, cfg.height).scene_cloud(&scene, &cfg, &[])?;
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join(format!("{task}_{scenario}_0.mcap"));
+    write_replay(&path, &scene, &cloud, &trace)?;
+    println!("replay: {}", path.display());
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let a = parse()?;
+    let params = EvalParams::default();
+    let noise = PoseNoise::default();
+    let mut report = CalibrationReport {
+        params: params.clone(),
+        noise: [noise.translation, noise.rotation],
+        scenarios: Vec::new(),
+        controls: Vec::new(),
+    };
+    for &task in &a.tasks {
+        let ev = Evaluator::new(task, params.clone());
+        for &scenario in &a.scenarios {
+            let t = Instant::now();
+            let (stats, _) = calibrate_scenario(&ev, scenario, 0, a.episodes, &noise)?;
+            println!(
+                "{task:17} {scenario:18} pick {:5.1}%  place|pick {:5.1}%  z-drop {:5.1}%  slip {:.1} mm  {:6.1} s  {:?}",
+                100.0 * stats.pick_rate(),
+                100.0 * stats.place_rate(),
+                100.0 * stats.zdrop as f64 / stats.episodes.max(1) as f64,
+                1000.0 * stats.median_slip,
+                t.elapsed().as_secs_f64(),
+                stats.labels
+            );
+            report.scenarios.push(stats);
+            if let Some(dir) = &a.replay {
+                replay(&ev, task, scenario, dir)?;
+            }
+        }
+    }
+    if a.controls > 0 {
+        let t = Instant::now();
+        report.controls = negative_controls(&params, &ControlKind::ALL, a.controls, &noise)?;
+        for c in &report.controls {
+            println!(
+                "control {:18} trials {:3}  physics successes {:3}  expected label ({}) {:3}  z-drop successes {:3}/{:3}  {:?}",
+                c.kind.name(),
+                c.trials,
+                c.successes,
+                c.kind.expected().unwrap_or("any failure"),
+                c.expected_label,
+                c.zdrop_successes,
+                c.placed,
+                c.labels
+            );
+        }
+        println!("controls: {:.1} s", t.elapsed().as_secs_f64());
+    }
+    if let Some(out) = &a.out {
+        let tmp = out.with_extension("json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&report)?)?;
+        std::fs::rename(&tmp, out)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,63 @@
+//! The small, default-suite version of the calibration: a few oracle episodes per task and
+//! every negative control (the full run is `edf-calibrate`, docs/BENCHMARK.md).
+
+use edf_sim::eval::{ControlKind, EvalParams, Evaluator, calibrate_scenario, negative_controls};
+use edf_sim::spec::{Scenario, Task};
+
+#[test]
+fn oracle_episodes_run_and_every_failure_is_labelled() {
+    for task in Task::ALL {
+        let ev = Evaluator::new(task, EvalParams::default());
+        let (stats, outcomes) =
+            calibrate_scenario(&ev, Scenario::Default, 0, 2, &Default::default()).unwrap();
+        assert_eq!(stats.episodes, 2);
+        assert!(stats.places <= stats.picks);
+        let labelled: usize = stats.labels.values().sum();
+        assert_eq!(labelled, 2 - stats.places, "{task}: {:?}", stats.labels);
+        for o in &outcomes {
+            assert_eq!(o.place_success(), o.failure_label().is_none());
+            for s in &o.steps {
+                if s.pick.success() {
+                    assert!(s.pick.slip_translation < ev.params().max_slip_translation);
+                    assert!(s.place.is_some());
+                } else {
+                    assert!(s.place.is_none());
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn negative_controls_fail_with_their_labels() {
+    let results = negative_controls(
+        &EvalParams::default(),
+        &ControlKind::ALL,
+        2,
+        &Default::default(),
+    )
+    .unwrap();
+    assert_eq!(results.len(), ControlKind::ALL.len());
+    for r in &results {
+        assert!(r.trials > 0, "{:?} found no episode", r.kind);
+        assert_eq!(
+            r.successes, 0,
+            "{:?} passed the physics test: {:?}",
+            r.kind, r.labels
+        );
+    }
+    let get = |k: ControlKind| results.iter().find(|r| r.kind == k).unwrap();
+    // Object-only controls reach the relation check every time.
+    for k in [ControlKind::BottleLying, ControlKind::BowlUpsideDown] {
+        let r = get(k);
+        assert_eq!(r.expected_label, r.trials, "{k:?}: {:?}", r.labels);
+        // ... and the legacy z-drop test would have counted them as successes.
+        assert_eq!(r.zdrop_successes, r.trials, "{k:?}");
+    }
+    // Gripper-placed controls: every trial whose pick succeeded fails with the expected label.
+    for k in [ControlKind::MugIntoHanger, ControlKind::MugBesideHanger] {
+        let r = get(k);
+        assert_eq!(r.expected_label, r.placed, "{k:?}: {:?}", r.labels);
+    }
+    assert_eq!(get(ControlKind::MugBesideHanger).zdrop_successes, 0);
+}
