@@ -25,7 +25,8 @@
 //! `normalize = true`, the input is first divided by `max(|x|, 1e-12)` like torch's
 //! `F.normalize` in e3nn, so the zero vector gives `Y_0 = 1` and zeros elsewhere.
 //!
-//! Any `lmax ≤` [`MAX_LMAX`] works; `lmax ≤ 4` runs monomorphized, fully unrolled kernels.
+//! Any `lmax ≤` [`MAX_LMAX`] works; `lmax ≤ 4` runs monomorphized, fully unrolled kernels
+//! (the batch forward pass 8 vectors at a time in structure-of-arrays form, so it vectorizes).
 //!
 //! ```
 //! use edf_equivariant::sh::{ShNormalization, SphericalHarmonics};
@@ -311,6 +312,9 @@ fn normalized<T: Real>(v: [T; 3]) -> ([T; 3], T) {
     ([v[0] * inv, v[1] * inv, v[2] * inv], n)
 }
 
+/// Vectors per lane block of the forward kernel.
+const LANES: usize = 8;
+
 #[inline(always)]
 fn fwd_loop<T: Real, const NORMALIZE: bool>(
     lmax: usize,
@@ -321,9 +325,89 @@ fn fwd_loop<T: Real, const NORMALIZE: bool>(
     let d = (lmax + 1) * (lmax + 1);
     let n = tri(lmax, lmax) + 1;
     let (k, c1, c2) = (&c.k[..n], &c.c1[..n], &c.c2[..n]);
-    for (v, o) in v.iter().zip(out.chunks_exact_mut(d)) {
+    let mut rest_v = v;
+    let mut rest_o = &mut out[..v.len() * d];
+    if lmax <= 4 {
+        let blocks = v.len() / LANES;
+        let (vb, vr) = v.split_at(blocks * LANES);
+        let (ob, or) = out.split_at_mut(blocks * LANES * d);
+        for (vv, oo) in vb.chunks_exact(LANES).zip(ob.chunks_exact_mut(LANES * d)) {
+            fwd_lanes::<T, NORMALIZE>(lmax, k, c1, c2, vv, oo);
+        }
+        rest_v = vr;
+        rest_o = or;
+    }
+    for (v, o) in rest_v.iter().zip(rest_o.chunks_exact_mut(d)) {
         let u = if NORMALIZE { normalized(*v).0 } else { *v };
         fwd_kernel(lmax, k, c1, c2, u, o);
+    }
+}
+
+/// The forward kernel on `LANES` vectors at once (structure of arrays, so the lane loops
+/// vectorize), for `lmax ≤ 4`; same operations, in the same order, as [`fwd_kernel`].
+#[inline(always)]
+fn fwd_lanes<T: Real, const NORMALIZE: bool>(
+    lmax: usize,
+    k: &[T],
+    c1: &[T],
+    c2: &[T],
+    v: &[[T; 3]],
+    out: &mut [T],
+) {
+    let d = (lmax + 1) * (lmax + 1);
+    let (v, out) = (&v[..LANES], &mut out[..LANES * d]);
+    let (mut sx, mut sy, mut sz, mut s) = (
+        [T::ZERO; LANES],
+        [T::ZERO; LANES],
+        [T::ZERO; LANES],
+        [T::ZERO; LANES],
+    );
+    for i in 0..LANES {
+        let u = if NORMALIZE { normalized(v[i]).0 } else { v[i] };
+        (sx[i], sy[i], sz[i]) = (u[2], u[0], u[1]);
+        s[i] = sx[i] * sx[i] + sy[i] * sy[i] + sz[i] * sz[i];
+    }
+    let mut buf = [[T::ZERO; LANES]; 25];
+    let mut a = [T::ONE; LANES];
+    let mut b = [T::ZERO; LANES];
+    for m in 0..=lmax {
+        if m > 0 {
+            for i in 0..LANES {
+                let na = sx[i] * a[i] - sy[i] * b[i];
+                b[i] = sx[i] * b[i] + sy[i] * a[i];
+                a[i] = na;
+            }
+        }
+        let mut q2 = [T::ZERO; LANES];
+        let mut q1 = [T::ONE; LANES];
+        for l in m..=lmax {
+            let t = tri(l, m);
+            let mut q = [T::ONE; LANES];
+            if l > m {
+                for i in 0..LANES {
+                    q[i] = c1[t] * sz[i] * q1[i] - c2[t] * s[i] * q2[i];
+                }
+            }
+            let base = l * l + l;
+            for i in 0..LANES {
+                let kq = k[t] * q[i];
+                if m == 0 {
+                    buf[base][i] = kq;
+                } else {
+                    buf[base + m][i] = kq * a[i];
+                    buf[base - m][i] = kq * b[i];
+                }
+            }
+            if l > m {
+                q2 = q1;
+                q1 = q;
+            }
+        }
+    }
+    for i in 0..LANES {
+        for j in 0..d {
+            out[i * d + j] = buf[j][i];
+        }
     }
 }
 
