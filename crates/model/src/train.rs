@@ -26,7 +26,11 @@
 //! stream `2⁶³ + e`), so a run resumed from the checkpoint of step `k` (parameters, Adam moments
 //! and the step counter) reproduces the uninterrupted run exactly.
 //!
-//! **Not applied:** the reference's dropout (alpha and projection dropout 0.1) — the layers of
+//! **Critic:** a [`crate::ModelKind::Critic`] model is trained with the same loss on
+//! [`crate::EdfModel::critic_scores`] (central differences of the energy along the six
+//! body-frame directions), because the exact Lie derivative would need second-order autodiff.
+//!
+//! **Not applied:** only the first target pose of a demonstration step is used; the reference's dropout (alpha and projection dropout 0.1) — the layers of
 //! `edf-equivariant` have inference semantics — and the colour/position augmentations.
 
 use std::collections::BTreeMap;
