@@ -646,6 +646,18 @@ impl TrainConfig {
         }
     }
 
+    /// The simulation configs' intervals (method.md §2.8: low `[1, 0.15], [0.15, 0.05]`, high
+    /// `[0.1, 0.03], [0.03, 0.003]`) with the sim pick contact radius 5 cm; otherwise as
+    /// [`TrainConfig::reference`].
+    pub fn sim(resolution: Resolution, steps: u64, seed: u64) -> Self {
+        let mut c = Self::reference(resolution, steps, seed);
+        if resolution == Resolution::Low {
+            c.time_intervals = vec![[1.0, 0.15], [0.15, 0.05]];
+        }
+        c.contact_radius_m = 0.05;
+        c
+    }
+
     /// The critic's fixed time `[0.03, 0.03]` (method.md §2.9).
     pub fn critic(steps: u64, seed: u64) -> Self {
         Self {

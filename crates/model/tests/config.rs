@@ -55,3 +55,23 @@ fn a_bad_config_names_its_field() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn training_presets_have_the_intervals_of_method_section_2_8() {
+    use edf_model::TrainConfig;
+    let lo = TrainConfig::reference(Resolution::Low, 1, 0);
+    assert_eq!(lo.time_intervals, vec![[1.0, 0.15], [0.15, 0.01]]);
+    let hi = TrainConfig::reference(Resolution::High, 1, 0);
+    assert_eq!(hi.time_intervals, vec![[0.1, 0.03], [0.03, 0.003]]);
+    assert_eq!(
+        TrainConfig::sim(Resolution::Low, 1, 0).time_intervals[1],
+        [0.15, 0.05]
+    );
+    assert_eq!(TrainConfig::critic(1, 0).time_intervals, vec![[0.03, 0.03]]);
+    for c in [lo, hi, TrainConfig::critic(1, 0)] {
+        c.validate().unwrap();
+        assert_eq!(c.n_origins, 10);
+        assert_eq!((c.adam.lr, c.adam.beta2, c.adam.eps), (3e-4, 0.98, 1e-9));
+        assert!(c.adam.amsgrad);
+    }
+}
