@@ -164,6 +164,8 @@ pub enum TrainEvent {
     Step {
         /// The step (0-based).
         step: u64,
+        /// Index of the training example used (a seeded permutation per epoch).
+        example: usize,
         /// Total loss.
         loss: f64,
         /// Angular part `mean ‖A√t s*_ω − ŝ_ω‖²`.
@@ -454,11 +456,12 @@ impl Trainer {
         let start = Instant::now();
         let first = self.step;
         while self.step < self.cfg.steps {
-            let ex = &data[self.example_index(data.len(), self.step)];
-            let l = self.step(ex)?;
+            let example = self.example_index(data.len(), self.step);
+            let l = self.step(&data[example])?;
             let el = start.elapsed().as_secs_f64();
             on_event(&TrainEvent::Step {
                 step: self.step - 1,
+                example,
                 loss: l.loss,
                 angular: l.angular,
                 linear: l.linear,

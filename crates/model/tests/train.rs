@@ -126,3 +126,24 @@ fn a_grasp_cloud_that_touches_nothing_names_the_demonstration() {
         other => panic!("expected NoContact, got {other:?}"),
     }
 }
+
+#[test]
+fn every_epoch_visits_every_demonstration_once() {
+    let data: Vec<TrainingExample> = (0..3).map(|i| example(&format!("tiny/{i}/pick"))).collect();
+    let mut tc = train_cfg(6);
+    tc.n_origins = 1;
+    tc.time_intervals = vec![[0.2, 0.1]];
+    let mut tr = Trainer::new(&model_cfg(), tc).unwrap();
+    let mut seen = Vec::new();
+    tr.run(&data, None, |e| {
+        if let TrainEvent::Step { example, .. } = e {
+            seen.push(*example);
+        }
+    })
+    .unwrap();
+    for epoch in seen.chunks(3) {
+        let mut e = epoch.to_vec();
+        e.sort_unstable();
+        assert_eq!(e, vec![0, 1, 2], "{seen:?}");
+    }
+}
