@@ -25,7 +25,7 @@ pub mod tp;
 pub use activation::{Gate, smooth_leaky_relu};
 pub use attention::{
     EdgeGraph, EquiformerBlock, EquiformerBlockConfig, FeedForward, GraphAttention,
-    GraphAttentionConfig, edge_geometry, gate_irreps,
+    GraphAttentionConfig, UnetEquiformerBlock, edge_geometry, gate_irreps,
 };
 pub use init::SeededVarMap;
 pub use linear::{EquivariantLinear, ScalarLinear};

@@ -12,7 +12,7 @@ use edf_equivariant::nn::{
     DepthwiseTp, EdgeGraph, EquiformerBlock, EquiformerBlockConfig, EquivariantLayerNorm,
     EquivariantLinear, FeedForward, FullyConnectedTp, Gate, GaussianRadialBasis, GraphAttention,
     GraphAttentionConfig, RadialBasisConfig, SeededVarMap, SinusoidalEmbedding, TimeEmbedding,
-    TpWeights, edge_geometry, gate_irreps,
+    TpWeights, UnetEquiformerBlock, edge_geometry, gate_irreps,
 };
 use edf_equivariant::pointcloud::radius_graph;
 use rand::{Rng, SeedableRng};
@@ -306,6 +306,18 @@ fn attention_and_blocks_are_equivariant() {
             block.forward(x, with_dst.then_some(x), &g).unwrap()
         });
     }
+    let emb = ir("8x0e+4x1o+4x2e");
+    let cfg = EquiformerBlockConfig {
+        irreps_dst: Some(emb.clone()),
+        irreps_out: emb.clone(),
+        ..block_cfg(None)
+    };
+    let unet = UnetEquiformerBlock::new(&cfg, vb.pp("unet")).unwrap();
+    assert_equivariant_f32(&emb, &emb, 24, |x, pos| {
+        let g = graph_for(pos, 0.6, &rbf, 2, DType::F32);
+        unet.forward(x, x, &g).unwrap()
+    });
+    assert!(UnetEquiformerBlock::new(&block_cfg(None), vb.pp("bad")).is_err());
 }
 
 #[test]

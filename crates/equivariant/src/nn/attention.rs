@@ -411,3 +411,70 @@ impl EquiformerBlock {
         out + apply_skip(&self.skip_2, &emb)?
     }
 }
+
+/// The U-Net / forward-only extractor variant of the Equiformer block (`block.EquiformerBlock`,
+/// method.md §3.2): `msg = Lin_src(f_src)[src] + Lin_dst(f_dst)[dst]`,
+/// `out = f_dst + GA(msg)`, then `out = out + FFN(LN(out))`; destination and output irreps are
+/// the embedding irreps.
+///
+/// **Reference quirk reproduced:** the reference computes pre-norms of the source and destination
+/// features and then throws them away (the linear maps receive the un-normalized features). The
+/// norms' parameters (`norm_1_src`, `norm_1_dst`) are kept so its checkpoints load, and they are
+/// not applied.
+#[derive(Debug, Clone)]
+pub struct UnetEquiformerBlock {
+    _norm_src: EquivariantLayerNorm,
+    _norm_dst: EquivariantLayerNorm,
+    lin_src: EquivariantLinear,
+    lin_dst: EquivariantLinear,
+    ga: GraphAttention,
+    norm_2: EquivariantLayerNorm,
+    ffn: FeedForward,
+}
+
+impl UnetEquiformerBlock {
+    /// Builds the block under `vb`; `cfg.irreps_dst` and `cfg.irreps_out` must equal
+    /// `cfg.irreps_emb` when given.
+    pub fn new(cfg: &EquiformerBlockConfig, vb: VarBuilder) -> Result<Self> {
+        let emb = &cfg.irreps_emb;
+        if cfg.irreps_dst.as_ref().is_some_and(|d| d != emb) || &cfg.irreps_out != emb {
+            bail!("UnetEquiformerBlock: destination and output irreps must be {emb}");
+        }
+        let mid = Irreps::new(
+            emb.iter()
+                .map(|b| MulIrrep::new(b.mul * cfg.mlp_mid_mul, b.ir))
+                .collect(),
+        );
+        Ok(Self {
+            _norm_src: EquivariantLayerNorm::new(&cfg.irreps_src, vb.pp("norm_1_src"))?,
+            _norm_dst: EquivariantLayerNorm::new(emb, vb.pp("norm_1_dst"))?,
+            lin_src: EquivariantLinear::new(&cfg.irreps_src, emb, true, vb.pp("linear_src"))?,
+            lin_dst: EquivariantLinear::new(emb, emb, false, vb.pp("linear_dst"))?,
+            ga: GraphAttention::new(
+                &GraphAttentionConfig {
+                    irreps_in: emb.clone(),
+                    irreps_edge: cfg.irreps_edge.clone(),
+                    irreps_out: emb.clone(),
+                    irreps_mid: None,
+                    fc_neurons: cfg.fc_neurons.clone(),
+                    num_heads: cfg.num_heads,
+                },
+                vb.pp("ga"),
+            )?,
+            norm_2: EquivariantLayerNorm::new(emb, vb.pp("norm_2"))?,
+            ffn: FeedForward::new(emb, &mid, emb, vb.pp("ffn"))?,
+        })
+    }
+
+    /// `src` `(n_src, dim_src)`, `dst` `(n_dst, dim_emb)`; returns `(n_dst, dim_emb)`.
+    pub fn forward(&self, src: &Tensor, dst: &Tensor, graph: &EdgeGraph) -> Result<Tensor> {
+        let e = graph.index.n_edges();
+        let dev = src.device();
+        let s = Tensor::from_slice(graph.index.src(), e, dev)?;
+        let d = Tensor::from_slice(graph.index.dst(), e, dev)?;
+        let msg = (self.lin_src.forward(src)?.index_select(&s, 0)?
+            + self.lin_dst.forward(dst)?.index_select(&d, 0)?)?;
+        let out = (dst + self.ga.forward(&msg, &EdgeIndex::identity(e), graph)?)?;
+        &out + self.ffn.forward(&self.norm_2.forward(&out)?)?
+    }
+}
