@@ -89,12 +89,14 @@ fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path)
         &mut rng,
     )?;
     let mut trace = Trace::default();
-    ev.evaluate_step(
+    // As the calibration: the place pose from the measured in-hand transform.
+    let placed = s.placed_obj;
+    ev.evaluate_step_with(
         &spec,
         &scene,
         0,
         &s.pick_tcp,
-        &s.place_tcp,
+        &|tcp_obj| placed * tcp_obj.inverse(),
         Some(&mut trace),
     )?;
     let cfg = RenderConfig {

@@ -349,9 +349,14 @@ fn control_trial(
                     pose(o.pose.rotation, Vector3::new(xy.x, xy.y, 0.005 - lowest))
                 }
             };
-            let out = ev.evaluate_step_with(&spec, &scene, 0, &s.pick_tcp, &|tcp_obj| {
-                obj_place * tcp_obj.inverse()
-            })?;
+            let out = ev.evaluate_step_with(
+                &spec,
+                &scene,
+                0,
+                &s.pick_tcp,
+                &|tcp_obj| obj_place * tcp_obj.inverse(),
+                None,
+            )?;
             Ok(Some(step_outcome(out)))
         }
         ControlKind::BottleLying | ControlKind::BowlUpsideDown | ControlKind::MugByRim => {

@@ -334,7 +334,8 @@ impl Evaluator {
 
     /// Like [`Evaluator::evaluate_step`], but the place TCP pose is computed from the
     /// measured in-hand transform (object pose in the TCP frame after the pick), as EDF's
-    /// oracles did: `place_of(tcp_obj)`.
+    /// oracles did: `place_of(tcp_obj)`. With `trace`, poses are recorded as in
+    /// [`Evaluator::evaluate_step`].
     ///
     /// # Errors
     /// As [`Evaluator::evaluate_step`].
@@ -345,9 +346,10 @@ impl Evaluator {
         step: usize,
         pick_tcp: &Isometry3<f64>,
         place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
+        trace: Option<&mut Trace>,
     ) -> Result<StepOutcome, EvalError> {
         Ok(self
-            .run_step(spec, scene, step, pick_tcp, place_of, None)?
+            .run_step(spec, scene, step, pick_tcp, place_of, trace)?
             .0)
     }
 
