@@ -48,7 +48,11 @@ fn negative_controls_fail_with_their_labels() {
     }
     let get = |k: ControlKind| results.iter().find(|r| r.kind == k).unwrap();
     // Object-only controls reach the relation check every time.
-    for k in [ControlKind::BottleLying, ControlKind::BowlUpsideDown] {
+    for k in [
+        ControlKind::BottleLying,
+        ControlKind::BowlUpsideDown,
+        ControlKind::MugByRim,
+    ] {
         let r = get(k);
         assert_eq!(r.expected_label, r.trials, "{k:?}: {:?}", r.labels);
         // ... and the legacy z-drop test would have counted them as successes.

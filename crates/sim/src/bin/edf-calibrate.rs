@@ -4,7 +4,7 @@
 //! ```text
 //! cargo run --release -p edf-sim --bin edf-calibrate -- [--episodes 100] [--controls 10] \
 //!     [--tasks all|mug-on-hanger,...] [--scenarios all|default,...] [--out report.json] \
-//!     [--replay DIR]
+//!     [--replay DIR] [--param NAME=VALUE ...]
 //! ```
 //!
 //! Prints one line per task × scenario (pick rate, place rate conditional on the pick, legacy
@@ -12,6 +12,8 @@
 //! writes the full [`CalibrationReport`] as JSON when `--out` is given. `--replay DIR` writes an
 //! MCAP replay of the first episode of each task × scenario (Foxglove). Evaluation episodes
 //! `0..episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
+//! `--param` overrides one field of the frozen `EvalParams` (for sensitivity runs), e.g.
+//! `--param finger_force=40`.
 
 use anyhow::{Context, Result, bail};
 use edf_sim::camera::{CameraRig, RenderConfig};
@@ -33,6 +35,7 @@ struct Args {
     scenarios: Vec<Scenario>,
     out: Option<PathBuf>,
     replay: Option<PathBuf>,
+    params: EvalParams,
 }
 
 fn list<T>(s: &str, all: &[T]) -> Result<Vec<T>>
@@ -48,6 +51,19 @@ where
         .collect()
 }
 
+/// `params` with one field (an `EvalParams` field name) set from `name=value`.
+fn with_param(params: &EvalParams, kv: &str) -> Result<EvalParams> {
+    let (k, v) = kv
+        .split_once('=')
+        .with_context(|| format!("--param {kv:?}: expected NAME=VALUE"))?;
+    let mut j = serde_json::to_value(params)?;
+    let slot = j
+        .get_mut(k)
+        .with_context(|| format!("--param: no evaluator parameter {k:?}"))?;
+    *slot = serde_json::from_str(v).with_context(|| format!("--param {k}: bad value {v:?}"))?;
+    Ok(serde_json::from_value(j)?)
+}
+
 fn parse() -> Result<Args> {
     let mut a = Args {
         episodes: 100,
@@ -56,6 +72,7 @@ fn parse() -> Result<Args> {
         scenarios: Scenario::ALL.to_vec(),
         out: None,
         replay: None,
+        params: EvalParams::default(),
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -67,8 +84,9 @@ fn parse() -> Result<Args> {
             "--scenarios" => a.scenarios = list(&val()?, &Scenario::ALL)?,
             "--out" => a.out = Some(PathBuf::from(val()?)),
             "--replay" => a.replay = Some(PathBuf::from(val()?)),
+            "--param" => a.params = with_param(&a.params, &val()?)?,
             other => bail!(
-                "unknown argument {other:?} (expected --episodes, --controls, --tasks, --scenarios, --out, --replay)"
+                "unknown argument {other:?} (expected --episodes, --controls, --tasks, --scenarios, --out, --replay, --param NAME=VALUE)"
             ),
         }
     }
@@ -115,7 +133,7 @@ fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path)
 
 fn main() -> Result<()> {
     let a = parse()?;
-    let params = EvalParams::default();
+    let params = a.params.clone();
     let noise = PoseNoise::default();
     let mut report = CalibrationReport {
         params: params.clone(),

@@ -31,7 +31,9 @@ pub struct EvalParams {
     /// static contacts make resting objects chatter at this time step.
     pub static_contact_frequency: f64,
     /// Angular damping of dynamic objects (1/s): stands in for the pivot and rolling friction
-    /// rapier's point contacts lack (a mug swinging on a peg otherwise rings for seconds).
+    /// rapier's point contacts lack (a mug hung on a peg otherwise keeps rocking against the
+    /// post through the whole settle). It also slows creeping rotations, which makes the
+    /// settle test less sensitive to marginal placements.
     pub object_angular_damping: f64,
     /// Friction of the finger pads.
     pub finger_friction: f64,
@@ -89,7 +91,7 @@ impl Default for EvalParams {
             length_unit: 0.1,
             contact_frequency: 30.0,
             static_contact_frequency: 60.0,
-            object_angular_damping: 1.0,
+            object_angular_damping: 5.0,
             finger_friction: 1.0,
             object_friction: 0.7,
             peg_friction: 0.2,
