@@ -1,0 +1,70 @@
+//! MCAP replays of an evaluated step read back with the `mcap` crate.
+
+use edf_sim::camera::{CameraRig, RenderConfig};
+use edf_sim::demo::{PoseNoise, script_step};
+use edf_sim::eval::replay::encode_replay;
+use edf_sim::eval::{EvalParams, Evaluator, Trace};
+use edf_sim::scene::Scene;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use std::collections::BTreeMap;
+
+#[test]
+fn replay_holds_every_recorded_pose_and_the_cloud() {
+    let task = Task::BottlesOnShelf;
+    let spec =
+        EpisodeSpec::generate(EpisodeId::try_new(task, Scenario::Default, Split::Eval, 0).unwrap())
+            .unwrap();
+    let scene = Scene::build(&spec);
+    let ev = Evaluator::new(task, EvalParams::default());
+    let mut rng = spec.id.pose_rng();
+    rng.set_word_pos(1 << 40);
+    let s = script_step(
+        &spec,
+        &scene,
+        0,
+        ev.gripper(),
+        &PoseNoise::default(),
+        &mut rng,
+    )
+    .unwrap();
+    let mut trace = Trace::default();
+    ev.evaluate_step(
+        &spec,
+        &scene,
+        0,
+        &s.pick_tcp,
+        &s.place_tcp,
+        Some(&mut trace),
+    )
+    .unwrap();
+    assert!(trace.frames.len() > 100, "{} frames", trace.frames.len());
+    let times: Vec<f64> = trace.frames.iter().map(|f| f.time).collect();
+    assert!(times.windows(2).all(|w| w[0] < w[1]));
+    let cfg = RenderConfig {
+        width: 16,
+        height: 12,
+        ..RenderConfig::default()
+    };
+    let cloud = CameraRig::ceiling(16, 12)
+        .scene_cloud(&scene, &cfg, &[])
+        .unwrap();
+    let mut buf = std::io::Cursor::new(Vec::new());
+    encode_replay(&mut buf, &scene, &cloud, &trace).unwrap();
+    let bytes = buf.into_inner();
+    let mut per_topic: BTreeMap<String, usize> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if m.channel.topic == "/tf" {
+            assert_eq!(v["parent_frame_id"], "world");
+        }
+        *per_topic.entry(m.channel.topic.clone()).or_insert(0) += 1;
+    }
+    let with_gripper = trace.frames.iter().filter(|f| f.gripper.is_some()).count();
+    assert_eq!(
+        per_topic["/tf"],
+        trace.frames.len() * scene.objects.len() + 3 * with_gripper
+    );
+    assert_eq!(per_topic["/scene_cloud"], 1);
+    assert!(per_topic["/phase"] >= 5, "{per_topic:?}");
+}
