@@ -65,3 +65,35 @@ fn negative_controls_fail_with_their_labels() {
     }
     assert_eq!(get(ControlKind::MugBesideHanger).zdrop_successes, 0);
 }
+
+#[test]
+fn the_demo_filter_returns_an_accepted_step() {
+    use edf_sim::scene::Scene;
+    use edf_sim::spec::{EpisodeId, EpisodeSpec, Split};
+    let task = Task::BottlesOnShelf;
+    let spec =
+        EpisodeSpec::generate(EpisodeId::try_new(task, Scenario::Default, Split::Demo, 0).unwrap())
+            .unwrap();
+    let scene = Scene::build(&spec);
+    let ev = Evaluator::new(task, EvalParams::default());
+    let mut rng = spec.id.pose_rng();
+    rng.set_word_pos(1 << 40);
+    let (step, outcome, tries) = edf_sim::eval::filter_scripted_step(
+        &ev,
+        &spec,
+        &scene,
+        0,
+        &Default::default(),
+        &mut rng,
+        10,
+    )
+    .unwrap()
+    .expect("an accepted demonstration within 10 candidates");
+    assert!(outcome.success());
+    assert!((1..=10).contains(&tries));
+    // The accepted candidate passes again when re-evaluated (determinism).
+    let (again, _) = ev
+        .evaluate_step(&spec, &scene, 0, &step.pick_tcp, &step.place_tcp, None)
+        .unwrap();
+    assert_eq!(again, outcome);
+}
