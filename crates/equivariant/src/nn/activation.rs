@@ -3,7 +3,10 @@
 
 use candle_core::{D, Result, Tensor, bail};
 
+use std::sync::Arc;
+
 use crate::irreps::Irreps;
+use crate::nn::kernels::gate::{GateSpec, fused_gate};
 
 /// `1/√E[f(z)²]` for `z ~ N(0, 1)` (e3nn's `normalize2mom`), by the trapezoid rule on
 /// `[-12, 12]` (exact to ~1e-12; e3nn estimates it by Monte Carlo, ~1e-3 off).
@@ -46,6 +49,7 @@ pub struct Gate {
     gated: Irreps,
     c_silu: f64,
     c_sigmoid: f64,
+    spec: Arc<GateSpec>,
 }
 
 impl Gate {
@@ -60,12 +64,27 @@ impl Gate {
         if n_gates != n_gated {
             bail!("Gate: {n_gates} gates for {n_gated} gated irreps ({gated})");
         }
+        let (c_silu, c_sigmoid) = (
+            second_moment_normalizer(silu_f64),
+            second_moment_normalizer(sigmoid_f64),
+        );
+        let spec = Arc::new(GateSpec {
+            n_scalars: scalars.dim(),
+            n_gates,
+            gated_dims: gated
+                .iter()
+                .flat_map(|b| std::iter::repeat_n(b.ir.dim(), b.mul))
+                .collect(),
+            c_silu,
+            c_sigmoid,
+        });
         Ok(Self {
             scalars: scalars.clone(),
             gates: gates.clone(),
             gated: gated.clone(),
-            c_silu: second_moment_normalizer(silu_f64),
-            c_sigmoid: second_moment_normalizer(sigmoid_f64),
+            c_silu,
+            c_sigmoid,
+            spec,
         })
     }
 
@@ -79,8 +98,20 @@ impl Gate {
         self.scalars.concat(&self.gated)
     }
 
-    /// Applies the gate to `(N, dim_in)`.
+    /// Applies the gate to `(N, dim_in)`: one fused custom op (forward and backward) on the
+    /// CPU; on other devices the same map composed from candle ops
+    /// ([`Gate::forward_composed`]).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if !x.device().is_cpu() {
+            return self.forward_composed(x);
+        }
+        fused_gate(&self.spec, x)
+    }
+
+    /// The same map as [`Gate::forward`], composed from candle ops (per-block narrow,
+    /// broadcast multiply and concatenation): the reference the fused kernel is tested against,
+    /// and the path on non-CPU devices.
+    pub fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let n = x.dim(0)?;
         let (ds, dg) = (self.scalars.dim(), self.gates.dim());
         let mut parts = Vec::new();

@@ -12,6 +12,9 @@
 //! ops is all a CUDA port needs.
 
 mod common;
+pub(crate) mod gate;
+pub(crate) mod linear;
+pub(crate) mod norm;
 mod sh;
 mod softmax;
 mod tp;

@@ -4,7 +4,10 @@
 use candle_core::{D, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
+use std::sync::Arc;
+
 use crate::irreps::{Irrep, Irreps};
+use crate::nn::kernels::linear::{LinearPath, LinearPlan, fused_linear};
 
 /// Equivariant linear map between irreps: one `(mul_in, mul_out)` weight matrix for every pair of
 /// input and output blocks with the same irrep, scaled by `1/√fan_in` (fan-in = total input
@@ -22,6 +25,8 @@ pub struct EquivariantLinear {
     /// Per distinct irrep: (input blocks, output blocks, weight slices (offset, mul_in, mul_out)
     /// indexed [in][out]).
     groups: Vec<Group>,
+    /// The same structure compiled for the fused kernel.
+    plan: Arc<LinearPlan>,
 }
 
 #[derive(Debug, Clone)]
@@ -98,12 +103,54 @@ impl EquivariantLinear {
         } else {
             None
         };
+        let in_off = irreps_in.offsets();
+        let out_off = irreps_out.offsets();
+        let mut paths = Vec::new();
+        for g in &groups {
+            let scale = 1.0 / (g.fan_in as f64).sqrt();
+            for (a, &i) in g.ins.iter().enumerate() {
+                for (b, &o) in g.outs.iter().enumerate() {
+                    paths.push(LinearPath {
+                        in_off: in_off[i],
+                        mul_in: irreps_in.blocks()[i].mul,
+                        out_off: out_off[o],
+                        mul_out: irreps_out.blocks()[o].mul,
+                        d: g.ir.dim(),
+                        w_off: g.w[a][b],
+                        scale,
+                    });
+                }
+            }
+        }
+        // Input block outer, output block inner: the order of the flat weight.
+        paths.sort_by_key(|p| p.w_off);
+        let mut bias_blocks = Vec::new();
+        let mut bias_off = 0;
+        if bias.is_some() {
+            for (o, b) in irreps_out.iter().enumerate() {
+                if b.ir.l() == 0 && b.ir.p() == 1 {
+                    if b.mul > 0 {
+                        bias_blocks.push((out_off[o], b.mul, bias_off));
+                    }
+                    bias_off += b.mul;
+                }
+            }
+        }
+        let plan = Arc::new(LinearPlan {
+            dim_in: irreps_in.dim(),
+            dim_out: irreps_out.dim(),
+            n_weight: off,
+            paths,
+            bias: bias_blocks,
+            n_bias: bias_off,
+        });
         Ok(Self {
             irreps_in: irreps_in.clone(),
             irreps_out: irreps_out.clone(),
             weight,
             bias,
             groups,
+            plan,
         })
     }
 
@@ -122,8 +169,20 @@ impl EquivariantLinear {
         self.weight.elem_count()
     }
 
-    /// Applies the map to `x` of shape `(N, dim_in)`; returns `(N, dim_out)`.
+    /// Applies the map to `x` of shape `(N, dim_in)`; returns `(N, dim_out)`. One fused custom
+    /// op (forward and backward) on the whole feature tensor on the CPU; on other devices the
+    /// same map composed from candle ops ([`EquivariantLinear::forward_composed`]).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if !x.device().is_cpu() {
+            return self.forward_composed(x);
+        }
+        fused_linear(&self.plan, x, &self.weight, self.bias.as_ref())
+    }
+
+    /// The same map as [`EquivariantLinear::forward`], composed from candle ops (per-irrep
+    /// narrow, transpose, matmul and concatenation): the reference the fused kernel is tested
+    /// against, and the path on non-CPU devices.
+    pub fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let n = x.dim(0)?;
         let in_off = self.irreps_in.offsets();
         let out_dim = self.irreps_out.dim();

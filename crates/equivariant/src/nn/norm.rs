@@ -3,7 +3,10 @@
 use candle_core::{D, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
+use std::sync::Arc;
+
 use crate::irreps::Irreps;
+use crate::nn::kernels::norm::{NormBlock, NormSpec, fused_layer_norm};
 
 /// Per node and per irreps block `(mul, l)`: `0e` blocks are centred over their channels; then
 /// the block is divided by `√(mean_u mean_m x[u,m]² + ε)` (component normalization, ε = 1e-5),
@@ -15,6 +18,7 @@ pub struct EquivariantLayerNorm {
     weight: Tensor,
     bias: Option<Tensor>,
     eps: f64,
+    spec: Arc<NormSpec>,
 }
 
 impl EquivariantLayerNorm {
@@ -32,16 +36,56 @@ impl EquivariantLayerNorm {
         } else {
             None
         };
+        let eps = 1e-5;
+        let (mut off, mut iw, mut ib) = (0, 0, 0);
+        let mut blocks = Vec::new();
+        for b in irreps.iter() {
+            let d = b.ir.dim();
+            if b.mul > 0 {
+                let scalar = b.ir.l() == 0 && b.ir.p() == 1;
+                blocks.push(NormBlock {
+                    off,
+                    mul: b.mul,
+                    d,
+                    w_off: iw,
+                    b_off: scalar.then_some(ib),
+                });
+                iw += b.mul;
+                if scalar {
+                    ib += b.mul;
+                }
+            }
+            off += b.mul * d;
+        }
+        let spec = Arc::new(NormSpec {
+            dim: irreps.dim(),
+            blocks,
+            n_weight: n_w,
+            n_bias: n_b,
+            eps,
+        });
         Ok(Self {
             irreps: irreps.clone(),
             weight,
             bias,
-            eps: 1e-5,
+            eps,
+            spec,
         })
     }
 
-    /// Normalizes `(N, dim)`.
+    /// Normalizes `(N, dim)`: one fused custom op (forward and backward) on the CPU; on other
+    /// devices the same map composed from candle ops ([`EquivariantLayerNorm::forward_composed`]).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if !x.device().is_cpu() || self.spec.blocks.is_empty() {
+            return self.forward_composed(x);
+        }
+        fused_layer_norm(&self.spec, x, &self.weight, self.bias.as_ref())
+    }
+
+    /// The same map as [`EquivariantLayerNorm::forward`], composed from candle ops (per-block
+    /// narrow, reductions and concatenation): the reference the fused kernel is tested against,
+    /// and the path on non-CPU devices.
+    pub fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let n = x.dim(0)?;
         let mut parts = Vec::new();
         let (mut off, mut iw, mut ib) = (0, 0, 0);

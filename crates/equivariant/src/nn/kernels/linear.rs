@@ -1,0 +1,474 @@
+//! Fused block-diagonal equivariant linear map (e3nn's `o3.Linear`) on the whole mul-major
+//! feature tensor, with a hand-written backward pass.
+//!
+//! For every path `p` (input block `i` → output block `o` with the same irrep of dimension `d`):
+//! `y[n, o, v, m] += s_p Σ_u x[n, i, u, m] W_p[u, v]` (`W_p` row-major `(mul_in, mul_out)` in the
+//! flat weight vector, `s_p = 1/√fan_in`), plus a bias on `0e` output blocks.
+//! Backward: `∂x[n,i,u,m] = s_p Σ_v ∂y[n,o,v,m] W_p[u,v]`,
+//! `∂W_p[u,v] = s_p Σ_{n,m} x[n,i,u,m] ∂y[n,o,v,m]`, `∂b[v] = Σ_n ∂y[n,o,v]`.
+//!
+//! Rows are independent, so forward and input gradient run parallel over rows with one small
+//! scratch buffer per worker; the weight gradient sums a fixed number of row chunks (independent
+//! of the thread count) in a fixed order, so results are bitwise reproducible.
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+use super::common::{Real, cpu_slice, float_dtype};
+
+/// One weight path of the linear map.
+#[derive(Debug, Clone)]
+pub(crate) struct LinearPath {
+    /// Column offset of the input block.
+    pub in_off: usize,
+    /// Input multiplicity.
+    pub mul_in: usize,
+    /// Column offset of the output block.
+    pub out_off: usize,
+    /// Output multiplicity.
+    pub mul_out: usize,
+    /// Irrep dimension `2l + 1`.
+    pub d: usize,
+    /// Offset of the `(mul_in, mul_out)` matrix in the flat weight.
+    pub w_off: usize,
+    /// `1/√fan_in`.
+    pub scale: f64,
+}
+
+/// The compiled structure of an equivariant linear map.
+#[derive(Debug, Clone)]
+pub(crate) struct LinearPlan {
+    /// Input feature dimension.
+    pub dim_in: usize,
+    /// Output feature dimension.
+    pub dim_out: usize,
+    /// Number of weights.
+    pub n_weight: usize,
+    /// The paths.
+    pub paths: Vec<LinearPath>,
+    /// `0e` output blocks that get a bias: (column offset, multiplicity, bias offset).
+    pub bias: Vec<(usize, usize, usize)>,
+    /// Number of biases.
+    pub n_bias: usize,
+}
+
+/// Number of row chunks of the weight gradient (fixed, so the summation order is too).
+const W_CHUNKS: usize = 16;
+
+impl LinearPlan {
+    fn scratch_len(&self) -> usize {
+        self.paths
+            .iter()
+            .map(|p| if p.d == 1 { 0 } else { p.d * p.mul_out })
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// The weights multiplied by their path scale.
+    fn scaled<T: Real>(&self, w: &[T]) -> Vec<T> {
+        let mut ws = w.to_vec();
+        for p in &self.paths {
+            let s = T::from_f64(p.scale);
+            for v in &mut ws[p.w_off..p.w_off + p.mul_in * p.mul_out] {
+                *v *= s;
+            }
+        }
+        ws
+    }
+
+    fn forward<T: Real>(&self, x: &[T], w: &[T], b: Option<&[T]>) -> Vec<T> {
+        let n = x.len().checked_div(self.dim_in).unwrap_or(0);
+        let mut out = vec![T::zero(); n * self.dim_out];
+        if self.dim_out == 0 || n == 0 {
+            return out;
+        }
+        let ws = self.scaled(w);
+        let sl = self.scratch_len();
+        let rows = x.par_chunks(self.dim_in.max(1));
+        out.par_chunks_mut(self.dim_out).zip(rows).for_each_init(
+            || vec![T::zero(); sl],
+            |s, (y, xr)| {
+                for p in &self.paths {
+                    let mo = p.mul_out;
+                    if p.d == 1 {
+                        let ys = &mut y[p.out_off..p.out_off + mo];
+                        for u in 0..p.mul_in {
+                            let xv = xr[p.in_off + u];
+                            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
+                            for (a, &c) in ys.iter_mut().zip(wr) {
+                                *a += xv * c;
+                            }
+                        }
+                    } else {
+                        let d = p.d;
+                        let s = &mut s[..d * mo];
+                        s.fill(T::zero());
+                        for u in 0..p.mul_in {
+                            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
+                            for m in 0..d {
+                                let xv = xr[p.in_off + u * d + m];
+                                for (a, &c) in s[m * mo..(m + 1) * mo].iter_mut().zip(wr) {
+                                    *a += xv * c;
+                                }
+                            }
+                        }
+                        for v in 0..mo {
+                            for m in 0..d {
+                                y[p.out_off + v * d + m] += s[m * mo + v];
+                            }
+                        }
+                    }
+                }
+                if let Some(b) = b {
+                    for &(off, mul, boff) in &self.bias {
+                        for v in 0..mul {
+                            y[off + v] += b[boff + v];
+                        }
+                    }
+                }
+            },
+        );
+        out
+    }
+
+    /// Gathers `∂y` of path `p` of one row into `s` as `(d, mul_out)`.
+    fn gather<'a, T: Real>(p: &LinearPath, g: &'a [T], s: &'a mut [T]) -> &'a [T] {
+        let mo = p.mul_out;
+        if p.d == 1 {
+            return &g[p.out_off..p.out_off + mo];
+        }
+        let d = p.d;
+        for v in 0..mo {
+            for m in 0..d {
+                s[m * mo + v] = g[p.out_off + v * d + m];
+            }
+        }
+        &s[..d * mo]
+    }
+
+    fn backward_x<T: Real>(&self, g: &[T], w: &[T]) -> Vec<T> {
+        let n = g.len().checked_div(self.dim_out).unwrap_or(0);
+        let mut out = vec![T::zero(); n * self.dim_in];
+        if self.dim_in == 0 || n == 0 || self.dim_out == 0 {
+            return out;
+        }
+        let ws = self.scaled(w);
+        let sl = self.scratch_len();
+        out.par_chunks_mut(self.dim_in)
+            .zip(g.par_chunks(self.dim_out))
+            .for_each_init(
+                || vec![T::zero(); sl],
+                |s, (dx, gr)| {
+                    for p in &self.paths {
+                        let mo = p.mul_out;
+                        let gs = Self::gather(p, gr, s);
+                        for u in 0..p.mul_in {
+                            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
+                            for m in 0..p.d {
+                                let mut acc = T::zero();
+                                for (&a, &c) in gs[m * mo..(m + 1) * mo].iter().zip(wr) {
+                                    acc += a * c;
+                                }
+                                dx[p.in_off + u * p.d + m] += acc;
+                            }
+                        }
+                    }
+                },
+            );
+        out
+    }
+
+    /// `[∂W, ∂b]` concatenated (length `n_weight + n_bias`).
+    fn backward_w<T: Real>(&self, x: &[T], g: &[T]) -> Vec<T> {
+        let len = self.n_weight + self.n_bias;
+        let n = g.len().checked_div(self.dim_out).unwrap_or(0);
+        if n == 0 || len == 0 {
+            return vec![T::zero(); len];
+        }
+        let per = n.div_ceil(W_CHUNKS);
+        let sl = self.scratch_len();
+        let partials: Vec<Vec<T>> = (0..n.div_ceil(per))
+            .into_par_iter()
+            .map(|c| {
+                let mut acc = vec![T::zero(); len];
+                let mut s = vec![T::zero(); sl];
+                for r in c * per..((c + 1) * per).min(n) {
+                    let xr = &x[r * self.dim_in..(r + 1) * self.dim_in];
+                    let gr = &g[r * self.dim_out..(r + 1) * self.dim_out];
+                    for p in &self.paths {
+                        let mo = p.mul_out;
+                        let gs = Self::gather(p, gr, &mut s);
+                        for u in 0..p.mul_in {
+                            let dw = &mut acc[p.w_off + u * mo..p.w_off + (u + 1) * mo];
+                            for m in 0..p.d {
+                                let xv = xr[p.in_off + u * p.d + m];
+                                for (a, &c) in dw.iter_mut().zip(&gs[m * mo..(m + 1) * mo]) {
+                                    *a += xv * c;
+                                }
+                            }
+                        }
+                    }
+                    for &(off, mul, boff) in &self.bias {
+                        let db = &mut acc[self.n_weight + boff..self.n_weight + boff + mul];
+                        for (a, &c) in db.iter_mut().zip(&gr[off..off + mul]) {
+                            *a += c;
+                        }
+                    }
+                }
+                acc
+            })
+            .collect();
+        let mut out = vec![T::zero(); len];
+        for part in &partials {
+            for (a, &c) in out.iter_mut().zip(part) {
+                *a += c;
+            }
+        }
+        for p in &self.paths {
+            let s = T::from_f64(p.scale);
+            for v in &mut out[p.w_off..p.w_off + p.mul_in * p.mul_out] {
+                *v *= s;
+            }
+        }
+        out
+    }
+}
+
+/// Applies the fused linear map: `x` `(N, dim_in)`, `weight` `(n_weight,)`, optional `bias`
+/// `(n_bias,)`. Differentiable (first order) in all three. CPU only.
+pub(crate) fn fused_linear(
+    plan: &Arc<LinearPlan>,
+    x: &Tensor,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+) -> Result<Tensor> {
+    let op = FusedLinear { plan: plan.clone() };
+    let x = x.contiguous()?;
+    let w = weight.contiguous()?;
+    match bias {
+        Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
+        None => x.apply_op2(&w, op),
+    }
+}
+
+struct FusedLinear {
+    plan: Arc<LinearPlan>,
+}
+
+const NAME: &str = "fused-linear";
+
+fn check(plan: &LinearPlan, lx: &Layout, lw: &Layout, lb: Option<&Layout>) -> Result<usize> {
+    let [n, c] = lx.dims() else {
+        bail!(
+            "{NAME}: input must be (N, {}), got {:?}",
+            plan.dim_in,
+            lx.dims()
+        );
+    };
+    if *c != plan.dim_in {
+        bail!("{NAME}: input has {c} columns, expected {}", plan.dim_in);
+    }
+    if lw.dims() != [plan.n_weight] {
+        bail!(
+            "{NAME}: weight has shape {:?}, expected [{}]",
+            lw.dims(),
+            plan.n_weight
+        );
+    }
+    if let Some(lb) = lb
+        && lb.dims() != [plan.n_bias]
+    {
+        bail!(
+            "{NAME}: bias has shape {:?}, expected [{}]",
+            lb.dims(),
+            plan.n_bias
+        );
+    }
+    Ok(*n)
+}
+
+impl FusedLinear {
+    fn fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        b: Option<(&CpuStorage, &Layout)>,
+    ) -> Result<(CpuStorage, Shape)> {
+        let n = check(&self.plan, lx, lw, b.map(|b| b.1))?;
+        float_dtype(NAME, sx.dtype())?;
+        let out = match (sx, sw) {
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                let bb = match b {
+                    Some((s, l)) => Some(cpu_slice::<f32>(NAME, "bias", s, l)?),
+                    None => None,
+                };
+                CpuStorage::F32(self.plan.forward(
+                    cpu_slice::<f32>(NAME, "x", sx, lx)?,
+                    cpu_slice::<f32>(NAME, "weight", sw, lw)?,
+                    bb,
+                ))
+            }
+            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
+                let bb = match b {
+                    Some((s, l)) => Some(cpu_slice::<f64>(NAME, "bias", s, l)?),
+                    None => None,
+                };
+                CpuStorage::F64(self.plan.forward(
+                    cpu_slice::<f64>(NAME, "x", sx, lx)?,
+                    cpu_slice::<f64>(NAME, "weight", sw, lw)?,
+                    bb,
+                ))
+            }
+            _ => bail!("{NAME}: x and weight must both be f32 or both f64"),
+        };
+        Ok((out, Shape::from((n, self.plan.dim_out))))
+    }
+
+    fn grads(&self, x: &Tensor, w: &Tensor, g: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let g = g.contiguous()?;
+        let dx = g.apply_op2_no_bwd(
+            w,
+            &FusedLinearBackward {
+                plan: self.plan.clone(),
+                input: true,
+            },
+        )?;
+        let dwb = x.apply_op2_no_bwd(
+            &g,
+            &FusedLinearBackward {
+                plan: self.plan.clone(),
+                input: false,
+            },
+        )?;
+        let nw = self.plan.n_weight;
+        let dw = dwb.narrow(0, 0, nw)?;
+        let db = dwb.narrow(0, nw, self.plan.n_bias)?;
+        Ok((dx, dw, db))
+    }
+}
+
+impl CustomOp2 for FusedLinear {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.fwd(sx, lx, sw, lw, None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.grads(x, w, g)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
+impl CustomOp3 for FusedLinear {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        sb: &CpuStorage,
+        lb: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.fwd(sx, lx, sw, lw, Some((sb, lb)))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.grads(x, w, g)?;
+        Ok((Some(dx), Some(dw), Some(db)))
+    }
+}
+
+/// Backward of [`FusedLinear`]: `input` selects `∂x` from `(∂y, W)`, otherwise `[∂W, ∂b]` from
+/// `(x, ∂y)`.
+struct FusedLinearBackward {
+    plan: Arc<LinearPlan>,
+    input: bool,
+}
+
+impl CustomOp2 for FusedLinearBackward {
+    fn name(&self) -> &'static str {
+        "fused-linear-backward"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let name = self.name();
+        let p = &self.plan;
+        if self.input {
+            let [n, c] = l1.dims() else {
+                bail!("{name}: gradient must be 2-d, got {:?}", l1.dims());
+            };
+            if *c != p.dim_out {
+                bail!("{name}: gradient has {c} columns, expected {}", p.dim_out);
+            }
+            let n = *n;
+            let out = match (s1, s2) {
+                (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(p.backward_x(
+                    cpu_slice::<f32>(name, "grad", s1, l1)?,
+                    cpu_slice::<f32>(name, "weight", s2, l2)?,
+                )),
+                (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(p.backward_x(
+                    cpu_slice::<f64>(name, "grad", s1, l1)?,
+                    cpu_slice::<f64>(name, "weight", s2, l2)?,
+                )),
+                _ => bail!("{name}: grad and weight must both be f32 or both f64"),
+            };
+            Ok((out, Shape::from((n, p.dim_in))))
+        } else {
+            if l1.dims().first() != l2.dims().first() {
+                bail!(
+                    "{name}: x {:?} and grad {:?} rows differ",
+                    l1.dims(),
+                    l2.dims()
+                );
+            }
+            let out = match (s1, s2) {
+                (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(p.backward_w(
+                    cpu_slice::<f32>(name, "x", s1, l1)?,
+                    cpu_slice::<f32>(name, "grad", s2, l2)?,
+                )),
+                (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(p.backward_w(
+                    cpu_slice::<f64>(name, "x", s1, l1)?,
+                    cpu_slice::<f64>(name, "grad", s2, l2)?,
+                )),
+                _ => bail!("{name}: x and grad must both be f32 or both f64"),
+            };
+            Ok((out, Shape::from(p.n_weight + p.n_bias)))
+        }
+    }
+}

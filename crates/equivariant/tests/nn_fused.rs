@@ -1,0 +1,255 @@
+//! The fused layer kernels against the same layers composed from candle ops: forward values and
+//! gradients (input and every parameter) in f64, and central differences of the fused backward.
+
+#![cfg(feature = "nn")]
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use edf_equivariant::irreps::Irreps;
+use edf_equivariant::nn::{EquivariantLayerNorm, EquivariantLinear, Gate};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const DEV: Device = Device::Cpu;
+
+fn randn(rng: &mut impl Rng, shape: (usize, usize)) -> Tensor {
+    let v: Vec<f64> = (0..shape.0 * shape.1)
+        .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+        .collect();
+    Tensor::from_vec(v, shape, &DEV).unwrap()
+}
+
+fn to_vec(t: &Tensor) -> Vec<f64> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+fn assert_close(a: &[f64], b: &[f64], tol: f64, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + y.abs()),
+            "{what}[{i}]: {x} vs {y}"
+        );
+    }
+}
+
+/// Randomizes every variable of `vm` (biases start at 0, which would hide bias bugs).
+fn randomize(vm: &VarMap, rng: &mut impl Rng) {
+    let data = vm.data().lock().unwrap();
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let v = &data[name];
+        let n = v.elem_count();
+        let vals: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect();
+        v.set(&Tensor::from_vec(vals, v.shape(), &DEV).unwrap())
+            .unwrap();
+    }
+}
+
+fn sorted_vars(vm: &VarMap) -> Vec<(String, Var)> {
+    let data = vm.data().lock().unwrap();
+    let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn fused_linear_matches_composed_ops_and_central_differences() {
+    let cases = [
+        ("4x0e+3x1o+2x0e+2x2e", "3x0e+2x1o+1x1e+2x0e+1x2e", true),
+        ("4x0e+3x1o+2x0e+2x2e", "3x0e+2x1o+1x1e+2x0e+1x2e", false),
+        ("2x1o+3x0e", "5x0e+2x1o+4x1o", true),
+        ("1x2e", "3x0e", true),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for (si, so, bias) in cases {
+        let (irreps_in, irreps_out): (Irreps, Irreps) = (si.parse().unwrap(), so.parse().unwrap());
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F64, &DEV);
+        let lin = EquivariantLinear::new(&irreps_in, &irreps_out, bias, vb).unwrap();
+        randomize(&vm, &mut rng);
+        let vars = sorted_vars(&vm);
+        let x = Var::from_tensor(&randn(&mut rng, (7, irreps_in.dim()))).unwrap();
+        let r = randn(&mut rng, (7, irreps_out.dim()));
+        let loss = |fused: bool| -> Tensor {
+            let y = if fused {
+                lin.forward(x.as_tensor()).unwrap()
+            } else {
+                lin.forward_composed(x.as_tensor()).unwrap()
+            };
+            (y * &r).unwrap().sum_all().unwrap()
+        };
+        let what = format!("{si} -> {so} (bias {bias})");
+        let yf = lin.forward(x.as_tensor()).unwrap();
+        let yc = lin.forward_composed(x.as_tensor()).unwrap();
+        assert_eq!(yf.dims(), yc.dims());
+        assert_close(
+            &to_vec(&yf),
+            &to_vec(&yc),
+            1e-12,
+            &format!("{what} forward"),
+        );
+        let gf = loss(true).backward().unwrap();
+        let gc = loss(false).backward().unwrap();
+        let mut tensors: Vec<(String, Tensor)> = vec![("x".into(), x.as_tensor().clone())];
+        tensors.extend(vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())));
+        assert!(vars.iter().any(|(k, _)| k == "weight"));
+        assert_eq!(vars.iter().any(|(k, _)| k == "bias"), bias);
+        for (name, t) in &tensors {
+            let a = to_vec(gf.get(t).expect("fused gradient"));
+            // The composed map has no gradient for a tensor it does not use (no paths): zero.
+            let b = gc.get(t).map_or_else(|| vec![0.0; a.len()], to_vec);
+            assert_close(&a, &b, 1e-12, &format!("{what} d/d{name}"));
+        }
+        // Central differences of the fused op on a few entries of every tensor.
+        let all: Vec<(String, Var)> = std::iter::once(("x".to_string(), x.clone()))
+            .chain(vars.iter().cloned())
+            .collect();
+        for (name, v) in &all {
+            let g = to_vec(gf.get(v.as_tensor()).unwrap());
+            let base = to_vec(v.as_tensor());
+            if base.is_empty() {
+                continue;
+            }
+            for k in [0, base.len() / 2, base.len() - 1] {
+                let h = 1e-6;
+                let at = |delta: f64| -> f64 {
+                    let mut p = base.clone();
+                    p[k] += delta;
+                    v.set(&Tensor::from_vec(p, v.shape(), &DEV).unwrap())
+                        .unwrap();
+                    loss(true).to_scalar::<f64>().unwrap()
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                v.set(&Tensor::from_vec(base.clone(), v.shape(), &DEV).unwrap())
+                    .unwrap();
+                assert!(
+                    (fd - g[k]).abs() <= 1e-7 * (1.0 + fd.abs()),
+                    "{what} d/d{name}[{k}]: analytic {} vs central {fd}",
+                    g[k]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn fused_gate_matches_composed_ops_and_central_differences() {
+    let cases = [
+        ("3x0e", "2x0e+1x0o", "1x1o+1x2e+1x1e"),
+        ("0x0e", "3x0e", "2x1o+1x2e"),
+        ("4x0e", "", ""),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    for (ss, sg, sz) in cases {
+        let p = |s: &str| -> Irreps { s.parse().unwrap() };
+        let gate = Gate::new(&p(ss), &p(sg), &p(sz)).unwrap();
+        let (din, dout) = (gate.irreps_in().dim(), gate.irreps_out().dim());
+        let what = format!("Gate({ss}; {sg}; {sz})");
+        let x = Var::from_tensor(&(randn(&mut rng, (6, din)) * 3.0).unwrap()).unwrap();
+        let r = randn(&mut rng, (6, dout));
+        let loss = |fused: bool| -> Tensor {
+            let y = if fused {
+                gate.forward(x.as_tensor()).unwrap()
+            } else {
+                gate.forward_composed(x.as_tensor()).unwrap()
+            };
+            (y * &r).unwrap().sum_all().unwrap()
+        };
+        let yf = gate.forward(x.as_tensor()).unwrap();
+        let yc = gate.forward_composed(x.as_tensor()).unwrap();
+        assert_eq!(yf.dims(), yc.dims());
+        assert_close(
+            &to_vec(&yf),
+            &to_vec(&yc),
+            1e-12,
+            &format!("{what} forward"),
+        );
+        let gf = to_vec(loss(true).backward().unwrap().get(&x).unwrap());
+        let gc = to_vec(loss(false).backward().unwrap().get(&x).unwrap());
+        assert_close(&gf, &gc, 1e-12, &format!("{what} d/dx"));
+        let base = to_vec(x.as_tensor());
+        for k in 0..base.len() {
+            let h = 1e-6;
+            let at = |delta: f64| -> f64 {
+                let mut v = base.clone();
+                v[k] += delta;
+                x.set(&Tensor::from_vec(v, (6, din), &DEV).unwrap())
+                    .unwrap();
+                loss(true).to_scalar::<f64>().unwrap()
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            x.set(&Tensor::from_vec(base.clone(), (6, din), &DEV).unwrap())
+                .unwrap();
+            assert!(
+                (fd - gf[k]).abs() <= 1e-7 * (1.0 + fd.abs()),
+                "{what} d/dx[{k}]: analytic {} vs central {fd}",
+                gf[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn fused_layer_norm_matches_composed_ops_and_central_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    for s in ["3x0e+2x1o+1x0o+2x2e+2x0e", "2x1o+1x2e"] {
+        let irreps: Irreps = s.parse().unwrap();
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F64, &DEV);
+        let norm = EquivariantLayerNorm::new(&irreps, vb).unwrap();
+        randomize(&vm, &mut rng);
+        let vars = sorted_vars(&vm);
+        let dim = irreps.dim();
+        let x = Var::from_tensor(&randn(&mut rng, (5, dim))).unwrap();
+        let r = randn(&mut rng, (5, dim));
+        let loss = |fused: bool| -> Tensor {
+            let y = if fused {
+                norm.forward(x.as_tensor()).unwrap()
+            } else {
+                norm.forward_composed(x.as_tensor()).unwrap()
+            };
+            (y * &r).unwrap().sum_all().unwrap()
+        };
+        let what = format!("LayerNorm({s})");
+        let yf = norm.forward(x.as_tensor()).unwrap();
+        let yc = norm.forward_composed(x.as_tensor()).unwrap();
+        assert_close(
+            &to_vec(&yf),
+            &to_vec(&yc),
+            1e-12,
+            &format!("{what} forward"),
+        );
+        let gf = loss(true).backward().unwrap();
+        let gc = loss(false).backward().unwrap();
+        let all: Vec<(String, Var)> = std::iter::once(("x".to_string(), x.clone()))
+            .chain(vars.iter().cloned())
+            .collect();
+        assert_eq!(all.len(), if s.contains("0e") { 3 } else { 2 });
+        for (name, v) in &all {
+            let a = to_vec(gf.get(v.as_tensor()).unwrap());
+            let b = to_vec(gc.get(v.as_tensor()).unwrap());
+            assert_close(&a, &b, 1e-10, &format!("{what} d/d{name}"));
+            let base = to_vec(v.as_tensor());
+            for k in 0..base.len() {
+                let h = 1e-6;
+                let at = |delta: f64| -> f64 {
+                    let mut p = base.clone();
+                    p[k] += delta;
+                    v.set(&Tensor::from_vec(p, v.shape(), &DEV).unwrap())
+                        .unwrap();
+                    loss(true).to_scalar::<f64>().unwrap()
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                v.set(&Tensor::from_vec(base.clone(), v.shape(), &DEV).unwrap())
+                    .unwrap();
+                assert!(
+                    (fd - a[k]).abs() <= 1e-7 * (1.0 + fd.abs()),
+                    "{what} d/d{name}[{k}]: analytic {} vs central {fd}",
+                    a[k]
+                );
+            }
+        }
+    }
+}
