@@ -69,6 +69,24 @@ pub enum DemoGenError {
     /// The record was rejected by `edf-data`.
     #[error(transparent)]
     Record(#[from] DemoError),
+    /// The physics evaluator rejected its input or failed.
+    #[error(transparent)]
+    Eval(#[from] Box<crate::eval::EvalError>),
+    /// No scripted candidate passed the physics evaluator.
+    #[error(
+        "{task} episode {index}, step {step}: none of {tries} scripted candidates passed the \
+         physics evaluator (pick and place); raise DemoFilter::Physics::max_tries or fix the oracle"
+    )]
+    NoPassingDemo {
+        /// Task.
+        task: Task,
+        /// Episode index.
+        index: u64,
+        /// Step within the episode.
+        step: usize,
+        /// Candidates tried.
+        tries: usize,
+    },
     /// No interference-free pose was found.
     #[error(
         "{task} episode {index}, step {step}: no interference-free {what} pose after {MAX_TRIES} tries"
@@ -463,6 +481,43 @@ pub struct DemoConfig {
     pub grasp: RenderConfig,
     /// Pose noise.
     pub noise: PoseNoise,
+    /// Which check a scripted candidate must pass to be kept.
+    pub filter: DemoFilter,
+}
+
+/// The check that scripted demonstration candidates must pass.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DemoFilter {
+    /// Only the static interference check of [`script_step`] (no physics).
+    Geometric,
+    /// The interference check, then the rapier evaluator's pick and place tests
+    /// ([`crate::eval::filter_scripted_step`]): candidates are resampled until one passes.
+    Physics {
+        /// Evaluator parameters (the frozen benchmark values by default).
+        params: Box<crate::eval::EvalParams>,
+        /// Candidates to try per step before giving up with [`DemoGenError::NoPassingDemo`].
+        max_tries: usize,
+    },
+}
+
+impl DemoFilter {
+    /// The physics filter with the frozen evaluator parameters and 100 tries per step.
+    pub fn physics() -> Self {
+        Self::Physics {
+            params: Box::default(),
+            max_tries: 100,
+        }
+    }
+
+    /// The label recorded in each demonstration's metadata (`extra["filter"]`).
+    pub fn label(&self) -> &'static str {
+        match self {
+            Self::Geometric => "static interference check only",
+            Self::Physics { .. } => {
+                "static interference check, then the rapier evaluator (pick and place)"
+            }
+        }
+    }
 }
 
 impl Default for DemoConfig {
@@ -474,6 +529,7 @@ impl Default for DemoConfig {
                 ..RenderConfig::default()
             },
             noise: PoseNoise::default(),
+            filter: DemoFilter::physics(),
         }
     }
 }
@@ -537,9 +593,29 @@ pub fn episode_demos(
         crop: Some(workspace(spec.id.task)),
         ..cfg.scene.clone()
     };
+    let evaluator = match &cfg.filter {
+        DemoFilter::Geometric => None,
+        DemoFilter::Physics { params, max_tries } => Some((
+            crate::eval::Evaluator::new(spec.id.task, (**params).clone()),
+            *max_tries,
+        )),
+    };
     let mut out = Vec::with_capacity(spec.steps.len());
     for k in 0..spec.steps.len() {
-        let s = script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?;
+        let s = match &evaluator {
+            None => script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?,
+            Some((ev, max_tries)) => crate::eval::filter_scripted_step(
+                ev, spec, &scene, k, &cfg.noise, &mut rng, *max_tries,
+            )
+            .map_err(Box::new)?
+            .map(|(s, _, _)| s)
+            .ok_or(DemoGenError::NoPassingDemo {
+                task: spec.id.task,
+                index: spec.id.index,
+                step: k,
+                tries: *max_tries,
+            })?,
+        };
         let obj = s.step.object;
         // Every render of the episode draws its own depth-noise streams (when noise is on).
         let salt = |c: &RenderConfig, j: u64| RenderConfig {
@@ -569,11 +645,7 @@ pub fn episode_demos(
             scene.objects[s.step.target].name.clone(),
         );
         extra.insert("step".to_owned(), k.to_string());
-        extra.insert(
-            "filter".to_owned(),
-            "static interference check only; physics filtering comes with the rapier evaluator"
-                .to_owned(),
-        );
+        extra.insert("filter".to_owned(), cfg.filter.label().to_owned());
         extra.insert(
             "spec".to_owned(),
             serde_json::to_string(spec).unwrap_or_default(),

@@ -5,7 +5,8 @@
 //! specifications derived from `(task, scenario, split, index)` by seeded ChaCha streams
 //! ([`spec`]), built scenes ([`scene`]), the ray-cast depth/RGB cameras and point-cloud fusion
 //! ([`camera`]), the URDF gripper ([`gripper`]) and the scripted demonstration oracle ([`demo`]).
-//! The rapier floating-gripper evaluator (issue 6) will live here too.
+//! The rapier floating-gripper evaluator ([`eval`]) executes pick and place poses in physics,
+//! reports labelled failures beside the legacy z-drop test, and filters the demonstrations.
 //!
 //! **Not for:** storing datasets (that is `edf-data`, whose [`edf_data::PointCloud`] and
 //! [`edf_data::Demonstration`] this crate produces), learning, or sampling poses.

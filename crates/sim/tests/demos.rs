@@ -2,7 +2,7 @@
 //! relations geometrically (the physics check comes with the evaluator).
 
 use edf_sim::camera::{CropBox, RenderConfig};
-use edf_sim::demo::{DemoConfig, PoseNoise, episode_demos, script_step};
+use edf_sim::demo::{DemoConfig, DemoFilter, PoseNoise, episode_demos, script_step};
 use edf_sim::gripper::Gripper;
 use edf_sim::objects::Semantics;
 use edf_sim::scene::Scene;
@@ -24,6 +24,7 @@ fn tiny() -> DemoConfig {
             ..r
         },
         noise: PoseNoise::default(),
+        filter: DemoFilter::Geometric,
     }
 }
 
@@ -175,4 +176,38 @@ fn a_dataset_round_trips_through_mcap() {
     let back = edf_data::read_dataset(&path).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
     assert_eq!(back, dataset);
+}
+
+/// With the physics filter (the default), every kept demonstration passes the rapier
+/// evaluator's pick and place tests, and the choice is deterministic.
+#[test]
+fn physics_filtered_demos_pass_the_evaluator() {
+    use edf_sim::eval::Evaluator;
+    let g = Gripper::franka();
+    let cfg = DemoConfig {
+        filter: DemoFilter::physics(),
+        ..tiny()
+    };
+    let s = spec(Task::MugOnHanger, Scenario::Default, Split::Demo, 0);
+    let demos = episode_demos(&s, &g, &cfg).unwrap();
+    assert_eq!(demos, episode_demos(&s, &g, &cfg).unwrap());
+    let scene = Scene::build(&s);
+    let ev = Evaluator::new(Task::MugOnHanger, Default::default());
+    for (k, d) in demos.iter().enumerate() {
+        assert!(d.meta.extra["filter"].contains("rapier evaluator"));
+        let (out, _) = ev
+            .evaluate_step(
+                &s,
+                &scene,
+                k,
+                &d.pick.target_poses()[0],
+                &d.place.target_poses()[0],
+                None,
+            )
+            .unwrap();
+        assert!(
+            out.success(),
+            "kept demonstration {k} fails the evaluator: {out:?}"
+        );
+    }
 }

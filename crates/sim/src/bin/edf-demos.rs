@@ -2,14 +2,15 @@
 //!
 //! ```text
 //! cargo run --release -p edf-sim --bin edf-demos -- --task mug-on-hanger --out DIR \
-//!     [--episodes 10] [--width 320] [--height 240] [--depth-noise SEED]
+//!     [--episodes 10] [--width 320] [--height 240] [--depth-noise SEED] [--no-physics]
 //! ```
 //!
 //! Writes, into `DIR/<task>/`: `episode_XXXX.json` (the full [`EpisodeSpec`], enough to rebuild
 //! the scene bit for bit) and `demos.mcap`, the demonstration dataset in `edf-data`'s MCAP
 //! format (docs/DATA_FORMAT.md; bowls-on-dishes gives three records per episode). Demonstrations
 //! come from the default scenario, demo split (seeds 0..episodes; instance = index / 2), as in
-//! docs/BENCHMARK.md. Filtering them through the rapier evaluator comes with issue 6.
+//! docs/BENCHMARK.md. Each step's scripted candidates are resampled until one passes the rapier
+//! evaluator's pick and place tests (`--no-physics` keeps the static interference check only).
 
 use anyhow::{Context, Result, bail};
 use edf_sim::demo::{DemoConfig, episode_demos};
@@ -24,6 +25,7 @@ struct Args {
     width: usize,
     height: usize,
     depth_noise: Option<u64>,
+    physics: bool,
 }
 
 fn parse() -> Result<Args> {
@@ -31,6 +33,7 @@ fn parse() -> Result<Args> {
     let mut out = None;
     let (mut episodes, mut width, mut height) = (10, 320, 240);
     let mut depth_noise = None;
+    let mut physics = true;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         let mut val = || it.next().with_context(|| format!("{a} needs a value"));
@@ -41,8 +44,9 @@ fn parse() -> Result<Args> {
             "--width" => width = val()?.parse()?,
             "--height" => height = val()?.parse()?,
             "--depth-noise" => depth_noise = Some(val()?.parse()?),
+            "--no-physics" => physics = false,
             other => bail!(
-                "unknown argument {other:?} (expected --task, --out, --episodes, --width, --height, --depth-noise)"
+                "unknown argument {other:?} (expected --task, --out, --episodes, --width, --height, --depth-noise, --no-physics)"
             ),
         }
     }
@@ -54,6 +58,7 @@ fn parse() -> Result<Args> {
         width,
         height,
         depth_noise,
+        physics,
     })
 }
 
@@ -70,6 +75,9 @@ fn main() -> Result<()> {
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let gripper = Gripper::franka();
     let mut cfg = DemoConfig::default();
+    if !args.physics {
+        cfg.filter = edf_sim::demo::DemoFilter::Geometric;
+    }
     (cfg.scene.width, cfg.scene.height) = (args.width, args.height);
     (cfg.grasp.width, cfg.grasp.height) = (args.width, args.height);
     // Perfect depth by default (the paper's SAPIEN cameras); `--depth-noise SEED` turns on the
