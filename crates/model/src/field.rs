@@ -23,7 +23,7 @@ use edf_equivariant::nn::{
 use edf_equivariant::pointcloud::{Edges, complete_bipartite, radius_bipartite};
 
 use crate::config::FieldConfig;
-use crate::encoder::{FeaturedPoints, edge_index, parse_irreps, positions_tensor, sh_irreps};
+use crate::encoder::{FeaturedPoints, parse_irreps, positions_tensor, sh_irreps};
 use crate::error::ModelError;
 
 enum LengthEncoding {
@@ -194,10 +194,8 @@ impl TensorField {
         let m = queries.len();
         let mut all_src = Vec::new();
         let mut all_dst = Vec::new();
-        let mut attrs = Vec::new();
-        let mut scalars = Vec::new();
-        let mut biases = Vec::new();
-        let dim_sh = (self.lmax + 1) * (self.lmax + 1);
+        // (scale, first edge, edge count) of every scale with edges, in edge order.
+        let mut segments = Vec::with_capacity(self.scales.len());
         for (n, s) in self.scales.iter().enumerate() {
             let pts = &src.scales[n];
             let edges = match s.radius {
@@ -208,28 +206,101 @@ impl TensorField {
             if edges.is_empty() {
                 continue;
             }
-            let index = edge_index(&edges, pts.len(), m)?;
-            let ps = positions_tensor(pts, self.dtype, &self.device)?;
-            let (len, sh) = edge_geometry(&ps, query_pos, &index, self.lmax)?;
-            let e = edges.len();
-            // l > 0 harmonics rise smoothly from 0.2 r_min to r_min.
-            let rise = soft_step(&((&len - 0.2 * self.r_mincut)? / (0.8 * self.r_mincut))?)?;
-            let ones = Tensor::ones((e, 1), self.dtype, &self.device)?;
-            let mask = Tensor::cat(
-                &[ones, rise.unsqueeze(1)?.broadcast_as((e, dim_sh - 1))?],
-                1,
-            )?;
-            attrs.push((sh * mask)?);
+            segments.push((n, all_src.len(), edges.len()));
+            let off = src.offsets[n] as u32;
+            all_src.extend(edges.src.iter().map(|&i| i + off));
+            all_dst.extend_from_slice(&edges.dst);
+        }
+        let dim_sh = (self.lmax + 1) * (self.lmax + 1);
+        let n_src = src.positions.dim(0)?;
+        if segments.is_empty() {
+            // No query sees any source point: every query gets the block's output for zero
+            // messages. The kernels need at least one edge, so a single edge with post-softmax
+            // weight 0 stands in (its message is multiplied by 0).
+            let f = self.scales[0].lin.weight().dim(0)?;
+            let index = EdgeIndex::new(
+                &Edges {
+                    src: vec![0],
+                    dst: vec![0],
+                },
+                n_src,
+                m,
+            )
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            let graph = EdgeGraph {
+                index,
+                attr: Tensor::zeros((1, dim_sh), self.dtype, &self.device)?,
+                scalars: Tensor::zeros((1, f), self.dtype, &self.device)?,
+                logit_bias: Some(Tensor::zeros(1, self.dtype, &self.device)?),
+                post_weight: Some(Tensor::zeros(1, self.dtype, &self.device)?),
+            };
+            return self.block.forward(&src.features, None, &graph);
+        }
+        // Only the sources some query sees enter the block: its source-side layers (pre-norm,
+        // linear) act per node and the attention normalizes per destination, so dropping the
+        // unseen sources changes nothing, and a few queries see a small part of the scene.
+        let mut remap = vec![u32::MAX; n_src];
+        let mut used: Vec<u32> = Vec::new();
+        for &i in &all_src {
+            let slot = &mut remap[i as usize];
+            if *slot == u32::MAX {
+                *slot = 0;
+                used.push(i);
+            }
+        }
+        used.sort_unstable();
+        for (k, &i) in used.iter().enumerate() {
+            remap[i as usize] = k as u32;
+        }
+        let (positions, features) = if used.len() == n_src {
+            (src.positions.clone(), src.features.clone())
+        } else {
+            let idx = Tensor::from_slice(&used, used.len(), &self.device)?;
+            all_src.iter_mut().for_each(|i| *i = remap[*i as usize]);
+            (
+                src.positions.index_select(&idx, 0)?,
+                src.features.index_select(&idx, 0)?,
+            )
+        };
+        let index = EdgeIndex::new(
+            &Edges {
+                src: all_src,
+                dst: all_dst,
+            },
+            used.len(),
+            m,
+        )
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        // One geometry pass over the edges of all scales (the sources are concatenated in
+        // `src.positions` at the scales' offsets); every quantity below is per edge.
+        let (len, sh) = edge_geometry(&positions, query_pos, &index, self.lmax)?;
+        let e_all = index.n_edges();
+        // l > 0 harmonics rise smoothly from 0.2 r_min to r_min.
+        let rise = soft_step(&((&len - 0.2 * self.r_mincut)? / (0.8 * self.r_mincut))?)?;
+        let ones = Tensor::ones((e_all, 1), self.dtype, &self.device)?;
+        let mask = Tensor::cat(
+            &[ones, rise.unsqueeze(1)?.broadcast_as((e_all, dim_sh - 1))?],
+            1,
+        )?;
+        let attr = (sh * mask)?;
+        let tt = match t {
+            Some(t) => Some(Tensor::new(&[t], &self.device)?.to_dtype(self.dtype)?),
+            None => None,
+        };
+        let mut scalars = Vec::with_capacity(segments.len());
+        let mut biases = Vec::with_capacity(segments.len());
+        for &(n, first, e) in &segments {
+            let s = &self.scales[n];
+            let len = len.narrow(0, first, e)?;
             let mut sc = match &s.length {
                 LengthEncoding::Gaussian(g) => g.forward(&len)?,
                 LengthEncoding::Sinusoidal(sn) => sn.forward(&len)?,
             };
             if let Some(te) = &s.time {
-                let t = t.ok_or_else(|| {
+                let tt = tt.as_ref().ok_or_else(|| {
                     candle_core::Error::Msg("time-conditioned field evaluated without t".into())
                 })?;
-                let tt = Tensor::new(&[t], &self.device)?.to_dtype(self.dtype)?;
-                let emb = te.forward(&tt)?; // (1, T)
+                let emb = te.forward(tt)?; // (1, T)
                 let emb = emb.broadcast_as((e, emb.dim(1)?))?;
                 sc = Tensor::cat(&[sc, emb], D::Minus1)?;
             }
@@ -241,40 +312,14 @@ impl TensorField {
                 }
                 None => Tensor::zeros(e, self.dtype, &self.device)?,
             });
-            let off = src.offsets[n] as u32;
-            all_src.extend(edges.src.iter().map(|&i| i + off));
-            all_dst.extend_from_slice(&edges.dst);
         }
-        let mut post_weight = None;
-        if attrs.is_empty() {
-            // No query sees any source point: every query gets the block's output for zero
-            // messages. The kernels need at least one edge, so a single edge with post-softmax
-            // weight 0 stands in (its message is multiplied by 0).
-            let f = self.scales[0].lin.weight().dim(0)?;
-            all_src.push(0);
-            all_dst.push(0);
-            attrs.push(Tensor::zeros((1, dim_sh), self.dtype, &self.device)?);
-            scalars.push(Tensor::zeros((1, f), self.dtype, &self.device)?);
-            biases.push(Tensor::zeros(1, self.dtype, &self.device)?);
-            post_weight = Some(Tensor::zeros(1, self.dtype, &self.device)?);
-        }
-        let n_src = src.positions.dim(0)?;
-        let index = EdgeIndex::new(
-            &Edges {
-                src: all_src,
-                dst: all_dst,
-            },
-            n_src,
-            m,
-        )
-        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let graph = EdgeGraph {
             index,
-            attr: Tensor::cat(&attrs, 0)?,
+            attr,
             scalars: Tensor::cat(&scalars, 0)?,
             logit_bias: Some(Tensor::cat(&biases, 0)?),
-            post_weight,
+            post_weight: None,
         };
-        self.block.forward(&src.features, None, &graph)
+        self.block.forward(&features, None, &graph)
     }
 }
