@@ -8,6 +8,11 @@
 //! * `conv_2000pts_{fwd,fwd_bwd}`: the NequIP-style conv layer of the script on 2000 points with
 //!   exactly 32 000 edges (radius chosen by bisection for mean degree 16, as the script does).
 //!
+//! * `conv_2000pts_fwd_bwd_composed_lin`: the same conv with the output linear map composed from
+//!   candle ops (`EquivariantLinear::forward_composed`), the pre-fusion path, side by side;
+//! * `layers_16k_{linear,gate,norm}_{fused,composed}_fwd_bwd`: the fused layer kernels against
+//!   their candle-op compositions on 16 000 rows of the `cpu` preset's `16x0e+8x1e+4x2e`.
+//!
 //! Run with `RAYON_NUM_THREADS=2 cargo bench -p edf-equivariant --bench nn_e3nn_anchors`.
 //! After the timings it prints the peak heap use of one conv forward+backward (a counting
 //! global allocator wraps the system one).
@@ -20,7 +25,8 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use edf_equivariant::irreps::Irreps;
 use edf_equivariant::nn::kernels::{EdgeIndex, edge_spherical_harmonics};
 use edf_equivariant::nn::{
-    DepthwiseTp, EquivariantLinear, FullyConnectedTp, SeededVarMap, TpWeights, edge_geometry,
+    DepthwiseTp, EquivariantLayerNorm, EquivariantLinear, FullyConnectedTp, Gate, SeededVarMap,
+    TpWeights, edge_geometry,
 };
 use edf_equivariant::pointcloud::radius_graph;
 use rand::{Rng, SeedableRng};
@@ -173,6 +179,17 @@ struct Conv {
 
 impl Conv {
     fn forward(&self, h: &Tensor, pos: &Tensor, idx: &EdgeIndex, r: f64) -> Tensor {
+        self.forward_with(h, pos, idx, r, false)
+    }
+
+    fn forward_with(
+        &self,
+        h: &Tensor,
+        pos: &Tensor,
+        idx: &EdgeIndex,
+        r: f64,
+        composed_lin: bool,
+    ) -> Tensor {
         let (len, sh) = edge_geometry(pos, pos, idx, 2).unwrap();
         let emb = (smooth_finite(&len, r, 10) * 10f64.sqrt()).unwrap();
         // FullyConnectedNet([10, 32, 192], silu): no biases, 1/√fan_in, normalized SiLU.
@@ -180,7 +197,12 @@ impl Conv {
         let hid = (candle_nn::ops::silu(&hid).unwrap() * self.c_silu).unwrap();
         let w = (hid.matmul(&self.w2).unwrap() / 32f64.sqrt()).unwrap();
         let agg = self.tp.forward(h, &sh, Some(&w), idx).unwrap();
-        self.lin.forward(&(agg / 4.0).unwrap()).unwrap()
+        let agg = (agg / 4.0).unwrap();
+        if composed_lin {
+            self.lin.forward_composed(&agg).unwrap()
+        } else {
+            self.lin.forward(&agg).unwrap()
+        }
     }
 }
 
@@ -249,6 +271,17 @@ fn bench_conv(c: &mut Criterion) {
             .unwrap()
     };
     c.bench_function("conv_2000pts_fwd_bwd", |b| b.iter(fb));
+    c.bench_function("conv_2000pts_fwd_bwd_composed_lin", |b| {
+        b.iter(|| {
+            conv.forward_with(&hv, &pos_t, &idx, r, true)
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap()
+        })
+    });
     // Peak heap of one forward+backward, above what was live before it.
     let base = LIVE.load(Ordering::Relaxed);
     PEAK.store(base, Ordering::Relaxed);
@@ -261,12 +294,59 @@ fn bench_conv(c: &mut Criterion) {
     );
 }
 
+/// Forward + backward of `f` on a leaf `x`, the loss `Σ y²`.
+fn fwd_bwd(x: &Var, f: impl Fn(&Tensor) -> Tensor) {
+    f(x.as_tensor())
+        .sqr()
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+}
+
+fn bench_layers(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let n = 16_000;
+    let feat: Irreps = "16x0e+8x1e+4x2e".parse().unwrap();
+    let vm = SeededVarMap::new(5);
+    let vb = vm.var_builder(DType::F32, &DEV);
+    let gate = Gate::new(
+        &"16x0e".parse().unwrap(),
+        &"12x0e".parse().unwrap(),
+        &"8x1e+4x2e".parse().unwrap(),
+    )
+    .unwrap();
+    let lin = EquivariantLinear::new(&feat, &gate.irreps_in(), true, vb.pp("lin")).unwrap();
+    let norm = EquivariantLayerNorm::new(&feat, vb.pp("norm")).unwrap();
+    let x = Var::from_tensor(&randn(&mut rng, (n, feat.dim()))).unwrap();
+    let xg = Var::from_tensor(&randn(&mut rng, (n, gate.irreps_in().dim()))).unwrap();
+    c.bench_function("layers_16k_linear_fused_fwd_bwd", |b| {
+        b.iter(|| fwd_bwd(&x, |t| lin.forward(t).unwrap()))
+    });
+    c.bench_function("layers_16k_linear_composed_fwd_bwd", |b| {
+        b.iter(|| fwd_bwd(&x, |t| lin.forward_composed(t).unwrap()))
+    });
+    c.bench_function("layers_16k_gate_fused_fwd_bwd", |b| {
+        b.iter(|| fwd_bwd(&xg, |t| gate.forward(t).unwrap()))
+    });
+    c.bench_function("layers_16k_gate_composed_fwd_bwd", |b| {
+        b.iter(|| fwd_bwd(&xg, |t| gate.forward_composed(t).unwrap()))
+    });
+    c.bench_function("layers_16k_norm_fused_fwd_bwd", |b| {
+        b.iter(|| fwd_bwd(&x, |t| norm.forward(t).unwrap()))
+    });
+    c.bench_function("layers_16k_norm_composed_fwd_bwd", |b| {
+        b.iter(|| fwd_bwd(&x, |t| norm.forward_composed(t).unwrap()))
+    });
+}
+
 criterion_group! {
     name = anchors;
     config = Criterion::default()
         .sample_size(10)
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(2));
-    targets = bench_sh, bench_fctp, bench_conv
+    targets = bench_sh, bench_fctp, bench_conv, bench_layers
 }
 criterion_main!(anchors);
