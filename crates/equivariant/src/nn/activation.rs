@@ -102,7 +102,8 @@ impl Gate {
     /// CPU; on other devices the same map composed from candle ops
     /// ([`Gate::forward_composed`]).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if !x.device().is_cpu() {
+        // An empty gate input (no rows to run over) takes the composed path too.
+        if !x.device().is_cpu() || self.scalars.dim() + self.gates.dim() + self.gated.dim() == 0 {
             return self.forward_composed(x);
         }
         fused_gate(&self.spec, x)

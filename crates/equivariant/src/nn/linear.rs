@@ -173,7 +173,8 @@ impl EquivariantLinear {
     /// op (forward and backward) on the whole feature tensor on the CPU; on other devices the
     /// same map composed from candle ops ([`EquivariantLinear::forward_composed`]).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if !x.device().is_cpu() {
+        // Empty inputs or outputs (no rows to run over) take the composed path too.
+        if !x.device().is_cpu() || self.plan.dim_in == 0 || self.plan.dim_out == 0 {
             return self.forward_composed(x);
         }
         fused_linear(&self.plan, x, &self.weight, self.bias.as_ref())
