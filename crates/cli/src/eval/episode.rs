@@ -1,0 +1,491 @@
+//! One evaluation episode: observe the scene as the demonstrations do, sample a pick pose,
+//! execute it in the rapier evaluator, and — from the measured in-hand pose — render the grasp
+//! cloud, sample a place pose and execute it; every step of the task in turn.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use edf_data::PointCloud;
+use edf_sim::camera::{CameraError, CameraRig, RayScene, RenderConfig};
+use edf_sim::demo::grasp_cloud;
+use edf_sim::eval::{EpisodeOutcome, Evaluator, StepOutcome, Trace};
+use edf_sim::geometry::{Part, RenderPart};
+use edf_sim::gripper::Gripper;
+use edf_sim::scene::{Scene, SceneObject};
+use edf_sim::spec::{EpisodeSpec, pose7};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::mcap::{StepLog, write_episode_log};
+use super::policy::{Policy, StageSample};
+use super::render::{Overlay, render_overlay};
+use super::stats::EpisodeResult;
+use crate::run::Stage;
+
+/// How episodes are observed and what is written per episode.
+pub struct EpisodeContext<'a> {
+    /// The trained policy.
+    pub policy: &'a Policy<'a>,
+    /// The physics evaluator of the task.
+    pub evaluator: &'a Evaluator,
+    /// The ceiling cameras.
+    pub rig: CameraRig,
+    /// Scene rendering (the task's workspace crop), as the demonstrations.
+    pub scene_cfg: RenderConfig,
+    /// Grasp-camera rendering, as the demonstrations.
+    pub grasp_cfg: RenderConfig,
+    /// Where the per-episode PNGs and MCAP logs go (`None`: nowhere).
+    pub out_dir: Option<PathBuf>,
+    /// Write PNG renders of the sampled poses.
+    pub png: bool,
+    /// Write an MCAP log per episode.
+    pub mcap: bool,
+    /// Size of each of the two panels of a PNG render.
+    pub png_size: (usize, usize),
+}
+
+/// One stage's samples as the report keeps them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageRecord {
+    /// The executed TCP pose `(qw, qx, qy, qz, x, y, z)`.
+    pub chosen: [f64; 7],
+    /// Its critic energy.
+    pub energy: f64,
+    /// Every final sample, in sample order.
+    pub samples: Vec<[f64; 7]>,
+    /// Indices of the kept samples by ascending energy, with their energies.
+    pub kept: Vec<(usize, f64)>,
+    /// Preprocessing and encoding time (s).
+    pub encode_s: f64,
+    /// Langevin sampling time (s).
+    pub sample_s: f64,
+    /// Critic ranking time (s).
+    pub rank_s: f64,
+}
+
+impl StageRecord {
+    fn new(s: &StageSample) -> Self {
+        Self {
+            chosen: pose7::to_vec7(&s.best),
+            energy: s.kept.first().map_or(f64::NAN, |k| k.energy),
+            samples: s
+                .poses
+                .iter()
+                .map(|g| pose7::to_vec7(&g.to_isometry()))
+                .collect(),
+            kept: s.kept.iter().map(|k| (k.index, k.energy)).collect(),
+            encode_s: s.encode_time.as_secs_f64(),
+            sample_s: s.sample_time.as_secs_f64(),
+            rank_s: s.rank_time.as_secs_f64(),
+        }
+    }
+}
+
+/// One evaluated task step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Step index within the episode.
+    pub step: usize,
+    /// The manipulated object.
+    pub object: String,
+    /// Its target.
+    pub target: String,
+    /// Pick samples.
+    pub pick: StageRecord,
+    /// Place samples (only when the pick succeeded).
+    pub place: Option<StageRecord>,
+    /// The measured in-hand object pose (TCP frame) the place was sampled for.
+    pub in_hand: Option<[f64; 7]>,
+    /// The finger opening the place grasp cloud was rendered with (m).
+    pub grasp_opening: Option<f64>,
+    /// The evaluator's verdict.
+    pub outcome: StepVerdict,
+}
+
+/// The evaluator's verdict on one step, as the report stores it (measurements the test did
+/// not reach are `None`, so the JSON round-trips; the evaluator's own type uses NaN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepVerdict {
+    /// The pick succeeded.
+    pub pick_success: bool,
+    /// The pick's failure label.
+    pub pick_failure: Option<String>,
+    /// Deepest gripper penetration at the pre-grasp pose (m).
+    pub pregrasp_penetration: Option<f64>,
+    /// Deepest gripper–environment penetration on the approach (m).
+    pub approach_penetration: Option<f64>,
+    /// In-hand slip over the shake (m).
+    pub slip_translation: Option<f64>,
+    /// In-hand slip over the shake (rad).
+    pub slip_rotation: Option<f64>,
+    /// The place succeeded (`None`: not run).
+    pub place_success: Option<bool>,
+    /// The place's failure label.
+    pub place_failure: Option<String>,
+    /// Deepest object/gripper–environment penetration at the place pose (m).
+    pub place_penetration: Option<f64>,
+    /// No collision-free pre-place sweep was found (the gripper was teleported).
+    pub no_free_approach: Option<bool>,
+    /// The object's final pose `(qw, qx, qy, qz, x, y, z)`.
+    pub final_pose: Option<[f64; 7]>,
+    /// The legacy z-drop test passed.
+    pub zdrop_success: Option<bool>,
+    /// Height of the object after the z-drop (m).
+    pub zdrop_final_z: Option<f64>,
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl StepVerdict {
+    /// The verdict of `o`.
+    pub fn new(o: &StepOutcome) -> Self {
+        let p = o.place.as_ref();
+        Self {
+            pick_success: o.pick.success(),
+            pick_failure: o.pick.failure.map(|f| f.label().to_owned()),
+            pregrasp_penetration: finite(o.pick.pregrasp_penetration),
+            approach_penetration: finite(o.pick.approach_penetration),
+            slip_translation: finite(o.pick.slip_translation),
+            slip_rotation: finite(o.pick.slip_rotation),
+            place_success: p.map(|p| p.success()),
+            place_failure: p.and_then(|p| p.failure).map(|f| f.label().to_owned()),
+            place_penetration: p.and_then(|p| finite(p.penetration)),
+            no_free_approach: p.map(|p| p.no_free_approach),
+            final_pose: p.map(|p| p.final_pose),
+            zdrop_success: p.map(|p| p.zdrop.success),
+            zdrop_final_z: p.and_then(|p| finite(p.zdrop.final_z)),
+        }
+    }
+}
+
+/// One evaluated episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// Success, failure label and timings.
+    pub result: EpisodeResult,
+    /// The episode's scene seed.
+    pub seed: u64,
+    /// The steps that ran (a failed step ends the episode).
+    pub steps: Vec<StepRecord>,
+}
+
+/// A pose the evaluator rejects as invalid input (non-finite), returned by the place
+/// callback when the place could not be sampled, so the error surfaces instead of a bogus
+/// placement.
+fn invalid_pose() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(f64::NAN, f64::NAN, f64::NAN),
+        UnitQuaternion::identity(),
+    )
+}
+
+/// The finger opening when closed on the held object at `tcp_obj` (object pose in the TCP
+/// frame): rays from both finger pads at full opening toward each other, over a 7 × 7 grid of
+/// the pad area,
+/// give how far each finger travels before it touches the object; the fingers stop there.
+/// Falls back to the fully closed opening when the object is not between the pads.
+///
+/// The evaluator does not expose the fingers' joint values after the pick, so the opening is
+/// recomputed from the geometry; the demonstrations use the planned contact width, which this
+/// reproduces for a centred grasp.
+///
+/// # Errors
+/// [`CameraError`] if the object's shapes cannot be built.
+pub fn closed_opening(
+    gripper: &Gripper,
+    object: &SceneObject,
+    tcp_obj: &Isometry3<f64>,
+) -> Result<f64, CameraError> {
+    // The collision shapes: what the evaluator's fingers close on.
+    let parts: Vec<_> = object
+        .geometry
+        .collision
+        .iter()
+        .map(|p| {
+            let part = Part {
+                shape: p.shape.clone(),
+                pose: tcp_obj * p.pose,
+            };
+            (
+                1,
+                RenderPart {
+                    part,
+                    color: [0.5; 3],
+                },
+            )
+        })
+        .collect();
+    let rs = RayScene::new(&parts)?;
+    let max = gripper.max_opening();
+    let min = gripper.left.limits.0 + gripper.right.limits.0;
+    let [l, r] = gripper.pad_centers(max);
+    let gap = (r - l).norm();
+    if gap <= 0.0 {
+        return Ok(min);
+    }
+    let dir = (r - l) / gap;
+    // The pad area: the finger's extent across (x) and along (z) the TCP frame, whose axes the
+    // finger frames share.
+    let (mut lo, mut hi) = (
+        Vector3::repeat(f64::INFINITY),
+        Vector3::repeat(f64::NEG_INFINITY),
+    );
+    for (a, b) in gripper.left.collision.iter().filter_map(|p| p.bounds()) {
+        lo = lo.inf(&a.coords);
+        hi = hi.sup(&b.coords);
+    }
+    if !(lo.x < hi.x && lo.z < hi.z) {
+        lo = Vector3::zeros();
+        hi = Vector3::zeros();
+    }
+    let (mut dl, mut dr) = (gap, gap);
+    const N: usize = 7;
+    for i in 0..N {
+        for j in 0..N {
+            let s = |k: usize| 0.05 + 0.9 * k as f64 / (N - 1) as f64;
+            let dx = lo.x + (hi.x - lo.x) * s(i) - 0.5 * (lo.x + hi.x);
+            let dz = lo.z + (hi.z - lo.z) * s(j) - 0.5 * (lo.z + hi.z);
+            let off = Vector3::new(dx, 0.0, dz);
+            if let Some(h) = rs.cast(&(l + off), &dir, gap) {
+                dl = dl.min(h.t);
+            }
+            if let Some(h) = rs.cast(&(r + off), &-dir, gap) {
+                dr = dr.min(h.t);
+            }
+        }
+    }
+    if dl + dr >= gap {
+        return Ok(min);
+    }
+    Ok((max - dl - dr).clamp(min, max))
+}
+
+/// The place stage's result, handed out of the evaluator's callback.
+struct PlaceResult {
+    sample: StageSample,
+    grasp: PointCloud,
+    tcp_obj: Isometry3<f64>,
+    opening: f64,
+    observe: Duration,
+}
+
+/// Runs every step of one episode.
+///
+/// # Errors
+/// Observation, model, sampler or evaluator failures, and file writes; a failed pick or
+/// place is a result, not an error.
+pub fn run_episode(
+    ctx: &EpisodeContext<'_>,
+    spec: &EpisodeSpec,
+    rng: &mut ChaCha8Rng,
+) -> Result<EpisodeRecord> {
+    let start = Instant::now();
+    let ep = spec.id.index;
+    let gripper = ctx.evaluator.gripper();
+    let mut scene = Scene::build(spec);
+    let mut steps = Vec::new();
+    let mut outcomes = Vec::new();
+    let mut logs = Vec::new();
+    let (mut sampling, mut simulation) = (Duration::ZERO, Duration::ZERO);
+    for (k, ts) in spec.steps.iter().enumerate() {
+        let obj = ts.object;
+        let pick_scene = ctx
+            .rig
+            .scene_cloud(&scene, &ctx.scene_cfg, &[])
+            .with_context(|| format!("episode {ep} step {k}: rendering the scene"))?;
+        let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &ctx.grasp_cfg)
+            .with_context(|| format!("episode {ep} step {k}: rendering the open gripper"))?;
+        let place_scene = ctx
+            .rig
+            .scene_cloud(&scene, &ctx.scene_cfg, &[obj])
+            .with_context(|| format!("episode {ep} step {k}: rendering the scene"))?;
+        let pick = ctx
+            .policy
+            .sample(Stage::Pick, &pick_scene, &pick_grasp, rng)
+            .with_context(|| format!("episode {ep} step {k}"))?;
+        sampling += pick.total_time();
+
+        let placed: RefCell<Option<Result<PlaceResult>>> = RefCell::new(None);
+        let rng_cell = RefCell::new(&mut *rng);
+        let object = &scene.objects[obj];
+        let place_of = |tcp_obj: &Isometry3<f64>| -> Isometry3<f64> {
+            let t = Instant::now();
+            let res = (|| -> Result<PlaceResult> {
+                let opening = closed_opening(gripper, object, tcp_obj)?;
+                let grasp = grasp_cloud(gripper, opening, Some((object, tcp_obj)), &ctx.grasp_cfg)
+                    .context("rendering the grasp cloud of the held object")?;
+                let observe = t.elapsed();
+                let mut r = rng_cell.borrow_mut();
+                let sample = ctx
+                    .policy
+                    .sample(Stage::Place, &place_scene, &grasp, &mut **r)?;
+                Ok(PlaceResult {
+                    sample,
+                    grasp,
+                    tcp_obj: *tcp_obj,
+                    opening,
+                    observe,
+                })
+            })();
+            let pose = res
+                .as_ref()
+                .map_or_else(|_| invalid_pose(), |p| p.sample.best);
+            *placed.borrow_mut() = Some(res);
+            pose
+        };
+        let mut trace = Trace::default();
+        let t = Instant::now();
+        let outcome = ctx.evaluator.evaluate_step_with(
+            spec,
+            &scene,
+            k,
+            &pick.best,
+            &place_of,
+            Some(&mut trace),
+        );
+        let elapsed = t.elapsed();
+        let place = placed
+            .into_inner()
+            .transpose()
+            .with_context(|| format!("episode {ep} step {k}: place"))?;
+        let outcome = outcome.with_context(|| format!("episode {ep} step {k}: evaluator"))?;
+        let place_time = place
+            .as_ref()
+            .map_or(Duration::ZERO, |p| p.sample.total_time() + p.observe);
+        sampling += place
+            .as_ref()
+            .map_or(Duration::ZERO, |p| p.sample.total_time());
+        simulation += elapsed.saturating_sub(place_time);
+
+        if let (Some(dir), true) = (&ctx.out_dir, ctx.png) {
+            let base = dir.join(format!("episode_{ep:04}_step_{k}"));
+            render_overlay(
+                &base.with_file_name(format!("episode_{ep:04}_step_{k}_pick.png")),
+                &scene,
+                &[],
+                gripper,
+                &Overlay::new(&pick, gripper.max_opening(), None),
+                ctx.png_size,
+            )?;
+            if let Some(p) = &place {
+                render_overlay(
+                    &base.with_file_name(format!("episode_{ep:04}_step_{k}_place.png")),
+                    &scene,
+                    &[obj],
+                    gripper,
+                    &Overlay::new(&p.sample, p.opening, Some((object, p.tcp_obj))),
+                    ctx.png_size,
+                )?;
+            }
+        }
+
+        steps.push(StepRecord {
+            step: k,
+            object: object.name.clone(),
+            target: scene.objects[ts.target].name.clone(),
+            pick: StageRecord::new(&pick),
+            place: place.as_ref().map(|p| StageRecord::new(&p.sample)),
+            in_hand: place.as_ref().map(|p| pose7::to_vec7(&p.tcp_obj)),
+            grasp_opening: place.as_ref().map(|p| p.opening),
+            outcome: StepVerdict::new(&outcome),
+        });
+        let ok = outcome.success();
+        let final_pose = outcome.place.as_ref().map(|p| p.final_pose);
+        outcomes.push(outcome);
+        if ctx.mcap {
+            logs.push(StepLog {
+                step: k,
+                pick_scene,
+                pick_grasp,
+                place_scene,
+                pick,
+                place: place.map(|p| (p.sample, p.grasp)),
+                trace,
+            });
+        }
+        if !ok {
+            break;
+        }
+        // Later steps see this object where the physics left it.
+        if let Some(v) = final_pose {
+            scene.objects[obj].pose = pose7::from_vec7(&v);
+        }
+    }
+    if let (Some(dir), true) = (&ctx.out_dir, ctx.mcap) {
+        write_episode_log(&dir.join(format!("episode_{ep:04}.mcap")), &scene, &logs)?;
+    }
+    let outcome = EpisodeOutcome {
+        index: ep,
+        steps: outcomes,
+        n_steps: spec.steps.len(),
+        oracle_infeasible: false,
+    };
+    Ok(EpisodeRecord {
+        result: EpisodeResult {
+            index: ep,
+            pick_success: outcome.pick_success(),
+            success: outcome.place_success(),
+            zdrop_success: outcome.zdrop_success(),
+            failure: outcome.failure_label().map(str::to_owned),
+            sampling_s: sampling.as_secs_f64(),
+            simulation_s: simulation.as_secs_f64(),
+            total_s: start.elapsed().as_secs_f64(),
+        },
+        seed: spec.seed,
+        steps,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use edf_sim::demo::{PoseNoise, script_step};
+    use edf_sim::spec::{EpisodeId, Scenario, Split, Task};
+
+    #[test]
+    fn closed_opening_is_the_contact_width_across_the_pads() {
+        let gripper = Gripper::franka();
+        let mut checked = 0;
+        for (task, index) in [
+            (Task::MugOnHanger, 0),
+            (Task::MugOnHanger, 1),
+            (Task::MugOnHanger, 2),
+            (Task::BowlsOnDishes, 0),
+            (Task::BottlesOnShelf, 0),
+            (Task::BottlesOnShelf, 1),
+        ] {
+            let id = EpisodeId::try_new(task, Scenario::Default, Split::Demo, index).unwrap();
+            let spec = EpisodeSpec::generate(id).unwrap();
+            let scene = Scene::build(&spec);
+            let mut rng = spec.id.pose_rng();
+            rng.set_word_pos(1 << 40);
+            let s =
+                script_step(&spec, &scene, 0, &gripper, &PoseNoise::default(), &mut rng).unwrap();
+            let o = closed_opening(&gripper, &scene.objects[s.step.object], &s.tcp_obj).unwrap();
+            // Flat 21 × 54 mm pads close to the widest cut of the collision hull across the
+            // pad area: wider than a curved, tapering wall's thickness (mug and bowl rims),
+            // narrower than the nominal diameter of a faceted bottle hull (flat to flat).
+            assert!(
+                o > s.closed_opening - 3e-3 && o < s.closed_opening + 5e-3,
+                "{task} {index} {}: estimated {o}, planned {}",
+                s.pick_mode,
+                s.closed_opening
+            );
+            checked += 1;
+        }
+        assert_eq!(checked, 6);
+        // Nothing between the pads: fully closed.
+        let id = EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Demo, 0).unwrap();
+        let spec = EpisodeSpec::generate(id).unwrap();
+        let scene = Scene::build(&spec);
+        let far = Isometry3::translation(1.0, 0.0, 0.0);
+        let mug = &scene.objects[spec.steps[0].object];
+        let o = closed_opening(&gripper, mug, &far).unwrap();
+        assert_eq!(o, gripper.left.limits.0 + gripper.right.limits.0);
+    }
+}

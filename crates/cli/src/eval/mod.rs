@@ -1,0 +1,467 @@
+//! `edf eval`: sample poses with a run's trained models, execute them in the physics
+//! evaluator, and write a report.
+//!
+//! Per episode of the eval split ([`episode`]): the scene is built from its spec and observed
+//! as the demonstrations are (`edf_sim::demo::episode_demos`: the nine ceiling cameras cropped
+//! to the task's workspace; the grasp cameras around the open gripper for the pick, around the
+//! closed gripper with the held object at its *measured* in-hand pose for the place; the place
+//! scene cloud without the held object). Each stage ([`policy`]) preprocesses and encodes the
+//! clouds with its low-resolution, high-resolution and critic models, runs the annealed
+//! Langevin cascade of `edf-sampler` (low model, then high model), ranks the final samples
+//! with the critic and executes the lowest-energy kept pose with
+//! `edf_sim::eval::Evaluator::evaluate_step_with`. Bowls-on-dishes runs its three steps in
+//! turn, each later step seeing the earlier bowls where the physics left them.
+//!
+//! The report ([`report`]): `report.{md,csv,json}` with pick success, place success given
+//! pick, total, each with a 95 % Wilson interval ([`stats`]), per scenario; the failure labels
+//! counted; the legacy z-drop beside the physics test; per episode a PNG render of the sampled
+//! poses per stage ([`render`]) and an MCAP log for Foxglove ([`mod@mcap`]). Every file is written
+//! atomically.
+//!
+//! **Schedule.** The default is `SchedulePreset::Simulation` (the reference's simulation
+//! configs: low-res `[1 → 0.15] → [0.15 → 0.05]`, high-res `[0.1 → 0.03] → [0.03 → 0.003]`,
+//! 250 steps each), whose time ranges are the intervals the models are trained on
+//! (`TrainConfig::sim`); `--langevin-steps N` keeps the time ranges and runs `N` steps per
+//! piece instead (for quick checks; fewer steps are a coarser integration of the same anneal).
+//!
+//! **Determinism.** Every episode draws from its own ChaCha8 stream derived from `--seed`, the
+//! scenario and the episode index, so results do not depend on which episodes run with it.
+
+pub mod episode;
+pub mod mcap;
+pub mod policy;
+pub mod render;
+pub mod report;
+pub mod stats;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use edf_sampler::{RankConfig, Sampler, SamplerConfig, SchedulePreset};
+use edf_sim::camera::{CameraRig, RenderConfig};
+use edf_sim::demo::{DemoConfig, workspace};
+use edf_sim::eval::{EvalParams, Evaluator};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::checkpoint::{LoadedModel, load_model};
+use crate::run::{ModelId, Role, RunDir, RunInfo, Stage};
+use episode::{EpisodeContext, EpisodeRecord, run_episode};
+use policy::{Policy, StageModels};
+use report::{EvalSettings, Report};
+
+/// Where the shipped checkpoints live (relative to the repository root).
+pub const SHIPPED_DIR: &str = "fixtures/checkpoints";
+
+/// Arguments of `edf eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// The benchmark task: mug-on-hanger, bowls-on-dishes or bottles-on-shelf [default: the
+    /// run's task].
+    #[arg(long)]
+    pub task: Option<SimTask>,
+    /// Scenario: default, unseen-instances, unseen-poses, unseen-distractors, combined, or
+    /// `all` for the five in turn.
+    #[arg(long, default_value = "default")]
+    pub scenario: String,
+    /// Episodes per scenario.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: u64,
+    /// Index of the first episode of the eval split.
+    #[arg(long, default_value_t = 0)]
+    pub first_episode: u64,
+    /// The trained run directory [default: the shipped checkpoint
+    /// fixtures/checkpoints/<task>-cpu].
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Where to write the report [default: RUN/eval; for the shipped checkpoint
+    /// runs/shipped-<task>-cpu/eval].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Seed of the sampler's random streams.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Sampler schedule: simulation, real-server, real-mug, real-bowl or real-bottle.
+    #[arg(long, default_value = "simulation")]
+    pub schedule: String,
+    /// Langevin steps per schedule piece instead of the preset's (same time ranges).
+    #[arg(long)]
+    pub langevin_steps: Option<usize>,
+    /// Pick poses sampled per step (the paper: 20).
+    #[arg(long, default_value_t = 20)]
+    pub pick_samples: usize,
+    /// Place poses sampled per step (the paper: 10).
+    #[arg(long, default_value_t = 10)]
+    pub place_samples: usize,
+    /// Lowest-energy samples the critic ranking drops [default: 2].
+    #[arg(long)]
+    pub drop_lowest: Option<usize>,
+    /// Highest-energy samples the critic ranking drops [default: 3; 2 for bottles].
+    #[arg(long)]
+    pub drop_highest: Option<usize>,
+    /// Record the denoising trajectory every this many Langevin steps (for the MCAP logs).
+    #[arg(long, default_value_t = 10)]
+    pub record_every: usize,
+    /// Write no MCAP logs.
+    #[arg(long)]
+    pub no_mcap: bool,
+    /// Write no PNG renders.
+    #[arg(long)]
+    pub no_png: bool,
+    /// No progress bar (one line per episode instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl EvalArgs {
+    /// The defaults of the command line (what `edf eval` with no arguments does).
+    pub fn defaults() -> Self {
+        Self {
+            task: None,
+            scenario: "default".into(),
+            episodes: 10,
+            first_episode: 0,
+            run: None,
+            out: None,
+            seed: 0,
+            schedule: "simulation".into(),
+            langevin_steps: None,
+            pick_samples: 20,
+            place_samples: 10,
+            drop_lowest: None,
+            drop_highest: None,
+            record_every: 10,
+            no_mcap: false,
+            no_png: false,
+            quiet: false,
+        }
+    }
+}
+
+/// Parses `--scenario`.
+///
+/// # Errors
+/// An unknown name, with the valid ones.
+pub fn parse_scenarios(s: &str) -> Result<Vec<Scenario>> {
+    if s == "all" {
+        return Ok(Scenario::ALL.to_vec());
+    }
+    Ok(vec![s.parse::<Scenario>().map_err(|e| {
+        anyhow::anyhow!("--scenario: {e}, or `all` for the five in turn")
+    })?])
+}
+
+/// Parses `--schedule`.
+///
+/// # Errors
+/// An unknown name, with the valid ones.
+pub fn parse_schedule(s: &str) -> Result<SchedulePreset> {
+    Ok(match s {
+        "simulation" => SchedulePreset::Simulation,
+        "real-server" => SchedulePreset::RealServer,
+        "real-mug" => SchedulePreset::RealMugNotebook,
+        "real-bowl" => SchedulePreset::RealBowlNotebook,
+        "real-bottle" => SchedulePreset::RealBottleNotebook,
+        other => bail!(
+            "--schedule: unknown schedule {other:?} (expected simulation, real-server, \
+             real-mug, real-bowl or real-bottle)"
+        ),
+    })
+}
+
+/// The sampler configuration of the arguments.
+///
+/// # Errors
+/// An unknown schedule, or a configuration the sampler rejects (e.g. `--langevin-steps 0`).
+pub fn sampler_config(args: &EvalArgs) -> Result<SamplerConfig> {
+    let mut cfg = SamplerConfig::preset(parse_schedule(&args.schedule)?);
+    if let Some(n) = args.langevin_steps {
+        for stage in &mut cfg.stages {
+            for p in &mut stage.pieces {
+                p.steps = n;
+            }
+        }
+    }
+    cfg.record_every = (!args.no_mcap).then_some(args.record_every);
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("sampler configuration: {e}"))?;
+    Ok(cfg)
+}
+
+/// The repository root this binary was built from (for the shipped checkpoint when `edf`
+/// runs outside the repository).
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The run to evaluate and the report directory.
+fn resolve_dirs(args: &EvalArgs) -> Result<(RunDir, PathBuf, bool)> {
+    match &args.run {
+        Some(r) => {
+            let run = RunDir::new(r);
+            Ok((
+                run.clone(),
+                args.out.clone().unwrap_or_else(|| run.eval_dir()),
+                false,
+            ))
+        }
+        None => {
+            let task = args.task.unwrap_or(SimTask::MugOnHanger);
+            let name = format!("{}-cpu", task.name());
+            let rel = Path::new(SHIPPED_DIR).join(&name);
+            let dir = if rel.exists() {
+                rel
+            } else {
+                repo_root().join(SHIPPED_DIR).join(&name)
+            };
+            if !dir.join(crate::run::RUN_INFO).exists() {
+                bail!(
+                    "no shipped checkpoint for {task} at {} (only mug-on-hanger ships one): \
+                     train one with `cargo xtask train --task {task}` and evaluate it with \
+                     `cargo xtask eval --run runs/{task}-cpu-s0`",
+                    dir.display()
+                );
+            }
+            let base = if Path::new(SHIPPED_DIR).exists() {
+                PathBuf::from("runs")
+            } else {
+                repo_root().join("runs")
+            };
+            let out = args
+                .out
+                .clone()
+                .unwrap_or_else(|| base.join(format!("shipped-{name}")).join("eval"));
+            Ok((RunDir::new(dir), out, true))
+        }
+    }
+}
+
+/// Loads the six models of `run`, each checked against the configuration the run's
+/// description implies.
+///
+/// # Errors
+/// A missing, corrupt or incompatible checkpoint; the message names the file and what to run.
+pub fn load_models(run: &RunDir, info: &RunInfo) -> Result<Vec<(ModelId, LoadedModel)>> {
+    ModelId::all()
+        .into_iter()
+        .map(|id| {
+            let (cfg, _) = crate::train::model_configs(info, id, 0);
+            let m = load_model(&run.model_dir(id), Some(&cfg)).with_context(|| {
+                format!(
+                    "loading the {id} model of {} ({} preset, task {})",
+                    run.root().display(),
+                    info.preset.name(),
+                    info.task
+                )
+            })?;
+            Ok((id, m))
+        })
+        .collect()
+}
+
+fn model(models: &[(ModelId, LoadedModel)], stage: Stage, role: Role) -> &LoadedModel {
+    &models
+        .iter()
+        .find(|(id, _)| id.stage == stage && id.role == role)
+        .expect("all six models are loaded")
+        .1
+}
+
+fn stage_models(models: &[(ModelId, LoadedModel)], stage: Stage) -> Result<StageModels<'_>> {
+    let critic = model(models, stage, Role::Critic);
+    let critic_t = critic
+        .manifest
+        .train
+        .time_intervals
+        .first()
+        .map(|iv| iv[0])
+        .with_context(|| format!("{}: the critic has no training time", critic.dir.display()))?;
+    Ok(StageModels {
+        low: &model(models, stage, Role::Low).model,
+        high: &model(models, stage, Role::High).model,
+        critic: &critic.model,
+        critic_t,
+    })
+}
+
+/// The ChaCha8 stream of one episode: `seed`, stream = scenario × 2³² + index.
+pub fn episode_rng(seed: u64, scenario: Scenario, index: u64) -> ChaCha8Rng {
+    let s = Scenario::ALL
+        .iter()
+        .position(|&x| x == scenario)
+        .expect("a scenario of ALL") as u64;
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream((s << 32) | (index & 0xFFFF_FFFF));
+    r
+}
+
+/// Runs `edf eval`.
+///
+/// # Errors
+/// Unknown task, scenario or schedule; a run of another task; a missing, corrupt or
+/// incompatible checkpoint; a report directory inside `fixtures/`; model, sampler or evaluator
+/// failures; I/O. Each message says what is wrong and what to run instead.
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let scenarios = parse_scenarios(&args.scenario)?;
+    let sampler_cfg = sampler_config(args)?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let (run, out, shipped) = resolve_dirs(args)?;
+    let info = run.read_info()?;
+    if let Some(t) = args.task
+        && t != info.task
+    {
+        bail!(
+            "--task {t}: the run {} was trained for {} (evaluate it without --task, or train \
+             {t} with `cargo xtask train --task {t}` and pass that run with --run)",
+            run.root().display(),
+            info.task
+        );
+    }
+    let task = info.task;
+    if out
+        .components()
+        .any(|c| c.as_os_str() == std::ffi::OsStr::new("fixtures"))
+    {
+        bail!(
+            "--out {}: reports never go into fixtures/ (choose a directory under runs/)",
+            out.display()
+        );
+    }
+    let rank = RankConfig {
+        drop_lowest: args.drop_lowest.unwrap_or(2),
+        drop_highest: args.drop_highest.unwrap_or(match task {
+            SimTask::BottlesOnShelf => RankConfig::bottle().drop_highest,
+            _ => RankConfig::default().drop_highest,
+        }),
+    };
+    for (what, n) in [
+        ("--pick-samples", args.pick_samples),
+        ("--place-samples", args.place_samples),
+    ] {
+        if n < rank.drop_lowest + rank.drop_highest + 1 {
+            bail!(
+                "{what} {n}: the critic ranking drops the {} lowest and {} highest, so at least \
+                 {} samples are needed (or lower --drop-lowest / --drop-highest)",
+                rank.drop_lowest,
+                rank.drop_highest,
+                rank.drop_lowest + rank.drop_highest + 1
+            );
+        }
+    }
+    let models = load_models(&run, &info)?;
+    let langevin_steps = sampler_cfg.total_steps();
+    let policy = Policy {
+        pick: stage_models(&models, Stage::Pick)?,
+        place: stage_models(&models, Stage::Place)?,
+        sampler: Sampler::new(sampler_cfg).map_err(|e| anyhow::anyhow!("sampler: {e}"))?,
+        pick_samples: args.pick_samples,
+        place_samples: args.place_samples,
+        rank,
+    };
+    let evaluator = Evaluator::new(task, EvalParams::default());
+    let demo = DemoConfig::default();
+    let scene_cfg = RenderConfig {
+        crop: Some(workspace(task)),
+        ..demo.scene.clone()
+    };
+    let settings = EvalSettings {
+        task: task.name().into(),
+        run: run.root().display().to_string(),
+        preset: info.preset.name().into(),
+        score_steps: info.score_steps,
+        critic_steps: info.critic_steps,
+        schedule: args.schedule.clone(),
+        langevin_steps,
+        pick_samples: args.pick_samples,
+        place_samples: args.place_samples,
+        drop_lowest: rank.drop_lowest,
+        drop_highest: rank.drop_highest,
+        seed: args.seed,
+        first_episode: args.first_episode,
+        episodes: args.episodes,
+        threads: rayon::current_num_threads(),
+    };
+    let report_dir = out;
+    eprintln!(
+        "evaluating {} ({}{}) on {task}, {} × {} episodes, schedule {} ({langevin_steps} \
+         steps per stage); report in {}",
+        run.root().display(),
+        info.preset.name(),
+        if shipped { ", shipped checkpoint" } else { "" },
+        scenarios.len(),
+        args.episodes,
+        args.schedule,
+        report_dir.display()
+    );
+    let total = scenarios.len() as u64 * args.episodes;
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} {elapsed} eta {eta} {msg}")
+            .expect("valid progress template")
+            .progress_chars("=> "),
+    );
+    let start = Instant::now();
+    let mut per_scenario = Vec::new();
+    for &scenario in &scenarios {
+        let dir = report_dir.join(scenario.name());
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let ctx = EpisodeContext {
+            policy: &policy,
+            evaluator: &evaluator,
+            rig: CameraRig::ceiling(scene_cfg.width, scene_cfg.height),
+            scene_cfg: scene_cfg.clone(),
+            grasp_cfg: demo.grasp.clone(),
+            out_dir: Some(dir),
+            png: !args.no_png,
+            mcap: !args.no_mcap,
+            png_size: (480, 360),
+        };
+        let mut records: Vec<EpisodeRecord> = Vec::new();
+        for index in args.first_episode..args.first_episode + args.episodes {
+            let id = EpisodeId::try_new(task, scenario, Split::Eval, index)?;
+            let spec = EpisodeSpec::generate(id)
+                .with_context(|| format!("{task} {scenario} episode {index}: the scene spec"))?;
+            let mut rng = episode_rng(args.seed, scenario, index);
+            let rec = run_episode(&ctx, &spec, &mut rng)
+                .with_context(|| format!("{task} {scenario} episode {index}"))?;
+            let r = &rec.result;
+            let line = format!(
+                "{scenario} #{index}: {} (sampling {:.1} s, physics {:.1} s)",
+                if r.success {
+                    "success"
+                } else {
+                    r.failure.as_deref().unwrap_or("failure")
+                },
+                r.sampling_s,
+                r.simulation_s
+            );
+            if args.quiet {
+                eprintln!("{line}");
+            } else {
+                bar.set_message(line);
+            }
+            bar.inc(1);
+            records.push(rec);
+        }
+        per_scenario.push((scenario.name().to_owned(), records));
+    }
+    bar.finish_and_clear();
+    let report = Report::new(settings, per_scenario);
+    report.write(&report_dir)?;
+    eprintln!(
+        "done in {:.1} min: {}",
+        start.elapsed().as_secs_f64() / 60.0,
+        report_dir.join(report::REPORT_MD).display()
+    );
+    print!("{}", report.markdown());
+    Ok(())
+}

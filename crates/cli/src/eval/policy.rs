@@ -1,0 +1,141 @@
+//! The trained policy: preprocess and encode the observation with each model of a stage, run
+//! the low → high-resolution Langevin cascade, and rank the final samples with the critic.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use edf_data::PointCloud;
+use edf_lie::Se3;
+use edf_model::{EdfModel, EncodedGrasp, EncodedScene, preprocess_grasp, preprocess_scene};
+use edf_sampler::{RankConfig, RankedPose, Sampler, ScoreField, Trajectory, rank_by_energy};
+use nalgebra::Isometry3;
+use rand::Rng;
+
+use crate::run::Stage;
+
+/// The three models of one stage.
+pub struct StageModels<'a> {
+    /// Low-resolution score model (first cascade stage).
+    pub low: &'a EdfModel,
+    /// High-resolution score model (second cascade stage).
+    pub high: &'a EdfModel,
+    /// Energy critic.
+    pub critic: &'a EdfModel,
+    /// The critic's diffusion time (its training time).
+    pub critic_t: f64,
+}
+
+/// Everything needed to turn an observation into a pose.
+pub struct Policy<'a> {
+    /// Pick models.
+    pub pick: StageModels<'a>,
+    /// Place models.
+    pub place: StageModels<'a>,
+    /// The cascade (two stages: low, then high).
+    pub sampler: Sampler,
+    /// Pick samples per step.
+    pub pick_samples: usize,
+    /// Place samples per step.
+    pub place_samples: usize,
+    /// Critic ranking.
+    pub rank: RankConfig,
+}
+
+/// The samples of one stage and the chosen pose.
+#[derive(Debug, Clone)]
+pub struct StageSample {
+    /// Final poses of every sample (world frame, metres).
+    pub poses: Vec<Se3>,
+    /// The kept samples by ascending critic energy.
+    pub kept: Vec<RankedPose>,
+    /// The chosen TCP pose (lowest kept energy).
+    pub best: Isometry3<f64>,
+    /// The recorded denoising trajectory, if asked for.
+    pub trajectory: Option<Trajectory>,
+    /// Preprocessing and encoding time.
+    pub encode_time: Duration,
+    /// Langevin sampling time.
+    pub sample_time: Duration,
+    /// Critic ranking time.
+    pub rank_time: Duration,
+}
+
+impl StageSample {
+    /// Encoding, sampling and ranking together.
+    pub fn total_time(&self) -> Duration {
+        self.encode_time + self.sample_time + self.rank_time
+    }
+}
+
+impl Policy<'_> {
+    /// Samples poses for `stage` from the scene cloud (world frame, metres) and the grasp cloud
+    /// (TCP frame, metres), as the demonstrations record them.
+    ///
+    /// # Errors
+    /// Preprocessing (e.g. an empty cloud after the crop), a model or the sampler failing, or
+    /// too few samples for the ranking; the message names the stage.
+    pub fn sample(
+        &self,
+        stage: Stage,
+        scene: &PointCloud,
+        grasp: &PointCloud,
+        rng: &mut impl Rng,
+    ) -> Result<StageSample> {
+        let (models, n) = match stage {
+            Stage::Pick => (&self.pick, self.pick_samples),
+            Stage::Place => (&self.place, self.place_samples),
+        };
+        let what = stage.name();
+        let t0 = Instant::now();
+        let (es_low, eg_low) = encode(models.low, scene, grasp, what, rng)?;
+        let (es_high, eg_high) = encode(models.high, scene, grasp, what, rng)?;
+        let (es_c, eg_c) = encode(models.critic, scene, grasp, what, rng)?;
+        let encode_time = t0.elapsed();
+        let t1 = Instant::now();
+        let mut low = models.low.score_field(es_low, eg_low);
+        let mut high = models.high.score_field(es_high, eg_high);
+        let out = self
+            .sampler
+            .sample(&mut [&mut low as &mut dyn ScoreField, &mut high], n, rng)
+            .with_context(|| format!("{what}: sampling {n} poses"))?;
+        let sample_time = t1.elapsed();
+        let t2 = Instant::now();
+        let mut critic = models.critic.energy_field(es_c, eg_c, models.critic_t);
+        let kept = rank_by_energy(&out.poses, &mut critic, &self.rank)
+            .with_context(|| format!("{what}: ranking {n} samples with the critic"))?;
+        let rank_time = t2.elapsed();
+        let best = kept
+            .first()
+            .map(|r| r.pose.to_isometry())
+            .with_context(|| format!("{what}: the ranking kept no sample"))?;
+        Ok(StageSample {
+            poses: out.poses,
+            kept,
+            best,
+            trajectory: out.trajectory,
+            encode_time,
+            sample_time,
+            rank_time,
+        })
+    }
+}
+
+/// Preprocesses both clouds for `m` and encodes them.
+fn encode(
+    m: &EdfModel,
+    scene: &PointCloud,
+    grasp: &PointCloud,
+    what: &str,
+    rng: &mut impl Rng,
+) -> Result<(EncodedScene, EncodedGrasp)> {
+    let p = &m.config().preprocess;
+    let s = preprocess_scene(scene, p).with_context(|| format!("{what}: scene cloud"))?;
+    let g = preprocess_grasp(grasp, p).with_context(|| format!("{what}: grasp cloud"))?;
+    let es = m
+        .encode_scene(&s, rng)
+        .with_context(|| format!("{what}: encoding the scene"))?;
+    let eg = m
+        .encode_grasp(&g, rng)
+        .with_context(|| format!("{what}: encoding the grasp"))?;
+    Ok((es, eg))
+}

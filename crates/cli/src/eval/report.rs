@@ -1,0 +1,305 @@
+//! The evaluation report: a Table-1-style markdown table, a CSV and a JSON file, each written
+//! atomically.
+//!
+//! `report.json` holds everything (settings, per-scenario summaries, every episode with its
+//! per-step outcomes); `report.csv` has one row per scenario; `report.md` is the table a
+//! reader looks at, with the failure labels counted below it.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::episode::EpisodeRecord;
+use super::stats::{Rate, ScenarioSummary};
+use crate::run::write_atomic;
+
+/// File names inside the report directory.
+pub const REPORT_JSON: &str = "report.json";
+/// See [`REPORT_JSON`].
+pub const REPORT_CSV: &str = "report.csv";
+/// See [`REPORT_JSON`].
+pub const REPORT_MD: &str = "report.md";
+
+/// How the poses were sampled and ranked (recorded with the results).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSettings {
+    /// Benchmark task.
+    pub task: String,
+    /// The run (or shipped checkpoint) directory.
+    pub run: String,
+    /// Model preset of the run.
+    pub preset: String,
+    /// Optimizer steps of the score models and critics (from `run.json`).
+    pub score_steps: u64,
+    /// See [`EvalSettings::score_steps`].
+    pub critic_steps: u64,
+    /// Sampler schedule preset name.
+    pub schedule: String,
+    /// Langevin steps per episode step and stage (pick or place), both cascade stages.
+    pub langevin_steps: usize,
+    /// Pick poses sampled per step.
+    pub pick_samples: usize,
+    /// Place poses sampled per step.
+    pub place_samples: usize,
+    /// Lowest-energy samples dropped by the critic ranking.
+    pub drop_lowest: usize,
+    /// Highest-energy samples dropped by the critic ranking.
+    pub drop_highest: usize,
+    /// Seed of the sampler streams.
+    pub seed: u64,
+    /// First evaluated episode index.
+    pub first_episode: u64,
+    /// Episodes per scenario.
+    pub episodes: u64,
+    /// Worker threads of the score evaluation (rayon).
+    pub threads: usize,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// Settings.
+    pub settings: EvalSettings,
+    /// One summary per scenario, in evaluation order.
+    pub scenarios: Vec<ScenarioSummary>,
+    /// Every episode, per scenario (same order as `scenarios`).
+    pub episodes: Vec<Vec<EpisodeRecord>>,
+}
+
+impl Report {
+    /// Builds the summaries from the episodes.
+    pub fn new(settings: EvalSettings, per_scenario: Vec<(String, Vec<EpisodeRecord>)>) -> Self {
+        let mut scenarios = Vec::new();
+        let mut episodes = Vec::new();
+        for (name, eps) in per_scenario {
+            let results: Vec<_> = eps.iter().map(|e| e.result.clone()).collect();
+            scenarios.push(ScenarioSummary::from_episodes(&name, &results));
+            episodes.push(eps);
+        }
+        Self {
+            settings,
+            scenarios,
+            episodes,
+        }
+    }
+
+    /// The CSV: one row per scenario; rates as fractions, intervals as two columns each.
+    pub fn csv(&self) -> String {
+        let mut s = String::from(
+            "scenario,episodes,pick,pick_lo,pick_hi,place_given_pick,place_given_pick_lo,\
+             place_given_pick_hi,total,total_lo,total_hi,zdrop_place_given_pick,\
+             zdrop_place_given_pick_lo,zdrop_place_given_pick_hi,zdrop_total,zdrop_total_lo,\
+             zdrop_total_hi,sampling_s_per_episode,simulation_s_per_episode,\
+             total_s_per_episode,failures\n",
+        );
+        let rate = |r: &Rate| match (r.rate, r.ci95) {
+            (Some(p), Some([lo, hi])) => format!("{p:.4},{lo:.4},{hi:.4}"),
+            _ => ",,".to_owned(),
+        };
+        for sc in &self.scenarios {
+            let failures: Vec<String> = sc
+                .failures
+                .iter()
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect();
+            let _ = writeln!(
+                s,
+                "{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{}",
+                sc.scenario,
+                sc.episodes,
+                rate(&sc.pick),
+                rate(&sc.place_given_pick),
+                rate(&sc.total),
+                rate(&sc.zdrop_place_given_pick),
+                rate(&sc.zdrop_total),
+                sc.sampling_s_mean,
+                sc.simulation_s_mean,
+                sc.total_s_mean,
+                failures.join(";")
+            );
+        }
+        s
+    }
+
+    /// The markdown report: settings, the Table-1-style table, failure labels.
+    pub fn markdown(&self) -> String {
+        let st = &self.settings;
+        let mut s = String::new();
+        let _ = writeln!(s, "# Evaluation: {}\n", st.task);
+        let _ = writeln!(
+            s,
+            "Run `{}` ({} preset, {} score-model steps, {} critic steps); sampler `{}` \
+             ({} Langevin steps per stage), {} pick / {} place samples, critic ranking drops \
+             the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; {} threads.\n",
+            st.run,
+            st.preset,
+            st.score_steps,
+            st.critic_steps,
+            st.schedule,
+            st.langevin_steps,
+            st.pick_samples,
+            st.place_samples,
+            st.drop_lowest,
+            st.drop_highest,
+            st.seed,
+            st.first_episode,
+            st.first_episode + st.episodes,
+            st.threads,
+        );
+        s.push_str(
+            "Success rates with 95 % Wilson intervals. *Place | pick* counts the episodes whose \
+             picks succeeded; *total* is pick and place under the physics test. The legacy \
+             z-drop columns judge the same placements by the original benchmark's test.\n\n",
+        );
+        s.push_str(
+            "| Scenario | Episodes | Pick | Place \\| pick | Total | z-drop place \\| pick \
+             (legacy) | z-drop total (legacy) | Sampling s/episode | Physics s/episode |\n",
+        );
+        s.push_str("|---|---:|---|---|---|---|---|---:|---:|\n");
+        for sc in &self.scenarios {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.1} |",
+                sc.scenario,
+                sc.episodes,
+                sc.pick.cell(),
+                sc.place_given_pick.cell(),
+                sc.total.cell(),
+                sc.zdrop_place_given_pick.cell(),
+                sc.zdrop_total.cell(),
+                sc.sampling_s_mean,
+                sc.simulation_s_mean,
+            );
+        }
+        s.push_str("\n## Failure labels (first failure of each episode)\n\n");
+        let mut labels: Vec<&String> = self
+            .scenarios
+            .iter()
+            .flat_map(|sc| sc.failures.keys())
+            .collect();
+        labels.sort();
+        labels.dedup();
+        if labels.is_empty() {
+            s.push_str("No failures.\n");
+        } else {
+            s.push_str("| Label |");
+            for sc in &self.scenarios {
+                let _ = write!(s, " {} |", sc.scenario);
+            }
+            s.push_str("\n|---|");
+            for _ in &self.scenarios {
+                s.push_str("---:|");
+            }
+            s.push('\n');
+            for l in labels {
+                let _ = write!(s, "| `{l}` |");
+                for sc in &self.scenarios {
+                    let _ = write!(s, " {} |", sc.failures.get(l).copied().unwrap_or(0));
+                }
+                s.push('\n');
+            }
+        }
+        s.push_str(
+            "\nPer episode: `<scenario>/episode_NNNN.mcap` (scene cloud, sampled poses, \
+             denoising trajectories, physics replay; open in Foxglove) and \
+             `<scenario>/episode_NNNN_step_K_{pick,place}.png` (sampled poses over the scene: \
+             the chosen pose green, the other kept samples orange, the dropped ones grey).\n",
+        );
+        s
+    }
+
+    /// Writes `report.json`, `report.csv` and `report.md` into `dir`, each atomically.
+    ///
+    /// # Errors
+    /// On I/O failure, naming the file.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let json = serde_json::to_vec_pretty(self).context("serializing the report")?;
+        write_atomic(&dir.join(REPORT_JSON), &json)?;
+        write_atomic(&dir.join(REPORT_CSV), self.csv().as_bytes())?;
+        write_atomic(&dir.join(REPORT_MD), self.markdown().as_bytes())?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::stats::EpisodeResult;
+
+    fn settings() -> EvalSettings {
+        EvalSettings {
+            task: "mug-on-hanger".into(),
+            run: "runs/x".into(),
+            preset: "cpu".into(),
+            score_steps: 10,
+            critic_steps: 5,
+            schedule: "simulation".into(),
+            langevin_steps: 1000,
+            pick_samples: 20,
+            place_samples: 10,
+            drop_lowest: 2,
+            drop_highest: 3,
+            seed: 0,
+            first_episode: 0,
+            episodes: 2,
+            threads: 2,
+        }
+    }
+
+    fn record(index: u64, ok: bool) -> EpisodeRecord {
+        EpisodeRecord {
+            result: EpisodeResult {
+                index,
+                pick_success: true,
+                success: ok,
+                zdrop_success: true,
+                failure: (!ok).then(|| "not_by_handle".to_owned()),
+                sampling_s: 3.0,
+                simulation_s: 1.0,
+                total_s: 5.0,
+            },
+            seed: 10_000 + index,
+            steps: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn report_files_round_trip_and_show_the_rates() {
+        let r = Report::new(
+            settings(),
+            vec![
+                ("default".into(), vec![record(0, true), record(1, false)]),
+                ("combined".into(), vec![record(0, false), record(1, false)]),
+            ],
+        );
+        let dir = tempfile::tempdir().unwrap();
+        r.write(dir.path()).unwrap();
+        let back: Report =
+            serde_json::from_slice(&std::fs::read(dir.path().join(REPORT_JSON)).unwrap()).unwrap();
+        assert_eq!(back, r);
+        let csv = std::fs::read_to_string(dir.path().join(REPORT_CSV)).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 3);
+        let header = lines[0].split(',').count();
+        assert!(
+            lines.iter().all(|l| l.split(',').count() == header),
+            "{csv}"
+        );
+        assert!(lines[1].starts_with("default,2,1.0000,"), "{}", lines[1]);
+        assert!(lines[2].contains("not_by_handle=2"), "{}", lines[2]);
+        let md = std::fs::read_to_string(dir.path().join(REPORT_MD)).unwrap();
+        assert!(
+            md.contains("| default | 2 | 100.0 % [34.2, 100.0] | 50.0 % [9.5, 90.5]"),
+            "{md}"
+        );
+        assert!(md.contains("| `not_by_handle` | 1 | 2 |"), "{md}");
+        // No temporary file is left behind.
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert_eq!(names.len(), 3, "{names:?}");
+    }
+}

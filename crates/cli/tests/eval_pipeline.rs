@@ -1,0 +1,183 @@
+//! `edf eval` end to end on a tiny untrained run (one episode, three samples, two Langevin
+//! steps per schedule piece), its error messages, and the place stage's observation.
+
+use std::path::Path;
+
+use edf_cli::eval::report::{REPORT_CSV, REPORT_JSON, REPORT_MD, Report};
+use edf_cli::eval::{EvalArgs, run};
+use edf_cli::run::{ModelId, PresetName, RunDir, RunInfo};
+use edf_model::Trainer;
+use edf_sim::spec::Task;
+
+fn tiny_run(root: &Path) -> RunDir {
+    let run = RunDir::new(root);
+    let info = RunInfo {
+        task: Task::MugOnHanger,
+        preset: PresetName::Cpu,
+        seed: 0,
+        demos: 1,
+        score_steps: 1,
+        critic_steps: 1,
+    };
+    run.write_info(&info).unwrap();
+    for id in ModelId::all() {
+        let (m, t) = edf_cli::train::model_configs(&info, id, 0);
+        Trainer::new(&m, t)
+            .unwrap()
+            .save_checkpoint(&run.model_dir(id))
+            .unwrap();
+    }
+    run
+}
+
+fn quick(run: &Path, out: &Path) -> EvalArgs {
+    EvalArgs {
+        run: Some(run.to_owned()),
+        out: Some(out.to_owned()),
+        episodes: 1,
+        langevin_steps: Some(2),
+        pick_samples: 3,
+        place_samples: 3,
+        drop_lowest: Some(1),
+        drop_highest: Some(1),
+        record_every: 2,
+        quiet: true,
+        ..EvalArgs::defaults()
+    }
+}
+
+#[test]
+fn eval_writes_a_report_that_parses_and_refuses_bad_inputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    tiny_run(&run_dir);
+    let out = tmp.path().join("report");
+    run(&quick(&run_dir, &out)).unwrap();
+
+    let report: Report =
+        serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
+    assert_eq!(report.scenarios.len(), 1);
+    let sc = &report.scenarios[0];
+    assert_eq!((sc.scenario.as_str(), sc.episodes), ("default", 1));
+    assert_eq!(sc.pick.trials, 1);
+    let ep = &report.episodes[0][0];
+    assert_eq!(ep.result.index, 0);
+    assert_eq!(ep.steps.len(), 1);
+    let pick = &ep.steps[0].pick;
+    assert_eq!(pick.samples.len(), 3);
+    assert_eq!(pick.kept.len(), 1, "3 samples, 1 dropped at each end");
+    assert!(pick.samples.iter().flatten().all(|v| v.is_finite()));
+    assert_eq!(pick.chosen, pick.samples[pick.kept[0].0]);
+    // Success and failure are consistent with the evaluator's verdict.
+    assert_eq!(ep.result.pick_success, ep.steps[0].outcome.pick_success);
+    assert_eq!(ep.result.failure.is_none(), ep.result.success);
+    assert_eq!(ep.steps[0].place.is_some(), ep.result.pick_success);
+    assert_eq!(report.settings.langevin_steps, 8);
+
+    let csv = std::fs::read_to_string(out.join(REPORT_CSV)).unwrap();
+    assert_eq!(csv.lines().count(), 2);
+    assert!(
+        csv.lines().nth(1).unwrap().starts_with("default,1,"),
+        "{csv}"
+    );
+    let md = std::fs::read_to_string(out.join(REPORT_MD)).unwrap();
+    assert!(md.contains("| default | 1 |"), "{md}");
+
+    // The PNG of the pick samples: two 480 × 360 panels.
+    let png = out.join("default/episode_0000_step_0_pick.png");
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png).unwrap()));
+    let info = dec.read_info().unwrap().info().clone();
+    assert_eq!((info.width, info.height), (960, 360));
+    // The MCAP log: every topic of the pick and the physics replay is there.
+    let bytes = std::fs::read(out.join("default/episode_0000.mcap")).unwrap();
+    let mut topics = std::collections::BTreeMap::<String, usize>::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        assert!(v.is_object());
+        *topics.entry(m.channel.topic.clone()).or_default() += 1;
+    }
+    for t in [
+        "/pick/scene_cloud",
+        "/pick/grasp_cloud",
+        "/pick/samples",
+        "/pick/chosen",
+        "/tf",
+    ] {
+        assert!(topics.contains_key(t), "{t} missing: {topics:?}");
+    }
+    // 2 steps per piece × 4 pieces, recorded every 2 steps: the initial poses and 4 frames.
+    assert_eq!(topics["/pick/trajectory"], 5, "{topics:?}");
+    assert!(topics["/tf"] > 10 && topics["/phase"] >= 1, "{topics:?}");
+    // Nothing half-written.
+    for e in walk(&out) {
+        assert!(!e.ends_with(".tmp"), "{e}");
+    }
+
+    // Errors name what is wrong and what to run.
+    let err = |a: &EvalArgs| format!("{:#}", run(a).unwrap_err());
+    let mut a = quick(&run_dir, &out);
+    a.scenario = "kitchen".into();
+    let e = err(&a);
+    assert!(
+        e.contains("kitchen") && e.contains("unseen-poses") && e.contains("all"),
+        "{e}"
+    );
+    let mut a = quick(&run_dir, &out);
+    a.task = Some(Task::BowlsOnDishes);
+    let e = err(&a);
+    assert!(
+        e.contains("mug-on-hanger") && e.contains("cargo xtask train --task bowls-on-dishes"),
+        "{e}"
+    );
+    let e = err(&quick(&tmp.path().join("nothing"), &out));
+    assert!(
+        e.contains("run.json") && e.contains("cargo xtask train"),
+        "{e}"
+    );
+    let e = err(&quick(&run_dir, &tmp.path().join("fixtures/x")));
+    assert!(e.contains("fixtures"), "{e}");
+    let mut a = quick(&run_dir, &out);
+    a.pick_samples = 2;
+    let e = err(&a);
+    assert!(
+        e.contains("--pick-samples 2") && e.contains("at least 3"),
+        "{e}"
+    );
+    let mut a = quick(&run_dir, &out);
+    a.schedule = "fast".into();
+    assert!(err(&a).contains("real-server"));
+    // A run description that does not match its checkpoints (another preset).
+    let run = RunDir::new(&run_dir);
+    let mut info = run.read_info().unwrap();
+    info.preset = PresetName::Reference;
+    run.write_info(&info).unwrap();
+    let e = err(&quick(&run_dir, &out));
+    assert!(
+        e.contains("pick-low") && e.contains("checkpoint.json") && e.contains("cargo xtask train"),
+        "{e}"
+    );
+    // A corrupt manifest.
+    info.preset = PresetName::Cpu;
+    run.write_info(&info).unwrap();
+    std::fs::write(
+        run.model_dir(ModelId::all()[4]).join("checkpoint.json"),
+        b"{ not json",
+    )
+    .unwrap();
+    let e = err(&quick(&run_dir, &out));
+    assert!(e.contains("place-high") && e.contains("corrupt"), "{e}");
+}
+
+fn walk(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p.display().to_string());
+        }
+    }
+    out
+}
