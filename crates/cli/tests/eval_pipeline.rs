@@ -181,3 +181,45 @@ fn walk(dir: &Path) -> Vec<String> {
     }
     out
 }
+
+#[test]
+fn scripted_pick_runs_the_place_stage_from_the_measured_in_hand_pose() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    tiny_run(&run_dir);
+    let out = tmp.path().join("report");
+    let mut a = quick(&run_dir, &out);
+    a.scripted_pick = true;
+    a.no_png = true;
+    run(&a).unwrap();
+    let report: Report =
+        serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
+    assert!(report.settings.scripted_pick);
+    let step = &report.episodes[0][0].steps[0];
+    assert_eq!(step.pick.source, "scripted");
+    assert!(step.pick.samples.is_empty() && step.pick.energy.is_none());
+    // The oracle's pick of eval episode 0 holds the mug, so the place was sampled for the
+    // measured in-hand pose and executed.
+    assert!(step.outcome.pick_success, "{:?}", step.outcome);
+    let place = step.place.as_ref().expect("a place stage");
+    assert_eq!((place.source.as_str(), place.samples.len()), ("policy", 3));
+    assert_eq!(place.chosen, place.samples[place.kept[0].0]);
+    assert!(step.in_hand.is_some() && step.grasp_opening.unwrap() > 0.0);
+    assert!(step.outcome.place_success.is_some() && step.outcome.final_pose.is_some());
+    let bytes = std::fs::read(out.join("default/episode_0000.mcap")).unwrap();
+    let mut topics = std::collections::BTreeSet::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        topics.insert(m.unwrap().channel.topic.clone());
+    }
+    for t in [
+        "/place/scene_cloud",
+        "/place/grasp_cloud",
+        "/place/trajectory",
+        "/place/samples",
+        "/place/chosen",
+    ] {
+        assert!(topics.contains(t), "{t} missing: {topics:?}");
+    }
+    let md = std::fs::read_to_string(out.join(REPORT_MD)).unwrap();
+    assert!(md.contains("scripted oracle"), "{md}");
+}

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use edf_data::PointCloud;
 use edf_sim::camera::{CameraError, CameraRig, RayScene, RenderConfig};
-use edf_sim::demo::grasp_cloud;
+use edf_sim::demo::{PoseNoise, grasp_cloud, script_step};
 use edf_sim::eval::{EpisodeOutcome, Evaluator, StepOutcome, Trace};
 use edf_sim::geometry::{Part, RenderPart};
 use edf_sim::gripper::Gripper;
@@ -45,15 +45,20 @@ pub struct EpisodeContext<'a> {
     pub mcap: bool,
     /// Size of each of the two panels of a PNG render.
     pub png_size: (usize, usize),
+    /// Execute the scripted oracle's pick (with its pose noise) instead of sampling one, which
+    /// isolates the place models.
+    pub scripted_pick: bool,
 }
 
 /// One stage's samples as the report keeps them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StageRecord {
+    /// `policy` (sampled and ranked) or `scripted` (the oracle's pose, `--scripted-pick`).
+    pub source: String,
     /// The executed TCP pose `(qw, qx, qy, qz, x, y, z)`.
     pub chosen: [f64; 7],
-    /// Its critic energy.
-    pub energy: f64,
+    /// Its critic energy (`None` for a scripted pose).
+    pub energy: Option<f64>,
     /// Every final sample, in sample order.
     pub samples: Vec<[f64; 7]>,
     /// Indices of the kept samples by ascending energy, with their energies.
@@ -69,8 +74,14 @@ pub struct StageRecord {
 impl StageRecord {
     fn new(s: &StageSample) -> Self {
         Self {
+            source: if s.kept.is_empty() {
+                "scripted"
+            } else {
+                "policy"
+            }
+            .to_owned(),
             chosen: pose7::to_vec7(&s.best),
-            energy: s.kept.first().map_or(f64::NAN, |k| k.energy),
+            energy: s.kept.first().map(|k| k.energy),
             samples: s
                 .poses
                 .iter()
@@ -292,6 +303,9 @@ pub fn run_episode(
     let mut outcomes = Vec::new();
     let mut logs = Vec::new();
     let (mut sampling, mut simulation) = (Duration::ZERO, Duration::ZERO);
+    // The oracle's stream, as `Evaluator::oracle_episode` draws it.
+    let mut oracle_rng = spec.id.pose_rng();
+    oracle_rng.set_word_pos(1 << 40);
     for (k, ts) in spec.steps.iter().enumerate() {
         let obj = ts.object;
         let pick_scene = ctx
@@ -304,10 +318,22 @@ pub fn run_episode(
             .rig
             .scene_cloud(&scene, &ctx.scene_cfg, &[obj])
             .with_context(|| format!("episode {ep} step {k}: rendering the scene"))?;
-        let pick = ctx
-            .policy
-            .sample(Stage::Pick, &pick_scene, &pick_grasp, rng)
-            .with_context(|| format!("episode {ep} step {k}"))?;
+        let pick = if ctx.scripted_pick {
+            let s = script_step(
+                spec,
+                &scene,
+                k,
+                gripper,
+                &PoseNoise::default(),
+                &mut oracle_rng,
+            )
+            .with_context(|| format!("episode {ep} step {k}: the scripted pick"))?;
+            StageSample::scripted(s.pick_tcp)
+        } else {
+            ctx.policy
+                .sample(Stage::Pick, &pick_scene, &pick_grasp, rng)
+                .with_context(|| format!("episode {ep} step {k}"))?
+        };
         sampling += pick.total_time();
 
         let placed: RefCell<Option<Result<PlaceResult>>> = RefCell::new(None);

@@ -105,6 +105,10 @@ pub struct EvalArgs {
     /// Record the denoising trajectory every this many Langevin steps (for the MCAP logs).
     #[arg(long, default_value_t = 10)]
     pub record_every: usize,
+    /// Execute the scripted oracle's pick instead of sampling one (evaluates the place models
+    /// alone; the report marks the pick poses `scripted`).
+    #[arg(long)]
+    pub scripted_pick: bool,
     /// Write no MCAP logs.
     #[arg(long)]
     pub no_mcap: bool,
@@ -134,6 +138,7 @@ impl EvalArgs {
             drop_lowest: None,
             drop_highest: None,
             record_every: 10,
+            scripted_pick: false,
             no_mcap: false,
             no_png: false,
             quiet: false,
@@ -385,6 +390,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         first_episode: args.first_episode,
         episodes: args.episodes,
         threads: rayon::current_num_threads(),
+        scripted_pick: args.scripted_pick,
     };
     let report_dir = out;
     eprintln!(
@@ -424,6 +430,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             png: !args.no_png,
             mcap: !args.no_mcap,
             png_size: (480, 360),
+            scripted_pick: args.scripted_pick,
         };
         let mut records: Vec<EpisodeRecord> = Vec::new();
         for index in args.first_episode..args.first_episode + args.episodes {

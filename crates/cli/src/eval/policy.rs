@@ -61,6 +61,19 @@ pub struct StageSample {
 }
 
 impl StageSample {
+    /// A pose that was not sampled (the scripted oracle's): no samples, no ranking.
+    pub fn scripted(pose: Isometry3<f64>) -> Self {
+        Self {
+            poses: Vec::new(),
+            kept: Vec::new(),
+            best: pose,
+            trajectory: None,
+            encode_time: Duration::ZERO,
+            sample_time: Duration::ZERO,
+            rank_time: Duration::ZERO,
+        }
+    }
+
     /// Encoding, sampling and ranking together.
     pub fn total_time(&self) -> Duration {
         self.encode_time + self.sample_time + self.rank_time

@@ -55,6 +55,8 @@ pub struct EvalSettings {
     pub episodes: u64,
     /// Worker threads of the score evaluation (rayon).
     pub threads: usize,
+    /// The picks were the scripted oracle's, not sampled (`--scripted-pick`).
+    pub scripted_pick: bool,
 }
 
 /// The whole report.
@@ -148,6 +150,12 @@ impl Report {
             st.first_episode + st.episodes,
             st.threads,
         );
+        if st.scripted_pick {
+            s.push_str(
+                "**The picks are the scripted oracle's** (`--scripted-pick`): this evaluates \
+                 the place models alone.\n\n",
+            );
+        }
         s.push_str(
             "Success rates with 95 % Wilson intervals. *Place | pick* counts the episodes whose \
              picks succeeded; *total* is pick and place under the physics test. The legacy \
@@ -245,6 +253,7 @@ mod tests {
             first_episode: 0,
             episodes: 2,
             threads: 2,
+            scripted_pick: false,
         }
     }
 
