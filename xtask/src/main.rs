@@ -7,6 +7,12 @@
 //! Commands:
 //! - `cargo xtask ci`: what CI runs (`.ci/run`): rustfmt check, clippy with
 //!   `-D warnings` over every target, and `cargo test --workspace`.
+//! - `cargo xtask train [ARGS]`: `edf train` (dataset + the six models of a task), release build.
+//! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
+//!   build; with no arguments it evaluates the checkpoint shipped in `fixtures/`.
+//! - `cargo xtask export [ARGS]`: `edf export` (parameter-only copy of a run's models).
+//!
+//! `cargo xtask train --help` (and so on) prints the CLI's options.
 
 use std::process::{Command, ExitCode};
 
@@ -14,6 +20,7 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
         Some("ci") => ci(),
+        Some(cmd @ ("train" | "eval" | "export")) => edf(cmd, &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print_help();
             Ok(())
@@ -35,7 +42,11 @@ fn print_help() {
     println!(
         "cargo xtask <command>\n\n\
          commands:\n  \
-         ci      rustfmt check, clippy -D warnings on all targets, cargo test --workspace"
+         ci      rustfmt check, clippy -D warnings on all targets, cargo test --workspace\n  \
+         train   generate demonstrations and train the six models of a task (edf train)\n  \
+         eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
+         export  copy a run's models without optimizer state (edf export)\n\n\
+         `cargo xtask <train|eval|export> --help` lists each command's options."
     );
 }
 
@@ -53,6 +64,13 @@ fn ci() -> Result<(), String> {
     ])?;
     cargo(&["test", "--workspace", "--locked"])?;
     Ok(())
+}
+
+/// Runs `edf <cmd> <rest>` from an optimized build of the CLI crate.
+fn edf(cmd: &str, rest: &[String]) -> Result<(), String> {
+    let mut args = vec!["run", "--release", "--quiet", "-p", "edf-cli", "--bin", "edf", "--", cmd];
+    args.extend(rest.iter().map(String::as_str));
+    cargo(&args)
 }
 
 fn cargo(args: &[&str]) -> Result<(), String> {

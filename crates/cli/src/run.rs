@@ -1,0 +1,331 @@
+//! The run directory: where `edf train` writes and `edf eval` reads.
+//!
+//! ```text
+//! RUN/
+//!   run.json                 RunInfo: task, preset, seed, dataset, steps per model
+//!   dataset/demos.mcap       the demonstration dataset (generated when missing)
+//!   models/pick-low/         one directory per model (ModelRole::ALL):
+//!     checkpoint.json        edf_model::train::CheckpointManifest (full model + train config)
+//!     step_XXXXXXXX.safetensors   parameters (+ Adam state in training runs)
+//!     metrics.jsonl          one TrainEvent::Step per line
+//!     loss.png               the loss curve
+//!   models/pick-high/ … models/place-critic/
+//!   eval/                    reports of `edf eval`
+//! ```
+//!
+//! A shipped checkpoint (`fixtures/checkpoints/…`) has the same layout without the dataset,
+//! and its tensor files hold the parameters only (`edf export`).
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use anyhow::{Context, Result, bail};
+use edf_model::{Preset, Resolution};
+use edf_sim::spec::Task as SimTask;
+use serde::{Deserialize, Serialize};
+
+/// The file name of the run's description.
+pub const RUN_INFO: &str = "run.json";
+
+/// Pick or place: which step of a task a model serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stage {
+    /// Grasping the object.
+    Pick,
+    /// Placing the held object.
+    Place,
+}
+
+impl Stage {
+    /// Both stages, in execution order.
+    pub const ALL: [Stage; 2] = [Stage::Pick, Stage::Place];
+
+    /// `pick` or `place`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Pick => "pick",
+            Stage::Place => "place",
+        }
+    }
+
+    /// The model crate's task.
+    pub fn model_task(self) -> edf_model::Task {
+        match self {
+            Stage::Pick => edf_model::Task::Pick,
+            Stage::Place => edf_model::Task::Place,
+        }
+    }
+}
+
+/// Which of the three models of a stage (method.md §2.8–2.9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Role {
+    /// The low-resolution score model (large diffusion times).
+    Low,
+    /// The high-resolution score model (small diffusion times).
+    High,
+    /// The energy critic that ranks the final samples.
+    Critic,
+}
+
+impl Role {
+    /// All roles, in training order.
+    pub const ALL: [Role; 3] = [Role::Low, Role::High, Role::Critic];
+
+    /// `low`, `high` or `critic`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Low => "low",
+            Role::High => "high",
+            Role::Critic => "critic",
+        }
+    }
+
+    /// The resolution of a score model (`None` for the critic).
+    pub fn resolution(self) -> Option<Resolution> {
+        match self {
+            Role::Low => Some(Resolution::Low),
+            Role::High => Some(Resolution::High),
+            Role::Critic => None,
+        }
+    }
+}
+
+/// One model of a task: a stage and a role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ModelId {
+    /// Pick or place.
+    pub stage: Stage,
+    /// Low, high or critic.
+    pub role: Role,
+}
+
+impl ModelId {
+    /// The six models of a task, in training order.
+    pub fn all() -> Vec<ModelId> {
+        Stage::ALL
+            .iter()
+            .flat_map(|&stage| Role::ALL.iter().map(move |&role| ModelId { stage, role }))
+            .collect()
+    }
+
+    /// `pick-low`, …, `place-critic`: the model's directory name.
+    pub fn name(self) -> String {
+        format!("{}-{}", self.stage.name(), self.role.name())
+    }
+}
+
+impl fmt::Display for ModelId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.name())
+    }
+}
+
+/// The `cpu` or `reference` model preset, as a command-line value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PresetName {
+    /// [`Preset::Cpu`].
+    Cpu,
+    /// [`Preset::Reference`].
+    Reference,
+}
+
+impl PresetName {
+    /// The model crate's preset.
+    pub fn preset(self) -> Preset {
+        match self {
+            PresetName::Cpu => Preset::Cpu,
+            PresetName::Reference => Preset::Reference,
+        }
+    }
+
+    /// `cpu` or `reference`.
+    pub fn name(self) -> &'static str {
+        match self {
+            PresetName::Cpu => "cpu",
+            PresetName::Reference => "reference",
+        }
+    }
+}
+
+impl FromStr for PresetName {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "cpu" => Ok(PresetName::Cpu),
+            "reference" => Ok(PresetName::Reference),
+            other => bail!("unknown preset {other:?} (expected `cpu` or `reference`)"),
+        }
+    }
+}
+
+/// What a run is: written once as `run.json` when the run starts, checked on every resume.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// The benchmark task (`mug-on-hanger`, …).
+    pub task: SimTask,
+    /// The model preset.
+    pub preset: PresetName,
+    /// The run's seed (every model's training seed derives from it).
+    pub seed: u64,
+    /// Demonstrations (episodes of the demo split) in the dataset.
+    pub demos: u64,
+    /// Optimizer steps of each score model.
+    pub score_steps: u64,
+    /// Optimizer steps of each critic.
+    pub critic_steps: u64,
+    /// Width and height (pixels) of every simulated camera, for the demonstrations and for
+    /// the observations at evaluation (the clouds' density must match).
+    #[serde(default = "default_camera")]
+    pub camera: [usize; 2],
+}
+
+/// The cameras' default resolution, 320 × 240 (`edf_sim::camera::RenderConfig::default`).
+pub fn default_camera() -> [usize; 2] {
+    [320, 240]
+}
+
+impl RunInfo {
+    /// The demonstration configuration of this run: `edf_sim`'s defaults (physics filter,
+    /// perfect depth) at the run's camera resolution.
+    pub fn demo_config(&self) -> edf_sim::demo::DemoConfig {
+        let mut cfg = edf_sim::demo::DemoConfig::default();
+        [cfg.scene.width, cfg.scene.height] = self.camera;
+        [cfg.grasp.width, cfg.grasp.height] = self.camera;
+        cfg
+    }
+}
+
+/// A run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+impl RunDir {
+    /// The run directory at `root` (nothing is created).
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    /// The directory itself.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// `RUN/run.json`.
+    pub fn info_path(&self) -> PathBuf {
+        self.root.join(RUN_INFO)
+    }
+
+    /// `RUN/dataset/demos.mcap`.
+    pub fn dataset_path(&self) -> PathBuf {
+        self.root.join("dataset").join("demos.mcap")
+    }
+
+    /// `RUN/models/<stage>-<role>/`.
+    pub fn model_dir(&self, id: ModelId) -> PathBuf {
+        self.root.join("models").join(id.name())
+    }
+
+    /// `RUN/eval/`.
+    pub fn eval_dir(&self) -> PathBuf {
+        self.root.join("eval")
+    }
+
+    /// Reads `run.json`.
+    ///
+    /// # Errors
+    /// When the file is missing or is not a run description; the message names the file.
+    pub fn read_info(&self) -> Result<RunInfo> {
+        let p = self.info_path();
+        let text = std::fs::read_to_string(&p).with_context(|| {
+            format!(
+                "{} not found: {} is not a run directory (create one with `cargo xtask train`)",
+                p.display(),
+                self.root.display()
+            )
+        })?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a valid run description", p.display()))
+    }
+
+    /// Writes `run.json` atomically (creating the directory).
+    ///
+    /// # Errors
+    /// On I/O failure, naming the file.
+    pub fn write_info(&self, info: &RunInfo) -> Result<()> {
+        std::fs::create_dir_all(&self.root)
+            .with_context(|| format!("creating {}", self.root.display()))?;
+        let json = serde_json::to_vec_pretty(info)?;
+        write_atomic(&self.info_path(), &json)
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename, so a
+/// reader never sees a half-written file.
+///
+/// # Errors
+/// On I/O failure, naming the file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let res = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = res {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("writing {}", path.display()));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn six_models_with_distinct_directories() {
+        let ids = ModelId::all();
+        assert_eq!(ids.len(), 6);
+        let run = RunDir::new("/r");
+        let mut dirs: Vec<_> = ids.iter().map(|&i| run.model_dir(i)).collect();
+        dirs.dedup();
+        assert_eq!(dirs.len(), 6);
+        assert_eq!(ids[0].name(), "pick-low");
+        assert_eq!(ids[5].name(), "place-critic");
+    }
+
+    #[test]
+    fn run_info_round_trips_and_missing_file_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path().join("run"));
+        let err = run.read_info().unwrap_err().to_string();
+        assert!(
+            err.contains("run.json") && err.contains("cargo xtask train"),
+            "{err}"
+        );
+        let info = RunInfo {
+            task: SimTask::MugOnHanger,
+            preset: PresetName::Cpu,
+            seed: 3,
+            demos: 10,
+            score_steps: 100,
+            critic_steps: 50,
+            camera: [64, 48],
+        };
+        run.write_info(&info).unwrap();
+        assert_eq!(run.read_info().unwrap(), info);
+        assert!("gpu".parse::<PresetName>().is_err());
+    }
+}

@@ -1,0 +1,612 @@
+//! `edf train`: the demonstration dataset and the six models of a task.
+//!
+//! 1. The dataset (`RUN/dataset/demos.mcap`): `--demos` episodes of the task's default
+//!    scenario, demo split, each step scripted and kept only when it passes the physics
+//!    evaluator (`edf_sim::demo::episode_demos`). Generated when missing, checked when present.
+//! 2. The models, in the order of [`ModelId::all`]: for each stage (pick, place) the
+//!    low-resolution and high-resolution score models and the energy critic, with
+//!    [`TrainConfig::sim`] / [`TrainConfig::critic`] and a seed derived from the run's seed and
+//!    the model's name. A progress bar per model; a checkpoint every `--checkpoint-every`
+//!    steps, with the loss history (`metrics.jsonl`) and the loss curve (`loss.png`) beside it.
+//!
+//! An interrupted run resumes: a model whose checkpoint is complete is skipped, a partial one
+//! continues from its last checkpoint (training is deterministic per step, so the result equals
+//! an uninterrupted run's). A run directory only ever continues the run it was created for:
+//! other settings are refused with a message.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use edf_data::{Dataset, DatasetMeta, StepKind};
+use edf_model::train::{MANIFEST, TrainEvent};
+use edf_model::{ModelConfig, TrainConfig, Trainer, TrainingExample};
+use edf_sim::demo::episode_demos;
+use edf_sim::gripper::Gripper;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::checkpoint::read_manifest;
+use crate::plot::{PlotSpec, Series, line_plot, moving_average};
+use crate::run::{ModelId, PresetName, RunDir, RunInfo, write_atomic};
+
+/// Arguments of `edf train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// The benchmark task: mug-on-hanger, bowls-on-dishes or bottles-on-shelf.
+    #[arg(long, default_value = "mug-on-hanger")]
+    pub task: SimTask,
+    /// Model sizes: `cpu` (sized for a 2-core machine) or `reference` (the paper's).
+    #[arg(long, default_value = "cpu")]
+    pub preset: PresetName,
+    /// The run directory [default: runs/<task>-<preset>-s<seed>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Seed of every random choice of the run.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Demonstration episodes to generate (the paper's simulation uses 10).
+    #[arg(long)]
+    pub demos: Option<u64>,
+    /// Optimizer steps of each score model [default: the preset's, see `default_steps`].
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Optimizer steps of each critic [default: half the score models' steps].
+    #[arg(long)]
+    pub critic_steps: Option<u64>,
+    /// Train only these models (comma-separated, e.g. `pick-low,place-low`); lets several
+    /// processes share the models of one run.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
+    /// Write a checkpoint every this many steps (and at the end).
+    #[arg(long, default_value_t = 25)]
+    pub checkpoint_every: u64,
+    /// Camera resolution WIDTHxHEIGHT of the simulated cameras (demonstrations and, later,
+    /// evaluation observations).
+    #[arg(long, value_parser = parse_camera)]
+    pub camera: Option<[usize; 2]>,
+    /// No progress bars (one line per checkpoint instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+fn parse_camera(s: &str) -> Result<[usize; 2]> {
+    let bad = || anyhow::anyhow!("expected WIDTHxHEIGHT in pixels, e.g. 320x240, got {s:?}");
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    let (w, h): (usize, usize) = (w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?);
+    if !(8..=4096).contains(&w) || !(8..=4096).contains(&h) {
+        bail!("camera resolution {w}x{h}: each side must be 8 to 4096 pixels");
+    }
+    Ok([w, h])
+}
+
+/// Arguments of `edf export`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ExportArgs {
+    /// The trained run directory.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Where to write the parameter-only copy (for example fixtures/checkpoints/NAME).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Steps per score model when `--steps` is not given: the reference simulation schedule
+/// (10 demonstrations × 201 epochs, method.md §5) for the reference preset; for the cpu preset
+/// the count that fits the time budget of docs/PERFORMANCE.md.
+pub fn default_steps(preset: PresetName) -> u64 {
+    match preset {
+        PresetName::Reference => 2010,
+        PresetName::Cpu => 400,
+    }
+}
+
+/// The model and training configurations of one model of a run.
+pub fn model_configs(
+    info: &RunInfo,
+    id: ModelId,
+    checkpoint_every: u64,
+) -> (ModelConfig, TrainConfig) {
+    let task = id.stage.model_task();
+    let preset = info.preset.preset();
+    let seed = model_seed(info.seed, id);
+    let (m, mut t) = match id.role.resolution() {
+        Some(res) => (
+            ModelConfig::preset(preset, task, res),
+            TrainConfig::sim(res, info.score_steps, seed),
+        ),
+        None => (
+            ModelConfig::critic_preset(preset, task),
+            TrainConfig::critic(info.critic_steps, seed),
+        ),
+    };
+    t.checkpoint_every = checkpoint_every;
+    (m, t)
+}
+
+/// A model's training seed: the run's seed mixed with the model's name (FNV-1a), so models
+/// never share random streams.
+pub fn model_seed(seed: u64, id: ModelId) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325 ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    for b in id.name().bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+fn style(template: &str) -> ProgressStyle {
+    ProgressStyle::with_template(template)
+        .expect("valid progress template")
+        .progress_chars("=> ")
+}
+
+/// Runs `edf train`.
+///
+/// # Errors
+/// Bad arguments, a run directory created with other settings, a corrupt dataset or
+/// checkpoint, a failing training step (non-finite loss), or I/O failure; each message names
+/// the file or argument.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!(
+            "{}-{}-s{}",
+            args.task.name(),
+            args.preset.name(),
+            args.seed
+        ))
+    });
+    let run = RunDir::new(&out);
+    let info = resolve_info(&run, args)?;
+    let only: Vec<ModelId> = if args.only.is_empty() {
+        ModelId::all()
+    } else {
+        args.only
+            .iter()
+            .map(|s| {
+                ModelId::all()
+                    .into_iter()
+                    .find(|id| id.name() == *s)
+                    .with_context(|| {
+                        format!(
+                            "--only: unknown model {s:?} (expected pick-low, pick-high, \
+                             pick-critic, place-low, place-high or place-critic)"
+                        )
+                    })
+            })
+            .collect::<Result<_>>()?
+    };
+    eprintln!(
+        "run {}: {} {} preset, seed {}, {} demos, {} score / {} critic steps",
+        out.display(),
+        info.task.name(),
+        info.preset.name(),
+        info.seed,
+        info.demos,
+        info.score_steps,
+        info.critic_steps
+    );
+    let dataset = ensure_dataset(&run, &info, args.quiet)?;
+    let total = Instant::now();
+    for id in only {
+        train_model(&run, &info, id, &dataset, args)?;
+    }
+    eprintln!(
+        "done in {:.1} min: evaluate with `cargo xtask eval --run {}`",
+        total.elapsed().as_secs_f64() / 60.0,
+        out.display()
+    );
+    Ok(())
+}
+
+/// The run description: from the arguments for a new run; for an existing one, the stored
+/// description, after checking that the arguments do not ask for something else.
+fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
+    let score_steps = args.steps.unwrap_or(default_steps(args.preset));
+    let wanted = RunInfo {
+        task: args.task,
+        preset: args.preset,
+        seed: args.seed,
+        demos: args.demos.unwrap_or(10),
+        score_steps,
+        critic_steps: args.critic_steps.unwrap_or(score_steps.div_ceil(2)),
+        camera: args.camera.unwrap_or_else(crate::run::default_camera),
+    };
+    if wanted.demos == 0 || wanted.score_steps == 0 || wanted.critic_steps == 0 {
+        bail!("--demos, --steps and --critic-steps must be at least 1");
+    }
+    if !run.info_path().exists() {
+        run.write_info(&wanted)?;
+        return Ok(wanted);
+    }
+    let have = run.read_info()?;
+    let mut clash = Vec::new();
+    if have.task != wanted.task {
+        clash.push(format!(
+            "--task {} (run: {})",
+            wanted.task.name(),
+            have.task.name()
+        ));
+    }
+    if have.preset != wanted.preset {
+        clash.push(format!(
+            "--preset {} (run: {})",
+            wanted.preset.name(),
+            have.preset.name()
+        ));
+    }
+    if have.seed != wanted.seed {
+        clash.push(format!("--seed {} (run: {})", wanted.seed, have.seed));
+    }
+    let explicit =
+        |given: Option<u64>, want: u64, have: u64, flag: &str, clash: &mut Vec<String>| {
+            if given.is_some() && want != have {
+                clash.push(format!("{flag} {want} (run: {have})"));
+            }
+        };
+    explicit(args.demos, wanted.demos, have.demos, "--demos", &mut clash);
+    explicit(
+        args.steps,
+        wanted.score_steps,
+        have.score_steps,
+        "--steps",
+        &mut clash,
+    );
+    explicit(
+        args.critic_steps.or(args.steps),
+        wanted.critic_steps,
+        have.critic_steps,
+        "--critic-steps",
+        &mut clash,
+    );
+    if args.camera.is_some() && wanted.camera != have.camera {
+        clash.push(format!(
+            "--camera {}x{} (run: {}x{})",
+            wanted.camera[0], wanted.camera[1], have.camera[0], have.camera[1]
+        ));
+    }
+    if !clash.is_empty() {
+        bail!(
+            "{} belongs to another run: {}; resume it with its own settings or pass a new --out",
+            run.info_path().display(),
+            clash.join(", ")
+        );
+    }
+    Ok(have)
+}
+
+/// Loads the run's dataset, generating it first when it is missing.
+fn ensure_dataset(run: &RunDir, info: &RunInfo, quiet: bool) -> Result<Dataset> {
+    let path = run.dataset_path();
+    if path.exists() {
+        let ds = edf_data::read_dataset(&path).with_context(|| {
+            format!(
+                "{} is corrupt; delete it and run `cargo xtask train` again to regenerate it",
+                path.display()
+            )
+        })?;
+        check_dataset(&ds, info, &path)?;
+        return Ok(ds);
+    }
+    let ds = generate_dataset(info, quiet)?;
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    edf_data::write_dataset(&path, &ds, &edf_data::WriteOptions::default())
+        .with_context(|| format!("writing {}", path.display()))?;
+    eprintln!(
+        "wrote {} ({} demonstrations)",
+        path.display(),
+        ds.demos.len()
+    );
+    Ok(ds)
+}
+
+fn check_dataset(ds: &Dataset, info: &RunInfo, path: &Path) -> Result<()> {
+    let episodes: std::collections::BTreeSet<u64> =
+        ds.demos.iter().map(|d| d.meta.episode).collect();
+    if let Some(d) = ds.demos.iter().find(|d| d.meta.task != info.task.name()) {
+        bail!(
+            "{}: holds demonstrations of task {:?}, the run is {}",
+            path.display(),
+            d.meta.task,
+            info.task.name()
+        );
+    }
+    if episodes.len() as u64 != info.demos {
+        bail!(
+            "{}: holds {} episodes, the run asks for {}; delete the file to regenerate it",
+            path.display(),
+            episodes.len(),
+            info.demos
+        );
+    }
+    Ok(())
+}
+
+/// Scripted, physics-filtered demonstrations of the task's default scenario (demo split).
+pub fn generate_dataset(info: &RunInfo, quiet: bool) -> Result<Dataset> {
+    let gripper = Gripper::franka();
+    let cfg = info.demo_config();
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(info.demos)
+    };
+    bar.set_style(style(
+        "demos      [{bar:30}] {pos}/{len} {elapsed} eta {eta}",
+    ));
+    let mut demos = Vec::new();
+    for i in 0..info.demos {
+        let id = EpisodeId::try_new(info.task, Scenario::Default, Split::Demo, i)?;
+        let spec = EpisodeSpec::generate(id)?;
+        let d = episode_demos(&spec, &gripper, &cfg)
+            .with_context(|| format!("scripting demonstration episode {i}"))?;
+        demos.extend(d);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(Dataset {
+        meta: DatasetMeta {
+            name: format!("{}/demo", info.task.name()),
+            extra: Default::default(),
+        },
+        demos,
+    })
+}
+
+/// The training examples of one stage, preprocessed for `cfg`.
+pub fn examples(ds: &Dataset, id: ModelId, cfg: &ModelConfig) -> Result<Vec<TrainingExample>> {
+    let kind = match id.stage {
+        crate::run::Stage::Pick => StepKind::Pick,
+        crate::run::Stage::Place => StepKind::Place,
+    };
+    ds.demos
+        .iter()
+        .enumerate()
+        .map(|(k, d)| {
+            let name = format!(
+                "{}/{}/{}/{}",
+                d.meta.task,
+                d.meta.episode,
+                d.meta.extra.get("step").map_or("0", String::as_str),
+                id.stage.name()
+            );
+            TrainingExample::from_step(&name, d.step(kind), cfg)
+                .with_context(|| format!("preprocessing demonstration {k} ({name})"))
+        })
+        .collect()
+}
+
+/// One `metrics.jsonl` line.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+struct Metric {
+    step: u64,
+    example: usize,
+    loss: f64,
+    angular: f64,
+    linear: f64,
+    steps_per_second: f64,
+}
+
+fn read_metrics(path: &Path, before: u64) -> Result<Vec<Metric>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str::<Metric>(l)
+                .with_context(|| format!("{}:{}: not a metrics line", path.display(), i + 1))
+        })
+        .filter(|m| m.as_ref().map_or(true, |m| m.step < before))
+        .collect()
+}
+
+fn write_metrics(dir: &Path, id: ModelId, metrics: &[Metric]) -> Result<()> {
+    let mut text = String::new();
+    for m in metrics {
+        text.push_str(&serde_json::to_string(m)?);
+        text.push('\n');
+    }
+    write_atomic(&dir.join("metrics.jsonl"), text.as_bytes())?;
+    if metrics.is_empty() {
+        return Ok(());
+    }
+    let window = (metrics.len() / 25).clamp(1, 50);
+    let pts = |f: fn(&Metric) -> f64| -> Vec<(f64, f64)> {
+        moving_average(
+            &metrics
+                .iter()
+                .map(|m| (m.step as f64, f(m)))
+                .collect::<Vec<_>>(),
+            window,
+        )
+    };
+    line_plot(
+        &dir.join("loss.png"),
+        &PlotSpec {
+            title: format!("{id} training loss (moving average of {window})"),
+            x_label: "step".into(),
+            y_label: "loss".into(),
+            log_y: true,
+            size: (720, 420),
+        },
+        &[
+            Series {
+                name: "total".into(),
+                color: [20, 20, 20],
+                points: pts(|m| m.loss),
+            },
+            Series {
+                name: "angular".into(),
+                color: [214, 39, 40],
+                points: pts(|m| m.angular),
+            },
+            Series {
+                name: "linear".into(),
+                color: [31, 119, 180],
+                points: pts(|m| m.linear),
+            },
+        ],
+    )
+}
+
+/// Removes the tensor files of older checkpoints (the manifest names the current one).
+fn prune_checkpoints(dir: &Path) -> Result<()> {
+    let keep = read_manifest(dir)?.tensors;
+    for e in std::fs::read_dir(dir)? {
+        let name = e?.file_name().to_string_lossy().into_owned();
+        if name.starts_with("step_") && name.ends_with(".safetensors") && name != keep {
+            std::fs::remove_file(dir.join(&name))
+                .with_context(|| format!("removing {}", dir.join(&name).display()))?;
+        }
+    }
+    Ok(())
+}
+
+fn train_model(
+    run: &RunDir,
+    info: &RunInfo,
+    id: ModelId,
+    ds: &Dataset,
+    args: &TrainArgs,
+) -> Result<()> {
+    let (mcfg, tcfg) = model_configs(info, id, args.checkpoint_every);
+    let dir = run.model_dir(id);
+    let mut trainer = if dir.join(MANIFEST).exists() {
+        let tr = Trainer::resume(&dir).with_context(|| {
+            format!(
+                "resuming {id} from {} (delete the directory to retrain it)",
+                dir.display()
+            )
+        })?;
+        let same_train = TrainConfig {
+            checkpoint_every: tcfg.checkpoint_every,
+            ..tr.config().clone()
+        } == tcfg;
+        if tr.model().config() != &mcfg || !same_train {
+            bail!(
+                "{}: the checkpoint was trained with another configuration than this run's \
+                 {id} model (another version or preset); delete the directory to retrain it",
+                dir.join(MANIFEST).display()
+            );
+        }
+        tr
+    } else {
+        Trainer::new(&mcfg, tcfg.clone())?
+    };
+    let done = trainer.steps_done();
+    let steps = trainer.config().steps;
+    if done >= steps {
+        eprintln!("{id}: already trained ({done} steps)");
+        return Ok(());
+    }
+    let data = examples(ds, id, &mcfg)?;
+    let mpath = dir.join("metrics.jsonl");
+    let mut metrics = read_metrics(&mpath, done)?;
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(steps)
+    };
+    bar.set_style(style(
+        "{prefix:12} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}",
+    ));
+    bar.set_prefix(id.name());
+    bar.set_position(done);
+    let started = Instant::now();
+    let mut failed: Option<anyhow::Error> = None;
+    let res = trainer.run(&data, Some(&dir), |ev| {
+        if failed.is_some() {
+            return;
+        }
+        match ev {
+            TrainEvent::Step {
+                step,
+                example,
+                loss,
+                angular,
+                linear,
+                steps_per_second,
+            } => {
+                metrics.push(Metric {
+                    step: *step,
+                    example: *example,
+                    loss: *loss,
+                    angular: *angular,
+                    linear: *linear,
+                    steps_per_second: *steps_per_second,
+                });
+                bar.set_position(step + 1);
+                bar.set_message(format!("loss {loss:.4} {steps_per_second:.2} step/s"));
+            }
+            TrainEvent::Checkpoint { step, .. } => {
+                if let Err(e) =
+                    write_metrics(&dir, id, &metrics).and_then(|()| prune_checkpoints(&dir))
+                {
+                    failed = Some(e);
+                    return;
+                }
+                if args.quiet {
+                    let recent = &metrics[metrics.len().saturating_sub(25)..];
+                    let mean =
+                        recent.iter().map(|m| m.loss).sum::<f64>() / recent.len().max(1) as f64;
+                    eprintln!(
+                        "{id}: checkpoint at step {step}, mean loss of the last {} steps {mean:.4}",
+                        recent.len()
+                    );
+                }
+            }
+        }
+    });
+    bar.finish_and_clear();
+    res.with_context(|| format!("training {id} (last good checkpoint in {})", dir.display()))?;
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    let recent = &metrics[metrics.len().saturating_sub(50)..];
+    let mean = recent.iter().map(|m| m.loss).sum::<f64>() / recent.len().max(1) as f64;
+    eprintln!(
+        "{id}: {steps} steps in {:.1} min (this session), mean loss of the last {} steps {mean:.4}; {}",
+        started.elapsed().as_secs_f64() / 60.0,
+        recent.len(),
+        dir.join("loss.png").display()
+    );
+    Ok(())
+}
+
+/// Runs `edf export`: parameter-only copies of the six models of a run, with `run.json`.
+///
+/// # Errors
+/// A missing or corrupt run or checkpoint, or I/O failure.
+pub fn export_run(args: &ExportArgs) -> Result<()> {
+    let run = RunDir::new(&args.run);
+    let info = run.read_info()?;
+    let out = RunDir::new(&args.out);
+    let mut bytes = 0;
+    for id in ModelId::all() {
+        let m = read_manifest(&run.model_dir(id))?;
+        let (_, want) = model_configs(&info, id, m.train.checkpoint_every);
+        if m.step < want.steps {
+            bail!(
+                "{}: the {id} model has {} of its {} steps; finish training first",
+                run.model_dir(id).display(),
+                m.step,
+                want.steps
+            );
+        }
+        bytes += crate::checkpoint::export(&run.model_dir(id), &out.model_dir(id))?;
+    }
+    out.write_info(&info)?;
+    eprintln!(
+        "exported {} ({:.1} MB)",
+        args.out.display(),
+        bytes as f64 / 1e6
+    );
+    Ok(())
+}

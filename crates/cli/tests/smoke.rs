@@ -1,0 +1,85 @@
+//! End-to-end smoke run of the training pipeline through its real code path: one scripted,
+//! physics-filtered demonstration at a low camera resolution, one optimizer step for each of
+//! the six models, then the run's files, resume, and the refusal of clashing settings.
+
+use std::path::Path;
+
+use edf_cli::checkpoint::ModelSet;
+use edf_cli::run::{ModelId, PresetName, RunDir};
+use edf_cli::train::{ExportArgs, TrainArgs, export_run, run};
+use edf_sim::spec::Task;
+
+fn args(out: &Path) -> TrainArgs {
+    TrainArgs {
+        task: Task::MugOnHanger,
+        preset: PresetName::Cpu,
+        out: Some(out.to_owned()),
+        seed: 7,
+        demos: Some(1),
+        steps: Some(1),
+        critic_steps: Some(1),
+        only: Vec::new(),
+        checkpoint_every: 1,
+        camera: Some([64, 48]),
+        quiet: true,
+    }
+}
+
+#[test]
+fn train_one_step_per_model_then_resume_export_and_reload() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    run(&args(&out)).expect("training runs");
+    let r = RunDir::new(&out);
+    assert!(r.dataset_path().exists());
+    let info = r.read_info().unwrap();
+    assert_eq!((info.demos, info.camera), (1, [64, 48]));
+    for id in ModelId::all() {
+        let d = r.model_dir(id);
+        for f in ["checkpoint.json", "metrics.jsonl", "loss.png"] {
+            assert!(d.join(f).exists(), "{id}: {f} missing");
+        }
+        let metrics = std::fs::read_to_string(d.join("metrics.jsonl")).unwrap();
+        assert_eq!(metrics.lines().count(), 1, "{id}: one step recorded");
+        let line: serde_json::Value =
+            serde_json::from_str(metrics.lines().next().unwrap()).unwrap();
+        assert!(line["loss"].as_f64().unwrap().is_finite());
+    }
+    // A finished run resumes as a no-op; other settings are refused, naming run.json.
+    run(&args(&out)).expect("resume of a finished run");
+    let mut other = args(&out);
+    other.steps = Some(2);
+    let err = run(&other).unwrap_err().to_string();
+    assert!(
+        err.contains("run.json") && err.contains("--steps 2"),
+        "{err}"
+    );
+    other = args(&out);
+    other.only = vec!["pick-medium".into()];
+    assert!(run(&other).unwrap_err().to_string().contains("pick-medium"));
+    // Export drops the optimizer state and still loads as a full model set.
+    let shipped = dir.path().join("shipped");
+    export_run(&ExportArgs {
+        run: out.clone(),
+        out: shipped.clone(),
+    })
+    .unwrap();
+    let full = std::fs::metadata(
+        r.model_dir(ModelId::all()[0])
+            .join("step_00000001.safetensors"),
+    )
+    .unwrap()
+    .len();
+    let small = std::fs::metadata(
+        RunDir::new(&shipped)
+            .model_dir(ModelId::all()[0])
+            .join("weights.safetensors"),
+    )
+    .unwrap()
+    .len();
+    assert!(
+        small * 3 < full,
+        "export keeps parameters only ({small} vs {full} bytes)"
+    );
+    ModelSet::load(&RunDir::new(&shipped)).expect("exported models load");
+}
