@@ -18,6 +18,7 @@ fn tiny_run(root: &Path) -> RunDir {
         demos: 1,
         score_steps: 1,
         critic_steps: 1,
+        camera: [64, 48],
     };
     run.write_info(&info).unwrap();
     for id in ModelId::all() {
@@ -47,16 +48,18 @@ fn quick(run: &Path, out: &Path) -> EvalArgs {
 }
 
 #[test]
-fn eval_writes_a_report_that_parses_and_refuses_bad_inputs() {
+fn eval_writes_a_report_that_parses_runs_both_stages_and_refuses_bad_inputs() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
     tiny_run(&run_dir);
+    scripted_pick_runs_the_place_stage(&run_dir, &tmp.path().join("scripted"));
     let out = tmp.path().join("report");
     run(&quick(&run_dir, &out)).unwrap();
 
     let report: Report =
         serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
     assert_eq!(report.scenarios.len(), 1);
+    assert!(report.complete);
     let sc = &report.scenarios[0];
     assert_eq!((sc.scenario.as_str(), sc.episodes), ("default", 1));
     assert_eq!(sc.pick.trials, 1);
@@ -182,13 +185,9 @@ fn walk(dir: &Path) -> Vec<String> {
     out
 }
 
-#[test]
-fn scripted_pick_runs_the_place_stage_from_the_measured_in_hand_pose() {
-    let tmp = tempfile::tempdir().unwrap();
-    let run_dir = tmp.path().join("run");
-    tiny_run(&run_dir);
-    let out = tmp.path().join("report");
-    let mut a = quick(&run_dir, &out);
+/// `--scripted-pick`: the place stage runs from the measured in-hand pose.
+fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
+    let mut a = quick(run_dir, out);
     a.scripted_pick = true;
     a.no_png = true;
     run(&a).unwrap();

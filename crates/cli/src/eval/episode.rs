@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use edf_data::PointCloud;
+use edf_model::{preprocess_grasp, preprocess_scene};
 use edf_sim::camera::{CameraError, CameraRig, RayScene, RenderConfig};
 use edf_sim::demo::{PoseNoise, grasp_cloud, script_step};
 use edf_sim::eval::{EpisodeOutcome, Evaluator, StepOutcome, Trace};
@@ -19,7 +20,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::mcap::{StepLog, write_episode_log};
+use super::mcap::{LogCloud, StepLog, write_episode_log};
 use super::policy::{Policy, StageSample};
 use super::render::{Overlay, render_overlay};
 use super::stats::EpisodeResult;
@@ -424,13 +425,24 @@ pub fn run_episode(
         let final_pose = outcome.place.as_ref().map(|p| p.final_pose);
         outcomes.push(outcome);
         if ctx.mcap {
+            let pre = &ctx.policy.pick.low.config().preprocess;
+            let u = pre.unit_per_metre;
+            let scene_log = |c: &PointCloud| -> Result<LogCloud> {
+                Ok(LogCloud::from_model(&preprocess_scene(c, pre)?, u))
+            };
+            let grasp_log = |c: &PointCloud| -> Result<LogCloud> {
+                Ok(LogCloud::from_model(&preprocess_grasp(c, pre)?, u))
+            };
             logs.push(StepLog {
                 step: k,
-                pick_scene,
-                pick_grasp,
-                place_scene,
+                pick_scene: scene_log(&pick_scene)?,
+                pick_grasp: grasp_log(&pick_grasp)?,
+                place_scene: scene_log(&place_scene)?,
                 pick,
-                place: place.map(|p| (p.sample, p.grasp)),
+                place: match place {
+                    Some(p) => Some((p.sample, grasp_log(&p.grasp)?)),
+                    None => None,
+                },
                 trace,
             });
         }

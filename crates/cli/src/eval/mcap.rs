@@ -1,4 +1,5 @@
-//! The MCAP log of one episode for Foxglove: observations, sampled poses, denoising
+//! The MCAP log of one episode for Foxglove: observations (the clouds as the models see them:
+//! cropped and voxel-downsampled, in metres), sampled poses, denoising
 //! trajectories and the physics replay, with Foxglove's well-known schemas in JSON encoding
 //! (the schema texts `edf-data` bundles, as `edf_sim::eval::replay` uses them).
 //!
@@ -21,7 +22,6 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use base64::Engine as _;
-use edf_data::PointCloud;
 use edf_lie::Se3;
 use edf_sim::eval::Trace;
 use edf_sim::scene::Scene;
@@ -40,20 +40,44 @@ const POSES_SCHEMA: &str = include_str!("../../../data/src/schemas/foxglove.Pose
 /// Time given to each stage's denoising trajectory in the log (s).
 pub const SAMPLING_SPAN: f64 = 1.0;
 
+/// A point cloud as the log stores it: what the models see (cropped and voxel-downsampled),
+/// in metres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogCloud {
+    /// Positions (m).
+    pub points: Vec<[f64; 3]>,
+    /// RGB in `[0, 1]`.
+    pub colors: Vec<[f64; 3]>,
+}
+
+impl LogCloud {
+    /// A model input cloud (`edf_model::Cloud`, internal units) in metres.
+    pub fn from_model(c: &edf_model::Cloud, unit_per_metre: f64) -> Self {
+        Self {
+            points: c
+                .positions()
+                .iter()
+                .map(|p| p.map(|v| v / unit_per_metre))
+                .collect(),
+            colors: c.colors().to_vec(),
+        }
+    }
+}
+
 /// What one task step contributes to the log.
 pub struct StepLog {
     /// Step index.
     pub step: usize,
-    /// Scene cloud of the pick (world, metres).
-    pub pick_scene: PointCloud,
+    /// Scene cloud of the pick (world frame).
+    pub pick_scene: LogCloud,
     /// Grasp cloud of the pick (TCP frame).
-    pub pick_grasp: PointCloud,
+    pub pick_grasp: LogCloud,
     /// Scene cloud of the place (without the held object).
-    pub place_scene: PointCloud,
+    pub place_scene: LogCloud,
     /// Pick samples.
     pub pick: StageSample,
     /// Place samples and the in-hand grasp cloud they were sampled for.
-    pub place: Option<(StageSample, PointCloud)>,
+    pub place: Option<(StageSample, LogCloud)>,
     /// The physics replay of the step.
     pub trace: Trace,
 }
@@ -96,11 +120,11 @@ fn poses(t: f64, ps: &[Isometry3<f64>]) -> Value {
     })
 }
 
-fn cloud(t: f64, frame: &str, c: &PointCloud) -> Value {
-    let mut data = Vec::with_capacity(c.len() * 28);
-    for (p, rgb) in c.points().iter().zip(c.colors()) {
-        for v in [p.x, p.y, p.z, rgb[0], rgb[1], rgb[2], 1.0] {
-            data.extend_from_slice(&v.to_le_bytes());
+fn cloud(t: f64, frame: &str, c: &LogCloud) -> Value {
+    let mut data = Vec::with_capacity(c.points.len() * 28);
+    for (p, rgb) in c.points.iter().zip(&c.colors) {
+        for v in [p[0], p[1], p[2], rgb[0], rgb[1], rgb[2], 1.0] {
+            data.extend_from_slice(&(v as f32).to_le_bytes());
         }
     }
     let fields: Vec<Value> = ["x", "y", "z", "red", "green", "blue", "alpha"]
@@ -146,7 +170,7 @@ impl<W: Write + Seek> Log<W> {
 
     /// One stage: trajectory over `[t0, t0 + SAMPLING_SPAN)`, final samples and the chosen
     /// pose at the end.
-    fn stage(&mut self, name: &str, t0: f64, s: &StageSample, grasp: &PointCloud) -> Result<f64> {
+    fn stage(&mut self, name: &str, t0: f64, s: &StageSample, grasp: &LogCloud) -> Result<f64> {
         let topic = |suffix: &str| -> &'static str {
             match (name, suffix) {
                 ("pick", "trajectory") => "/pick/trajectory",

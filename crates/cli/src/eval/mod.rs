@@ -40,7 +40,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use edf_sampler::{RankConfig, Sampler, SamplerConfig, SchedulePreset};
 use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::{DemoConfig, workspace};
+use edf_sim::demo::workspace;
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -49,7 +49,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{LoadedModel, load_model};
 use crate::run::{ModelId, Role, RunDir, RunInfo, Stage};
-use episode::{EpisodeContext, EpisodeRecord, run_episode};
+use episode::{EpisodeContext, run_episode};
 use policy::{Policy, StageModels};
 use report::{EvalSettings, Report};
 
@@ -369,7 +369,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         rank,
     };
     let evaluator = Evaluator::new(task, EvalParams::default());
-    let demo = DemoConfig::default();
+    // Observed exactly as the run's demonstrations (camera resolution included).
+    let demo = info.demo_config();
     let scene_cfg = RenderConfig {
         crop: Some(workspace(task)),
         ..demo.scene.clone()
@@ -391,6 +392,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         episodes: args.episodes,
         threads: rayon::current_num_threads(),
         scripted_pick: args.scripted_pick,
+        camera: info.camera,
     };
     let report_dir = out;
     eprintln!(
@@ -432,7 +434,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             png_size: (480, 360),
             scripted_pick: args.scripted_pick,
         };
-        let mut records: Vec<EpisodeRecord> = Vec::new();
+        per_scenario.push((scenario.name().to_owned(), Vec::new()));
         for index in args.first_episode..args.first_episode + args.episodes {
             let id = EpisodeId::try_new(task, scenario, Split::Eval, index)?;
             let spec = EpisodeSpec::generate(id)
@@ -457,9 +459,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 bar.set_message(line);
             }
             bar.inc(1);
-            records.push(rec);
+            per_scenario.last_mut().expect("pushed above").1.push(rec);
+            // The report so far, so an interrupted evaluation keeps its results.
+            Report::new(settings.clone(), per_scenario.clone()).write(&report_dir)?;
         }
-        per_scenario.push((scenario.name().to_owned(), records));
     }
     bar.finish_and_clear();
     let report = Report::new(settings, per_scenario);

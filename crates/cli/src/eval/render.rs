@@ -130,7 +130,12 @@ pub fn render_overlay(
         Vector3::z(),
         k,
     );
-    let close = Camera::look_at(focus + Vector3::new(0.3, -0.4, 0.3), focus, Vector3::z(), k);
+    let close = Camera::look_at(
+        focus + Vector3::new(0.4, -0.55, 0.4),
+        focus,
+        Vector3::z(),
+        k,
+    );
     let cfg = RenderConfig {
         width: w,
         height: h,

@@ -57,6 +57,8 @@ pub struct EvalSettings {
     pub threads: usize,
     /// The picks were the scripted oracle's, not sampled (`--scripted-pick`).
     pub scripted_pick: bool,
+    /// Camera resolution of the observations (the run's).
+    pub camera: [usize; 2],
 }
 
 /// The whole report.
@@ -68,6 +70,9 @@ pub struct Report {
     pub scenarios: Vec<ScenarioSummary>,
     /// Every episode, per scenario (same order as `scenarios`).
     pub episodes: Vec<Vec<EpisodeRecord>>,
+    /// Every requested episode is in the report (`false` while the evaluation runs: the
+    /// report is rewritten after each episode).
+    pub complete: bool,
 }
 
 impl Report {
@@ -80,10 +85,16 @@ impl Report {
             scenarios.push(ScenarioSummary::from_episodes(&name, &results));
             episodes.push(eps);
         }
+        let requested = settings.episodes;
+        let complete = !episodes.is_empty()
+            && episodes
+                .iter()
+                .all(|e: &Vec<EpisodeRecord>| e.len() as u64 == requested);
         Self {
             settings,
             scenarios,
             episodes,
+            complete,
         }
     }
 
@@ -130,11 +141,20 @@ impl Report {
         let st = &self.settings;
         let mut s = String::new();
         let _ = writeln!(s, "# Evaluation: {}\n", st.task);
+        if !self.complete {
+            let done: usize = self.episodes.iter().map(Vec::len).sum();
+            let _ = writeln!(
+                s,
+                "**Partial report** ({done} episodes so far; the evaluation is running or was \
+                 interrupted).\n"
+            );
+        }
         let _ = writeln!(
             s,
             "Run `{}` ({} preset, {} score-model steps, {} critic steps); sampler `{}` \
              ({} Langevin steps per stage), {} pick / {} place samples, critic ranking drops \
-             the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; {} threads.\n",
+             the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
+             {}×{}; {} threads.\n",
             st.run,
             st.preset,
             st.score_steps,
@@ -148,6 +168,8 @@ impl Report {
             st.seed,
             st.first_episode,
             st.first_episode + st.episodes,
+            st.camera[0],
+            st.camera[1],
             st.threads,
         );
         if st.scripted_pick {
@@ -254,6 +276,7 @@ mod tests {
             episodes: 2,
             threads: 2,
             scripted_pick: false,
+            camera: [320, 240],
         }
     }
 
@@ -283,6 +306,11 @@ mod tests {
                 ("combined".into(), vec![record(0, false), record(1, false)]),
             ],
         );
+        assert!(r.complete);
+        assert!(!r.markdown().contains("Partial"));
+        let partial = Report::new(settings(), vec![("default".into(), vec![record(0, true)])]);
+        assert!(!partial.complete);
+        assert!(partial.markdown().contains("Partial report** (1 episodes"));
         let dir = tempfile::tempdir().unwrap();
         r.write(dir.path()).unwrap();
         let back: Report =
