@@ -397,7 +397,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let report_dir = out;
     eprintln!(
         "evaluating {} ({}{}) on {task}, {} × {} episodes, schedule {} ({langevin_steps} \
-         steps per stage); report in {}",
+         Langevin steps per pick or place); report in {}",
         run.root().display(),
         info.preset.name(),
         if shipped { ", shipped checkpoint" } else { "" },

@@ -152,7 +152,7 @@ impl Report {
         let _ = writeln!(
             s,
             "Run `{}` ({} preset, {} score-model steps, {} critic steps); sampler `{}` \
-             ({} Langevin steps per stage), {} pick / {} place samples, critic ranking drops \
+             ({} Langevin steps per pick or place, both cascade stages), {} pick / {} place samples, critic ranking drops \
              the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
              {}×{}; {} threads.\n",
             st.run,
