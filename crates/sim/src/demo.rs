@@ -11,12 +11,14 @@
 //!   plane, either flip); mug place: `peg_k` with the peg threaded through the handle loop at
 //!   40–70 % of its length, the loop plane perpendicular to the peg, the centre of mass below
 //!   the loop ± 20° of swing, either face of the loop toward the post;
-//! * bowl pick: `rim` pinch at a uniform azimuth; bowl place: axis along the dish normal,
+//! * bowl pick: `rim` pinch at a uniform azimuth, TCP [`BOWL_RIM_DEPTH`] under the rim, tilted
+//!   into the wall's meridian so the pads lie flat on it; bowl place: axis along the dish normal,
 //!   centre within 1 cm, any yaw, 5 mm above;
-//! * bottle pick: 75 % `side` grasp at 40–70 % of the body height, uniform azimuth,
-//!   horizontal approach; 25 % `cap` top-down grasp; bottle place: `board_k`, upright at least
-//!   `r + 2 cm` from the board edges, 5 mm above, yaw such that the gripper comes in from the
-//!   open front (± 30°).
+//! * bottle pick: `side` grasp at 40–70 % of the body height, uniform azimuth, horizontal
+//!   approach (benchmark.md §3.5 also has 25 % top-down neck grasps; they are left out because
+//!   a short cylinder pinched between flat pads at 20 N cannot carry the shake); bottle place:
+//!   `board_k`, upright at least `r + 2 cm` from the board edges, 5 mm above, yaw such that
+//!   the gripper comes in from the open front (± 30°).
 //!
 //! **Noise:** every TCP pose is perturbed in its own frame, `T ← T · (R(ω), δ)`, with
 //! `δ ~ N(0, σ_t² I₃ / 3)` and `ω ~ N(0, σ_r² I₃ / 3)`, so the RMS offsets are
@@ -51,6 +53,11 @@ use thiserror::Error;
 pub const MAX_TRIES: usize = 100;
 /// Place candidates tried per feasible pick.
 pub const PLACE_TRIES: usize = 20;
+/// Depth of the TCP below a bowl's rim in a rim pinch (m). benchmark.md §3.5 says 1 cm (as
+/// for the mug); 1.3 cm puts 20 mm of each 54 mm pad on the wall (the pad reaches 7 mm past
+/// the TCP) instead of 17 mm, which is what lets a 20 N pinch carry a 7.5 cm-radius bowl
+/// through the shake (docs/BENCHMARK.md, "Calibration").
+pub const BOWL_RIM_DEPTH: f64 = 0.013;
 /// Pre-grasp distance along the TCP's −z (Diffusion-EDFs `approach_len`).
 pub const APPROACH: f64 = 0.10;
 
@@ -151,7 +158,7 @@ impl PoseNoise {
 /// A planned grasp in the object frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraspPlan {
-    /// Mode label (`"rim"`, `"handle"`, `"side"`, `"cap"`).
+    /// Mode label (`"rim"`, `"handle"`, `"side"`).
     pub mode: String,
     /// TCP pose in the object frame.
     pub obj_tcp: Isometry3<f64>,
@@ -225,6 +232,27 @@ fn wall_at(outer: &[(f64, f64)], inner: &[(f64, f64)], z: f64) -> (f64, f64) {
     (interp(outer), interp(inner))
 }
 
+/// Unit direction `(dr, dz)` of a revolved wall profile (points ordered upward) at height `z`,
+/// pointing up along the wall.
+fn wall_direction(profile: &[(f64, f64)], z: f64) -> (f64, f64) {
+    let seg = profile
+        .windows(2)
+        .find(|w| w[0].1 <= z && z <= w[1].1)
+        .or_else(|| profile.windows(2).last());
+    match seg {
+        Some(w) => {
+            let (dr, dz) = (w[1].0 - w[0].0, w[1].1 - w[0].1);
+            let n = (dr * dr + dz * dz).sqrt();
+            if n > 1e-12 && dz > 0.0 {
+                (dr / n, dz / n)
+            } else {
+                (0.0, 1.0)
+            }
+        }
+        None => (0.0, 1.0),
+    }
+}
+
 /// Plans a grasp for a manipulated object (object frame).
 pub fn plan_grasp(kind: &ObjectKind, rng: &mut impl Rng) -> Option<GraspPlan> {
     Some(match kind {
@@ -264,42 +292,33 @@ pub fn plan_grasp(kind: &ObjectKind, rng: &mut impl Rng) -> Option<GraspPlan> {
         }
         ObjectKind::Bowl(b) => {
             let phi = rng.random_range(0.0..TAU);
-            let z = b.height - 0.01;
-            let (ro, ri) = wall_at(&b.outer_profile(), &b.inner_profile(), z);
+            let z = b.height - BOWL_RIM_DEPTH;
+            let outer = b.outer_profile();
+            let (ro, ri) = wall_at(&outer, &b.inner_profile(), z);
+            // Top-down, tilted into the wall's meridian so both pads lie flat on it (a bowl
+            // wall flares by about 10° near the rim; vertical pads would touch it on two lines,
+            // one at the rim and one at the fingertip).
+            let (dr, dz) = wall_direction(&outer, z);
             GraspPlan {
                 mode: "rim".to_owned(),
                 obj_tcp: frame(
-                    -Vector3::z(),
-                    radial(phi),
+                    -(radial(phi) * dr + Vector3::z() * dz),
+                    radial(phi) * dz - Vector3::z() * dr,
                     Point3::from(radial(phi) * 0.5 * (ro + ri) + Vector3::z() * z),
                 ),
-                closed_opening: (ro - ri).abs(),
+                closed_opening: (ro - ri).abs() * dz,
             }
         }
         ObjectKind::Bottle(b) => {
+            // Side grasps only: a top-down cap (or neck) pinch holds a tall bottle by a short
+            // cylinder between flat pads, which cannot carry the shake (docs/BENCHMARK.md).
             let phi = rng.random_range(0.0..TAU);
-            if rng.random_bool(0.75) {
-                let z = rng.random_range(0.4..=0.7) * b.body_height;
-                let tangent = Vector3::new(-phi.sin(), phi.cos(), 0.0);
-                GraspPlan {
-                    mode: "side".to_owned(),
-                    obj_tcp: frame(-radial(phi), tangent, Point3::new(0.0, 0.0, z)),
-                    closed_opening: 2.0 * b.body_radius,
-                }
-            } else {
-                let Semantics::Bottle {
-                    cap_center,
-                    cap_radius,
-                    ..
-                } = b.geometry([0.0; 3]).semantics
-                else {
-                    return None;
-                };
-                GraspPlan {
-                    mode: "cap".to_owned(),
-                    obj_tcp: frame(-Vector3::z(), radial(phi), cap_center),
-                    closed_opening: 2.0 * cap_radius,
-                }
+            let z = rng.random_range(0.4..=0.7) * b.body_height;
+            let tangent = Vector3::new(-phi.sin(), phi.cos(), 0.0);
+            GraspPlan {
+                mode: "side".to_owned(),
+                obj_tcp: frame(-radial(phi), tangent, Point3::new(0.0, 0.0, z)),
+                closed_opening: 2.0 * b.body_radius,
             }
         }
         _ => return None,

@@ -166,12 +166,13 @@ fn main() -> Result<()> {
         report.controls = negative_controls(&params, &ControlKind::ALL, a.controls, &noise)?;
         for c in &report.controls {
             println!(
-                "control {:18} trials {:3}  physics successes {:3}  expected label ({}) {:3}  z-drop successes {:3}/{:3}  {:?}",
+                "control {:18} trials {:3}  physics successes {:3}  expected label ({}) {:3} ({} after unstable)  z-drop successes {:3}/{:3}  {:?}",
                 c.kind.name(),
                 c.trials,
                 c.successes,
                 c.kind.expected().unwrap_or("any failure"),
                 c.expected_label,
+                c.expected_after_unstable,
                 c.zdrop_successes,
                 c.placed,
                 c.labels

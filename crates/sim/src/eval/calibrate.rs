@@ -208,8 +208,13 @@ pub struct ControlResult {
     pub trials: usize,
     /// Trials that (wrongly) passed the physics test.
     pub successes: usize,
-    /// Trials that failed with the expected label (all failures for `random_poses`).
+    /// Trials that failed with the expected label (all failures for `random_poses`), counting
+    /// those whose first failure was `unstable` (the control pose kept moving through the
+    /// settle) when the task relation judged on their final state has the expected label.
     pub expected_label: usize,
+    /// Of `expected_label`, the trials that first failed as `unstable`.
+    #[serde(default)]
+    pub expected_after_unstable: usize,
     /// Trials the legacy z-drop test would count as a success (placed ones only).
     pub zdrop_successes: usize,
     /// Trials that reached the place check (the pick succeeded).
@@ -252,11 +257,12 @@ pub fn negative_controls(
                 trials: 0,
                 successes: 0,
                 expected_label: 0,
+                expected_after_unstable: 0,
                 zdrop_successes: 0,
                 placed: 0,
                 labels: BTreeMap::new(),
             };
-            for (label, zdrop, placed) in runs.into_iter().take(trials) {
+            for (label, relation, zdrop, placed) in runs.into_iter().take(trials) {
                 r.trials += 1;
                 match label {
                     None => r.successes += 1,
@@ -264,6 +270,9 @@ pub fn negative_controls(
                         *r.labels.entry(l.to_owned()).or_insert(0) += 1;
                         if kind.expected().is_none_or(|e| e == l) {
                             r.expected_label += 1;
+                        } else if l == "unstable" && kind.expected() == relation {
+                            r.expected_label += 1;
+                            r.expected_after_unstable += 1;
                         }
                     }
                 }
@@ -275,11 +284,11 @@ pub fn negative_controls(
         .collect()
 }
 
-/// `(failure label, z-drop success, placed)` of one control trial.
-type Trial = (Option<&'static str>, bool, bool);
+/// `(failure label, final-state relation label, z-drop success, placed)` of one control trial.
+type Trial = (Option<&'static str>, Option<&'static str>, bool, bool);
 
-/// One control trial on evaluation episode `i`: `(failure label, z-drop success, placed)`,
-/// or `None` when the control pose does not fit this episode.
+/// One control trial on evaluation episode `i` (see [`Trial`]), or `None` when the control
+/// pose does not fit this episode.
 fn control_trial(
     ev: &Evaluator,
     kind: ControlKind,
@@ -303,7 +312,11 @@ fn control_trial(
                 .and_then(|p| p.failure.map(|f| f.label()))
         });
         let zd = out.place.as_ref().is_some_and(|p| p.zdrop.success);
-        (label, zd, out.place.is_some())
+        let relation = out
+            .place
+            .as_ref()
+            .and_then(|p| p.relation_failure.map(|f| f.label()));
+        (label, relation, zd, out.place.is_some())
     };
     match kind {
         ControlKind::RandomPoses => {
@@ -366,6 +379,7 @@ fn control_trial(
             let out = ev.evaluate_object_place(&spec, &scene, 0, &p)?;
             Ok(Some((
                 out.failure.map(|f| f.label()),
+                out.relation_failure.map(|f| f.label()),
                 out.zdrop.success,
                 true,
             )))

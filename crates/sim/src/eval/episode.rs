@@ -2,7 +2,9 @@
 
 use super::EvalError;
 use super::checks;
-use super::world::{EvalParams, Include, Owner, SimWorld, Trace, held_parts, interp, shift};
+use super::world::{
+    EvalParams, Include, Owner, SceneShapes, SimWorld, Trace, held_parts, interp, shift,
+};
 use crate::convert;
 use crate::demo::{DemoGenError, PoseNoise, ScriptedStep, script_step};
 use crate::gripper::Gripper;
@@ -145,6 +147,12 @@ pub struct PlaceOutcome {
     pub penetration: f64,
     /// The object's final pose, `(qw, qx, qy, qz, x, y, z)`.
     pub final_pose: [f64; 7],
+    /// The task relation (step 6 of the place test) judged on the final state even when an
+    /// earlier check (`unstable`, `fell`, `wrong_support`) failed first: `None` when it holds or
+    /// was never judged (`place_penetration`, `stuck_in_gripper`). Diagnostic only; `failure`
+    /// is the verdict.
+    #[serde(default)]
+    pub relation_failure: Option<PlaceFailure>,
     /// Legacy z-drop on the snapshot at the place pose.
     pub zdrop: ZDropOutcome,
 }
@@ -315,7 +323,7 @@ impl Evaluator {
 
     /// Runs the pick test from `pick_tcp` and, if it succeeds, the place test to `place_tcp`,
     /// in `scene` (the spec's scene, possibly with earlier steps' objects moved). With
-    /// `trace`, poses are recorded every 8 steps (30 Hz).
+    /// `trace`, poses are recorded at 30 Hz (every 16 steps at the frozen 1/480 s).
     ///
     /// # Errors
     /// [`EvalError`] for invalid poses, a spec of another task, a bad step or scene.
@@ -329,7 +337,15 @@ impl Evaluator {
         trace: Option<&mut Trace>,
     ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
         validate_pose("place_tcp", place_tcp)?;
-        self.run_step(spec, scene, step, pick_tcp, &|_| *place_tcp, trace)
+        self.run_step(
+            spec,
+            scene,
+            &SceneShapes::new(scene)?,
+            step,
+            pick_tcp,
+            &|_| *place_tcp,
+            trace,
+        )
     }
 
     /// Like [`Evaluator::evaluate_step`], but the place TCP pose is computed from the
@@ -349,14 +365,24 @@ impl Evaluator {
         trace: Option<&mut Trace>,
     ) -> Result<StepOutcome, EvalError> {
         Ok(self
-            .run_step(spec, scene, step, pick_tcp, place_of, trace)?
+            .run_step(
+                spec,
+                scene,
+                &SceneShapes::new(scene)?,
+                step,
+                pick_tcp,
+                place_of,
+                trace,
+            )?
             .0)
     }
 
+    #[allow(clippy::too_many_arguments)] // The public entry points wrap it.
     fn run_step(
         &self,
         spec: &EpisodeSpec,
         scene: &Scene,
+        shapes: &SceneShapes,
         step: usize,
         pick_tcp: &Isometry3<f64>,
         place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
@@ -367,6 +393,7 @@ impl Evaluator {
         let target = spec.steps[step].target;
         let mut sim = SimWorld::new(
             scene,
+            shapes,
             None,
             &self.params,
             &self.gripper,
@@ -376,14 +403,14 @@ impl Evaluator {
             },
         )?;
         if trace.is_some() {
-            sim.record(8);
+            sim.record(((1.0 / (30.0 * self.params.dt)).round() as usize).max(1));
         }
         let (pick, held) = self.pick(&mut sim, obj, pick_tcp);
         let place = match held {
             Some(h) => {
                 let place_tcp = place_of(&h.tcp_obj);
                 validate_pose("place_tcp", &place_tcp)?;
-                Some(self.place(&mut sim, scene, obj, target, &place_tcp, &h)?)
+                Some(self.place(&mut sim, scene, shapes, obj, target, &place_tcp, &h)?)
             }
             None => None,
         };
@@ -412,8 +439,10 @@ impl Evaluator {
         validate_pose("object_pose", object_pose)?;
         let obj = self.check_inputs(spec, scene, step)?;
         let target = spec.steps[step].target;
+        let shapes = SceneShapes::new(scene)?;
         let mut sim = SimWorld::new(
             scene,
+            &shapes,
             None,
             &self.params,
             &self.gripper,
@@ -427,7 +456,7 @@ impl Evaluator {
         let statics = static_depth(&sim, &scene.objects[obj].geometry.collision, object_pose)?;
         let pen = statics.max(sim.object_penetration(obj, |o| sim.is_fixed(o)));
         let snapshot = snapshot(&sim, scene);
-        let zd = zdrop(&self.params, &self.gripper, scene, &snapshot, obj)?;
+        let zd = zdrop_with(&self.params, &self.gripper, scene, &shapes, &snapshot, obj)?;
         if pen > self.params.max_penetration {
             return Ok(PlaceOutcome {
                 failure: Some(PlaceFailure::PlacePenetration),
@@ -435,15 +464,17 @@ impl Evaluator {
                 penetration: pen,
                 final_pose: crate::spec::pose7::to_vec7(object_pose),
                 zdrop: zd,
+                relation_failure: None,
             });
         }
-        let failure = self.settle_and_check(&mut sim, scene, obj, target);
+        let (failure, relation_failure) = self.settle_and_check(&mut sim, scene, obj, target);
         Ok(PlaceOutcome {
             failure,
             no_free_approach: false,
             penetration: pen,
             final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
             zdrop: zd,
+            relation_failure,
         })
     }
 
@@ -464,6 +495,8 @@ impl Evaluator {
             });
         }
         let mut scene = Scene::build(spec);
+        // Later steps only move objects: the shapes stay valid for the whole episode.
+        let shapes = SceneShapes::new(&scene)?;
         let mut rng = spec.id.pose_rng();
         rng.set_word_pos(1 << 40);
         let mut steps = Vec::new();
@@ -484,6 +517,7 @@ impl Evaluator {
             let (out, poses) = self.run_step(
                 spec,
                 &scene,
+                &shapes,
                 k,
                 &s.pick_tcp,
                 &|tcp_obj| placed * tcp_obj.inverse(),
@@ -647,10 +681,12 @@ impl Evaluator {
     }
 
     /// The place test (benchmark.md §3.6 "Place").
+    #[allow(clippy::too_many_arguments)] // One call site; the pieces of one place test.
     fn place(
         &self,
         sim: &mut SimWorld,
         scene: &Scene,
+        shapes: &SceneShapes,
         obj: usize,
         target: usize,
         place_tcp: &Isometry3<f64>,
@@ -688,7 +724,7 @@ impl Evaluator {
             .max(sim.gripper_penetration(|o| sim.is_fixed(o)));
         let pen = statics.max(dynamic);
         let snap = snapshot(sim, scene);
-        let zd = zdrop(&p, &self.gripper, scene, &snap, obj)?;
+        let zd = zdrop_with(&p, &self.gripper, scene, shapes, &snap, obj)?;
         let final_now = sim.object_pose(obj).expect("object");
         if pen > p.max_penetration {
             return Ok(PlaceOutcome {
@@ -697,6 +733,7 @@ impl Evaluator {
                 penetration: pen,
                 final_pose: crate::spec::pose7::to_vec7(&final_now),
                 zdrop: zd,
+                relation_failure: None,
             });
         }
         // 3. Release over 0.3 s, retreat 10 cm along −TCP z over 0.5 s.
@@ -727,26 +764,29 @@ impl Evaluator {
                 penetration: pen,
                 final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
                 zdrop: zd,
+                relation_failure: None,
             });
         }
-        let failure = self.settle_and_check(sim, scene, obj, target);
+        let (failure, relation_failure) = self.settle_and_check(sim, scene, obj, target);
         Ok(PlaceOutcome {
             failure,
             no_free_approach,
             penetration: pen,
             final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
             zdrop: zd,
+            relation_failure,
         })
     }
 
-    /// Settle, stability, support and task relation (steps 4–6 of the place test).
+    /// Settle, stability, support and task relation (steps 4–6 of the place test): the first
+    /// failure, and the task relation judged on the final state regardless.
     fn settle_and_check(
         &self,
         sim: &mut SimWorld,
         scene: &Scene,
         obj: usize,
         target: usize,
-    ) -> Option<PlaceFailure> {
+    ) -> (Option<PlaceFailure>, Option<PlaceFailure>) {
         let p = &self.params.clone();
         sim.phase = "settle";
         let n = sim.n_steps(p.settle);
@@ -768,14 +808,11 @@ impl Evaluator {
         let end = sim.object_pose(obj).expect("object");
         let drift = start_drift.map_or(Isometry3::identity(), |s| s.inverse() * end);
         let fall_through = end.translation.vector.z < crate::spec::FLOOR_Z + 0.05;
-        if !fall_through
+        let unstable = !fall_through
             && (vmax > p.max_settle_speed
                 || wmax > p.max_settle_spin
                 || drift.translation.vector.norm() > p.max_drift_translation
-                || drift.rotation.angle() > p.max_drift_rotation)
-        {
-            return Some(PlaceFailure::Unstable);
-        }
+                || drift.rotation.angle() > p.max_drift_rotation);
         let touches = sim.object_touches(obj);
         let owners: Vec<usize> = touches
             .iter()
@@ -784,23 +821,28 @@ impl Evaluator {
                 Owner::Gripper(_) => None,
             })
             .collect();
-        if fall_through
+        let fell = fall_through
             || owners
                 .iter()
-                .any(|&j| scene.objects[j].role == Role::Environment)
-        {
-            return Some(PlaceFailure::Fell);
-        }
-        if owners.iter().any(|&j| {
+                .any(|&j| scene.objects[j].role == Role::Environment);
+        let wrong_support = owners.iter().any(|&j| {
             j != target
                 && matches!(
                     scene.objects[j].role,
                     Role::Distractor | Role::Manipulated | Role::Target
                 )
-        }) {
-            return Some(PlaceFailure::WrongSupport);
-        }
-        checks::relation(sim, scene, obj, target, &touches, p)
+        });
+        let relation = checks::relation(sim, scene, obj, target, &touches, p);
+        let first = if unstable {
+            Some(PlaceFailure::Unstable)
+        } else if fell {
+            Some(PlaceFailure::Fell)
+        } else if wrong_support {
+            Some(PlaceFailure::WrongSupport)
+        } else {
+            relation
+        };
+        (first, relation)
     }
 }
 
@@ -931,8 +973,28 @@ pub fn zdrop(
     poses: &[Isometry3<f64>],
     obj: usize,
 ) -> Result<ZDropOutcome, EvalError> {
+    zdrop_with(
+        params,
+        gripper,
+        scene,
+        &SceneShapes::new(scene)?,
+        poses,
+        obj,
+    )
+}
+
+/// [`zdrop`] with the scene's shapes already converted.
+fn zdrop_with(
+    params: &EvalParams,
+    gripper: &Gripper,
+    scene: &Scene,
+    shapes: &SceneShapes,
+    poses: &[Isometry3<f64>],
+    obj: usize,
+) -> Result<ZDropOutcome, EvalError> {
     let mut sim = SimWorld::new(
         scene,
+        shapes,
         Some(poses),
         params,
         gripper,

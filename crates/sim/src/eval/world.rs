@@ -86,8 +86,8 @@ pub struct EvalParams {
 impl Default for EvalParams {
     fn default() -> Self {
         Self {
-            dt: 1.0 / 240.0,
-            solver_iterations: 8,
+            dt: 1.0 / 480.0,
+            solver_iterations: 4,
             length_unit: 0.1,
             contact_frequency: 30.0,
             static_contact_frequency: 60.0,
@@ -217,6 +217,48 @@ pub(crate) struct SimWorld {
     pub trace: Option<Trace>,
 }
 
+/// The physics shapes of a scene's objects, converted once and shared by every world built
+/// from the scene (the pick-and-place world, the z-drop world, later steps of an episode).
+/// Computing a compound's mass properties is a large share of a world's cost otherwise.
+pub(crate) struct SceneShapes {
+    objects: Vec<ObjectShapes>,
+}
+
+enum ObjectShapes {
+    /// One collider per part (a half-space made a bounded slab, see [`bounded`]).
+    Fixed(Vec<(Pose, SharedShape)>),
+    /// One convex compound with its mass properties (mass from the spec).
+    Dynamic(SharedShape, MassProperties),
+}
+
+impl SceneShapes {
+    /// Converts every object of `scene` (visual-only ones too; worlds skip them).
+    pub fn new(scene: &Scene) -> Result<Self, EvalError> {
+        let objects = scene
+            .objects
+            .iter()
+            .map(|o| {
+                Ok(match o.body {
+                    BodyKind::Fixed => ObjectShapes::Fixed(
+                        o.geometry
+                            .collision
+                            .iter()
+                            .map(|p| convert::part(&bounded(p)))
+                            .collect::<Result<_, _>>()?,
+                    ),
+                    BodyKind::Dynamic { mass } => {
+                        let shape = convert::compound(&o.geometry.collision)?;
+                        let mut mp = shape.mass_properties(1.0);
+                        mp.set_mass(mass as f32, true);
+                        ObjectShapes::Dynamic(shape, mp)
+                    }
+                })
+            })
+            .collect::<Result<_, EvalError>>()?;
+        Ok(Self { objects })
+    }
+}
+
 /// Which scene objects go into a world.
 pub(crate) struct Include<'a> {
     /// Skip these object indices.
@@ -230,6 +272,7 @@ impl SimWorld {
     /// `None` uses the scene's poses).
     pub fn new(
         scene: &Scene,
+        shapes: &SceneShapes,
         poses: Option<&[Isometry3<f64>]>,
         params: &EvalParams,
         gripper: &Gripper,
@@ -250,7 +293,7 @@ impl SimWorld {
         w.integration_parameters.contact_softness.natural_frequency = f;
         w.integration_parameters
             .static_contact_softness
-            .natural_frequency = 2.0 * f;
+            .natural_frequency = params.static_contact_frequency as f32;
         let mut objects = Vec::with_capacity(scene.objects.len());
         for (i, o) in scene.objects.iter().enumerate() {
             let skip = o.visual_only
@@ -261,8 +304,8 @@ impl SimWorld {
                 continue;
             }
             let pose = poses.map_or(o.pose, |p| p[i]);
-            match o.body {
-                BodyKind::Fixed => {
+            match &shapes.objects[i] {
+                ObjectShapes::Fixed(parts) => {
                     let body = w
                         .bodies
                         .insert(RigidBodyBuilder::fixed().pose(convert::pose(&pose)));
@@ -271,10 +314,9 @@ impl SimWorld {
                         _ => params.env_friction,
                     };
                     let mut colliders = Vec::new();
-                    for (k, p) in o.geometry.collision.iter().enumerate() {
-                        let (ppose, shape) = convert::part(p)?;
-                        let c = ColliderBuilder::new(shape)
-                            .position(ppose)
+                    for (k, (ppose, shape)) in parts.iter().enumerate() {
+                        let c = ColliderBuilder::new(shape.clone())
+                            .position(*ppose)
                             .friction(friction as f32)
                             .restitution(0.0)
                             .user_data(encode(Owner::Object { index: i, part: k }))
@@ -300,7 +342,7 @@ impl SimWorld {
                         dynamic: false,
                     }));
                 }
-                BodyKind::Dynamic { mass } => {
+                ObjectShapes::Dynamic(shape, mprops) => {
                     let body = w.bodies.insert(
                         RigidBodyBuilder::dynamic()
                             .pose(convert::pose(&pose))
@@ -308,9 +350,8 @@ impl SimWorld {
                             .angular_damping(params.object_angular_damping as f32)
                             .can_sleep(false),
                     );
-                    let shape = convert::compound(&o.geometry.collision)?;
-                    let c = ColliderBuilder::new(shape)
-                        .mass(mass as f32)
+                    let c = ColliderBuilder::new(shape.clone())
+                        .mass_properties(*mprops)
                         .friction(params.object_friction as f32)
                         .restitution(0.0)
                         .user_data(encode(Owner::Object { index: i, part: 0 }))
@@ -737,6 +778,38 @@ impl SimWorld {
             }
         }
         out
+    }
+}
+
+/// Half extent of the slab that stands in for a half-space (m): far wider than any scene.
+const SLAB_HALF_WIDTH: f64 = 20.0;
+/// Half thickness of that slab (m).
+const SLAB_HALF_THICKNESS: f64 = 0.5;
+
+/// A fixed part as the physics world holds it: a half-space (the floor) becomes a thick slab
+/// under the same plane. Nothing falls farther than the floor, and a bounded collider keeps the
+/// broad phase from pairing the floor with every body in the scene (with an unbounded AABB each
+/// step computed a manifold for every convex part of every object against it).
+fn bounded(p: &Part) -> Part {
+    match &p.shape {
+        crate::geometry::Shape::HalfSpace { normal } => {
+            let n = normal.normalize();
+            let frame = Isometry3::from_parts(
+                Translation3::from(-n * SLAB_HALF_THICKNESS),
+                crate::geometry::z_to(&n),
+            );
+            Part {
+                shape: crate::geometry::Shape::Cuboid {
+                    half_extents: Vector3::new(
+                        SLAB_HALF_WIDTH,
+                        SLAB_HALF_WIDTH,
+                        SLAB_HALF_THICKNESS,
+                    ),
+                },
+                pose: p.pose * frame,
+            }
+        }
+        _ => p.clone(),
     }
 }
 
