@@ -218,16 +218,23 @@ fn resolve_dirs(args: &EvalArgs) -> Result<(RunDir, PathBuf, bool)> {
             let name = format!("{}-cpu", task.name());
             let rel = Path::new(SHIPPED_DIR).join(&name);
             let dir = if rel.exists() {
-                rel
+                rel.clone()
             } else {
                 repo_root().join(SHIPPED_DIR).join(&name)
             };
             if !dir.join(crate::run::RUN_INFO).exists() {
+                let what = if task == SimTask::MugOnHanger {
+                    format!(
+                        "the shipped checkpoint {} is missing (it comes with the repository)",
+                        rel.display()
+                    )
+                } else {
+                    format!("no checkpoint ships for {task} (only mug-on-hanger has one)")
+                };
                 bail!(
-                    "no shipped checkpoint for {task} at {} (only mug-on-hanger ships one): \
-                     train one with `cargo xtask train --task {task}` and evaluate it with \
-                     `cargo xtask eval --run runs/{task}-cpu-s0`",
-                    dir.display()
+                    "{what}: train one with `cargo xtask train --task {task}` and evaluate it \
+                     with `cargo xtask eval --run runs/{task}-cpu-s0`, or pass another run with \
+                     --run"
                 );
             }
             let base = if Path::new(SHIPPED_DIR).exists() {
@@ -393,6 +400,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         threads: rayon::current_num_threads(),
         scripted_pick: args.scripted_pick,
         camera: info.camera,
+        hardware: report::hardware(),
     };
     let report_dir = out;
     eprintln!(
@@ -474,4 +482,59 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     );
     print!("{}", report.markdown());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        eval: EvalArgs,
+    }
+
+    #[test]
+    fn defaults_are_the_command_lines() {
+        let parsed = Cli::try_parse_from(["edf"]).unwrap().eval;
+        assert_eq!(format!("{parsed:?}"), format!("{:?}", EvalArgs::defaults()));
+        let a = Cli::try_parse_from(["edf", "--scenario", "all", "--langevin-steps", "3"])
+            .unwrap()
+            .eval;
+        assert_eq!(parse_scenarios(&a.scenario).unwrap().len(), 5);
+        let cfg = sampler_config(&a).unwrap();
+        assert_eq!(cfg.total_steps(), 12);
+        assert_eq!(cfg.record_every, Some(10));
+        // The default schedule is the one the models are trained on: the low-resolution
+        // stage spans the low model's training times, the high one the high model's.
+        let d = sampler_config(&EvalArgs::defaults()).unwrap();
+        let span = |s: &edf_sampler::StageSchedule| {
+            let t = s.times();
+            (
+                t.iter().copied().fold(0.0, f64::max),
+                t.iter().copied().fold(1.0, f64::min),
+            )
+        };
+        for (stage, res) in d
+            .stages
+            .iter()
+            .zip([edf_model::Resolution::Low, edf_model::Resolution::High])
+        {
+            let tc = edf_model::TrainConfig::sim(res, 1, 0);
+            let hi = tc.time_intervals.iter().map(|iv| iv[0]).fold(0.0, f64::max);
+            let lo = tc.time_intervals.iter().map(|iv| iv[1]).fold(1.0, f64::min);
+            let (smax, smin) = span(stage);
+            assert!(
+                (smax - hi).abs() < 1e-12 && (smin - lo).abs() < 1e-12,
+                "{smax} {smin} vs {hi} {lo}"
+            );
+        }
+        assert!(Cli::try_parse_from(["edf", "--task", "kitchen"]).is_err());
+        assert!(parse_schedule("fast").is_err());
+        assert_ne!(
+            format!("{:?}", episode_rng(0, Scenario::Default, 1).get_stream()),
+            format!("{:?}", episode_rng(0, Scenario::Combined, 1).get_stream())
+        );
+    }
 }

@@ -59,6 +59,23 @@ pub struct EvalSettings {
     pub scripted_pick: bool,
     /// Camera resolution of the observations (the run's).
     pub camera: [usize; 2],
+    /// The machine: CPU model and logical cores (Linux `/proc/cpuinfo`; `unknown` elsewhere).
+    pub hardware: String,
+}
+
+/// The CPU model and the number of logical cores, for the report.
+pub fn hardware() -> String {
+    let cores = std::thread::available_parallelism().map_or(0, usize::from);
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_owned())
+        })
+        .unwrap_or_else(|| "unknown CPU".to_owned());
+    format!("{model}, {cores} logical cores")
 }
 
 /// The whole report.
@@ -154,7 +171,7 @@ impl Report {
             "Run `{}` ({} preset, {} score-model steps, {} critic steps); sampler `{}` \
              ({} Langevin steps per pick or place, both cascade stages), {} pick / {} place samples, critic ranking drops \
              the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
-             {}×{}; {} threads.\n",
+             {}×{}; {} threads on {}.\n",
             st.run,
             st.preset,
             st.score_steps,
@@ -171,6 +188,7 @@ impl Report {
             st.camera[0],
             st.camera[1],
             st.threads,
+            st.hardware,
         );
         if st.scripted_pick {
             s.push_str(
@@ -277,6 +295,7 @@ mod tests {
             threads: 2,
             scripted_pick: false,
             camera: [320, 240],
+            hardware: "test machine".into(),
         }
     }
 
