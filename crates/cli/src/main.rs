@@ -29,7 +29,19 @@ enum Command {
     Export(edf_cli::train::ExportArgs),
 }
 
+/// `mi_option_purge_delay` in mimalloc's `mi_option_e` (v2 and v3).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 fn main() {
+    // Training and sampling free and reallocate the same large tensors thousands of times;
+    // mimalloc's default 10 ms purge returns that memory to the OS and faults it back in, which
+    // cost a third of the CPU time in system calls (docs/PERFORMANCE.md, "edf-cli"). Keep freed
+    // memory unless the user chose otherwise with MIMALLOC_PURGE_DELAY.
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: sets a plain integer option of the allocator; mimalloc documents it as safe
+        // to change at any time.
+        unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+    }
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Train(a) => edf_cli::train::run(&a),

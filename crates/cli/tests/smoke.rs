@@ -1,6 +1,7 @@
-//! End-to-end smoke run of the training pipeline through its real code path: one scripted,
-//! physics-filtered demonstration at a low camera resolution, one optimizer step for each of
-//! the six models, then the run's files, resume, and the refusal of clashing settings.
+//! End-to-end smoke run through the real code path: one scripted, physics-filtered
+//! demonstration at a low camera resolution, one optimizer step for each of the six models, the
+//! run's files, resume and the refusal of clashing settings, export and reload, then one
+//! evaluation episode with the exported models (few samples, a short schedule).
 
 use std::path::Path;
 
@@ -82,4 +83,24 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
         "export keeps parameters only ({small} vs {full} bytes)"
     );
     ModelSet::load(&RunDir::new(&shipped)).expect("exported models load");
+
+    let report = dir.path().join("report");
+    edf_cli::eval::run(&edf_cli::eval::EvalArgs {
+        run: Some(shipped),
+        out: Some(report.clone()),
+        episodes: 1,
+        langevin_steps: Some(2),
+        pick_samples: 3,
+        place_samples: 3,
+        drop_lowest: Some(1),
+        drop_highest: Some(1),
+        quiet: true,
+        ..edf_cli::eval::EvalArgs::defaults()
+    })
+    .expect("one evaluation episode");
+    let json: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(report.join(edf_cli::eval::report::REPORT_JSON)).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(json["scenarios"][0]["episodes"], 1, "{json}");
 }
