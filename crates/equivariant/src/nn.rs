@@ -7,6 +7,8 @@
 //!   equivariant layer norm, radial bases, sinusoidal/time embeddings and the radial MLP.
 //! * [`tp`]: depthwise (`uvu`) and fully connected (`uvw`) tensor-product layers on the kernel.
 //! * [`attention`]: Equiformer graph attention, the feed-forward block and the Equiformer block.
+//! * [`inference`]: [`no_grad`] evaluation (detached parameters, no backprop graph) and the
+//!   forward-only CPU fast paths it switches on.
 //!
 //! Parameters are created through candle's `VarBuilder` under module paths that follow the
 //! reference implementation (`ga.sep_act.dtp_rad.net.0.weight`, …), so safetensors checkpoints
@@ -15,6 +17,7 @@
 
 pub mod activation;
 pub mod attention;
+pub mod inference;
 pub mod init;
 pub mod kernels;
 pub mod linear;
@@ -27,6 +30,7 @@ pub use attention::{
     EdgeGraph, EquiformerBlock, EquiformerBlockConfig, FeedForward, GraphAttention,
     GraphAttentionConfig, UnetEquiformerBlock, edge_geometry, gate_irreps,
 };
+pub use inference::no_grad;
 pub use init::SeededVarMap;
 pub use linear::{EquivariantLinear, ScalarLinear};
 pub use norm::EquivariantLayerNorm;

@@ -15,6 +15,7 @@
 use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 use edf_equivariant::Irreps;
+use edf_equivariant::nn::inference::param;
 use edf_equivariant::nn::kernels::EdgeIndex;
 use edf_equivariant::nn::{
     EdgeGraph, EquiformerBlock, EquiformerBlockConfig, GaussianRadialBasis, RadialBasisConfig,
@@ -234,7 +235,7 @@ impl TensorField {
                 logit_bias: Some(Tensor::zeros(1, self.dtype, &self.device)?),
                 post_weight: Some(Tensor::zeros(1, self.dtype, &self.device)?),
             };
-            return self.block.forward(&src.features, None, &graph);
+            return self.block.forward(&param(&src.features), None, &graph);
         }
         // Only the sources some query sees enter the block: its source-side layers (pre-norm,
         // linear) act per node and the attention normalizes per destination, so dropping the
@@ -252,14 +253,15 @@ impl TensorField {
         for (k, &i) in used.iter().enumerate() {
             remap[i as usize] = k as u32;
         }
+        let features = param(&src.features);
         let (positions, features) = if used.len() == n_src {
-            (src.positions.clone(), src.features.clone())
+            (src.positions.clone(), features)
         } else {
             let idx = Tensor::from_slice(&used, used.len(), &self.device)?;
             all_src.iter_mut().for_each(|i| *i = remap[*i as usize]);
             (
                 src.positions.index_select(&idx, 0)?,
-                src.features.index_select(&idx, 0)?,
+                features.index_select(&idx, 0)?,
             )
         };
         let index = EdgeIndex::new(

@@ -4,6 +4,7 @@
 use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 use edf_equivariant::Irreps;
+use edf_equivariant::nn::inference::{no_grad, param};
 use edf_equivariant::nn::kernels::EdgeIndex;
 use edf_equivariant::nn::{
     DepthwiseTp, EquivariantLinear, Gate, ScalarLayerNorm, ScalarLinear, TpWeights, gate_irreps,
@@ -422,7 +423,7 @@ impl EdfModel {
         }
         let xt = positions_tensor(&x, self.dtype, &self.device)?;
         let phi = self.field.forward(&scene.sources, &x, &xt, Some(t))?;
-        let psi = rotate_features(&grasp.features, &grasp.irreps, poses)?;
+        let psi = rotate_features(&param(&grasp.features), &grasp.irreps, poses)?;
         // World vectors (B, Q, 3) → body frame: row form vᵀ = hᵀ R.
         let mut rm = Vec::with_capacity(b * 9);
         for g in poses {
@@ -444,7 +445,7 @@ impl EdfModel {
             .forward(&phi, &psi)?
             .reshape((b, q, 3))?
             .matmul(&rm)?;
-        let w = grasp.weights.reshape((1, q, 1))?;
+        let w = param(&grasp.weights).reshape((1, q, 1))?;
         let qs = positions_tensor(&grasp.points, self.dtype, &self.device)?
             .affine(self.lever(), 0.0)?
             .unsqueeze(0)?;
@@ -592,7 +593,8 @@ impl EdfModel {
             }
         }
         let mut xt = positions_tensor(&x, self.dtype, &self.device)?;
-        let mut psi = rotate_features(&grasp.features, &grasp.irreps, poses)?;
+        let features = param(&grasp.features);
+        let mut psi = rotate_features(&features, &grasp.irreps, poses)?;
         if let Some(xi) = xi {
             let omega = xi.narrow(1, 0, 3)?.unsqueeze(1)?; // (B, 1, 3)
             let nu = xi.narrow(1, 3, 3)?.unsqueeze(1)?;
@@ -610,7 +612,7 @@ impl EdfModel {
             let rt = Tensor::from_vec(rt, (b, 3, 3), &self.device)?.to_dtype(self.dtype)?;
             xt = (xt + local.matmul(&rt)?.reshape((b * q, 3))?)?;
             for k in 0..3 {
-                let gk = generator_apply(&grasp.features, &grasp.irreps, k)?;
+                let gk = generator_apply(&features, &grasp.irreps, k)?;
                 let rotated = rotate_features(&gk, &grasp.irreps, poses)?.reshape((b, q, dim))?;
                 let wk = xi.narrow(1, k, 1)?.unsqueeze(2)?; // (B, 1, 1)
                 psi = (psi + rotated.broadcast_mul(&wk)?.reshape((b * q, dim))?)?;
@@ -618,7 +620,7 @@ impl EdfModel {
         }
         let phi = self.field.forward(&scene.sources, &x, &xt, Some(t))?;
         let d2 = (phi - psi)?.sqr()?.sum(1)?.reshape((b, q))?;
-        let w = grasp.weights.reshape((1, q))?;
+        let w = param(&grasp.weights).reshape((1, q))?;
         let e = (d2.broadcast_mul(&w)?.sum(1)? / dim as f64)?;
         Ok(e)
     }
@@ -686,9 +688,10 @@ impl edf_sampler::ScoreField for ModelScoreField<'_> {
             .iter()
             .map(|g| Se3::new(*g.rotation(), g.translation() * s))
             .collect();
-        let hat = self
-            .model
-            .score_twists(&self.scene, &self.grasp, &internal, t)?;
+        let hat = no_grad(|| {
+            self.model
+                .score_twists(&self.scene, &self.grasp, &internal, t)
+        })?;
         let k = self.model.kernel();
         for (o, h) in out.iter_mut().zip(&hat) {
             let p = k.to_physical(t, h)?;
@@ -725,11 +728,12 @@ impl edf_sampler::EnergyField for ModelEnergyField<'_> {
             .iter()
             .map(|g| Se3::new(*g.rotation(), g.translation() * s))
             .collect();
-        let e = self
-            .model
-            .energies(&self.scene, &self.grasp, &internal, self.t)?
-            .to_dtype(DType::F64)?
-            .to_vec1::<f64>()?;
+        let e = no_grad(|| {
+            self.model
+                .energies(&self.scene, &self.grasp, &internal, self.t)?
+                .to_dtype(DType::F64)?
+                .to_vec1::<f64>()
+        })?;
         out.copy_from_slice(&e);
         Ok(())
     }

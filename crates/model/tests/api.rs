@@ -89,11 +89,13 @@ fn score_field_converts_to_physical_scores_in_metres() {
     field.score(&poses_m, t, &mut out).unwrap();
     let (a, l) = (2.5, 0.15);
     for (o, h) in out.iter().zip(&hat) {
-        // ŝ = (A√t s_ω, L√t s_ν) with L in metres.
+        // ŝ = (A√t s_ω, L√t s_ν) with L in metres. The score field evaluates in inference mode
+        // (`no_grad`: forward-only kernels, another f32 summation order), so the two agree to
+        // f32 round-off.
         let back = Twist::new(o.omega * (a * t.sqrt()), o.nu * (l * t.sqrt()));
         assert!(
             (back.to_rot_first() - h.to_rot_first()).norm()
-                < 1e-9 * (1.0 + h.to_rot_first().norm())
+                < 1e-5 * (1.0 + h.to_rot_first().norm())
         );
     }
 }

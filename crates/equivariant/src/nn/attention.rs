@@ -1,11 +1,13 @@
 //! Equiformer's graph attention ("MLP attention", method.md §3.2), its feed-forward block and the
 //! tensor-field variant of the Equiformer block (`gnn_block.EquiformerBlock`).
 
-use candle_core::{Result, Tensor, bail};
+use candle_core::{DType, Result, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
+use rayon::prelude::*;
 
 use super::activation::{Gate, smooth_leaky_relu};
-use super::kernels::{EdgeIndex, segment_softmax};
+use super::inference::{fast_path, from_vec, param, to_vec};
+use super::kernels::{EdgeIndex, Real, segment_softmax};
 use super::linear::EquivariantLinear;
 use super::norm::EquivariantLayerNorm;
 use super::radial::RadialMlp;
@@ -107,6 +109,8 @@ pub struct GraphAttention {
     alpha_per_head: usize,
     /// Head of every column of the attention irreps.
     head_of_col: Tensor,
+    /// The same, on the host.
+    head_cols: Vec<u32>,
     irreps_out: Irreps,
 }
 
@@ -181,6 +185,7 @@ impl GraphAttention {
             }
         }
         let n = head_of_col.len();
+        let head_cols = head_of_col.clone();
         let head_of_col = Tensor::from_vec(head_of_col, n, vb.device())?;
         Ok(Self {
             dtp,
@@ -195,6 +200,7 @@ impl GraphAttention {
             num_heads: h,
             alpha_per_head: k,
             head_of_col,
+            head_cols,
             irreps_out: cfg.irreps_out.clone(),
         })
     }
@@ -224,7 +230,7 @@ impl GraphAttention {
             .forward(&h)?
             .reshape((e, self.num_heads, self.alpha_per_head))?;
         let la = smooth_leaky_relu(&la, 0.2)?;
-        let mut logits = la.broadcast_mul(&self.alpha_dot)?.sum(2)?; // (E, H)
+        let mut logits = la.broadcast_mul(&param(&self.alpha_dot))?.sum(2)?; // (E, H)
         if let Some(b) = &graph.logit_bias {
             logits = logits.broadcast_add(&b.unsqueeze(1)?)?;
         }
@@ -235,6 +241,13 @@ impl GraphAttention {
         // Values.
         let v = self.gate.forward(&self.lin.forward(&h)?)?;
         let v = self.value_dtp.forward(&v, &graph.attr, None, &identity)?;
+        if fast_path(&v) && self.value_lin.fused_applies(&v) {
+            let agg = match v.dtype() {
+                DType::F64 => self.aggregate_then_value_lin::<f64>(&v, &a, &graph.index)?,
+                _ => self.aggregate_then_value_lin::<f32>(&v, &a, &graph.index)?,
+            };
+            return self.proj.forward(&agg);
+        }
         let v = self.value_lin.forward(&v)?;
         // Weighted scatter-sum to destinations.
         let a_cols = a.index_select(&self.head_of_col, 1)?; // (E, dim_attn)
@@ -247,6 +260,69 @@ impl GraphAttention {
         )?
         .index_add(&dst, &weighted, 0)?;
         self.proj.forward(&agg)
+    }
+
+    /// Inference path of the value aggregation: `value_lin` is linear, so
+    /// `Σ_e α[e,h(c)] (W u_e + b)_c = (W U_{i,h(c)})_c + b_c S_{i,h(c)}` with the per-head sums
+    /// `U_{i,h} = Σ_{e→i} α[e,h] u_e` and `S_{i,h} = Σ_{e→i} α[e,h]`; the map then runs on
+    /// `n_dst·H` rows instead of `E`. `u` `(E, dim)` are the value tensor-product outputs, `a`
+    /// `(E, H)` the attention weights. Returns the aggregate `(n_dst, dim_attn)`.
+    fn aggregate_then_value_lin<T: Real>(
+        &self,
+        u: &Tensor,
+        a: &Tensor,
+        index: &EdgeIndex,
+    ) -> Result<Tensor> {
+        let (e, du) = u.dims2()?;
+        let h = self.num_heads;
+        let n_dst = index.n_dst();
+        let us = to_vec::<T>(u)?;
+        let al = to_vec::<T>(a)?;
+        if al.len() != e * h {
+            bail!(
+                "GraphAttention: {} attention weights for {e} edges × {h} heads",
+                al.len()
+            );
+        }
+        let csr = &index.inner.by_dst;
+        let mut sums = vec![T::zero(); n_dst * h * du];
+        let mut norm = vec![T::zero(); n_dst * h];
+        sums.par_chunks_mut((h * du).max(1))
+            .zip(norm.par_chunks_mut(h.max(1)))
+            .enumerate()
+            .for_each(|(i, (acc, s))| {
+                for &ed in csr.row(i) {
+                    let ed = ed as usize;
+                    let ur = &us[ed * du..(ed + 1) * du];
+                    for k in 0..h {
+                        let w = al[ed * h + k];
+                        s[k] += w;
+                        for (o, &x) in acc[k * du..(k + 1) * du].iter_mut().zip(ur) {
+                            *o += w * x;
+                        }
+                    }
+                }
+            });
+        let y = self
+            .value_lin
+            .forward_no_bias(&from_vec(sums, (n_dst * h, du))?)?;
+        let ys = to_vec::<T>(&y)?;
+        let dv = self.head_cols.len();
+        let bias = self.value_lin.bias_columns::<T>()?;
+        let mut agg = vec![T::zero(); n_dst * dv];
+        agg.par_chunks_mut(dv.max(1))
+            .enumerate()
+            .for_each(|(i, row)| {
+                for (c, o) in row.iter_mut().enumerate() {
+                    let k = self.head_cols[c] as usize;
+                    let mut v = ys[(i * h + k) * dv + c];
+                    if let Some(b) = &bias {
+                        v += b[c] * norm[i * h + k];
+                    }
+                    *o = v;
+                }
+            });
+        from_vec(agg, (n_dst, dv))
     }
 }
 

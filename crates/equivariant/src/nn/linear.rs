@@ -7,6 +7,8 @@ use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
 use crate::irreps::{Irrep, Irreps};
+use crate::nn::inference::{param, to_vec};
+use crate::nn::kernels::Real;
 use crate::nn::kernels::linear::{LinearPath, LinearPlan, fused_linear};
 
 /// Equivariant linear map between irreps: one `(mul_in, mul_out)` weight matrix for every pair of
@@ -177,7 +179,32 @@ impl EquivariantLinear {
         if !x.device().is_cpu() || self.plan.dim_in == 0 || self.plan.dim_out == 0 {
             return self.forward_composed(x);
         }
-        fused_linear(&self.plan, x, &self.weight, self.bias.as_ref())
+        let b = self.bias.as_ref().map(param);
+        fused_linear(&self.plan, x, &param(&self.weight), b.as_ref())
+    }
+
+    /// The map without its bias (fused CPU kernel; inputs with rows and outputs only).
+    pub(crate) fn forward_no_bias(&self, x: &Tensor) -> Result<Tensor> {
+        fused_linear(&self.plan, x, &param(&self.weight), None)
+    }
+
+    /// The bias spread over the output columns (zero outside the `0e` blocks), or `None`.
+    pub(crate) fn bias_columns<T: Real>(&self) -> Result<Option<Vec<T>>> {
+        let Some(b) = &self.bias else {
+            return Ok(None);
+        };
+        let b = to_vec::<T>(b)?;
+        let mut cols = vec![T::zero(); self.plan.dim_out];
+        for &(off, mul, boff) in &self.plan.bias {
+            cols[off..off + mul].copy_from_slice(&b[boff..boff + mul]);
+        }
+        Ok(Some(cols))
+    }
+
+    /// Whether [`EquivariantLinear::forward_no_bias`] applies (a CPU input and a map with
+    /// inputs and outputs).
+    pub(crate) fn fused_applies(&self, x: &Tensor) -> bool {
+        x.device().is_cpu() && self.plan.dim_in > 0 && self.plan.dim_out > 0
     }
 
     /// The same map as [`EquivariantLinear::forward`], composed from candle ops (per-irrep
@@ -273,8 +300,8 @@ impl EquivariantLinear {
 /// `(out, in)` and `bias` `(out,)`.
 #[derive(Debug, Clone)]
 pub struct ScalarLinear {
-    weight: Tensor,
-    bias: Option<Tensor>,
+    pub(crate) weight: Tensor,
+    pub(crate) bias: Option<Tensor>,
 }
 
 impl ScalarLinear {
@@ -298,9 +325,9 @@ impl ScalarLinear {
 
     /// Applies the layer to `(N, in)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = x.matmul(&self.weight.t()?)?;
+        let y = x.matmul(&param(&self.weight).t()?)?;
         match &self.bias {
-            Some(b) => y.broadcast_add(b),
+            Some(b) => y.broadcast_add(&param(b)),
             None => Ok(y),
         }
     }

@@ -6,6 +6,7 @@ use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
 use crate::irreps::Irreps;
+use crate::nn::inference::param;
 use crate::nn::kernels::norm::{NormBlock, NormSpec, fused_layer_norm};
 
 /// Per node and per irreps block `(mul, l)`: `0e` blocks are centred over their channels; then
@@ -79,7 +80,8 @@ impl EquivariantLayerNorm {
         if !x.device().is_cpu() || self.spec.blocks.is_empty() {
             return self.forward_composed(x);
         }
-        fused_layer_norm(&self.spec, x, &self.weight, self.bias.as_ref())
+        let b = self.bias.as_ref().map(param);
+        fused_layer_norm(&self.spec, x, &param(&self.weight), b.as_ref())
     }
 
     /// The same map as [`EquivariantLayerNorm::forward`], composed from candle ops (per-block

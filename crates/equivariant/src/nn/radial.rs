@@ -2,9 +2,12 @@
 //! embeddings, the radial MLP that turns them into per-edge tensor-product weights, and the time
 //! embedding (method.md §3.3–3.4).
 
-use candle_core::{D, Result, Tensor, bail};
+use candle_core::{D, DType, Result, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
+use rayon::prelude::*;
 
+use super::inference::{fast_path, from_vec, param, to_vec};
+use super::kernels::Real;
 use super::linear::ScalarLinear;
 
 /// Configuration of [`GaussianRadialBasis`].
@@ -86,10 +89,10 @@ impl GaussianRadialBasis {
         let c = self.cfg.cutoff;
         let o = self.cfg.offset.unwrap_or(0.01 * c);
         let x = ((dist - o)? / (c - o))?.unsqueeze(1)?; // (E, 1)
-        let std = (softplus(&self.std_logit)? + 1e-5)?;
-        let z = x.broadcast_sub(&self.mean)?.broadcast_div(&std)?;
+        let std = (softplus(&param(&self.std_logit))? + 1e-5)?;
+        let z = x.broadcast_sub(&param(&self.mean))?.broadcast_div(&std)?;
         let g = (z.sqr()? * -0.5)?.exp()?;
-        let w = (candle_nn::ops::sigmoid(&self.weight_logit)? * 4.0)?;
+        let w = (candle_nn::ops::sigmoid(&param(&self.weight_logit))? * 4.0)?;
         let mut y = g.broadcast_mul(&w)?;
         let lower = soft_cutoff(&x.affine(-1.0, 1.0)?, 0.8)?;
         y = y.broadcast_mul(&lower)?;
@@ -188,14 +191,109 @@ impl RadialMlp {
         })
     }
 
-    /// Maps `(E, in)` to `(E, out)`.
+    /// Maps `(E, in)` to `(E, out)`. In inference mode ([`crate::nn::inference::no_grad`]) on
+    /// the CPU, one forward-only loop over rows; otherwise composed candle ops.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if fast_path(x) && x.rank() == 2 {
+            return match x.dtype() {
+                DType::F64 => self.forward_rows::<f64>(x),
+                _ => self.forward_rows::<f32>(x),
+            };
+        }
         let mut h = x.clone();
         for (lin, ln) in &self.layers {
             h = candle_nn::ops::silu(&ln.forward(&lin.forward(&h)?)?)?;
         }
-        self.last.forward(&h)?.broadcast_add(&self.offset)
+        self.last.forward(&h)?.broadcast_add(&param(&self.offset))
     }
+
+    /// The same map row by row (forward only): `Linear → LayerNorm → SiLU` per hidden layer,
+    /// the last linear and the offset, with every row's activations in two scratch rows.
+    fn forward_rows<T: Real>(&self, x: &Tensor) -> Result<Tensor> {
+        let (n, d_in) = x.dims2()?;
+        let xs = to_vec::<T>(x)?;
+        // (weight (out, in), bias, LN weight, LN bias) per hidden layer.
+        let mut hidden = Vec::with_capacity(self.layers.len());
+        for (lin, ln) in &self.layers {
+            let b = match &lin.bias {
+                Some(b) => to_vec::<T>(b)?,
+                None => vec![T::zero(); lin.weight.dim(0)?],
+            };
+            hidden.push((
+                to_vec::<T>(&lin.weight)?,
+                b,
+                to_vec::<T>(&ln.weight)?,
+                to_vec::<T>(&ln.bias)?,
+            ));
+        }
+        let w_last = to_vec::<T>(&self.last.weight)?;
+        let off = to_vec::<T>(&self.offset)?;
+        let d_out = off.len();
+        let width = hidden
+            .iter()
+            .map(|h| h.1.len())
+            .max()
+            .unwrap_or(0)
+            .max(d_in);
+        let mut out = vec![T::zero(); n * d_out];
+        if n == 0 || d_out == 0 {
+            return from_vec(out, (n, d_out));
+        }
+        let eps = T::from_f64(1e-5);
+        out.par_chunks_mut(d_out)
+            .zip(xs.par_chunks(d_in.max(1)))
+            .for_each_init(
+                || (vec![T::zero(); width], vec![T::zero(); width]),
+                |(a, b), (y, xr)| {
+                    a[..d_in].copy_from_slice(xr);
+                    let mut k = d_in;
+                    for (w, bias, lw, lb) in &hidden {
+                        let m = bias.len();
+                        for o in 0..m {
+                            b[o] = bias[o] + dot(&w[o * k..(o + 1) * k], &a[..k]);
+                        }
+                        let inv_m = T::one() / T::from_f64(m as f64);
+                        let mut mean = T::zero();
+                        for &v in &b[..m] {
+                            mean += v;
+                        }
+                        mean *= inv_m;
+                        let mut var = T::zero();
+                        for v in &mut b[..m] {
+                            *v -= mean;
+                            var += *v * *v;
+                        }
+                        let inv = T::one() / (var * inv_m + eps).sqrt();
+                        for o in 0..m {
+                            let z = b[o] * inv * lw[o] + lb[o];
+                            a[o] = z / (T::one() + (T::zero() - z).exp());
+                        }
+                        k = m;
+                    }
+                    for (o, yo) in y.iter_mut().enumerate() {
+                        *yo = dot(&w_last[o * k..(o + 1) * k], &a[..k]) + off[o];
+                    }
+                },
+            );
+        from_vec(out, (n, d_out))
+    }
+}
+
+#[inline(always)]
+fn dot<T: Real>(x: &[T], y: &[T]) -> T {
+    let mut acc = [T::zero(); 4];
+    let mut xc = x.chunks_exact(4);
+    let mut yc = y.chunks_exact(4);
+    for (a, b) in (&mut xc).zip(&mut yc) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    let mut s = (acc[0] + acc[2]) + (acc[1] + acc[3]);
+    for (&a, &b) in xc.remainder().iter().zip(yc.remainder()) {
+        s += a * b;
+    }
+    s
 }
 
 /// PyTorch's `LayerNorm` over the last dimension (ε = 1e-5), composed of differentiable tensor
@@ -221,8 +319,8 @@ impl ScalarLayerNorm {
         let c = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
         let var = c.sqr()?.mean_keepdim(D::Minus1)?;
         c.broadcast_div(&(var + 1e-5)?.sqrt()?)?
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)
+            .broadcast_mul(&param(&self.weight))?
+            .broadcast_add(&param(&self.bias))
     }
 }
 

@@ -5,6 +5,7 @@ use candle_core::{Result, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
+use super::inference::param;
 use super::kernels::{EdgeIndex, FusedTp, KernelPath, fused_tensor_product};
 use crate::irreps::{Irrep, Irreps};
 use crate::tp::{TensorProductPlan, TpNormalization};
@@ -140,8 +141,8 @@ impl DepthwiseTp {
         weights: Option<&Tensor>,
         index: &EdgeIndex,
     ) -> Result<Tensor> {
-        let w = pick_weights(&self.weight, weights, "DepthwiseTp")?;
-        fused_tensor_product(x, attr, w, &self.plan, index)
+        let w = param(pick_weights(&self.weight, weights, "DepthwiseTp")?);
+        fused_tensor_product(x, attr, &w, &self.plan, index)
     }
 }
 
@@ -227,7 +228,7 @@ impl FullyConnectedTp {
         weights: Option<&Tensor>,
         index: &EdgeIndex,
     ) -> Result<Tensor> {
-        let w = pick_weights(&self.weight, weights, "FullyConnectedTp")?;
-        fused_tensor_product(x, attr, w, &self.plan, index)
+        let w = param(pick_weights(&self.weight, weights, "FullyConnectedTp")?);
+        fused_tensor_product(x, attr, &w, &self.plan, index)
     }
 }

@@ -1,0 +1,130 @@
+//! Times repeated score calls of one `cpu`-preset model after encoding (the sampler's inner loop)
+//! on the synthetic 1 cm-voxel scene of `sample_timing` (a 60 × 60 cm table and a 12 cm box), for
+//! a fixed seeded batch of poses whose query points lie 2–10 cm above the table, and prints the
+//! median per call and the scores' checksum (to compare builds). Small enough to run under
+//! `valgrind --tool=callgrind`.
+//!
+//! Calls run in inference mode (`edf_equivariant::nn::no_grad`), as the sampler's
+//! `ModelScoreField` does; a fourth argument `grad` runs them with autodiff tracking instead.
+//!
+//! `cargo run --profile bench -p edf-model --example score_calls -- <pick|place> <low|high> [calls] [grad]`
+
+use std::time::Instant;
+
+use candle_core::{DType, Device};
+use edf_equivariant::nn::{SeededVarMap, no_grad};
+use edf_lie::{Se3, So3};
+use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn scene() -> Cloud {
+    let mut p = Vec::new();
+    for i in -30..30 {
+        for j in -30..30 {
+            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
+        }
+    }
+    for a in -6..6 {
+        for b in 0..12 {
+            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
+            p.extend([[x, -6.0, z], [x, 6.0, z], [-6.0, x, z], [6.0, x, z]]);
+        }
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let c = p
+        .iter()
+        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
+        .collect();
+    Cloud::try_new("scene cloud", p, c).expect("valid cloud")
+}
+
+/// Gripper fingers around `z ∈ [0, 10]` cm and a held 8 cm cube below `z ∈ [10, 18]`.
+fn grasp() -> Cloud {
+    let mut p = Vec::new();
+    for k in 0..10 {
+        for s in [-4.0, 4.0] {
+            p.extend([[s, 0.0, k as f64], [s, 1.0, k as f64]]);
+        }
+    }
+    for a in 0..8 {
+        for b in 0..8 {
+            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
+            p.extend([
+                [x, y, 10.5],
+                [x, y, 17.5],
+                [x, -3.5, 10.5 + b as f64],
+                [x, 3.5, 10.5 + b as f64],
+            ]);
+        }
+    }
+    let c = vec![[0.5; 3]; p.len()];
+    Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let (task, n) = match args.first().map(String::as_str) {
+        Some("place") => (Task::Place, 10),
+        _ => (Task::Pick, 20),
+    };
+    let res = match args.get(1).map(String::as_str) {
+        Some("high") => Resolution::High,
+        _ => Resolution::Low,
+    };
+    let calls: usize = args
+        .get(2)
+        .map_or(50, |s| s.parse().expect("calls: a count"));
+    let grad = args.get(3).is_some_and(|s| s == "grad");
+    let cfg = ModelConfig::preset(Preset::Cpu, task, res);
+    let vars = SeededVarMap::new(0);
+    let model =
+        EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).expect("preset builds");
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let es = model
+        .encode_scene(&scene(), &mut rng)
+        .expect("encode scene");
+    let eg = model
+        .encode_grasp(&grasp(), &mut rng)
+        .expect("encode grasp");
+    // Gripper pointing down (z flipped), queries (z ∈ [10, 18] cm in the gripper frame for
+    // place, 10.5 cm for pick) 2–10 cm above the table.
+    let down = So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0));
+    let poses: Vec<Se3> = (0..n)
+        .map(|_| {
+            let tilt = So3::exp(&Vector3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-3.0..3.0),
+            ));
+            let t = Vector3::new(
+                rng.random_range(-10.0..10.0),
+                rng.random_range(-10.0..10.0),
+                20.0,
+            );
+            Se3::new(down * tilt, t)
+        })
+        .collect();
+    let mut times = Vec::with_capacity(calls);
+    let mut checksum = 0.0;
+    for k in 0..calls {
+        let t = 0.05 + 0.9 * (k % 10) as f64 / 10.0;
+        let start = Instant::now();
+        let call = || model.score_twists(&es, &eg, &poses, t);
+        let s = if grad { call() } else { no_grad(call) }.expect("score call");
+        times.push(start.elapsed().as_secs_f64());
+        checksum += s
+            .iter()
+            .map(|x| x.to_rot_first().iter().sum::<f64>())
+            .sum::<f64>();
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{task:?} {res:?} ×{n} poses{}: median {:.3} ms per call over {calls} calls \
+         (min {:.3} ms); checksum {checksum:.9e}",
+        if grad { " (autodiff tracking)" } else { "" },
+        1e3 * times[calls / 2],
+        1e3 * times[0]
+    );
+}
