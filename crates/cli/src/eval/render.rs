@@ -1,7 +1,7 @@
 //! PNG renders of sampled poses over the scene, with `edf-sim`'s ray-casting renderer: the
 //! gripper drawn at every final sample (the chosen pose green with the held object, the other
-//! kept samples orange, the samples the critic dropped grey), an overview of the workspace on
-//! the left and a close-up around the chosen pose on the right.
+//! kept samples orange, the samples the critic dropped grey) in an overview of the workspace on
+//! the left, and a close-up of the chosen pose alone on the right.
 
 use std::path::Path;
 
@@ -97,15 +97,11 @@ pub fn render_overlay(
     size: (usize, usize),
 ) -> Result<()> {
     let (w, h) = size;
-    let mut parts = scene.world_render_parts(hidden);
+    // The close-up shows the chosen pose alone (other samples would hide it); the overview
+    // shows every sample.
+    let mut close_parts = scene.world_render_parts(hidden);
     let label = scene.objects.len() + 1;
-    for g in &overlay.dropped {
-        parts.extend(gripper_parts(gripper, g, overlay.opening, DROPPED, label));
-    }
-    for g in &overlay.kept {
-        parts.extend(gripper_parts(gripper, g, overlay.opening, KEPT, label));
-    }
-    parts.extend(gripper_parts(
+    close_parts.extend(gripper_parts(
         gripper,
         &overlay.chosen,
         overlay.opening,
@@ -117,11 +113,19 @@ pub fn render_overlay(
         for r in &o.geometry.render {
             let mut r = r.clone();
             r.part.pose = at * r.part.pose;
-            parts.push((label + 2, r));
+            close_parts.push((label + 2, r));
         }
     }
-    let rs =
-        RayScene::new(&parts).with_context(|| format!("{}: building the scene", path.display()))?;
+    let mut parts = close_parts.clone();
+    for g in &overlay.dropped {
+        parts.extend(gripper_parts(gripper, g, overlay.opening, DROPPED, label));
+    }
+    for g in &overlay.kept {
+        parts.extend(gripper_parts(gripper, g, overlay.opening, KEPT, label));
+    }
+    let scene_of = |p: &[(usize, RenderPart)]| {
+        RayScene::new(p).with_context(|| format!("{}: building the scene", path.display()))
+    };
     let k = Intrinsics::from_fov(w, h, FOV_Y);
     let focus = Point3::from(overlay.chosen.translation.vector);
     let overview = Camera::look_at(
@@ -143,10 +147,16 @@ pub fn render_overlay(
         crop: None,
         ..RenderConfig::default()
     };
-    let frames = CameraRig {
-        cameras: vec![overview, close],
-    }
-    .render(&rs, &cfg);
+    let render = |cam: Camera, rs: &RayScene| {
+        CameraRig { cameras: vec![cam] }
+            .render(rs, &cfg)
+            .pop()
+            .expect("one camera, one frame")
+    };
+    let frames = [
+        render(overview, &scene_of(&parts)?),
+        render(close, &scene_of(&close_parts)?),
+    ];
     let mut rgb = vec![BACKGROUND; 2 * w * h];
     for (panel, f) in frames.iter().enumerate() {
         for y in 0..h {

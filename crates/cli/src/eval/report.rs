@@ -253,7 +253,7 @@ impl Report {
             "\nPer episode: `<scenario>/episode_NNNN.mcap` (scene cloud, sampled poses, \
              denoising trajectories, physics replay; open in Foxglove) and \
              `<scenario>/episode_NNNN_step_K_{pick,place}.png` (sampled poses over the scene: \
-             the chosen pose green, the other kept samples orange, the dropped ones grey).\n",
+             the chosen pose green, the other kept samples orange, the dropped ones grey; the close-up shows the chosen pose alone).\n",
         );
         s
     }
