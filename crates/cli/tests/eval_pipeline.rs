@@ -170,6 +170,16 @@ fn eval_writes_a_report_that_parses_runs_both_stages_and_refuses_bad_inputs() {
     .unwrap();
     let e = err(&quick(&run_dir, &out));
     assert!(e.contains("place-high") && e.contains("corrupt"), "{e}");
+    // A corrupt tensor file (an earlier model than the broken manifest).
+    let dir = run.model_dir(ModelId::all()[1]);
+    let tensors = edf_cli::checkpoint::read_manifest(&dir).unwrap().tensors;
+    std::fs::write(dir.join(&tensors), b"not safetensors").unwrap();
+    let e = err(&quick(&run_dir, &out));
+    assert!(e.contains("pick-high") && e.contains(&tensors), "{e}");
+    // The report of the successful run above was not touched by the failed ones.
+    let again: Report =
+        serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
+    assert_eq!(again, report);
 }
 
 fn walk(dir: &Path) -> Vec<String> {
