@@ -35,15 +35,20 @@ fn main() {
         let scene = Scene::build(&spec);
         let mut rng = spec.id.pose_rng();
         rng.set_word_pos(1 << 40);
-        let s = script_step(
+        let s = match script_step(
             &spec,
             &scene,
             0,
             ev.gripper(),
             &PoseNoise::default(),
             &mut rng,
-        )
-        .expect("oracle");
+        ) {
+            Ok(s) => s,
+            Err(e) => {
+                println!("ep {i} oracle: {e}");
+                continue;
+            }
+        };
         let mut trace = Trace::default();
         let placed = s.placed_obj;
         let out = ev

@@ -53,10 +53,11 @@ use thiserror::Error;
 pub const MAX_TRIES: usize = 100;
 /// Place candidates tried per feasible pick.
 pub const PLACE_TRIES: usize = 20;
-/// Depth of the TCP below a bowl's rim in a rim pinch (m). benchmark.md §3.5 says 1 cm (as
-/// for the mug); 1.3 cm puts 20 mm of each 54 mm pad on the wall (the pad reaches 7 mm past
-/// the TCP) instead of 17 mm, which is what lets a 20 N pinch carry a 7.5 cm-radius bowl
-/// through the shake (docs/BENCHMARK.md, "Calibration").
+/// Depth of the TCP below a bowl's rim in a rim pinch (m; at most 3/4 of the top band of the
+/// faceted wall). benchmark.md §3.5 says 1 cm (as for the mug); 1.3 cm puts 20 mm of each
+/// 54 mm pad on the wall (the pad reaches 7 mm past the TCP) instead of 17 mm, which is what
+/// lets a 20 N pinch carry a 7.5 cm-radius bowl through the shake (docs/BENCHMARK.md,
+/// "Calibration").
 pub const BOWL_RIM_DEPTH: f64 = 0.013;
 /// Pre-grasp distance along the TCP's −z (Diffusion-EDFs `approach_len`).
 pub const APPROACH: f64 = 0.10;
@@ -232,6 +233,9 @@ fn wall_at(outer: &[(f64, f64)], inner: &[(f64, f64)], z: f64) -> (f64, f64) {
     (interp(outer), interp(inner))
 }
 
+/// Largest tilt of a bowl rim pinch away from top-down (rad).
+const MAX_WALL_TILT: f64 = 15.0 * PI / 180.0;
+
 /// Unit direction `(dr, dz)` of a revolved wall profile (points ordered upward) at height `z`,
 /// pointing up along the wall.
 fn wall_direction(profile: &[(f64, f64)], z: f64) -> (f64, f64) {
@@ -241,13 +245,13 @@ fn wall_direction(profile: &[(f64, f64)], z: f64) -> (f64, f64) {
         .or_else(|| profile.windows(2).last());
     match seg {
         Some(w) => {
+            // Tilted by at most `MAX_WALL_TILT` (a flared lip would turn the hand sideways).
             let (dr, dz) = (w[1].0 - w[0].0, w[1].1 - w[0].1);
-            let n = (dr * dr + dz * dz).sqrt();
-            if n > 1e-12 && dz > 0.0 {
-                (dr / n, dz / n)
-            } else {
-                (0.0, 1.0)
+            if dz <= 0.0 {
+                return (0.0, 1.0);
             }
+            let a = dr.atan2(dz).clamp(-MAX_WALL_TILT, MAX_WALL_TILT);
+            (a.sin(), a.cos())
         }
         None => (0.0, 1.0),
     }
@@ -292,8 +296,14 @@ pub fn plan_grasp(kind: &ObjectKind, rng: &mut impl Rng) -> Option<GraspPlan> {
         }
         ObjectKind::Bowl(b) => {
             let phi = rng.random_range(0.0..TAU);
-            let z = b.height - BOWL_RIM_DEPTH;
             let outer = b.outer_profile();
+            // Within the top band of the faceted wall (3/4 of its height at most: a shallow or
+            // conical bowl's top band is shorter than the nominal depth).
+            let band = outer
+                .windows(2)
+                .last()
+                .map_or(BOWL_RIM_DEPTH, |w| (w[1].1 - w[0].1).abs());
+            let z = b.height - BOWL_RIM_DEPTH.min(0.75 * band);
             let (ro, ri) = wall_at(&outer, &b.inner_profile(), z);
             // Top-down, tilted into the wall's meridian so both pads lie flat on it (a bowl
             // wall flares by about 10° near the rim; vertical pads would touch it on two lines,
