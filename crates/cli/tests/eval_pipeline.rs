@@ -117,6 +117,20 @@ fn eval_writes_a_report_that_parses_runs_both_stages_and_refuses_bad_inputs() {
         assert!(!e.ends_with(".tmp"), "{e}");
     }
 
+    // --resume keeps the episodes of the report and runs none again.
+    let mut a = quick(&run_dir, &out);
+    a.resume = true;
+    run(&a).unwrap();
+    let resumed: Report =
+        serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
+    assert_eq!(resumed, report);
+    a.pick_samples = 4;
+    let e = format!("{:#}", run(&a).unwrap_err());
+    assert!(
+        e.contains("--resume") && e.contains("other settings"),
+        "{e}"
+    );
+
     // Errors name what is wrong and what to run.
     let err = |a: &EvalArgs| format!("{:#}", run(a).unwrap_err());
     let mut a = quick(&run_dir, &out);

@@ -34,6 +34,7 @@ pub mod render;
 pub mod report;
 pub mod stats;
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -109,6 +110,10 @@ pub struct EvalArgs {
     /// alone; the report marks the pick poses `scripted`).
     #[arg(long)]
     pub scripted_pick: bool,
+    /// Continue the report already in the output directory: its episodes (made with the same
+    /// settings) are kept instead of run again.
+    #[arg(long)]
+    pub resume: bool,
     /// Write no MCAP logs.
     #[arg(long)]
     pub no_mcap: bool,
@@ -139,6 +144,7 @@ impl EvalArgs {
             drop_highest: None,
             record_every: 10,
             scripted_pick: false,
+            resume: false,
             no_mcap: false,
             no_png: false,
             quiet: false,
@@ -310,6 +316,47 @@ pub fn episode_rng(seed: u64, scenario: Scenario, index: u64) -> ChaCha8Rng {
     r
 }
 
+/// The episodes of the report in `dir` by scenario, for `--resume`; empty when there is none.
+///
+/// # Errors
+/// A report that does not parse, or one made with other settings (only the episode range,
+/// the thread count and the machine may differ).
+fn previous_episodes(
+    dir: &Path,
+    settings: &EvalSettings,
+) -> Result<BTreeMap<String, Vec<episode::EpisodeRecord>>> {
+    let p = dir.join(report::REPORT_JSON);
+    let Ok(bytes) = std::fs::read(&p) else {
+        return Ok(BTreeMap::new());
+    };
+    let prev: Report = serde_json::from_slice(&bytes).with_context(|| {
+        format!(
+            "{}: not a report of this version (delete it, or run without --resume)",
+            p.display()
+        )
+    })?;
+    let comparable = |s: &EvalSettings| EvalSettings {
+        episodes: 0,
+        first_episode: 0,
+        threads: 0,
+        hardware: String::new(),
+        ..s.clone()
+    };
+    if comparable(&prev.settings) != comparable(settings) {
+        bail!(
+            "--resume: {} was made with other settings (run, schedule, samples, ranking, seed \
+             or cameras differ); choose another --out or run without --resume",
+            p.display()
+        );
+    }
+    Ok(prev
+        .scenarios
+        .iter()
+        .map(|s| s.scenario.clone())
+        .zip(prev.episodes)
+        .collect())
+}
+
 /// Runs `edf eval`.
 ///
 /// # Errors
@@ -414,6 +461,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         args.schedule,
         report_dir.display()
     );
+    let previous = if args.resume {
+        previous_episodes(&report_dir, &settings)?
+    } else {
+        BTreeMap::new()
+    };
     let total = scenarios.len() as u64 * args.episodes;
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -444,6 +496,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         };
         per_scenario.push((scenario.name().to_owned(), Vec::new()));
         for index in args.first_episode..args.first_episode + args.episodes {
+            if let Some(rec) = previous
+                .get(scenario.name())
+                .and_then(|v| v.iter().find(|r| r.result.index == index))
+            {
+                per_scenario
+                    .last_mut()
+                    .expect("pushed above")
+                    .1
+                    .push(rec.clone());
+                bar.inc(1);
+                continue;
+            }
             let id = EpisodeId::try_new(task, scenario, Split::Eval, index)?;
             let spec = EpisodeSpec::generate(id)
                 .with_context(|| format!("{task} {scenario} episode {index}: the scene spec"))?;
