@@ -99,11 +99,12 @@ impl Policy<'_> {
             Stage::Place => (&self.place, self.place_samples),
         };
         let what = stage.name();
+        // One model's encodings at a time beside the cascade's two: the critic encodes after
+        // the score models' encodings are dropped (lower peak memory).
         let t0 = Instant::now();
         let (es_low, eg_low) = encode(models.low, scene, grasp, what, rng)?;
         let (es_high, eg_high) = encode(models.high, scene, grasp, what, rng)?;
-        let (es_c, eg_c) = encode(models.critic, scene, grasp, what, rng)?;
-        let encode_time = t0.elapsed();
+        let mut encode_time = t0.elapsed();
         let t1 = Instant::now();
         let mut low = models.low.score_field(es_low, eg_low);
         let mut high = models.high.score_field(es_high, eg_high);
@@ -112,11 +113,15 @@ impl Policy<'_> {
             .sample(&mut [&mut low as &mut dyn ScoreField, &mut high], n, rng)
             .with_context(|| format!("{what}: sampling {n} poses"))?;
         let sample_time = t1.elapsed();
+        drop((low, high));
         let t2 = Instant::now();
+        let (es_c, eg_c) = encode(models.critic, scene, grasp, what, rng)?;
+        encode_time += t2.elapsed();
+        let t3 = Instant::now();
         let mut critic = models.critic.energy_field(es_c, eg_c, models.critic_t);
         let kept = rank_by_energy(&out.poses, &mut critic, &self.rank)
             .with_context(|| format!("{what}: ranking {n} samples with the critic"))?;
-        let rank_time = t2.elapsed();
+        let rank_time = t3.elapsed();
         let best = kept
             .first()
             .map(|r| r.pose.to_isometry())
