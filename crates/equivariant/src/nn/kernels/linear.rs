@@ -86,51 +86,50 @@ impl LinearPlan {
         }
         let ws = self.scaled(w);
         let sl = self.scratch_len();
-        let rows = x.par_chunks(self.dim_in.max(1));
-        out.par_chunks_mut(self.dim_out).zip(rows).for_each_init(
-            || vec![T::zero(); sl],
-            |s, (y, xr)| {
-                for p in &self.paths {
-                    let mo = p.mul_out;
-                    if p.d == 1 {
-                        let ys = &mut y[p.out_off..p.out_off + mo];
-                        for u in 0..p.mul_in {
-                            let xv = xr[p.in_off + u];
-                            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
-                            for (a, &c) in ys.iter_mut().zip(wr) {
-                                *a += xv * c;
-                            }
+        let avx = has_avx2();
+        let rows = x.par_chunks(FWD_ROWS * self.dim_in.max(1));
+        out.par_chunks_mut(FWD_ROWS * self.dim_out)
+            .zip(rows)
+            .for_each_init(
+                || vec![T::zero(); sl],
+                |s, (y, xr)| {
+                    if avx {
+                        #[cfg(target_arch = "x86_64")]
+                        // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                        unsafe {
+                            forward_rows_avx2(self, &ws, b, xr, y, s)
                         }
                     } else {
-                        let d = p.d;
-                        let s = &mut s[..d * mo];
-                        s.fill(T::zero());
-                        for u in 0..p.mul_in {
-                            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
-                            for m in 0..d {
-                                let xv = xr[p.in_off + u * d + m];
-                                for (a, &c) in s[m * mo..(m + 1) * mo].iter_mut().zip(wr) {
-                                    *a += xv * c;
-                                }
-                            }
-                        }
-                        for v in 0..mo {
-                            for m in 0..d {
-                                y[p.out_off + v * d + m] += s[m * mo + v];
-                            }
-                        }
+                        forward_rows(self, &ws, b, xr, y, s);
                     }
-                }
-                if let Some(b) = b {
-                    for &(off, mul, boff) in &self.bias {
-                        for v in 0..mul {
-                            y[off + v] += b[boff + v];
-                        }
-                    }
-                }
-            },
-        );
+                },
+            );
         out
+    }
+
+    /// One row of the forward map (`ws` already scaled, `y` zeroed).
+    #[inline(always)]
+    fn forward_row<T: Real>(&self, ws: &[T], b: Option<&[T]>, xr: &[T], y: &mut [T], s: &mut [T]) {
+        for p in &self.paths {
+            match p.mul_out {
+                2 => path_fwd::<T, 2>(p, ws, xr, y),
+                4 => path_fwd::<T, 4>(p, ws, xr, y),
+                8 => path_fwd::<T, 8>(p, ws, xr, y),
+                12 => path_fwd::<T, 12>(p, ws, xr, y),
+                16 => path_fwd::<T, 16>(p, ws, xr, y),
+                24 => path_fwd::<T, 24>(p, ws, xr, y),
+                28 => path_fwd::<T, 28>(p, ws, xr, y),
+                32 => path_fwd::<T, 32>(p, ws, xr, y),
+                _ => path_fwd_dyn(p, ws, xr, y, s),
+            }
+        }
+        if let Some(b) = b {
+            for &(off, mul, boff) in &self.bias {
+                for v in 0..mul {
+                    y[off + v] += b[boff + v];
+                }
+            }
+        }
     }
 
     /// Gathers `∂y` of path `p` of one row into `s` as `(d, mul_out)`.
@@ -233,6 +232,95 @@ impl LinearPlan {
             }
         }
         out
+    }
+}
+
+/// Rows per parallel work item of the forward map.
+const FWD_ROWS: usize = 16;
+
+/// `y[out, v, m] += Σ_u x[in, u, m] W[u, v]` for one path with `mul_out = MO` known at compile
+/// time (the accumulator row stays in registers), `m` outer and `u` inner as in
+/// [`path_fwd_dyn`].
+#[inline(always)]
+fn path_fwd<T: Real, const MO: usize>(p: &LinearPath, ws: &[T], xr: &[T], y: &mut [T]) {
+    let w = &ws[p.w_off..p.w_off + p.mul_in * MO];
+    let d = p.d;
+    for m in 0..d {
+        let mut acc = [T::zero(); MO];
+        for u in 0..p.mul_in {
+            let xv = xr[p.in_off + u * d + m];
+            let wr: &[T; MO] = w[u * MO..(u + 1) * MO].try_into().expect("weight row");
+            for j in 0..MO {
+                acc[j] += xv * wr[j];
+            }
+        }
+        for (j, &a) in acc.iter().enumerate() {
+            y[p.out_off + j * d + m] += a;
+        }
+    }
+}
+
+/// [`path_fwd`] for any `mul_out` (scratch `s` of `d · mul_out`).
+#[inline(always)]
+fn path_fwd_dyn<T: Real>(p: &LinearPath, ws: &[T], xr: &[T], y: &mut [T], s: &mut [T]) {
+    let (mo, d) = (p.mul_out, p.d);
+    let s = &mut s[..d * mo];
+    s.fill(T::zero());
+    for m in 0..d {
+        let acc = &mut s[m * mo..(m + 1) * mo];
+        for u in 0..p.mul_in {
+            let xv = xr[p.in_off + u * d + m];
+            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
+            for (a, &c) in acc.iter_mut().zip(wr) {
+                *a += xv * c;
+            }
+        }
+    }
+    for v in 0..mo {
+        for m in 0..d {
+            y[p.out_off + v * d + m] += s[m * mo + v];
+        }
+    }
+}
+
+#[inline(always)]
+fn forward_rows<T: Real>(
+    plan: &LinearPlan,
+    ws: &[T],
+    b: Option<&[T]>,
+    x: &[T],
+    y: &mut [T],
+    s: &mut [T],
+) {
+    for (xr, yr) in x
+        .chunks_exact(plan.dim_in)
+        .zip(y.chunks_exact_mut(plan.dim_out))
+    {
+        plan.forward_row(ws, b, xr, yr, s);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn forward_rows_avx2<T: Real>(
+    plan: &LinearPlan,
+    ws: &[T],
+    b: Option<&[T]>,
+    x: &[T],
+    y: &mut [T],
+    s: &mut [T],
+) {
+    forward_rows(plan, ws, b, x, y, s)
+}
+
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
