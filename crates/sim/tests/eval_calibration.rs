@@ -12,6 +12,16 @@ fn oracle_episodes_run_and_every_failure_is_labelled() {
             calibrate_scenario(&ev, Scenario::Default, 0, 2, &Default::default()).unwrap();
         assert_eq!(stats.episodes, 2);
         assert!(stats.places <= stats.picks);
+        let steps: usize = outcomes.iter().map(|o| o.steps.len()).sum();
+        assert_eq!(stats.step_attempts, steps);
+        assert!(stats.step_places <= stats.step_picks && stats.step_picks <= steps);
+        // An episode that picked and placed every step counts each of its steps.
+        let full: usize = outcomes
+            .iter()
+            .filter(|o| o.place_success())
+            .map(|o| o.n_steps)
+            .sum();
+        assert!(stats.step_places >= full);
         let labelled: usize = stats.labels.values().sum();
         assert_eq!(labelled, 2 - stats.places, "{task}: {:?}", stats.labels);
         for o in &outcomes {

@@ -147,9 +147,12 @@ fn main() -> Result<()> {
             let t = Instant::now();
             let (stats, _) = calibrate_scenario(&ev, scenario, 0, a.episodes, &noise)?;
             println!(
-                "{task:17} {scenario:18} pick {:5.1}%  place|pick {:5.1}%  z-drop {:5.1}%  slip {:.1} mm  {:6.1} s  {:?}",
+                "{task:17} {scenario:18} pick {:5.1}%  place|pick {:5.1}%  per step {:5.1}% / {:5.1}% of {}  z-drop {:5.1}%  slip {:.1} mm  {:6.1} s  {:?}",
                 100.0 * stats.pick_rate(),
                 100.0 * stats.place_rate(),
+                100.0 * stats.step_pick_rate(),
+                100.0 * stats.step_place_rate(),
+                stats.step_attempts,
                 100.0 * stats.zdrop as f64 / stats.episodes.max(1) as f64,
                 1000.0 * stats.median_slip,
                 t.elapsed().as_secs_f64(),

@@ -36,6 +36,15 @@ pub struct ScenarioStats {
     pub labels: BTreeMap<String, usize>,
     /// Median in-hand slip over successful picks (m).
     pub median_slip: f64,
+    /// Steps whose pick was attempted (over all episodes; a failed step ends its episode).
+    #[serde(default)]
+    pub step_attempts: usize,
+    /// Steps whose pick succeeded.
+    #[serde(default)]
+    pub step_picks: usize,
+    /// Steps whose pick and place succeeded.
+    #[serde(default)]
+    pub step_places: usize,
 }
 
 impl ScenarioStats {
@@ -47,6 +56,17 @@ impl ScenarioStats {
     /// Place rate conditional on the pick (EDF's convention).
     pub fn place_rate(&self) -> f64 {
         self.places as f64 / self.picks.max(1) as f64
+    }
+
+    /// Pick rate per attempted step (differs from [`Self::pick_rate`] for multi-step tasks,
+    /// where a failed place ends the episode before its later picks).
+    pub fn step_pick_rate(&self) -> f64 {
+        self.step_picks as f64 / self.step_attempts.max(1) as f64
+    }
+
+    /// Place rate per step, conditional on the step's pick.
+    pub fn step_place_rate(&self) -> f64 {
+        self.step_places as f64 / self.step_picks.max(1) as f64
     }
 }
 
@@ -106,6 +126,17 @@ pub fn calibrate_scenario(
         zdrop: outcomes.iter().filter(|o| o.zdrop_success()).count(),
         labels,
         median_slip: slips.get(slips.len() / 2).copied().unwrap_or(f64::NAN),
+        step_attempts: outcomes.iter().map(|o| o.steps.len()).sum(),
+        step_picks: outcomes
+            .iter()
+            .flat_map(|o| &o.steps)
+            .filter(|s| s.pick.success())
+            .count(),
+        step_places: outcomes
+            .iter()
+            .flat_map(|o| &o.steps)
+            .filter(|s| s.success())
+            .count(),
     };
     Ok((stats, outcomes))
 }
