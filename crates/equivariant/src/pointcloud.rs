@@ -164,12 +164,14 @@ fn cell_key(
 }
 
 /// Voxel-grid downsampling: points are binned into axis-aligned cubes of side `voxel_size`
-/// (voxel `floor(x / voxel_size)`), and each occupied voxel becomes one point at the mean of its
-/// points' positions, with the mean of their colors.
+/// anchored at the cloud's minimum corner `m` (voxel `floor((x − m) / voxel_size)`, as the
+/// reference's `edf_interface` voxel filter, method.md §5), and each occupied voxel becomes one
+/// point at the mean of its points' positions, with the mean of their colors.
 ///
-/// `colors` is either empty or has one entry per point. Output voxels are ordered by their integer
-/// voxel key (lexicographic in x, y, z), so the result does not depend on the input order except
-/// through floating-point summation order, which follows input order within each voxel.
+/// Anchoring at the minimum corner makes the result translation-equivariant, and keeps a flat
+/// surface in one layer: with a grid anchored at the origin, a table top rendered at
+/// `z = 0 ± 1e-7` straddles a voxel boundary and every table voxel is doubled.
+///
 pub fn voxel_downsample(
     positions: &[[f64; 3]],
     colors: &[[f64; 3]],
@@ -185,10 +187,19 @@ pub fn voxel_downsample(
             got: colors.len(),
         });
     }
+    let mut lo = [f64::INFINITY; 3];
+    for p in positions {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+        }
+    }
     let mut keyed = positions
         .iter()
         .enumerate()
-        .map(|(i, p)| Ok((cell_key("positions", i, p, voxel_size)?, i)))
+        .map(|(i, p)| {
+            let rel = [p[0] - lo[0], p[1] - lo[1], p[2] - lo[2]];
+            Ok((cell_key("positions", i, &rel, voxel_size)?, i))
+        })
         .collect::<Result<Vec<_>, PointCloudError>>()?;
     // Stable order inside a voxel: (key, index) is unique, so an unstable sort is deterministic.
     keyed.sort_unstable();

@@ -169,11 +169,15 @@ fn voxel_downsample_matches_brute_force_means() {
         .collect();
     let vs = 0.07;
     let got = voxel_downsample(&pts, &cols, vs).unwrap();
-    // Brute force: group by voxel key with a sorted map.
+    // Brute force: group by voxel key (grid anchored at the minimum corner) with a sorted map.
+    let lo: [f64; 3] =
+        std::array::from_fn(|a| pts.iter().map(|p| p[a]).fold(f64::INFINITY, f64::min));
     let mut groups: std::collections::BTreeMap<[i64; 3], Vec<usize>> = Default::default();
     for (i, p) in pts.iter().enumerate() {
         groups
-            .entry(p.map(|c| (c / vs).floor() as i64))
+            .entry(std::array::from_fn(|a| {
+                ((p[a] - lo[a]) / vs).floor() as i64
+            }))
             .or_default()
             .push(i);
     }
@@ -186,6 +190,36 @@ fn voxel_downsample_matches_brute_force_means() {
             let mc = idx.iter().map(|&i| cols[i][a]).sum::<f64>() / idx.len() as f64;
             assert!((got.positions[v][a] - mp).abs() < 1e-12);
             assert!((got.colors[v][a] - mc).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn voxel_grid_is_anchored_at_the_minimum_corner() {
+    // A 10 × 10 cm table top rendered at z = 0 ± 2e-7: one layer of 100 voxels, not two.
+    // The corner point fixes the grid's anchor at (0, 0, -2e-7); the others lie in five rows per
+    // voxel and axis, 1.9 mm apart, clear of the voxel boundaries.
+    let mut pts = vec![[0.0, 0.0, -2e-7]];
+    for i in 0..50 {
+        for j in 0..50 {
+            let z = if (i + j) % 2 == 0 { -2e-7 } else { 1e-7 };
+            let at = |k: usize| (k / 5) as f64 * 0.01 + (k % 5) as f64 * 0.0019 + 0.0003;
+            pts.push([at(i), at(j), z]);
+        }
+    }
+    let v = voxel_downsample(&pts, &[], 0.01).unwrap();
+    assert_eq!(v.positions.len(), 100);
+    // Translation-equivariant: shifting the cloud shifts the voxel means.
+    let shift = [0.0037, -0.0051, 0.0123];
+    let moved: Vec<[f64; 3]> = pts
+        .iter()
+        .map(|p| std::array::from_fn(|a| p[a] + shift[a]))
+        .collect();
+    let w = voxel_downsample(&moved, &[], 0.01).unwrap();
+    assert_eq!(w.positions.len(), v.positions.len());
+    for (a, b) in v.positions.iter().zip(&w.positions) {
+        for k in 0..3 {
+            assert!((a[k] + shift[k] - b[k]).abs() < 1e-12, "{a:?} {b:?}");
         }
     }
 }
