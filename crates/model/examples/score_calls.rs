@@ -7,6 +7,9 @@
 //! Calls run in inference mode (`edf_equivariant::nn::no_grad`), as the sampler's
 //! `ModelScoreField` does; a fourth argument `grad` runs them with autodiff tracking instead.
 //!
+//! `EDF_PLACE_FPS=<ratio>` replaces the place preset's FPS ratio of the query points (a what-if
+//! for the preset's cost, not the preset).
+//!
 //! `cargo run --profile bench -p edf-model --example score_calls -- <pick|place> <low|high> [calls] [grad]`
 
 use std::time::Instant;
@@ -14,7 +17,7 @@ use std::time::Instant;
 use candle_core::{DType, Device};
 use edf_equivariant::nn::{SeededVarMap, no_grad};
 use edf_lie::{Se3, So3};
-use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task};
+use edf_model::{Cloud, EdfModel, ModelConfig, Preset, QueryConfig, Resolution, Task};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -77,7 +80,12 @@ fn main() {
         .get(2)
         .map_or(50, |s| s.parse().expect("calls: a count"));
     let grad = args.get(3).is_some_and(|s| s == "grad");
-    let cfg = ModelConfig::preset(Preset::Cpu, task, res);
+    let mut cfg = ModelConfig::preset(Preset::Cpu, task, res);
+    if let (Ok(r), QueryConfig::Grasp { fps_ratio, .. }) =
+        (std::env::var("EDF_PLACE_FPS"), &mut cfg.query)
+    {
+        *fps_ratio = r.parse().expect("EDF_PLACE_FPS: a ratio");
+    }
     let vars = SeededVarMap::new(0);
     let model =
         EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).expect("preset builds");

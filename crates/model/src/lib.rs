@@ -21,6 +21,12 @@
 //! *physical* score exactly right-equivariant for any `A` (method.md §11 item 2); the
 //! reference's `q/L` is [`OrbitalLever::Reference`].
 //!
+//! **Inference.** [`ModelScoreField`] and [`ModelEnergyField`] evaluate inside
+//! [`edf_equivariant::nn::no_grad`] (detached parameters, no backprop graph, forward-only fast
+//! paths; the same values as [`EdfModel::scores`] to f32 round-off). Callers that only sample can
+//! also encode inside it (`no_grad(|| model.encode_scene(..))`) so the encoded scene holds no
+//! graph of the encoder.
+//!
 //! **Conventions.** Poses `g = (R, p)` are [`edf_lie::Se3`]; scores are body-frame, rotation
 //! first `(ω, ν)`. Inside the model, lengths are in the internal unit
 //! (`PreprocessConfig::unit_per_metre`, 100 = cm as the reference); at the sampler boundary they
