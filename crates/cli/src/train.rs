@@ -245,16 +245,22 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             }
         };
     explicit(args.demos, wanted.demos, have.demos, "--demos", &mut clash);
-    explicit(
-        args.steps,
-        wanted.score_steps,
-        have.score_steps,
-        "--steps",
-        &mut clash,
-    );
-    explicit(
-        args.critic_steps.or(args.steps),
-        wanted.critic_steps,
+    // Step counts may grow (the run continues: every step's random draws depend only on the
+    // seed and the step index, so the result equals a run started with the larger count).
+    let mut grown = have.clone();
+    let grow = |given: Option<u64>, have: u64, flag: &str, clash: &mut Vec<String>| match given {
+        Some(want) if want < have => {
+            clash.push(format!(
+                "{flag} {want} (run: {have}; step counts can only grow)"
+            ));
+            have
+        }
+        Some(want) => want,
+        None => have,
+    };
+    grown.score_steps = grow(args.steps, have.score_steps, "--steps", &mut clash);
+    grown.critic_steps = grow(
+        args.critic_steps,
         have.critic_steps,
         "--critic-steps",
         &mut clash,
@@ -272,7 +278,18 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             clash.join(", ")
         );
     }
-    Ok(have)
+    if grown != have {
+        eprintln!(
+            "extending {}: score models {} → {} steps, critics {} → {} steps",
+            run.root().display(),
+            have.score_steps,
+            grown.score_steps,
+            have.critic_steps,
+            grown.critic_steps
+        );
+        run.write_info(&grown)?;
+    }
+    Ok(grown)
 }
 
 /// Loads the run's dataset, generating it first when it is missing.
@@ -479,6 +496,7 @@ fn train_model(
     let (mcfg, tcfg) = model_configs(info, id, args.checkpoint_every);
     let dir = run.model_dir(id);
     let mut trainer = if dir.join(MANIFEST).exists() {
+        extend_checkpoint(&dir, &tcfg)?;
         let tr = Trainer::resume(&dir).with_context(|| {
             format!(
                 "resuming {id} from {} (delete the directory to retrain it)",
@@ -578,6 +596,26 @@ fn train_model(
         dir.join("loss.png").display()
     );
     Ok(())
+}
+
+/// When the run's step count grew, raises the step count recorded in the checkpoint's
+/// manifest (nothing else may differ), so that the trainer resumes towards the new count.
+fn extend_checkpoint(dir: &Path, tcfg: &TrainConfig) -> Result<()> {
+    let mut m = read_manifest(dir)?;
+    if m.train.steps >= tcfg.steps {
+        return Ok(());
+    }
+    let same = TrainConfig {
+        steps: tcfg.steps,
+        checkpoint_every: tcfg.checkpoint_every,
+        ..m.train.clone()
+    } == *tcfg;
+    if !same {
+        // Reported by the configuration check after the resume.
+        return Ok(());
+    }
+    m.train.steps = tcfg.steps;
+    write_atomic(&dir.join(MANIFEST), &serde_json::to_vec_pretty(&m)?)
 }
 
 /// Runs `edf export`: parameter-only copies of the six models of a run, with `run.json`.

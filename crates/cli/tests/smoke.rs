@@ -49,13 +49,13 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
     // A finished run resumes as a no-op; other settings are refused, naming run.json.
     run(&args(&out)).expect("resume of a finished run");
     let mut other = args(&out);
-    other.steps = Some(2);
+    other.seed = 8;
     let err = run(&other).unwrap_err().to_string();
     assert!(
-        err.contains("run.json") && err.contains("--steps 2"),
+        err.contains("run.json") && err.contains("--seed 8"),
         "{err}"
     );
-    other = args(&out);
+    let mut other = args(&out);
     other.only = vec!["pick-medium".into()];
     assert!(run(&other).unwrap_err().to_string().contains("pick-medium"));
     // Export drops the optimizer state and still loads as a full model set.
@@ -103,4 +103,16 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
     )
     .unwrap();
     assert_eq!(json["scenarios"][0]["episodes"], 1, "{json}");
+
+    // Training longer continues the run; step counts never shrink.
+    let mut longer = args(&out);
+    longer.steps = Some(2);
+    longer.only = vec!["pick-low".into()];
+    run(&longer).expect("extending pick-low to two steps");
+    let d = r.model_dir(ModelId::all()[0]);
+    let metrics = std::fs::read_to_string(d.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 2);
+    assert_eq!(r.read_info().unwrap().score_steps, 2);
+    let err = run(&args(&out)).unwrap_err().to_string();
+    assert!(err.contains("can only grow"), "{err}");
 }

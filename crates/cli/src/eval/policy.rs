@@ -149,11 +149,15 @@ fn encode(
     let p = &m.config().preprocess;
     let s = preprocess_scene(scene, p).with_context(|| format!("{what}: scene cloud"))?;
     let g = preprocess_grasp(grasp, p).with_context(|| format!("{what}: grasp cloud"))?;
-    let es = m
-        .encode_scene(&s, rng)
-        .with_context(|| format!("{what}: encoding the scene"))?;
-    let eg = m
-        .encode_grasp(&g, rng)
-        .with_context(|| format!("{what}: encoding the grasp"))?;
+    // Inference mode: detached parameters, no backprop graph kept alive by the encodings.
+    let (es, eg) = edf_equivariant::nn::no_grad(|| -> Result<_> {
+        let es = m
+            .encode_scene(&s, rng)
+            .with_context(|| format!("{what}: encoding the scene"))?;
+        let eg = m
+            .encode_grasp(&g, rng)
+            .with_context(|| format!("{what}: encoding the grasp"))?;
+        Ok((es, eg))
+    })?;
     Ok((es, eg))
 }
