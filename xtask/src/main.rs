@@ -68,7 +68,17 @@ fn ci() -> Result<(), String> {
 
 /// Runs `edf <cmd> <rest>` from an optimized build of the CLI crate.
 fn edf(cmd: &str, rest: &[String]) -> Result<(), String> {
-    let mut args = vec!["run", "--release", "--quiet", "-p", "edf-cli", "--bin", "edf", "--", cmd];
+    let mut args = vec![
+        "run",
+        "--release",
+        "--quiet",
+        "-p",
+        "edf-cli",
+        "--bin",
+        "edf",
+        "--",
+        cmd,
+    ];
     args.extend(rest.iter().map(String::as_str));
     cargo(&args)
 }
