@@ -7,7 +7,7 @@
 //!   models/pick-low/         one directory per model (ModelRole::ALL):
 //!     checkpoint.json        edf_model::train::CheckpointManifest (full model + train config)
 //!     step_XXXXXXXX.safetensors   parameters (+ Adam state in training runs)
-//!     metrics.jsonl          one TrainEvent::Step per line
+//!     metrics.jsonl          one line per step: step, example, loss, angular, linear, steps_per_second
 //!     loss.png               the loss curve
 //!   models/pick-high/ … models/place-critic/
 //!   eval/                    reports of `edf eval`

@@ -238,13 +238,9 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     if have.seed != wanted.seed {
         clash.push(format!("--seed {} (run: {})", wanted.seed, have.seed));
     }
-    let explicit =
-        |given: Option<u64>, want: u64, have: u64, flag: &str, clash: &mut Vec<String>| {
-            if given.is_some() && want != have {
-                clash.push(format!("{flag} {want} (run: {have})"));
-            }
-        };
-    explicit(args.demos, wanted.demos, have.demos, "--demos", &mut clash);
+    if args.demos.is_some() && wanted.demos != have.demos {
+        clash.push(format!("--demos {} (run: {})", wanted.demos, have.demos));
+    }
     // Step counts may grow (the run continues: every step's random draws depend only on the
     // seed and the step index, so the result equals a run started with the larger count).
     let mut grown = have.clone();
@@ -396,7 +392,8 @@ pub fn examples(ds: &Dataset, id: ModelId, cfg: &ModelConfig) -> Result<Vec<Trai
         .collect()
 }
 
-/// One `metrics.jsonl` line.
+/// One `metrics.jsonl` line: the fields of a [`TrainEvent::Step`], untagged, so the file's
+/// format does not follow the event enum's serde representation.
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Metric {
     step: u64,
