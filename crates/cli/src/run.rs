@@ -182,6 +182,15 @@ pub struct RunInfo {
     /// the observations at evaluation (the clouds' density must match).
     #[serde(default = "default_camera")]
     pub camera: [usize; 2],
+    /// Adam learning rate of every model (runs written before this field existed used the
+    /// reference's 3e-4).
+    #[serde(default = "reference_lr")]
+    pub lr: f64,
+}
+
+/// The reference's Adam learning rate, 3e-4 (method.md §5).
+pub fn reference_lr() -> f64 {
+    edf_model::AdamConfig::default().lr
 }
 
 /// The cameras' default resolution, 320 × 240 (`edf_sim::camera::RenderConfig::default`).
@@ -323,6 +332,7 @@ mod tests {
             score_steps: 100,
             critic_steps: 50,
             camera: [64, 48],
+            lr: 1e-3,
         };
         run.write_info(&info).unwrap();
         assert_eq!(run.read_info().unwrap(), info);

@@ -24,7 +24,7 @@ use edf_model::{ModelConfig, TrainConfig, Trainer, TrainingExample};
 use edf_sim::demo::episode_demos;
 use edf_sim::gripper::Gripper;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::checkpoint::read_manifest;
 use crate::plot::{PlotSpec, Series, line_plot, moving_average};
@@ -58,6 +58,14 @@ pub struct TrainArgs {
     /// processes share the models of one run.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
+    /// Models trained at the same time, each on its own share of the CPU threads [default:
+    /// the number of CPU cores, at most the number of models]. Two one-thread jobs on two cores
+    /// train about twice as fast as one two-thread job (docs/PERFORMANCE.md).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Adam learning rate of every model [default: the preset's, see `default_lr`].
+    #[arg(long)]
+    pub lr: Option<f64>,
     /// Write a checkpoint every this many steps (and at the end).
     #[arg(long, default_value_t = 25)]
     pub checkpoint_every: u64,
@@ -97,7 +105,16 @@ pub struct ExportArgs {
 pub fn default_steps(preset: PresetName) -> u64 {
     match preset {
         PresetName::Reference => 2010,
-        PresetName::Cpu => 400,
+        PresetName::Cpu => 500,
+    }
+}
+
+/// Adam learning rate when `--lr` is not given: the reference's for the reference preset; for
+/// the cpu preset the rate chosen by measurement for its shorter schedule (docs/PERFORMANCE.md).
+pub fn default_lr(preset: PresetName) -> f64 {
+    match preset {
+        PresetName::Reference => crate::run::reference_lr(),
+        PresetName::Cpu => 5e-3,
     }
 }
 
@@ -121,6 +138,7 @@ pub fn model_configs(
         ),
     };
     t.checkpoint_every = checkpoint_every;
+    t.adam.lr = info.lr;
     (m, t)
 }
 
@@ -188,15 +206,82 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let dataset = ensure_dataset(&run, &info, args.quiet)?;
     let total = Instant::now();
-    for id in only {
-        train_model(&run, &info, id, &dataset, args)?;
-    }
+    train_all(&run, &info, only, &dataset, args)?;
     eprintln!(
         "done in {:.1} min: evaluate with `cargo xtask eval --run {}`",
         total.elapsed().as_secs_f64() / 60.0,
         out.display()
     );
     Ok(())
+}
+
+/// Trains `ids` with `--jobs` worker threads, each taking the next untrained model from a
+/// queue (score models first: they take the longest) and running it inside its own rayon pool
+/// of `cores / jobs` threads. After a failure no worker starts another model; the first error
+/// is returned once every running model has stopped (each keeps its last good checkpoint).
+fn train_all(
+    run: &RunDir,
+    info: &RunInfo,
+    mut ids: Vec<ModelId>,
+    ds: &Dataset,
+    args: &TrainArgs,
+) -> Result<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = args.jobs.unwrap_or(cores).clamp(1, ids.len().max(1));
+    if args.jobs == Some(0) {
+        bail!("--jobs 0: expected at least 1");
+    }
+    if jobs == 1 {
+        let multi = MultiProgress::new();
+        for id in ids {
+            train_model(run, info, id, ds, args, &multi)?;
+        }
+        return Ok(());
+    }
+    // Score models before critics (stable: pick before place within each role).
+    ids.sort_by_key(|id| id.role.resolution().is_none());
+    let threads = (cores / jobs).max(1);
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(ids));
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let multi = MultiProgress::new();
+    let errors: Vec<anyhow::Error> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..jobs)
+            .map(|w| {
+                let (queue, stop, multi) = (&queue, &stop, &multi);
+                scope.spawn(move || -> Result<()> {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .thread_name(move |i| format!("train-{w}-{i}"))
+                        .build()
+                        .context("starting a training thread pool")?;
+                    loop {
+                        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                            return Ok(());
+                        }
+                        let Some(id) = queue.lock().expect("queue lock").pop_front() else {
+                            return Ok(());
+                        };
+                        if let Err(e) = pool.install(|| train_model(run, info, id, ds, args, multi))
+                        {
+                            stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                            return Err(e);
+                        }
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .filter_map(|h| match h.join() {
+                Ok(r) => r.err(),
+                Err(_) => Some(anyhow::anyhow!("a training thread panicked")),
+            })
+            .collect()
+    });
+    match errors.into_iter().next() {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// The run description: from the arguments for a new run; for an existing one, the stored
@@ -211,7 +296,11 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         score_steps,
         critic_steps: args.critic_steps.unwrap_or(score_steps.div_ceil(2)),
         camera: args.camera.unwrap_or_else(crate::run::default_camera),
+        lr: args.lr.unwrap_or(default_lr(args.preset)),
     };
+    if !(wanted.lr.is_finite() && wanted.lr > 0.0 && wanted.lr < 1.0) {
+        bail!("--lr {}: expected a learning rate in (0, 1)", wanted.lr);
+    }
     if wanted.demos == 0 || wanted.score_steps == 0 || wanted.critic_steps == 0 {
         bail!("--demos, --steps and --critic-steps must be at least 1");
     }
@@ -266,6 +355,9 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             "--camera {}x{} (run: {}x{})",
             wanted.camera[0], wanted.camera[1], have.camera[0], have.camera[1]
         ));
+    }
+    if args.lr.is_some() && wanted.lr != have.lr {
+        clash.push(format!("--lr {} (run: {})", wanted.lr, have.lr));
     }
     if !clash.is_empty() {
         bail!(
@@ -483,12 +575,20 @@ fn prune_checkpoints(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// A line for the user: above the progress bars when they are drawn, else on stderr.
+fn say(multi: &MultiProgress, line: String) {
+    if multi.is_hidden() || multi.println(&line).is_err() {
+        eprintln!("{line}");
+    }
+}
+
 fn train_model(
     run: &RunDir,
     info: &RunInfo,
     id: ModelId,
     ds: &Dataset,
     args: &TrainArgs,
+    multi: &MultiProgress,
 ) -> Result<()> {
     let (mcfg, tcfg) = model_configs(info, id, args.checkpoint_every);
     let dir = run.model_dir(id);
@@ -518,7 +618,7 @@ fn train_model(
     let done = trainer.steps_done();
     let steps = trainer.config().steps;
     if done >= steps {
-        eprintln!("{id}: already trained ({done} steps)");
+        say(multi, format!("{id}: already trained ({done} steps)"));
         return Ok(());
     }
     let data = examples(ds, id, &mcfg)?;
@@ -527,7 +627,7 @@ fn train_model(
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(steps)
+        multi.add(ProgressBar::new(steps))
     };
     bar.set_style(style(
         "{prefix:12} [{bar:30}] {pos}/{len} {msg} {elapsed} eta {eta}",
@@ -586,11 +686,15 @@ fn train_model(
     }
     let recent = &metrics[metrics.len().saturating_sub(50)..];
     let mean = recent.iter().map(|m| m.loss).sum::<f64>() / recent.len().max(1) as f64;
-    eprintln!(
-        "{id}: {steps} steps in {:.1} min (this session), mean loss of the last {} steps {mean:.4}; {}",
-        started.elapsed().as_secs_f64() / 60.0,
-        recent.len(),
-        dir.join("loss.png").display()
+    say(
+        multi,
+        format!(
+            "{id}: {steps} steps in {:.1} min (this session), mean loss of the last {} steps \
+             {mean:.4}; {}",
+            started.elapsed().as_secs_f64() / 60.0,
+            recent.len(),
+            dir.join("loss.png").display()
+        ),
     );
     Ok(())
 }

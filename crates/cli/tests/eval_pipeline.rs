@@ -19,6 +19,7 @@ fn tiny_run(root: &Path) -> RunDir {
         score_steps: 1,
         critic_steps: 1,
         camera: [64, 48],
+        lr: edf_cli::run::reference_lr(),
     };
     run.write_info(&info).unwrap();
     for id in ModelId::all() {

@@ -20,6 +20,8 @@ fn args(out: &Path) -> TrainArgs {
         steps: Some(1),
         critic_steps: Some(1),
         only: Vec::new(),
+        jobs: None,
+        lr: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,

@@ -235,6 +235,13 @@ fn fill_radius(r0: f64, pool: &[f64]) -> Vec<f64> {
     r
 }
 
+/// How far (cm, along z) the reference's end-effector frame, the Panda hand frame, sits behind
+/// the TCP frame our demonstrations, grasp clouds and poses use (`fixtures/gripper`: TCP
+/// 0.105 m in front of the palm). The presets express the reference's e-frame constants (pick
+/// query points at z = 10.5 cm, place crop z ≥ 8 cm) in the TCP frame by subtracting it, so the
+/// query points sit between the fingertips and the crop removes the palm as in the reference.
+pub const REFERENCE_HAND_TO_TCP_CM: f64 = 10.5;
+
 impl ModelConfig {
     /// A preset for `task` and `resolution`.
     ///
@@ -242,7 +249,9 @@ impl ModelConfig {
     ///   embeddings `32/16/8` on the two fine scales and `64/32/16` on the two coarse ones,
     ///   4 heads, 4 scales, U-Net radius 3 cm, pool 0.2 (low-res) / 0.25 (high-res), key-field
     ///   radii 5, 10, 20, ∞ cm (low-res) or 3.5, 5, 6.5, 8 cm (high-res pick), time embedding
-    ///   `[256, 128, 64]`, `L = 15 cm`, `A = 2.5`).
+    ///   `[256, 128, 64]`, `L = 15 cm`, `A = 2.5`). End-effector-frame constants are shifted
+    ///   into the TCP frame by [`REFERENCE_HAND_TO_TCP_CM`]: pick queries `(±0.5, ±0.5, 0)` cm,
+    ///   place crop `z ∈ [−2.5, 89.5]` cm.
     /// * `Cpu`: the same method and scales with every width shrunk: features
     ///   `16x0e+8x1e+4x2e`, embeddings `8/4/2` and `16/8/4`, 2 heads, radial MLPs
     ///   `[16, 16]`/`[32, 16]` wide, time embedding `[32, 32, 16]`, length encoding 16, 8 averaged
@@ -313,15 +322,18 @@ impl ModelConfig {
         };
         let query = match task {
             Task::Pick => QueryConfig::Static {
-                points: vec![[0.5, 0.5, 10.5], [-0.5, -0.5, 10.5]],
+                points: vec![
+                    [0.5, 0.5, 10.5 - REFERENCE_HAND_TO_TCP_CM],
+                    [-0.5, -0.5, 10.5 - REFERENCE_HAND_TO_TCP_CM],
+                ],
             },
             Task::Place => {
                 let gpool = vec![0.25; 4];
                 let gr = fill_radius(3.0, &gpool);
                 QueryConfig::Grasp {
                     crop: Some(BoxBounds {
-                        min: [-30.0, -30.0, 8.0],
-                        max: [30.0, 30.0, 100.0],
+                        min: [-30.0, -30.0, 8.0 - REFERENCE_HAND_TO_TCP_CM],
+                        max: [30.0, 30.0, 100.0 - REFERENCE_HAND_TO_TCP_CM],
                     }),
                     fps_ratio: if cpu { 0.05 } else { 0.1 },
                     encoder: EncoderConfig {

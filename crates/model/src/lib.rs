@@ -61,8 +61,8 @@ pub mod train;
 
 pub use config::{
     AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, ModelKind,
-    OrbitalLever, PreprocessConfig, Preset, QueryConfig, Resolution, Task, TimeEmbeddingConfig,
-    TrainConfig,
+    OrbitalLever, PreprocessConfig, Preset, QueryConfig, REFERENCE_HAND_TO_TCP_CM, Resolution,
+    Task, TimeEmbeddingConfig, TrainConfig,
 };
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};

@@ -60,7 +60,8 @@ fn main() {
                 &|t| placed * t.inverse(),
                 Some(&mut trace),
             )
-            .expect("eval");
+            .expect("eval")
+            .0;
         let obj = s.step.object;
         let label = out
             .pick

@@ -380,7 +380,8 @@ pub fn run_episode(
             .into_inner()
             .transpose()
             .with_context(|| format!("episode {ep} step {k}: place"))?;
-        let outcome = outcome.with_context(|| format!("episode {ep} step {k}: evaluator"))?;
+        let (outcome, poses_after) =
+            outcome.with_context(|| format!("episode {ep} step {k}: evaluator"))?;
         let place_time = place
             .as_ref()
             .map_or(Duration::ZERO, |p| p.sample.total_time() + p.observe);
@@ -422,7 +423,6 @@ pub fn run_episode(
             outcome: StepVerdict::new(&outcome),
         });
         let ok = outcome.success();
-        let final_pose = outcome.place.as_ref().map(|p| p.final_pose);
         outcomes.push(outcome);
         if ctx.mcap {
             let pre = &ctx.policy.pick.low.config().preprocess;
@@ -449,9 +449,10 @@ pub fn run_episode(
         if !ok {
             break;
         }
-        // Later steps see this object where the physics left it.
-        if let Some(v) = final_pose {
-            scene.objects[obj].pose = pose7::from_vec7(&v);
+        // Later steps see every object where the physics left it (the placed one and any the
+        // step nudged).
+        for (o, p) in scene.objects.iter_mut().zip(poses_after) {
+            o.pose = p;
         }
     }
     if let (Some(dir), true) = (&ctx.out_dir, ctx.mcap) {

@@ -10,7 +10,7 @@
 //! Langevin cascade of `edf-sampler` (low model, then high model), ranks the final samples
 //! with the critic and executes the lowest-energy kept pose with
 //! `edf_sim::eval::Evaluator::evaluate_step_with`. Bowls-on-dishes runs its three steps in
-//! turn, each later step seeing the earlier bowls where the physics left them.
+//! turn, each later step seeing every object where the physics left it.
 //!
 //! The report ([`report`]): `report.{md,csv,json}` with pick success, place success given
 //! pick, total, each with a 95 % Wilson interval ([`stats`]), per scenario; the failure labels
@@ -39,7 +39,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use edf_sampler::{RankConfig, Sampler, SamplerConfig, SchedulePreset};
+use edf_sampler::{InitialPoses, RankConfig, Sampler, SamplerConfig, SchedulePreset};
 use edf_sim::camera::{CameraRig, RenderConfig};
 use edf_sim::demo::workspace;
 use edf_sim::eval::{EvalParams, Evaluator};
@@ -56,6 +56,9 @@ use report::{EvalSettings, Report};
 
 /// Where the shipped checkpoints live (relative to the repository root).
 pub const SHIPPED_DIR: &str = "fixtures/checkpoints";
+
+/// Default of `--initial-height`: the reference's simulation seed, 0.3 m above the table top.
+pub const DEFAULT_INITIAL_HEIGHT_M: f64 = 0.3;
 
 /// Arguments of `edf eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -91,6 +94,12 @@ pub struct EvalArgs {
     /// Langevin steps per schedule piece instead of the preset's (same time ranges).
     #[arg(long)]
     pub langevin_steps: Option<usize>,
+    /// Height (metres above the table top, world z) of the pose every sample starts from
+    /// (identity rotation over the table centre). The reference's simulation seed
+    /// `(0, 0, 0.8)` m sits 0.3 m above its table, whose top is near z = 0.5 m there; ours is
+    /// at z = 0.
+    #[arg(long, default_value_t = DEFAULT_INITIAL_HEIGHT_M)]
+    pub initial_height: f64,
     /// Pick poses sampled per step (the paper: 20).
     #[arg(long, default_value_t = 20)]
     pub pick_samples: usize,
@@ -138,6 +147,7 @@ impl EvalArgs {
             seed: 0,
             schedule: "simulation".into(),
             langevin_steps: None,
+            initial_height: DEFAULT_INITIAL_HEIGHT_M,
             pick_samples: 20,
             place_samples: 10,
             drop_lowest: None,
@@ -196,6 +206,15 @@ pub fn sampler_config(args: &EvalArgs) -> Result<SamplerConfig> {
             }
         }
     }
+    if !(args.initial_height.is_finite() && (0.0..=2.0).contains(&args.initial_height)) {
+        bail!(
+            "--initial-height {}: expected a height above the table in metres, in [0, 2]",
+            args.initial_height
+        );
+    }
+    cfg.initial = InitialPoses::Fixed {
+        pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, args.initial_height],
+    };
     cfg.record_every = (!args.no_mcap).then_some(args.record_every);
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("sampler configuration: {e}"))?;
@@ -437,6 +456,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         critic_steps: info.critic_steps,
         schedule: args.schedule.clone(),
         langevin_steps,
+        initial_height_m: args.initial_height,
         pick_samples: args.pick_samples,
         place_samples: args.place_samples,
         drop_lowest: rank.drop_lowest,

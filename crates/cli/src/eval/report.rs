@@ -39,6 +39,8 @@ pub struct EvalSettings {
     pub schedule: String,
     /// Langevin steps per episode step and stage (pick or place), both cascade stages.
     pub langevin_steps: usize,
+    /// Height above the table of the pose every sample starts from (metres).
+    pub initial_height_m: f64,
     /// Pick poses sampled per step.
     pub pick_samples: usize,
     /// Place poses sampled per step.
@@ -169,7 +171,7 @@ impl Report {
         let _ = writeln!(
             s,
             "Run `{}` ({} preset, {} score-model steps, {} critic steps); sampler `{}` \
-             ({} Langevin steps per pick or place, both cascade stages), {} pick / {} place samples, critic ranking drops \
+             ({} Langevin steps per pick or place, both cascade stages, from {} m above the table), {} pick / {} place samples, critic ranking drops \
              the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
              {}×{}; {} threads on {}.\n",
             st.run,
@@ -178,6 +180,7 @@ impl Report {
             st.critic_steps,
             st.schedule,
             st.langevin_steps,
+            st.initial_height_m,
             st.pick_samples,
             st.place_samples,
             st.drop_lowest,
@@ -285,6 +288,7 @@ mod tests {
             critic_steps: 5,
             schedule: "simulation".into(),
             langevin_steps: 1000,
+            initial_height_m: 0.3,
             pick_samples: 20,
             place_samples: 10,
             drop_lowest: 2,

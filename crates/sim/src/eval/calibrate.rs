@@ -393,7 +393,7 @@ fn control_trial(
                     pose(o.pose.rotation, Vector3::new(xy.x, xy.y, 0.005 - lowest))
                 }
             };
-            let out = ev.evaluate_step_with(
+            let (out, _) = ev.evaluate_step_with(
                 &spec,
                 &scene,
                 0,

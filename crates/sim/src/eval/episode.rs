@@ -351,7 +351,9 @@ impl Evaluator {
     /// Like [`Evaluator::evaluate_step`], but the place TCP pose is computed from the
     /// measured in-hand transform (object pose in the TCP frame after the pick), as EDF's
     /// oracles did: `place_of(tcp_obj)`. With `trace`, poses are recorded as in
-    /// [`Evaluator::evaluate_step`].
+    /// [`Evaluator::evaluate_step`]. Returns the outcome and, like [`Evaluator::evaluate_step`],
+    /// every object's pose at the end of the step (objects the step nudged included), for the
+    /// next step's scene.
     ///
     /// # Errors
     /// As [`Evaluator::evaluate_step`].
@@ -363,18 +365,16 @@ impl Evaluator {
         pick_tcp: &Isometry3<f64>,
         place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
         trace: Option<&mut Trace>,
-    ) -> Result<StepOutcome, EvalError> {
-        Ok(self
-            .run_step(
-                spec,
-                scene,
-                &SceneShapes::new(scene)?,
-                step,
-                pick_tcp,
-                place_of,
-                trace,
-            )?
-            .0)
+    ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
+        self.run_step(
+            spec,
+            scene,
+            &SceneShapes::new(scene)?,
+            step,
+            pick_tcp,
+            place_of,
+            trace,
+        )
     }
 
     #[allow(clippy::too_many_arguments)] // The public entry points wrap it.
