@@ -67,8 +67,8 @@ pub struct EvalArgs {
     /// run's task].
     #[arg(long)]
     pub task: Option<SimTask>,
-    /// Scenario: default, unseen-instances, unseen-poses, unseen-distractors, combined, or
-    /// `all` for the five in turn.
+    /// Scenario: default, unseen-instances, unseen-poses, unseen-distractors, combined, a
+    /// comma list of them, or `all` for the five in turn.
     #[arg(long, default_value = "default")]
     pub scenario: String,
     /// Episodes per scenario.
@@ -170,9 +170,19 @@ pub fn parse_scenarios(s: &str) -> Result<Vec<Scenario>> {
     if s == "all" {
         return Ok(Scenario::ALL.to_vec());
     }
-    Ok(vec![s.parse::<Scenario>().map_err(|e| {
-        anyhow::anyhow!("--scenario: {e}, or `all` for the five in turn")
-    })?])
+    let mut out: Vec<Scenario> = Vec::new();
+    for name in s.split(',').map(str::trim) {
+        let sc = name.parse::<Scenario>().map_err(|e| {
+            anyhow::anyhow!(
+                "--scenario: {e}, or `all` for the five in turn (a comma list runs several)"
+            )
+        })?;
+        if out.contains(&sc) {
+            bail!("--scenario: {name} is listed twice");
+        }
+        out.push(sc);
+    }
+    Ok(out)
 }
 
 /// Parses `--schedule`.
@@ -579,6 +589,10 @@ mod tests {
         eval: EvalArgs,
     }
 
+    fn d_initial() -> InitialPoses {
+        sampler_config(&EvalArgs::defaults()).unwrap().initial
+    }
+
     #[test]
     fn defaults_are_the_command_lines() {
         let parsed = Cli::try_parse_from(["edf"]).unwrap().eval;
@@ -587,6 +601,22 @@ mod tests {
             .unwrap()
             .eval;
         assert_eq!(parse_scenarios(&a.scenario).unwrap().len(), 5);
+        assert_eq!(
+            parse_scenarios("default, combined").unwrap(),
+            vec![Scenario::Default, Scenario::Combined]
+        );
+        assert!(parse_scenarios("default,default").is_err());
+        assert!(parse_scenarios("default,nope").is_err());
+        // The samples start 0.3 m above the table, identity rotation.
+        assert_eq!(
+            d_initial(),
+            InitialPoses::Fixed {
+                pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3]
+            }
+        );
+        let mut high = EvalArgs::defaults();
+        high.initial_height = f64::NAN;
+        assert!(sampler_config(&high).is_err());
         let cfg = sampler_config(&a).unwrap();
         assert_eq!(cfg.total_steps(), 12);
         assert_eq!(cfg.record_every, Some(10));
