@@ -337,15 +337,7 @@ impl Evaluator {
         trace: Option<&mut Trace>,
     ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
         validate_pose("place_tcp", place_tcp)?;
-        self.run_step(
-            spec,
-            scene,
-            &SceneShapes::new(scene)?,
-            step,
-            pick_tcp,
-            &|_| *place_tcp,
-            trace,
-        )
+        self.evaluate_step_with(spec, scene, step, pick_tcp, &|_| *place_tcp, trace)
     }
 
     /// Like [`Evaluator::evaluate_step`], but the place TCP pose is computed from the
