@@ -59,8 +59,7 @@ pub struct TrainArgs {
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
     /// Models trained at the same time, each on its own share of the CPU threads [default:
-    /// the number of CPU cores, at most the number of models]. Two one-thread jobs on two cores
-    /// train about twice as fast as one two-thread job (docs/PERFORMANCE.md).
+    /// the number of CPU cores, at most the number of models].
     #[arg(long)]
     pub jobs: Option<usize>,
     /// Adam learning rate of every model [default: the preset's, see `default_lr`].
