@@ -116,8 +116,7 @@ fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path)
         &s.pick_tcp,
         &|tcp_obj| placed * tcp_obj.inverse(),
         Some(&mut trace),
-    )?
-    .0;
+    )?;
     let cfg = RenderConfig {
         width: 160,
         height: 120,
