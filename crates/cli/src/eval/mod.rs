@@ -373,8 +373,8 @@ fn previous_episodes(
     };
     if comparable(&prev.settings) != comparable(settings) {
         bail!(
-            "--resume: {} was made with other settings (run, schedule, samples, ranking, seed \
-             or cameras differ); choose another --out or run without --resume",
+            "--resume: {} was made with other settings (run, schedule, start height, samples, \
+             ranking, seed or cameras differ); choose another --out or run without --resume",
             p.display()
         );
     }

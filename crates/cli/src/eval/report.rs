@@ -22,6 +22,12 @@ pub const REPORT_CSV: &str = "report.csv";
 /// See [`REPORT_JSON`].
 pub const REPORT_MD: &str = "report.md";
 
+/// The start height of reports written before `--initial-height` existed (the reference's
+/// simulation seed, 0.8 m).
+fn legacy_initial_height() -> f64 {
+    0.8
+}
+
 /// How the poses were sampled and ranked (recorded with the results).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalSettings {
@@ -39,7 +45,9 @@ pub struct EvalSettings {
     pub schedule: String,
     /// Langevin steps per episode step and stage (pick or place), both cascade stages.
     pub langevin_steps: usize,
-    /// Height above the table of the pose every sample starts from (metres).
+    /// Height above the table of the pose every sample starts from (metres). Reports written
+    /// before the option existed started at the reference's 0.8 m.
+    #[serde(default = "legacy_initial_height")]
     pub initial_height_m: f64,
     /// Pick poses sampled per step.
     pub pick_samples: usize,
