@@ -3,11 +3,13 @@
 //! 1. The dataset (`RUN/dataset/demos.mcap`): `--demos` episodes of the task's default
 //!    scenario, demo split, each step scripted and kept only when it passes the physics
 //!    evaluator (`edf_sim::demo::episode_demos`). Generated when missing, checked when present.
-//! 2. The models, in the order of [`ModelId::all`]: for each stage (pick, place) the
-//!    low-resolution and high-resolution score models and the energy critic, with
-//!    [`TrainConfig::sim`] / [`TrainConfig::critic`] and a seed derived from the run's seed and
-//!    the model's name. A progress bar per model; a checkpoint every `--checkpoint-every`
-//!    steps, with the loss history (`metrics.jsonl`) and the loss curve (`loss.png`) beside it.
+//! 2. The models: for each stage (pick, place) the low-resolution and high-resolution score
+//!    models and the energy critic, with [`TrainConfig::sim`] / [`TrainConfig::critic`], the
+//!    run's learning rate (`--lr`, default [`default_lr`]) and a seed derived from the run's seed
+//!    and the model's name. `--jobs` models train at once (score models first), each in its own
+//!    rayon pool; with one job they run in the order of [`ModelId::all`]. A progress bar per
+//!    model; a checkpoint every `--checkpoint-every` steps, with the loss history
+//!    (`metrics.jsonl`) and the loss curve (`loss.png`) beside it.
 //!
 //! An interrupted run resumes: a model whose checkpoint is complete is skipped, a partial one
 //! continues from its last checkpoint (training is deterministic per step, so the result equals
@@ -39,7 +41,7 @@ pub struct TrainArgs {
     /// Model sizes: `cpu` (sized for a 2-core machine) or `reference` (the paper's).
     #[arg(long, default_value = "cpu")]
     pub preset: PresetName,
-    /// The run directory [default: runs/<task>-<preset>-s<seed>].
+    /// The run directory [default: runs/TASK-PRESET-sSEED].
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Seed of every random choice of the run.

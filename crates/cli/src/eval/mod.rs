@@ -78,11 +78,11 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0)]
     pub first_episode: u64,
     /// The trained run directory [default: the shipped checkpoint
-    /// fixtures/checkpoints/<task>-cpu].
+    /// fixtures/checkpoints/TASK-cpu].
     #[arg(long)]
     pub run: Option<PathBuf>,
     /// Where to write the report [default: RUN/eval; for the shipped checkpoint
-    /// runs/shipped-<task>-cpu/eval].
+    /// runs/shipped-TASK-cpu/eval].
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Seed of the sampler's random streams.
