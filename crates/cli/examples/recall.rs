@@ -16,11 +16,12 @@
 
 use anyhow::{Context, Result, bail};
 use edf_cli::checkpoint::load_model;
+use edf_cli::eval::{EvalArgs, sampler_config};
 use edf_cli::run::{ModelId, Role, RunDir, Stage};
 use edf_data::StepKind;
 use edf_lie::Se3;
 use edf_model::{EdfModel, preprocess_grasp, preprocess_scene};
-use edf_sampler::{InitialPoses, Sampler, SamplerConfig, SchedulePreset, ScoreField};
+use edf_sampler::{Sampler, ScoreField};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -80,10 +81,9 @@ fn main() -> Result<()> {
         Stage::Pick => StepKind::Pick,
         Stage::Place => StepKind::Place,
     };
-    let mut cfg = SamplerConfig::preset(SchedulePreset::Simulation);
-    cfg.initial = InitialPoses::Fixed {
-        pose: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3],
-    };
+    // Exactly `edf eval`'s default schedule and start pose, without trajectory recording.
+    let mut cfg = sampler_config(&EvalArgs::defaults())?;
+    cfg.record_every = None;
     if low_only {
         cfg.stages.truncate(1);
     }
@@ -106,7 +106,7 @@ fn main() -> Result<()> {
                 &mut rng,
             )?
         };
-        let mut e: Vec<(f64, f64)> = samples
+        let e: Vec<(f64, f64)> = samples
             .poses
             .iter()
             .map(|p| errors(p, step.target_poses()))
@@ -118,7 +118,6 @@ fn main() -> Result<()> {
         };
         let (pmin, pmed) = med(&mut e.iter().map(|x| x.0).collect());
         let (rmin, rmed) = med(&mut e.iter().map(|x| x.1).collect());
-        e.clear();
         println!(
             "{k:4}  {pmin:6.1}  {pmed:6.1}  {rmin:7.1}  {rmed:7.1}  {within}/{}",
             samples.poses.len()

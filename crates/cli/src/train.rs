@@ -227,11 +227,11 @@ fn train_all(
     ds: &Dataset,
     args: &TrainArgs,
 ) -> Result<()> {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = args.jobs.unwrap_or(cores).clamp(1, ids.len().max(1));
     if args.jobs == Some(0) {
         bail!("--jobs 0: expected at least 1");
     }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = args.jobs.unwrap_or(cores).clamp(1, ids.len().max(1));
     if jobs == 1 {
         let multi = MultiProgress::new();
         for id in ids {
