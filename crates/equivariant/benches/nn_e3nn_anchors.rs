@@ -15,7 +15,9 @@
 //!
 //! Run with `RAYON_NUM_THREADS=2 cargo bench -p edf-equivariant --bench nn_e3nn_anchors`.
 //! After the timings it prints the peak heap use of one conv forward+backward (a counting
-//! global allocator wraps the system one).
+//! global allocator wraps mimalloc, set up as the `edf` binary sets it: freed memory is kept
+//! instead of being returned to the OS after 10 ms, so repeated calls do not fault their
+//! buffers back in; `MIMALLOC_PURGE_DELAY` overrides it, as for `edf`).
 
 // `criterion_group!` generates an undocumented public function.
 #![allow(missing_docs)]
@@ -31,21 +33,37 @@ use edf_equivariant::nn::{
 use edf_equivariant::pointcloud::radius_graph;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::alloc::{GlobalAlloc, Layout, System};
+use std::alloc::{GlobalAlloc, Layout};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-/// Counts live heap bytes and their peak.
+/// Counts live heap bytes and their peak, on top of mimalloc.
 struct Counting;
+
+static MI: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// `mi_option_purge_delay` in mimalloc's `mi_option_e` (v2 and v3), as in `edf`'s main.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Keeps freed memory (what `edf` does at start-up) unless `MIMALLOC_PURGE_DELAY` is set.
+fn configure_allocator() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+            // SAFETY: sets a plain integer option of the allocator, safe at any time.
+            unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+        }
+    });
+}
 
 static LIVE: AtomicUsize = AtomicUsize::new(0);
 static PEAK: AtomicUsize = AtomicUsize::new(0);
 
-// SAFETY: defers to the system allocator; only adds relaxed counters.
+// SAFETY: defers to mimalloc; only adds relaxed counters.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        // SAFETY: same contract as `System.alloc`.
-        let p = unsafe { System.alloc(l) };
+        // SAFETY: same contract as `GlobalAlloc::alloc`.
+        let p = unsafe { MI.alloc(l) };
         if !p.is_null() {
             let now = LIVE.fetch_add(l.size(), Ordering::Relaxed) + l.size();
             PEAK.fetch_max(now, Ordering::Relaxed);
@@ -53,8 +71,8 @@ unsafe impl GlobalAlloc for Counting {
         p
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as `System.dealloc`.
-        unsafe { System.dealloc(p, l) };
+        // SAFETY: same contract as `GlobalAlloc::dealloc`.
+        unsafe { MI.dealloc(p, l) };
         LIVE.fetch_sub(l.size(), Ordering::Relaxed);
     }
 }
@@ -75,6 +93,7 @@ fn randn(rng: &mut impl Rng, shape: (usize, usize)) -> Tensor {
 }
 
 fn bench_sh(c: &mut Criterion) {
+    configure_allocator();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let x = randn(&mut rng, (100_000, 3));
     c.bench_function("sh_lmax3_100k_fwd", |b| {
@@ -94,6 +113,7 @@ fn bench_sh(c: &mut Criterion) {
 }
 
 fn bench_fctp(c: &mut Criterion) {
+    configure_allocator();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let n = 20_000;
     let node: Irreps = NODE.parse().unwrap();
@@ -248,6 +268,7 @@ fn conv_setup() -> (Conv, Tensor, Tensor, EdgeIndex, f64) {
 }
 
 fn bench_conv(c: &mut Criterion) {
+    configure_allocator();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let pos: Vec<[f64; 3]> = (0..2000)
         .map(|_| [rng.random(), rng.random(), rng.random()])
@@ -306,6 +327,7 @@ fn fwd_bwd(x: &Var, f: impl Fn(&Tensor) -> Tensor) {
 }
 
 fn bench_layers(c: &mut Criterion) {
+    configure_allocator();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let n = 16_000;
     let feat: Irreps = "16x0e+8x1e+4x2e".parse().unwrap();

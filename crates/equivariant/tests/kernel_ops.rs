@@ -226,10 +226,33 @@ fn random_plans() -> Vec<FusedTp> {
             }
         }
     }
+    // e3nn's FullyConnectedTensorProduct shape (`mul2 = 1`, output multiplicities multiples of
+    // 8): the hand-vectorized f32 contraction, every output degree up to 3 (2l+1 = 1, 3, 5, 7)
+    // and channel counts that are 8, 16 and 16 + 8 wide.
+    let fc1: Vec<(usize, usize)> = vec![(8, 0), (16, 1), (8, 2), (3, 3)];
+    let fc2: Vec<(usize, usize)> = vec![(1, 0), (1, 1), (1, 2), (1, 3)];
+    let fc_out: Vec<(usize, usize)> = vec![(8, 0), (24, 1), (16, 2), (8, 3)];
+    let mut fc = Vec::new();
+    for (a, &(_, l1)) in fc1.iter().enumerate() {
+        for (b, &(_, l2)) in fc2.iter().enumerate() {
+            for (c, &(_, lo)) in fc_out.iter().enumerate() {
+                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
+                    fc.push(KernelPath {
+                        mode: PathMode::Uvw,
+                        i1: a,
+                        i2: b,
+                        i_out: c,
+                        path_weight: 0.5,
+                    });
+                }
+            }
+        }
+    }
     vec![
         FusedTp::new(&ir1, &ir2, &out_uvw, &uvw, &cg).unwrap(),
         FusedTp::new(&ir1, &ir2, &out_uvu, &uvu, &cg).unwrap(),
         FusedTp::new(&wide1, &ir2, &wide_out, &wide, &cg).unwrap(),
+        FusedTp::new(&fc1, &fc2, &fc_out, &fc, &cg).unwrap(),
     ]
 }
 
@@ -321,7 +344,39 @@ fn fused_tp_on_graph_matches_reference_and_central_differences() {
             let v3 = Var::from_slice(&w, wshape.as_slice(), &dev).unwrap();
             let out = fused_tensor_product(&v1, &v2, &v3, &plan, &edges).unwrap();
             let ct = Tensor::from_slice(&cot, out.shape(), &dev).unwrap();
-            let grads = (out * ct).unwrap().sum_all().unwrap().backward().unwrap();
+            let grads = (out * &ct).unwrap().sum_all().unwrap().backward().unwrap();
+            // The f32 backward (hand-vectorized where the path allows) agrees with the f64 one.
+            let f32v = |x: &[f64], shape: &[usize]| {
+                Var::from_tensor(
+                    &Tensor::from_slice(x, shape, &dev)
+                        .unwrap()
+                        .to_dtype(DType::F32)
+                        .unwrap(),
+                )
+                .unwrap()
+            };
+            let u1 = f32v(&x1, &[n_src, plan.dim1()]);
+            let u2 = f32v(&x2, &[n_e, plan.dim2()]);
+            let u3 = f32v(&w, &wshape);
+            let out32 = fused_tensor_product(&u1, &u2, &u3, &plan, &edges).unwrap();
+            let ct32 = ct.to_dtype(DType::F32).unwrap();
+            let g32 = (out32 * ct32)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            for (v64, v32) in [(&v1, &u1), (&v2, &u2), (&v3, &u3)] {
+                let (a, b) = (
+                    to_vec(grads.get(v64).unwrap()),
+                    to_vec(g32.get(v32).unwrap()),
+                );
+                let scale = a.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                assert!(
+                    max_abs_diff(&a, &b) < 1e-5 * scale,
+                    "f32 gradient, shared={shared}"
+                );
+            }
             let h = 1e-6;
             for which in 0..3 {
                 let g = to_vec(grads.get([&v1, &v2, &v3][which]).unwrap());

@@ -16,6 +16,7 @@ pub(crate) mod gate;
 pub(crate) mod linear;
 pub(crate) mod norm;
 mod sh;
+mod simd;
 mod softmax;
 mod tp;
 

@@ -17,6 +17,10 @@ pub trait Real: WithDType + Send + Sync + Default {
     const NEG_INF: Self;
     /// Picks the slice of this precision out of a pair of precomputed tables.
     fn pick<'a>(f32s: &'a [f32], f64s: &'a [f64]) -> &'a [Self];
+    /// The slice as `f32` when `Self` is `f32` (for the hand-vectorized f32 kernels).
+    fn as_f32(s: &[Self]) -> Option<&[f32]>;
+    /// The mutable slice as `f32` when `Self` is `f32`.
+    fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 impl Real for f32 {
@@ -33,6 +37,12 @@ impl Real for f32 {
     fn pick<'a>(f32s: &'a [f32], _: &'a [f64]) -> &'a [Self] {
         f32s
     }
+    fn as_f32(s: &[Self]) -> Option<&[f32]> {
+        Some(s)
+    }
+    fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]> {
+        Some(s)
+    }
 }
 
 impl Real for f64 {
@@ -48,6 +58,12 @@ impl Real for f64 {
     const NEG_INF: Self = f64::NEG_INFINITY;
     fn pick<'a>(_: &'a [f32], f64s: &'a [f64]) -> &'a [Self] {
         f64s
+    }
+    fn as_f32(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+    fn as_f32_mut(_: &mut [Self]) -> Option<&mut [f32]> {
+        None
     }
 }
 

@@ -26,6 +26,8 @@ use std::sync::Arc;
 
 use super::SyncPtr;
 use super::common::{EdgeIndex, Real, cpu_slice, float_dtype};
+#[cfg(target_arch = "x86_64")]
+use super::simd;
 
 /// How a path couples multiplicities (e3nn's connection modes used here).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -466,12 +468,28 @@ fn coupling<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], b: &[T], s: &mut [T; 
     true
 }
 
-/// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path.
+/// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path (overwrites `t`, of length
+/// `dout·mul2·mul1`). With `simd` (f32, AVX2 and FMA detected) a `mul2 = 1` path with a multiple
+/// of 8 input channels runs the vectorized [`simd::couple`].
 #[inline(always)]
-fn uvw_t<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], a: &[T], b: &[T], t: &mut [T]) {
+fn uvw_t<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], a: &[T], b: &[T], t: &mut [T], simd: bool) {
     let (mul1, mul2) = (p.mul1, p.mul2);
     let mut s = [T::zero(); SMAX];
-    if coupling(p, ijk, c, b, &mut s) {
+    let coupled = coupling(p, ijk, c, b, &mut s);
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && coupled
+        && mul1.is_multiple_of(8)
+        && let (Some(sf), Some(af), Some(tf)) = (T::as_f32(&s), T::as_f32(a), T::as_f32_mut(t))
+    {
+        // SAFETY: `simd` is set only after AVX2 and FMA were detected at run time.
+        unsafe { simd::couple(sf, p.d1, p.dout, af, mul1, tf) };
+        return;
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = simd;
+    t.fill(T::zero());
+    if coupled {
         for k in 0..p.dout {
             let trow = &mut t[k * mul1..(k + 1) * mul1];
             for i in 0..p.d1 {
@@ -597,7 +615,23 @@ struct Inputs<'a, T> {
     x2: &'a [T],
     w: &'a [T],
     shared: bool,
+    /// f32 on a CPU with AVX2 and FMA (detected at run time): the `uvw` contraction of paths
+    /// with `mul2 = 1` and a multiple of 8 output channels runs in `simd.rs`.
+    simd: bool,
 }
+
+impl<T: Real> Inputs<'_, T> {
+    /// Whether path `p` takes the hand-vectorized f32 contraction.
+    #[inline(always)]
+    fn simd_path(&self, p: &CPath) -> bool {
+        self.simd && p.mul2 == 1 && p.mulo.is_multiple_of(8) && p.dout <= MAX_SIMD_D
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+const MAX_SIMD_D: usize = simd::MAX_D;
+#[cfg(not(target_arch = "x86_64"))]
+const MAX_SIMD_D: usize = 0;
 
 /// Forward for one destination node: accumulates into `acc` (block-transposed, zeroed by caller).
 #[inline(always)]
@@ -634,8 +668,17 @@ fn fwd_node_impl<T: Real>(
                     let (mul1, mul2, mulo) = (p.mul1, p.mul2, p.mulo);
                     let dout = p.dout;
                     let tt = &mut t[..dout * mul2 * mul1];
-                    tt.fill(T::zero());
-                    uvw_t(p, ijk, cc, a, b, tt);
+                    uvw_t(p, ijk, cc, a, b, tt, inp.simd);
+                    if inp.simd_path(p) {
+                        #[cfg(target_arch = "x86_64")]
+                        if let (Some(tf), Some(wf), Some(of)) =
+                            (T::as_f32(tt), T::as_f32(w), T::as_f32_mut(o))
+                        {
+                            // SAFETY: `simd` is set only after AVX2 and FMA were detected.
+                            unsafe { simd::rows_times_w(tf, dout, mul1, wf, mulo, of) };
+                            continue;
+                        }
+                    }
                     for k in 0..dout {
                         let orow = &mut o[k * mulo..(k + 1) * mulo];
                         let trow = &tt[k * mul2 * mul1..(k + 1) * mul2 * mul1];
@@ -739,10 +782,28 @@ fn bwd_node_impl<T: Real>(
                     let dout = p.dout;
                     let n = dout * mul2 * mul1;
                     let tt = &mut t[..n];
-                    tt.fill(T::zero());
-                    uvw_t(p, ijk, cc, a, b, tt);
+                    uvw_t(p, ijk, cc, a, b, tt, inp.simd);
                     let gt = &mut gtt[..n];
-                    contract_w_backward(gt, gw, tt, g, w, mul1, mul2, mulo, dout);
+                    let mut vectorized = false;
+                    #[cfg(target_arch = "x86_64")]
+                    if inp.simd_path(p)
+                        && let (Some(gtf), Some(gwf), Some(tf), Some(gf), Some(wf)) = (
+                            T::as_f32_mut(gt),
+                            T::as_f32_mut(gw),
+                            T::as_f32(tt),
+                            T::as_f32(g),
+                            T::as_f32(w),
+                        )
+                    {
+                        // SAFETY: `simd` is set only after AVX2 and FMA were detected.
+                        unsafe {
+                            simd::rows_times_w_backward(gtf, gwf, tf, gf, wf, dout, mul1, mulo)
+                        };
+                        vectorized = true;
+                    }
+                    if !vectorized {
+                        contract_w_backward(gt, gw, tt, g, w, mul1, mul2, mulo, dout);
+                    }
                     let mut sm = [T::zero(); SMAX];
                     if coupling(p, ijk, cc, b, &mut sm) {
                         // ga[i] += Σ_k s[i][k] gt[k];  D[i][k] = a[i]·gt[k];
@@ -916,6 +977,7 @@ impl FusedTp {
             x2,
             w,
             shared,
+            simd: has_avx2() && T::as_f32(&[]).is_some(),
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();
@@ -959,6 +1021,7 @@ impl FusedTp {
             x2,
             w,
             shared,
+            simd: has_avx2() && T::as_f32(&[]).is_some(),
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();

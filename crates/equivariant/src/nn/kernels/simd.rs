@@ -1,0 +1,234 @@
+//! Hand-vectorized f32 inner loops (x86-64 AVX2 + FMA) of the fused tensor product's fully
+//! connected (`uvw`) weight contraction, for paths with `mul2 = 1` and an output multiplicity
+//! that is a multiple of 8 — the e3nn `FullyConnectedTensorProduct` shape.
+//!
+//! Rust does not contract `a * b + c` into a fused multiply-add, and the generic loops of
+//! `tp.rs` reload accumulators per output component; these kernels hold a block of
+//! `D` output components × 8 or 16 output channels in registers while sweeping the input
+//! multiplicity, with one broadcast and `D` FMAs per loaded weight vector.
+//!
+//! Every function here is `unsafe`: it must only be called after checking at run time that the
+//! CPU has AVX2 and FMA (`tp.rs` does, once per call), and with slices at least as long as the
+//! asserted sizes (checked once per call with `assert!`, not per element).
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+/// Largest number of output components (`2l + 1`, l ≤ 3) a register block holds.
+pub(crate) const MAX_D: usize = 7;
+
+/// `o[r·n + j] += Σ_u t[r·k + u] · w[u·n + j]` for `r < d`, `j < n` (`n.is_multiple_of(8)`, `d ≤ 7`):
+/// a `d × k` block of the expanded product times one `k × n` weight matrix.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn rows_times_w(
+    t: &[f32],
+    d: usize,
+    k: usize,
+    w: &[f32],
+    n: usize,
+    o: &mut [f32],
+) {
+    assert!(n.is_multiple_of(8) && (1..=MAX_D).contains(&d));
+    assert!(t.len() >= d * k && w.len() >= k * n && o.len() >= d * n);
+    // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
+    unsafe {
+        match d {
+            1 => rows_block::<1>(t, k, w, n, o),
+            2 => rows_block::<2>(t, k, w, n, o),
+            3 => rows_block::<3>(t, k, w, n, o),
+            4 => rows_block::<4>(t, k, w, n, o),
+            5 => rows_block::<5>(t, k, w, n, o),
+            6 => rows_block::<6>(t, k, w, n, o),
+            _ => rows_block::<7>(t, k, w, n, o),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn rows_block<const D: usize>(t: &[f32], k: usize, w: &[f32], n: usize, o: &mut [f32]) {
+    let (tp, wp, op) = (t.as_ptr(), w.as_ptr(), o.as_mut_ptr());
+    let mut j0 = 0;
+    // SAFETY (whole body): every index is < d·k for t, < k·n for w and < d·n for o, which the
+    // caller asserted; the loads and stores are unaligned.
+    unsafe {
+        // Blocks of 16 channels while D·2 accumulators + 2 weight vectors fit the 16 registers.
+        if D <= 6 {
+            while j0 + 16 <= n {
+                let mut acc = [[_mm256_setzero_ps(); 2]; D];
+                for r in 0..D {
+                    acc[r][0] = _mm256_loadu_ps(op.add(r * n + j0));
+                    acc[r][1] = _mm256_loadu_ps(op.add(r * n + j0 + 8));
+                }
+                for u in 0..k {
+                    let w0 = _mm256_loadu_ps(wp.add(u * n + j0));
+                    let w1 = _mm256_loadu_ps(wp.add(u * n + j0 + 8));
+                    for r in 0..D {
+                        let b = _mm256_broadcast_ss(&*tp.add(r * k + u));
+                        acc[r][0] = _mm256_fmadd_ps(b, w0, acc[r][0]);
+                        acc[r][1] = _mm256_fmadd_ps(b, w1, acc[r][1]);
+                    }
+                }
+                for r in 0..D {
+                    _mm256_storeu_ps(op.add(r * n + j0), acc[r][0]);
+                    _mm256_storeu_ps(op.add(r * n + j0 + 8), acc[r][1]);
+                }
+                j0 += 16;
+            }
+        }
+        while j0 + 8 <= n {
+            let mut acc = [_mm256_setzero_ps(); D];
+            for r in 0..D {
+                acc[r] = _mm256_loadu_ps(op.add(r * n + j0));
+            }
+            for u in 0..k {
+                let w0 = _mm256_loadu_ps(wp.add(u * n + j0));
+                for r in 0..D {
+                    let b = _mm256_broadcast_ss(&*tp.add(r * k + u));
+                    acc[r] = _mm256_fmadd_ps(b, w0, acc[r]);
+                }
+            }
+            for r in 0..D {
+                _mm256_storeu_ps(op.add(r * n + j0), acc[r]);
+            }
+            j0 += 8;
+        }
+    }
+}
+
+/// Backward of [`rows_times_w`] for one block: `gt[r·k + u] = Σ_j w[u·n + j] · g[r·n + j]`
+/// (overwritten) and `gw[u·n + j] += Σ_r t[r·k + u] · g[r·n + j]`.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn rows_times_w_backward(
+    gt: &mut [f32],
+    gw: &mut [f32],
+    t: &[f32],
+    g: &[f32],
+    w: &[f32],
+    d: usize,
+    k: usize,
+    n: usize,
+) {
+    assert!(n.is_multiple_of(8) && (1..=MAX_D).contains(&d));
+    assert!(t.len() >= d * k && gt.len() >= d * k);
+    assert!(w.len() >= k * n && gw.len() >= k * n && g.len() >= d * n);
+    // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
+    unsafe {
+        match d {
+            1 => back_block::<1>(gt, gw, t, g, w, k, n),
+            2 => back_block::<2>(gt, gw, t, g, w, k, n),
+            3 => back_block::<3>(gt, gw, t, g, w, k, n),
+            4 => back_block::<4>(gt, gw, t, g, w, k, n),
+            5 => back_block::<5>(gt, gw, t, g, w, k, n),
+            6 => back_block::<6>(gt, gw, t, g, w, k, n),
+            _ => back_block::<7>(gt, gw, t, g, w, k, n),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn hsum(v: __m256) -> f32 {
+    let lo = _mm256_castps256_ps128(v);
+    let hi = _mm256_extractf128_ps::<1>(v);
+    let s = _mm_add_ps(lo, hi);
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    let s = _mm_add_ss(s, _mm_shuffle_ps::<0b01>(s, s));
+    _mm_cvtss_f32(s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn back_block<const D: usize>(
+    gt: &mut [f32],
+    gw: &mut [f32],
+    t: &[f32],
+    g: &[f32],
+    w: &[f32],
+    k: usize,
+    n: usize,
+) {
+    let (tp, gp, wp) = (t.as_ptr(), g.as_ptr(), w.as_ptr());
+    let gwp = gw.as_mut_ptr();
+    // SAFETY (whole body): indices are < d·k for t and gt, < d·n for g and < k·n for w and gw,
+    // as the caller asserted.
+    unsafe {
+        for u in 0..k {
+            let mut tb = [_mm256_setzero_ps(); D];
+            for r in 0..D {
+                tb[r] = _mm256_broadcast_ss(&*tp.add(r * k + u));
+            }
+            let mut dacc = [_mm256_setzero_ps(); D];
+            let mut j0 = 0;
+            while j0 < n {
+                let wv = _mm256_loadu_ps(wp.add(u * n + j0));
+                let mut gwv = _mm256_loadu_ps(gwp.add(u * n + j0));
+                for r in 0..D {
+                    let gr = _mm256_loadu_ps(gp.add(r * n + j0));
+                    gwv = _mm256_fmadd_ps(tb[r], gr, gwv);
+                    dacc[r] = _mm256_fmadd_ps(wv, gr, dacc[r]);
+                }
+                _mm256_storeu_ps(gwp.add(u * n + j0), gwv);
+                j0 += 8;
+            }
+            for r in 0..D {
+                *gt.get_unchecked_mut(r * k + u) = hsum(dacc[r]);
+            }
+        }
+    }
+}
+
+/// `t[k·m + u] = Σ_i s[i·dout + k] · a[i·m + u]` for `k < dout`, `u < m` (`m.is_multiple_of(8)`): the
+/// expanded product of one `mul2 = 1` path from its coupling matrix `s` (`d1 × dout`, see
+/// `tp.rs`) and the block-transposed input block `a` (`d1 × m`). Overwrites `t`.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn couple(s: &[f32], d1: usize, dout: usize, a: &[f32], m: usize, t: &mut [f32]) {
+    assert!(
+        m.is_multiple_of(8) && s.len() >= d1 * dout && a.len() >= d1 * m && t.len() >= dout * m
+    );
+    let (sp, ap, tp) = (s.as_ptr(), a.as_ptr(), t.as_mut_ptr());
+    // SAFETY: indices are < d1·dout for s, < d1·m for a and < dout·m for t (asserted above).
+    unsafe {
+        let mut u0 = 0;
+        while u0 + 16 <= m {
+            for k in 0..dout {
+                let (mut c0, mut c1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+                for i in 0..d1 {
+                    let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
+                    c0 = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), c0);
+                    c1 = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0 + 8)), c1);
+                }
+                _mm256_storeu_ps(tp.add(k * m + u0), c0);
+                _mm256_storeu_ps(tp.add(k * m + u0 + 8), c1);
+            }
+            u0 += 16;
+        }
+        while u0 + 8 <= m {
+            for k in 0..dout {
+                let mut c0 = _mm256_setzero_ps();
+                for i in 0..d1 {
+                    let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
+                    c0 = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), c0);
+                }
+                _mm256_storeu_ps(tp.add(k * m + u0), c0);
+            }
+            u0 += 8;
+        }
+    }
+}
