@@ -248,7 +248,27 @@ fn random_plans() -> Vec<FusedTp> {
             }
         }
     }
+    // Depthwise paths with `mul2 = 1` and 4, 8 and 12 channels: the vectorized f32 `uvu` path
+    // (8-wide chunks and a 4-wide tail).
+    let dw1: Vec<(usize, usize)> = vec![(8, 0), (4, 1), (12, 2)];
+    let dw2: Vec<(usize, usize)> = vec![(1, 0), (1, 1), (1, 2)];
+    let (mut dw, mut dw_out) = (Vec::new(), Vec::new());
+    for (a, &(m1, l1)) in dw1.iter().enumerate() {
+        for (b, &(_, l2)) in dw2.iter().enumerate() {
+            for lo in l1.abs_diff(l2)..=(l1 + l2).min(3) {
+                dw.push(KernelPath {
+                    mode: PathMode::Uvu,
+                    i1: a,
+                    i2: b,
+                    i_out: dw_out.len(),
+                    path_weight: 0.9,
+                });
+                dw_out.push((m1, lo));
+            }
+        }
+    }
     vec![
+        FusedTp::new(&dw1, &dw2, &dw_out, &dw, &cg).unwrap(),
         FusedTp::new(&ir1, &ir2, &out_uvw, &uvw, &cg).unwrap(),
         FusedTp::new(&ir1, &ir2, &out_uvu, &uvu, &cg).unwrap(),
         FusedTp::new(&wide1, &ir2, &wide_out, &wide, &cg).unwrap(),

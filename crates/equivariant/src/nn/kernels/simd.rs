@@ -232,3 +232,150 @@ pub(crate) unsafe fn couple(s: &[f32], d1: usize, dout: usize, a: &[f32], m: usi
         }
     }
 }
+
+/// `o[k·m + u] += w[u] · Σ_i s[i·dout + k] · a[i·m + u]` for `k < dout`, `u < m`
+/// (`m % 4 == 0`): the forward of one depthwise (`uvu`) path with `mul2 = 1` from its coupling
+/// matrix `s` (`d1 × dout`), the block-transposed input block `a` (`d1 × m`) and the path's
+/// weights `w` (`m`).
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn uvu_forward(
+    s: &[f32],
+    d1: usize,
+    dout: usize,
+    a: &[f32],
+    m: usize,
+    w: &[f32],
+    o: &mut [f32],
+) {
+    assert!(m.is_multiple_of(4) && s.len() >= d1 * dout && a.len() >= d1 * m);
+    assert!(w.len() >= m && o.len() >= dout * m);
+    let (sp, ap, wp, op) = (s.as_ptr(), a.as_ptr(), w.as_ptr(), o.as_mut_ptr());
+    // SAFETY: indices are < d1·dout for s, < d1·m for a, < m for w and < dout·m for o.
+    unsafe {
+        let mut u0 = 0;
+        while u0 + 8 <= m {
+            let wv = _mm256_loadu_ps(wp.add(u0));
+            for k in 0..dout {
+                let mut c = _mm256_setzero_ps();
+                for i in 0..d1 {
+                    let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
+                    c = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), c);
+                }
+                let dst = op.add(k * m + u0);
+                _mm256_storeu_ps(dst, _mm256_fmadd_ps(wv, c, _mm256_loadu_ps(dst)));
+            }
+            u0 += 8;
+        }
+        if u0 < m {
+            let wv = _mm_loadu_ps(wp.add(u0));
+            for k in 0..dout {
+                let mut c = _mm_setzero_ps();
+                for i in 0..d1 {
+                    let b = _mm_broadcast_ss(&*sp.add(i * dout + k));
+                    c = _mm_fmadd_ps(b, _mm_loadu_ps(ap.add(i * m + u0)), c);
+                }
+                let dst = op.add(k * m + u0);
+                _mm_storeu_ps(dst, _mm_fmadd_ps(wv, c, _mm_loadu_ps(dst)));
+            }
+        }
+    }
+}
+
+/// Backward of [`uvu_forward`] given the output gradient `g` (`dout × m`):
+/// `gw[u] += Σ_k g[k·m+u] · T[k·m+u]` with `T[k] = Σ_i s[i·dout+k] a[i]`;
+/// `ga[i·m+u] += Σ_k s[i·dout+k] · w[u] · g[k·m+u]`; and
+/// `dd[i·dout+k] = Σ_u a[i·m+u] · w[u] · g[k·m+u]` (overwritten), from which the caller forms the
+/// gradient of the edge attributes through the Clebsch–Gordan entries.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn uvu_backward(
+    s: &[f32],
+    d1: usize,
+    dout: usize,
+    a: &[f32],
+    m: usize,
+    w: &[f32],
+    g: &[f32],
+    gw: &mut [f32],
+    ga: &mut [f32],
+    dd: &mut [f32],
+) {
+    assert!(m.is_multiple_of(4) && s.len() >= d1 * dout && a.len() >= d1 * m);
+    assert!(w.len() >= m && gw.len() >= m && g.len() >= dout * m && ga.len() >= d1 * m);
+    assert!(dd.len() >= d1 * dout && d1 * dout <= 64);
+    let (sp, ap, wp, gp) = (s.as_ptr(), a.as_ptr(), w.as_ptr(), g.as_ptr());
+    let (gwp, gap) = (gw.as_mut_ptr(), ga.as_mut_ptr());
+    // Per (i, k) dot products, accumulated over channel chunks.
+    let mut dacc = [0f32; 64];
+    // SAFETY: indices are < d1·dout for s and dd, < d1·m for a and ga, < m for w and gw, and
+    // < dout·m for g (asserted above).
+    unsafe {
+        let mut u0 = 0;
+        while u0 < m {
+            let wide = u0 + 8 <= m;
+            if wide {
+                let wv = _mm256_loadu_ps(wp.add(u0));
+                let mut gwv = _mm256_loadu_ps(gwp.add(u0));
+                for k in 0..dout {
+                    let gv = _mm256_loadu_ps(gp.add(k * m + u0));
+                    let mut t = _mm256_setzero_ps();
+                    for i in 0..d1 {
+                        let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
+                        t = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), t);
+                    }
+                    gwv = _mm256_fmadd_ps(gv, t, gwv);
+                    let gk = _mm256_mul_ps(wv, gv);
+                    for i in 0..d1 {
+                        let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
+                        let dst = gap.add(i * m + u0);
+                        _mm256_storeu_ps(dst, _mm256_fmadd_ps(b, gk, _mm256_loadu_ps(dst)));
+                        let av = _mm256_loadu_ps(ap.add(i * m + u0));
+                        dacc[i * dout + k] += hsum(_mm256_mul_ps(av, gk));
+                    }
+                }
+                _mm256_storeu_ps(gwp.add(u0), gwv);
+                u0 += 8;
+            } else {
+                let wv = _mm_loadu_ps(wp.add(u0));
+                let mut gwv = _mm_loadu_ps(gwp.add(u0));
+                for k in 0..dout {
+                    let gv = _mm_loadu_ps(gp.add(k * m + u0));
+                    let mut t = _mm_setzero_ps();
+                    for i in 0..d1 {
+                        let b = _mm_broadcast_ss(&*sp.add(i * dout + k));
+                        t = _mm_fmadd_ps(b, _mm_loadu_ps(ap.add(i * m + u0)), t);
+                    }
+                    gwv = _mm_fmadd_ps(gv, t, gwv);
+                    let gk = _mm_mul_ps(wv, gv);
+                    for i in 0..d1 {
+                        let b = _mm_broadcast_ss(&*sp.add(i * dout + k));
+                        let dst = gap.add(i * m + u0);
+                        _mm_storeu_ps(dst, _mm_fmadd_ps(b, gk, _mm_loadu_ps(dst)));
+                        let av = _mm_loadu_ps(ap.add(i * m + u0));
+                        dacc[i * dout + k] += hsum4(_mm_mul_ps(av, gk));
+                    }
+                }
+                _mm_storeu_ps(gwp.add(u0), gwv);
+                u0 += 4;
+            }
+        }
+    }
+    dd[..d1 * dout].copy_from_slice(&dacc[..d1 * dout]);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn hsum4(s: __m128) -> f32 {
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    let s = _mm_add_ss(s, _mm_shuffle_ps::<0b01>(s, s));
+    _mm_cvtss_f32(s)
+}

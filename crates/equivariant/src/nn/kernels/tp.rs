@@ -689,6 +689,16 @@ fn fwd_node_impl<T: Real>(
                     let (mul1, mul2) = (p.mul1, p.mul2);
                     let mut sm = [T::zero(); SMAX];
                     if coupling(p, ijk, cc, b, &mut sm) {
+                        #[cfg(target_arch = "x86_64")]
+                        if inp.simd
+                            && mul1.is_multiple_of(4)
+                            && let (Some(sf), Some(af), Some(wf), Some(of)) =
+                                (T::as_f32(&sm), T::as_f32(a), T::as_f32(w), T::as_f32_mut(o))
+                        {
+                            // SAFETY: `simd` is set only after AVX2 and FMA were detected.
+                            unsafe { simd::uvu_forward(sf, p.d1, p.dout, af, mul1, wf, of) };
+                            continue;
+                        }
                         // out[k][u] += w[u] Σ_i s[i][k] a[i][u]
                         let tk = &mut t[..mul1];
                         for k in 0..p.dout {
@@ -845,9 +855,37 @@ fn bwd_node_impl<T: Real>(
                     if coupling(p, ijk, cc, b, &mut sm) {
                         let dout = p.dout;
                         let mut dd = [T::zero(); SMAX];
+                        let mut vectorized = false;
+                        #[cfg(target_arch = "x86_64")]
+                        if inp.simd
+                            && mul1.is_multiple_of(4)
+                            && let (
+                                Some(sf),
+                                Some(af),
+                                Some(wf),
+                                Some(gf),
+                                Some(gwf),
+                                Some(gaf),
+                                Some(ddf),
+                            ) = (
+                                T::as_f32(&sm),
+                                T::as_f32(a),
+                                T::as_f32(w),
+                                T::as_f32(g),
+                                T::as_f32_mut(gw),
+                                T::as_f32_mut(ga),
+                                T::as_f32_mut(&mut dd),
+                            )
+                        {
+                            // SAFETY: `simd` is set only after AVX2 and FMA were detected.
+                            unsafe {
+                                simd::uvu_backward(sf, p.d1, dout, af, mul1, wf, gf, gwf, gaf, ddf)
+                            };
+                            vectorized = true;
+                        }
                         let tk = &mut t[..mul1];
                         let gk = &mut gtt[..mul1];
-                        for k in 0..dout {
+                        for k in (0..dout).filter(|_| !vectorized) {
                             // T[k] = Σ_i s[i][k] a[i]; gw += g[k]·T[k]; gT[k] = w·g[k].
                             tk.fill(T::zero());
                             for i in 0..p.d1 {
