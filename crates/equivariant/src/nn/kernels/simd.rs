@@ -379,3 +379,107 @@ fn hsum4(s: __m128) -> f32 {
     let s = _mm_add_ss(s, _mm_shuffle_ps::<0b01>(s, s));
     _mm_cvtss_f32(s)
 }
+
+/// Backward of [`couple`] given the gradient `gt` of its output (`dout × m`, `m % 8 == 0`):
+/// `ga[i·m + u] += Σ_k s[i·dout + k] · gt[k·m + u]` and `dd[i·dout + k] = Σ_u a[i·m + u] ·
+/// gt[k·m + u]` (overwritten), from which the caller forms the gradient of the edge attributes
+/// through the Clebsch–Gordan entries.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn couple_backward(
+    s: &[f32],
+    d1: usize,
+    dout: usize,
+    a: &[f32],
+    m: usize,
+    gt: &[f32],
+    ga: &mut [f32],
+    dd: &mut [f32],
+) {
+    assert!(m.is_multiple_of(8) && s.len() >= d1 * dout && a.len() >= d1 * m);
+    assert!(gt.len() >= dout * m && ga.len() >= d1 * m && dd.len() >= d1 * dout);
+    let (sp, ap, gp, gap) = (s.as_ptr(), a.as_ptr(), gt.as_ptr(), ga.as_mut_ptr());
+    // SAFETY: indices are < d1·dout for s and dd, < d1·m for a and ga and < dout·m for gt.
+    unsafe {
+        for i in 0..d1 {
+            for k in 0..dout {
+                let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
+                let mut dot = _mm256_setzero_ps();
+                let mut u0 = 0;
+                while u0 < m {
+                    let gv = _mm256_loadu_ps(gp.add(k * m + u0));
+                    let dst = gap.add(i * m + u0);
+                    _mm256_storeu_ps(dst, _mm256_fmadd_ps(b, gv, _mm256_loadu_ps(dst)));
+                    dot = _mm256_fmadd_ps(_mm256_loadu_ps(ap.add(i * m + u0)), gv, dot);
+                    u0 += 8;
+                }
+                *dd.get_unchecked_mut(i * dout + k) = hsum(dot);
+            }
+        }
+    }
+}
+
+/// `gw[u·n + j] += Σ_r t[r·k + u] · g[r·n + j]` for `r < rows`, `u < k`, `j < n`
+/// (`k % 4 == 0`, `n % 8 == 0`): `tᵀ g` of row-stacked `t` (`rows × k`) and `g` (`rows × n`),
+/// in blocks of 4 `u` × 16 (or 8) `j` held in registers over all rows.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn gemm_tn_accumulate(
+    gw: &mut [f32],
+    t: &[f32],
+    g: &[f32],
+    rows: usize,
+    k: usize,
+    n: usize,
+) {
+    assert!(k.is_multiple_of(4) && n.is_multiple_of(8));
+    assert!(t.len() >= rows * k && g.len() >= rows * n && gw.len() >= k * n);
+    let (tp, gp, gwp) = (t.as_ptr(), g.as_ptr(), gw.as_mut_ptr());
+    // SAFETY: indices are < rows·k for t, < rows·n for g and < k·n for gw (asserted above).
+    unsafe {
+        for u0 in (0..k).step_by(4) {
+            let mut j0 = 0;
+            while j0 + 16 <= n {
+                let mut acc = [[_mm256_setzero_ps(); 2]; 4];
+                for r in 0..rows {
+                    let g0 = _mm256_loadu_ps(gp.add(r * n + j0));
+                    let g1 = _mm256_loadu_ps(gp.add(r * n + j0 + 8));
+                    for uu in 0..4 {
+                        let b = _mm256_broadcast_ss(&*tp.add(r * k + u0 + uu));
+                        acc[uu][0] = _mm256_fmadd_ps(b, g0, acc[uu][0]);
+                        acc[uu][1] = _mm256_fmadd_ps(b, g1, acc[uu][1]);
+                    }
+                }
+                for uu in 0..4 {
+                    let dst = gwp.add((u0 + uu) * n + j0);
+                    _mm256_storeu_ps(dst, _mm256_add_ps(_mm256_loadu_ps(dst), acc[uu][0]));
+                    let dst = dst.add(8);
+                    _mm256_storeu_ps(dst, _mm256_add_ps(_mm256_loadu_ps(dst), acc[uu][1]));
+                }
+                j0 += 16;
+            }
+            while j0 < n {
+                let mut acc = [_mm256_setzero_ps(); 4];
+                for r in 0..rows {
+                    let g0 = _mm256_loadu_ps(gp.add(r * n + j0));
+                    for uu in 0..4 {
+                        let b = _mm256_broadcast_ss(&*tp.add(r * k + u0 + uu));
+                        acc[uu] = _mm256_fmadd_ps(b, g0, acc[uu]);
+                    }
+                }
+                for uu in 0..4 {
+                    let dst = gwp.add((u0 + uu) * n + j0);
+                    _mm256_storeu_ps(dst, _mm256_add_ps(_mm256_loadu_ps(dst), acc[uu]));
+                }
+                j0 += 8;
+            }
+        }
+    }
+}

@@ -384,6 +384,10 @@ impl FusedTp {
 #[inline(always)]
 fn to_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
     for b in blocks {
+        if b.dim == 1 {
+            dst[b.off..b.off + b.mul].copy_from_slice(&src[b.off..b.off + b.mul]);
+            continue;
+        }
         for u in 0..b.mul {
             for m in 0..b.dim {
                 dst[b.off + m * b.mul + u] = src[b.off + u * b.dim + m];
@@ -396,6 +400,10 @@ fn to_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
 #[inline(always)]
 fn from_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
     for b in blocks {
+        if b.dim == 1 {
+            dst[b.off..b.off + b.mul].copy_from_slice(&src[b.off..b.off + b.mul]);
+            continue;
+        }
         for u in 0..b.mul {
             for m in 0..b.dim {
                 dst[b.off + u * b.dim + m] = src[b.off + m * b.mul + u];
@@ -469,18 +477,26 @@ fn coupling<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], b: &[T], s: &mut [T; 
 }
 
 /// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path (overwrites `t`, of length
-/// `dout·mul2·mul1`). With `simd` (f32, AVX2 and FMA detected) a `mul2 = 1` path with a multiple
+/// `dout·mul2·mul1`), given the path's [`coupling`] matrix and whether it applies. With `simd` (f32, AVX2 and FMA detected) a `mul2 = 1` path with a multiple
 /// of 8 input channels runs the vectorized [`simd::couple`].
 #[inline(always)]
-fn uvw_t<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], a: &[T], b: &[T], t: &mut [T], simd: bool) {
+#[allow(clippy::too_many_arguments)]
+fn uvw_t<T: Real>(
+    p: &CPath,
+    ijk: &[[u16; 3]],
+    c: &[T],
+    a: &[T],
+    b: &[T],
+    t: &mut [T],
+    simd: bool,
+    (s, coupled): (&[T; SMAX], bool),
+) {
     let (mul1, mul2) = (p.mul1, p.mul2);
-    let mut s = [T::zero(); SMAX];
-    let coupled = coupling(p, ijk, c, b, &mut s);
     #[cfg(target_arch = "x86_64")]
     if simd
         && coupled
         && mul1.is_multiple_of(8)
-        && let (Some(sf), Some(af), Some(tf)) = (T::as_f32(&s), T::as_f32(a), T::as_f32_mut(t))
+        && let (Some(sf), Some(af), Some(tf)) = (T::as_f32(s), T::as_f32(a), T::as_f32_mut(t))
     {
         // SAFETY: `simd` is set only after AVX2 and FMA were detected at run time.
         unsafe { simd::couple(sf, p.d1, p.dout, af, mul1, tf) };
@@ -618,6 +634,9 @@ struct Inputs<'a, T> {
     /// f32 on a CPU with AVX2 and FMA (detected at run time): the `uvw` contraction of paths
     /// with `mul2 = 1` and a multiple of 8 output channels runs in `simd.rs`.
     simd: bool,
+    /// Shared weights only, backward only: each `mul2 = 1` `uvw` path's weight block transposed
+    /// (`mulo × mul1` at the path's weight offset), for the vectorized `g·Wᵀ`.
+    wt: Option<&'a [T]>,
 }
 
 impl<T: Real> Inputs<'_, T> {
@@ -668,7 +687,9 @@ fn fwd_node_impl<T: Real>(
                     let (mul1, mul2, mulo) = (p.mul1, p.mul2, p.mulo);
                     let dout = p.dout;
                     let tt = &mut t[..dout * mul2 * mul1];
-                    uvw_t(p, ijk, cc, a, b, tt, inp.simd);
+                    let mut sm = [T::zero(); SMAX];
+                    let coupled = coupling(p, ijk, cc, b, &mut sm);
+                    uvw_t(p, ijk, cc, a, b, tt, inp.simd, (&sm, coupled));
                     if inp.simd_path(p) {
                         #[cfg(target_arch = "x86_64")]
                         if let (Some(tf), Some(wf), Some(of)) =
@@ -756,6 +777,7 @@ fn bwd_node_impl<T: Real>(
     gb_ptr: &SyncPtr<T>,
     gw_ptr: &SyncPtr<T>,
     gw_shared: &mut [T],
+    stage: &mut Stage<T>,
 ) {
     let dst = &edges.inner.dst;
     let nw = tp.weight_numel;
@@ -775,7 +797,7 @@ fn bwd_node_impl<T: Real>(
             let gw = unsafe { std::slice::from_raw_parts_mut(gw_ptr.get().add(e * nw), nw) };
             (&inp.w[e * nw..(e + 1) * nw], gw)
         };
-        for p in &tp.paths {
+        for (pi, p) in tp.paths.iter().enumerate() {
             let (cs, ce) = p.cg;
             let (ijk, cc) = (&tp.ijk[cs..ce], &c[cs..ce]);
             let a = &a_all[p.off1..];
@@ -792,7 +814,9 @@ fn bwd_node_impl<T: Real>(
                     let dout = p.dout;
                     let n = dout * mul2 * mul1;
                     let tt = &mut t[..n];
-                    uvw_t(p, ijk, cc, a, b, tt, inp.simd);
+                    let mut sm = [T::zero(); SMAX];
+                    let coupled = coupling(p, ijk, cc, b, &mut sm);
+                    uvw_t(p, ijk, cc, a, b, tt, inp.simd, (&sm, coupled));
                     let gt = &mut gtt[..n];
                     let mut vectorized = false;
                     #[cfg(target_arch = "x86_64")]
@@ -805,21 +829,54 @@ fn bwd_node_impl<T: Real>(
                             T::as_f32(w),
                         )
                     {
-                        // SAFETY: `simd` is set only after AVX2 and FMA were detected.
-                        unsafe {
-                            simd::rows_times_w_backward(gtf, gwf, tf, gf, wf, dout, mul1, mulo)
-                        };
+                        match inp.wt.and_then(T::as_f32) {
+                            // Shared weights: gt = g·Wᵀ from the transposed copy (no horizontal
+                            // sums), then the weight gradient alone.
+                            Some(wtf) if mul1.is_multiple_of(8) => {
+                                gtf.fill(0.0);
+                                // SAFETY: `simd` is set only after AVX2 and FMA were detected.
+                                unsafe {
+                                    simd::rows_times_w(gf, dout, mulo, &wtf[p.woff..], mul1, gtf)
+                                };
+                                // The weight gradient of this block of edges is one GEMM per
+                                // path (`Stage::flush`).
+                                let _ = gwf;
+                                stage.t[pi].extend_from_slice(tt);
+                                stage.g[pi].extend_from_slice(&g[..dout * mulo]);
+                            }
+                            // SAFETY: as above.
+                            _ => unsafe {
+                                simd::rows_times_w_backward(gtf, gwf, tf, gf, wf, dout, mul1, mulo)
+                            },
+                        }
                         vectorized = true;
                     }
                     if !vectorized {
                         contract_w_backward(gt, gw, tt, g, w, mul1, mul2, mulo, dout);
                     }
-                    let mut sm = [T::zero(); SMAX];
-                    if coupling(p, ijk, cc, b, &mut sm) {
+                    if coupled {
                         // ga[i] += Σ_k s[i][k] gt[k];  D[i][k] = a[i]·gt[k];
                         // gb[j] += Σ_{(i,j,k)} C D[i][k].
                         let mut dd = [T::zero(); SMAX];
-                        for i in 0..p.d1 {
+                        let mut vectorized = false;
+                        #[cfg(target_arch = "x86_64")]
+                        if inp.simd
+                            && mul1.is_multiple_of(8)
+                            && let (Some(sf), Some(af), Some(gtf), Some(gaf), Some(ddf)) = (
+                                T::as_f32(&sm),
+                                T::as_f32(a),
+                                T::as_f32(gt),
+                                T::as_f32_mut(ga),
+                                T::as_f32_mut(&mut dd),
+                            )
+                        {
+                            // SAFETY: `simd` is set only after AVX2 and FMA were detected.
+                            unsafe {
+                                simd::couple_backward(sf, p.d1, dout, af, mul1, gtf, gaf, ddf)
+                            };
+                            vectorized = true;
+                        }
+                        for i in (0..p.d1).filter(|_| !vectorized) {
                             let arow = &a[i * mul1..(i + 1) * mul1];
                             for k in 0..dout {
                                 let trow = &gt[k * mul1..(k + 1) * mul1];
@@ -966,10 +1023,66 @@ fn bwd_node_avx2<T: Real>(
     gb_ptr: &SyncPtr<T>,
     gw_ptr: &SyncPtr<T>,
     gw_shared: &mut [T],
+    stage: &mut Stage<T>,
 ) {
     bwd_node_impl(
-        tp, c, inp, gt_all, edges, node, ga, t, gtt, gb_ptr, gw_ptr, gw_shared,
+        tp, c, inp, gt_all, edges, node, ga, t, gtt, gb_ptr, gw_ptr, gw_shared, stage,
     )
+}
+
+/// Per-path staging, for a block of edges, of the expanded products `t` (`dout × mul1` per
+/// edge) and the output gradients `g` (`dout × mulo`) of the shared-weight `uvw` paths that run
+/// vectorized, so that their weight gradient `Σ_e tᵀ g` is one register-blocked GEMM per path
+/// and block instead of a rank-`dout` update per edge.
+struct Stage<T> {
+    t: Vec<Vec<T>>,
+    g: Vec<Vec<T>>,
+}
+
+/// Staged rows (per path) after which a block flushes early, bounding the staging memory.
+const STAGE_ROWS: usize = 2048;
+
+impl<T: Real> Stage<T> {
+    fn new(n_paths: usize) -> Self {
+        Self {
+            t: vec![Vec::new(); n_paths],
+            g: vec![Vec::new(); n_paths],
+        }
+    }
+
+    fn rows(&self, tp: &FusedTp) -> usize {
+        tp.paths
+            .iter()
+            .zip(&self.g)
+            .map(|(p, g)| g.len() / p.mulo.max(1))
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Adds the staged `Σ tᵀ g` of every path into the shared weight gradient and empties the
+    /// stage.
+    fn flush(&mut self, tp: &FusedTp, gw: &mut [T]) {
+        for (pi, p) in tp.paths.iter().enumerate() {
+            if self.g[pi].is_empty() {
+                continue;
+            }
+            let rows = self.g[pi].len() / p.mulo;
+            #[cfg(target_arch = "x86_64")]
+            if let (Some(tf), Some(gf), Some(gwf)) = (
+                T::as_f32(&self.t[pi]),
+                T::as_f32(&self.g[pi]),
+                T::as_f32_mut(&mut gw[p.woff..]),
+            ) {
+                // SAFETY: rows are staged only when `simd` was set, i.e. after AVX2 and FMA
+                // were detected at run time.
+                unsafe { simd::gemm_tn_accumulate(gwf, tf, gf, rows, p.mul1, p.mulo) };
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = rows;
+            self.t[pi].clear();
+            self.g[pi].clear();
+        }
+    }
 }
 
 fn has_avx2() -> bool {
@@ -1001,6 +1114,24 @@ impl FusedTp {
         T::pick(&self.c32, &self.c64)
     }
 
+    /// The shared weight vector with each `mul2 = 1` `uvw` path's `mul1 × mulo` block
+    /// transposed in place (other paths copied unchanged).
+    fn transposed_weights<T: Real>(&self, w: &[T]) -> Vec<T> {
+        let mut wt = w.to_vec();
+        for p in self
+            .paths
+            .iter()
+            .filter(|p| p.mode == PathMode::Uvw && p.mul2 == 1)
+        {
+            for u in 0..p.mul1 {
+                for o in 0..p.mulo {
+                    wt[p.woff + o * p.mul1 + u] = w[p.woff + u * p.mulo + o];
+                }
+            }
+        }
+        wt
+    }
+
     fn forward<T: Real>(
         &self,
         x1: &[T],
@@ -1016,6 +1147,7 @@ impl FusedTp {
             w,
             shared,
             simd: has_avx2() && T::as_f32(&[]).is_some(),
+            wt: None,
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();
@@ -1054,12 +1186,15 @@ impl FusedTp {
     ) -> (Vec<T>, Vec<T>, Vec<T>) {
         let x1t = transpose_rows(&self.in1, self.dim1, x1);
         let gt = transpose_rows(&self.out, self.dim_out, g);
+        let simd = has_avx2() && T::as_f32(&[]).is_some();
+        let wt = (shared && simd).then(|| self.transposed_weights(w));
         let inp = Inputs {
             x1t: &x1t,
             x2,
             w,
             shared,
-            simd: has_avx2() && T::as_f32(&[]).is_some(),
+            simd,
+            wt: wt.as_deref(),
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();
@@ -1085,6 +1220,7 @@ impl FusedTp {
                 let mut t = vec![T::zero(); self.scratch];
                 let mut gtt = vec![T::zero(); self.scratch];
                 let mut gws = vec![T::zero(); if shared { nw } else { 0 }];
+                let mut stage = Stage::new(self.paths.len());
                 for (r, row) in rows.chunks_mut(dim1).enumerate() {
                     let node = blk * NODE_BLOCK + r;
                     ga.fill(T::zero());
@@ -1094,17 +1230,21 @@ impl FusedTp {
                         unsafe {
                             bwd_node_avx2(
                                 self, c, &inp, &gt, edges, node, &mut ga, &mut t, &mut gtt,
-                                &gb_ptr, &gw_ptr, &mut gws,
+                                &gb_ptr, &gw_ptr, &mut gws, &mut stage,
                             )
                         }
                     } else {
                         bwd_node_impl(
                             self, c, &inp, &gt, edges, node, &mut ga, &mut t, &mut gtt, &gb_ptr,
-                            &gw_ptr, &mut gws,
+                            &gw_ptr, &mut gws, &mut stage,
                         );
                     }
                     from_bt(&self.in1, &ga, row);
+                    if stage.rows(self) >= STAGE_ROWS {
+                        stage.flush(self, &mut gws);
+                    }
                 }
+                stage.flush(self, &mut gws);
                 gws
             })
             .collect();
