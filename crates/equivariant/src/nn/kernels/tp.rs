@@ -129,6 +129,9 @@ struct CPath {
     offo: usize,
     woff: usize,
     cg: (usize, usize),
+    /// Range of the dense coupling table in `FusedTp::dense*` (`mul2 = 1` paths with
+    /// `d1·dout ≤ SMAX`; empty otherwise): `C[i, j, k]·path_weight` at `(j·d1 + i)·dout + k`.
+    dense: (usize, usize),
 }
 
 /// A tensor-product plan compiled for the fused kernels: block offsets, weight offsets and the
@@ -142,6 +145,9 @@ pub struct FusedTp {
     ijk: Vec<[u16; 3]>,
     c64: Vec<f64>,
     c32: Vec<f32>,
+    /// Dense per-`j` coupling tables of the `mul2 = 1` paths (see `CPath::dense`).
+    dense64: Vec<f64>,
+    dense32: Vec<f32>,
     dim1: usize,
     dim2: usize,
     dim_out: usize,
@@ -184,6 +190,7 @@ impl FusedTp {
         let (mut ijk, mut c64) = (Vec::new(), Vec::new());
         let mut woff = 0;
         let mut scratch = 1;
+        let mut dense64 = Vec::new();
         for (n, p) in paths.iter().enumerate() {
             for (side, index, len) in [
                 ("in1", p.i1, in1.len()),
@@ -241,6 +248,21 @@ impl FusedTp {
                 PathMode::Uvw => b1.mul * b2.mul * bo.mul,
                 PathMode::Uvu => b1.mul * b2.mul,
             };
+            let dense_start = dense64.len();
+            if b2.mul == 1 && b1.dim * bo.dim <= SMAX {
+                for j in 0..b2.dim {
+                    for i in 0..b1.dim {
+                        for k in 0..bo.dim {
+                            let v = c[(i * b2.dim + j) * bo.dim + k];
+                            dense64.push(if v.abs() > 1e-14 {
+                                v * p.path_weight
+                            } else {
+                                0.0
+                            });
+                        }
+                    }
+                }
+            }
             cpaths.push(CPath {
                 mode: p.mode,
                 mul1: b1.mul,
@@ -254,11 +276,13 @@ impl FusedTp {
                 offo: bo.off,
                 woff,
                 cg: (start, ijk.len()),
+                dense: (dense_start, dense64.len()),
             });
             woff += numel;
             scratch = scratch.max(bo.dim * b2.mul * b1.mul);
         }
         let c32 = c64.iter().map(|&v| v as f32).collect();
+        let dense32 = dense64.iter().map(|&v| v as f32).collect();
         Ok(Self {
             in1,
             out,
@@ -266,6 +290,8 @@ impl FusedTp {
             ijk,
             c64,
             c32,
+            dense64,
+            dense32,
             dim1,
             dim2,
             dim_out,
@@ -465,13 +491,19 @@ fn axpy_fixed<T: Real>(y: &mut [T], a: T, x: &[T]) {
 /// `d1 × dout`), so that `t[k][u] = Σ_i s[i][k] a[i][u]`. Returns false when the degrees are too
 /// large for the stack buffer (the caller then uses the sparse loop).
 #[inline(always)]
-fn coupling<T: Real>(p: &CPath, ijk: &[[u16; 3]], c: &[T], b: &[T], s: &mut [T; SMAX]) -> bool {
-    if p.mul2 != 1 || p.d1 * p.dout > SMAX {
+fn coupling<T: Real>(p: &CPath, dense: &[T], b: &[T], s: &mut [T; SMAX]) -> bool {
+    let n = p.d1 * p.dout;
+    if p.mul2 != 1 || n > SMAX {
         return false;
     }
-    s[..p.d1 * p.dout].fill(T::zero());
-    for (n, &[i, j, k]) in ijk.iter().enumerate() {
-        s[i as usize * p.dout + k as usize] += c[n] * b[j as usize];
+    // Dense over the `2l+1` harmonics components (the tables are small; the zeros cost less than
+    // the sparse loop's index arithmetic and dependent scalar updates).
+    let s = &mut s[..n];
+    s.fill(T::zero());
+    for (cj, &bj) in dense[p.dense.0..p.dense.1].chunks_exact(n).zip(b) {
+        for (sv, &c) in s.iter_mut().zip(cj) {
+            *sv += bj * c;
+        }
     }
     true
 }
@@ -665,6 +697,7 @@ fn fwd_node_impl<T: Real>(
 ) {
     let src = &edges.inner.src;
     let nw = tp.weight_numel;
+    let dense = T::pick(&tp.dense32, &tp.dense64);
     for &e in edges.inner.by_dst.row(node) {
         let e = e as usize;
         let s = src[e] as usize;
@@ -688,7 +721,7 @@ fn fwd_node_impl<T: Real>(
                     let dout = p.dout;
                     let tt = &mut t[..dout * mul2 * mul1];
                     let mut sm = [T::zero(); SMAX];
-                    let coupled = coupling(p, ijk, cc, b, &mut sm);
+                    let coupled = coupling(p, dense, b, &mut sm);
                     uvw_t(p, ijk, cc, a, b, tt, inp.simd, (&sm, coupled));
                     if inp.simd_path(p) {
                         #[cfg(target_arch = "x86_64")]
@@ -709,7 +742,7 @@ fn fwd_node_impl<T: Real>(
                 PathMode::Uvu => {
                     let (mul1, mul2) = (p.mul1, p.mul2);
                     let mut sm = [T::zero(); SMAX];
-                    if coupling(p, ijk, cc, b, &mut sm) {
+                    if coupling(p, dense, b, &mut sm) {
                         #[cfg(target_arch = "x86_64")]
                         if inp.simd
                             && mul1.is_multiple_of(4)
@@ -781,6 +814,7 @@ fn bwd_node_impl<T: Real>(
 ) {
     let dst = &edges.inner.dst;
     let nw = tp.weight_numel;
+    let dense = T::pick(&tp.dense32, &tp.dense64);
     let a_all = &inp.x1t[node * tp.dim1..(node + 1) * tp.dim1];
     for &e in edges.inner.by_src.row(node) {
         let e = e as usize;
@@ -815,7 +849,7 @@ fn bwd_node_impl<T: Real>(
                     let n = dout * mul2 * mul1;
                     let tt = &mut t[..n];
                     let mut sm = [T::zero(); SMAX];
-                    let coupled = coupling(p, ijk, cc, b, &mut sm);
+                    let coupled = coupling(p, dense, b, &mut sm);
                     uvw_t(p, ijk, cc, a, b, tt, inp.simd, (&sm, coupled));
                     let gt = &mut gtt[..n];
                     let mut vectorized = false;
@@ -909,7 +943,7 @@ fn bwd_node_impl<T: Real>(
                 }
                 PathMode::Uvu => {
                     let mut sm = [T::zero(); SMAX];
-                    if coupling(p, ijk, cc, b, &mut sm) {
+                    if coupling(p, dense, b, &mut sm) {
                         let dout = p.dout;
                         let mut dd = [T::zero(); SMAX];
                         let mut vectorized = false;
