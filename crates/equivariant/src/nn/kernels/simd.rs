@@ -254,33 +254,39 @@ pub(crate) unsafe fn uvu_forward(
     assert!(m.is_multiple_of(4) && s.len() >= d1 * dout && a.len() >= d1 * m);
     assert!(w.len() >= m && o.len() >= dout * m);
     let (sp, ap, wp, op) = (s.as_ptr(), a.as_ptr(), w.as_ptr(), o.as_mut_ptr());
+    // One chunk of channels at `u0`, with the intrinsics of its width (8: AVX, 4: SSE).
+    macro_rules! chunk {
+        ($ld:ident, $st:ident, $zero:ident, $bc:ident, $fma:ident, $u0:expr) => {{
+            let u0 = $u0;
+            let wv = $ld(wp.add(u0));
+            for k in 0..dout {
+                let mut c = $zero();
+                for i in 0..d1 {
+                    c = $fma($bc(&*sp.add(i * dout + k)), $ld(ap.add(i * m + u0)), c);
+                }
+                let dst = op.add(k * m + u0);
+                $st(dst, $fma(wv, c, $ld(dst)));
+            }
+        }};
+    }
     // SAFETY: indices are < d1·dout for s, < d1·m for a, < m for w and < dout·m for o.
     unsafe {
         let mut u0 = 0;
         while u0 + 8 <= m {
-            let wv = _mm256_loadu_ps(wp.add(u0));
-            for k in 0..dout {
-                let mut c = _mm256_setzero_ps();
-                for i in 0..d1 {
-                    let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
-                    c = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), c);
-                }
-                let dst = op.add(k * m + u0);
-                _mm256_storeu_ps(dst, _mm256_fmadd_ps(wv, c, _mm256_loadu_ps(dst)));
-            }
+            #[rustfmt::skip]
+            chunk!(_mm256_loadu_ps, _mm256_storeu_ps, _mm256_setzero_ps, _mm256_broadcast_ss,
+                _mm256_fmadd_ps, u0);
             u0 += 8;
         }
         if u0 < m {
-            let wv = _mm_loadu_ps(wp.add(u0));
-            for k in 0..dout {
-                let mut c = _mm_setzero_ps();
-                for i in 0..d1 {
-                    let b = _mm_broadcast_ss(&*sp.add(i * dout + k));
-                    c = _mm_fmadd_ps(b, _mm_loadu_ps(ap.add(i * m + u0)), c);
-                }
-                let dst = op.add(k * m + u0);
-                _mm_storeu_ps(dst, _mm_fmadd_ps(wv, c, _mm_loadu_ps(dst)));
-            }
+            chunk!(
+                _mm_loadu_ps,
+                _mm_storeu_ps,
+                _mm_setzero_ps,
+                _mm_broadcast_ss,
+                _mm_fmadd_ps,
+                u0
+            );
         }
     }
 }
@@ -315,57 +321,45 @@ pub(crate) unsafe fn uvu_backward(
     let (gwp, gap) = (gw.as_mut_ptr(), ga.as_mut_ptr());
     // Per (i, k) dot products, accumulated over channel chunks.
     let mut dacc = [0f32; 64];
+    // One chunk of channels at `u0`, with the intrinsics of its width (8: AVX, 4: SSE).
+    macro_rules! chunk {
+        ($ld:ident, $st:ident, $zero:ident, $bc:ident, $fma:ident, $mul:ident, $hs:ident, $u0:expr) => {{
+            let u0 = $u0;
+            let wv = $ld(wp.add(u0));
+            let mut gwv = $ld(gwp.add(u0));
+            for k in 0..dout {
+                let gv = $ld(gp.add(k * m + u0));
+                let mut t = $zero();
+                for i in 0..d1 {
+                    let b = $bc(&*sp.add(i * dout + k));
+                    t = $fma(b, $ld(ap.add(i * m + u0)), t);
+                }
+                gwv = $fma(gv, t, gwv);
+                let gk = $mul(wv, gv);
+                for i in 0..d1 {
+                    let b = $bc(&*sp.add(i * dout + k));
+                    let dst = gap.add(i * m + u0);
+                    $st(dst, $fma(b, gk, $ld(dst)));
+                    dacc[i * dout + k] += $hs($mul($ld(ap.add(i * m + u0)), gk));
+                }
+            }
+            $st(gwp.add(u0), gwv);
+        }};
+    }
     // SAFETY: indices are < d1·dout for s and dd, < d1·m for a and ga, < m for w and gw, and
     // < dout·m for g (asserted above).
     unsafe {
         let mut u0 = 0;
-        while u0 < m {
-            let wide = u0 + 8 <= m;
-            if wide {
-                let wv = _mm256_loadu_ps(wp.add(u0));
-                let mut gwv = _mm256_loadu_ps(gwp.add(u0));
-                for k in 0..dout {
-                    let gv = _mm256_loadu_ps(gp.add(k * m + u0));
-                    let mut t = _mm256_setzero_ps();
-                    for i in 0..d1 {
-                        let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
-                        t = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), t);
-                    }
-                    gwv = _mm256_fmadd_ps(gv, t, gwv);
-                    let gk = _mm256_mul_ps(wv, gv);
-                    for i in 0..d1 {
-                        let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
-                        let dst = gap.add(i * m + u0);
-                        _mm256_storeu_ps(dst, _mm256_fmadd_ps(b, gk, _mm256_loadu_ps(dst)));
-                        let av = _mm256_loadu_ps(ap.add(i * m + u0));
-                        dacc[i * dout + k] += hsum(_mm256_mul_ps(av, gk));
-                    }
-                }
-                _mm256_storeu_ps(gwp.add(u0), gwv);
-                u0 += 8;
-            } else {
-                let wv = _mm_loadu_ps(wp.add(u0));
-                let mut gwv = _mm_loadu_ps(gwp.add(u0));
-                for k in 0..dout {
-                    let gv = _mm_loadu_ps(gp.add(k * m + u0));
-                    let mut t = _mm_setzero_ps();
-                    for i in 0..d1 {
-                        let b = _mm_broadcast_ss(&*sp.add(i * dout + k));
-                        t = _mm_fmadd_ps(b, _mm_loadu_ps(ap.add(i * m + u0)), t);
-                    }
-                    gwv = _mm_fmadd_ps(gv, t, gwv);
-                    let gk = _mm_mul_ps(wv, gv);
-                    for i in 0..d1 {
-                        let b = _mm_broadcast_ss(&*sp.add(i * dout + k));
-                        let dst = gap.add(i * m + u0);
-                        _mm_storeu_ps(dst, _mm_fmadd_ps(b, gk, _mm_loadu_ps(dst)));
-                        let av = _mm_loadu_ps(ap.add(i * m + u0));
-                        dacc[i * dout + k] += hsum4(_mm_mul_ps(av, gk));
-                    }
-                }
-                _mm_storeu_ps(gwp.add(u0), gwv);
-                u0 += 4;
-            }
+        while u0 + 8 <= m {
+            #[rustfmt::skip]
+            chunk!(_mm256_loadu_ps, _mm256_storeu_ps, _mm256_setzero_ps, _mm256_broadcast_ss,
+                _mm256_fmadd_ps, _mm256_mul_ps, hsum, u0);
+            u0 += 8;
+        }
+        if u0 < m {
+            #[rustfmt::skip]
+            chunk!(_mm_loadu_ps, _mm_storeu_ps, _mm_setzero_ps, _mm_broadcast_ss,
+                _mm_fmadd_ps, _mm_mul_ps, hsum4, u0);
         }
     }
     dd[..d1 * dout].copy_from_slice(&dacc[..d1 * dout]);
