@@ -454,39 +454,43 @@ fn edge_harmonics_match_fixture_and_gradient() {
     assert!(yv[1..].iter().all(|&v| v == 0.0));
     let g = y.sum_all().unwrap().backward().unwrap();
     assert!(to_vec(g.get(&z).unwrap()).iter().all(|&v| v == 0.0));
-    // Gradient vs central differences.
+    // Gradient vs central differences, for every lmax.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let m = 12;
-    let v: Vec<f64> = randn(&mut rng, m * 3);
-    let cot = randn(&mut rng, m * 16);
-    let loss = |v: &[f64]| -> f64 {
-        let y = edge_spherical_harmonics(&Tensor::from_slice(v, (m, 3), &dev).unwrap(), 3).unwrap();
-        to_vec(&y).iter().zip(&cot).map(|(a, b)| a * b).sum()
-    };
-    let var = Var::from_slice(&v, (m, 3), &dev).unwrap();
-    let y = edge_spherical_harmonics(&var, 3).unwrap();
-    let ct = Tensor::from_slice(&cot, (m, 16), &dev).unwrap();
-    let g = to_vec(
-        (y * ct)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap()
-            .get(&var)
-            .unwrap(),
-    );
-    for i in 0..v.len() {
-        let mut p = v.clone();
-        p[i] += 1e-6;
-        let lp = loss(&p);
-        p[i] -= 2e-6;
-        let fd = (lp - loss(&p)) / 2e-6;
-        assert!(
-            (fd - g[i]).abs() < 1e-6 * (1.0 + fd.abs()),
-            "{i}: {fd} vs {}",
-            g[i]
+    for lmax in 0..=3usize {
+        let d = (lmax + 1) * (lmax + 1);
+        let v: Vec<f64> = randn(&mut rng, m * 3);
+        let cot = randn(&mut rng, m * d);
+        let loss = |v: &[f64]| -> f64 {
+            let y = edge_spherical_harmonics(&Tensor::from_slice(v, (m, 3), &dev).unwrap(), lmax)
+                .unwrap();
+            to_vec(&y).iter().zip(&cot).map(|(a, b)| a * b).sum()
+        };
+        let var = Var::from_slice(&v, (m, 3), &dev).unwrap();
+        let y = edge_spherical_harmonics(&var, lmax).unwrap();
+        let ct = Tensor::from_slice(&cot, (m, d), &dev).unwrap();
+        let g = to_vec(
+            (y * ct)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap()
+                .get(&var)
+                .unwrap(),
         );
+        for i in 0..v.len() {
+            let mut p = v.clone();
+            p[i] += 1e-6;
+            let lp = loss(&p);
+            p[i] -= 2e-6;
+            let fd = (lp - loss(&p)) / 2e-6;
+            assert!(
+                (fd - g[i]).abs() < 1e-6 * (1.0 + fd.abs()),
+                "lmax {lmax}, {i}: {fd} vs {}",
+                g[i]
+            );
+        }
     }
 }
 

@@ -59,56 +59,6 @@ impl Num for f64 {
     }
 }
 
-/// A value with its gradient with respect to (x, y, z).
-#[derive(Clone, Copy)]
-struct Dual<T> {
-    v: T,
-    d: [T; 3],
-}
-
-impl<T: Real> Add for Dual<T> {
-    type Output = Self;
-    fn add(self, o: Self) -> Self {
-        Self {
-            v: self.v + o.v,
-            d: [self.d[0] + o.d[0], self.d[1] + o.d[1], self.d[2] + o.d[2]],
-        }
-    }
-}
-
-impl<T: Real> Sub for Dual<T> {
-    type Output = Self;
-    fn sub(self, o: Self) -> Self {
-        Self {
-            v: self.v - o.v,
-            d: [self.d[0] - o.d[0], self.d[1] - o.d[1], self.d[2] - o.d[2]],
-        }
-    }
-}
-
-impl<T: Real> Mul for Dual<T> {
-    type Output = Self;
-    fn mul(self, o: Self) -> Self {
-        Self {
-            v: self.v * o.v,
-            d: [
-                self.d[0] * o.v + self.v * o.d[0],
-                self.d[1] * o.v + self.v * o.d[1],
-                self.d[2] * o.v + self.v * o.d[2],
-            ],
-        }
-    }
-}
-
-impl<T: Real> Num for Dual<T> {
-    fn c(x: f64) -> Self {
-        Self {
-            v: T::from_f64(x),
-            d: [T::zero(); 3],
-        }
-    }
-}
-
 /// e3nn's component-normalized harmonics of a unit vector (x, y, z), written into `out`.
 #[inline(always)]
 fn poly<N: Num>(x: N, y: N, z: N, lmax: usize, out: &mut [N]) {
@@ -176,6 +126,63 @@ fn forward<T: Real + Num>(v: &[T], lmax: usize) -> Vec<T> {
     out
 }
 
+/// `Σ_j g_j ∇_u Y_j(u)` with the components of `u` taken as independent (the derivatives of
+/// [`poly`] written out, l ≤ 3); the caller projects it onto the sphere's tangent plane.
+#[inline(always)]
+fn grad_unit<T: Real + Num>(u: [T; 3], g: &[T], lmax: usize) -> [T; 3] {
+    let c = |v: f64| T::from_f64(v);
+    let (x, y, z) = (u[0], u[1], u[2]);
+    if lmax == 0 {
+        return [T::zero(); 3];
+    }
+    let s3 = c(3f64.sqrt());
+    let (mut gx, mut gy, mut gz) = (s3 * g[1], s3 * g[2], s3 * g[3]);
+    if lmax == 1 {
+        return [gx, gy, gz];
+    }
+    // Y_4..8 = √5 (s20, s21, s22, s23, s24) with s20 = √3 xz, s21 = √3 xy,
+    // s22 = y² − (x² + z²)/2, s23 = √3 yz, s24 = (√3/2)(z² − x²).
+    let s5 = c(5f64.sqrt());
+    let (g4, g5, g6, g7, g8) = (s5 * g[4], s5 * g[5], s5 * g[6], s5 * g[7], s5 * g[8]);
+    gx = gx + s3 * (g4 * z + g5 * y - g8 * x) - g6 * x;
+    gy = gy + s3 * (g5 * x + g7 * z) + c(2.0) * g6 * y;
+    gz = gz + s3 * (g4 * x + g7 * y + g8 * z) - g6 * z;
+    if lmax == 2 {
+        return [gx, gy, gz];
+    }
+    let s7 = c(7f64.sqrt());
+    let (ka, kb) = (s7 * c((5.0f64 / 6.0).sqrt()), s7 * c((3.0f64 / 8.0).sqrt()));
+    let h9 = ka * g[9];
+    let h10 = s7 * s5 * g[10];
+    let h11 = kb * g[11];
+    let h12 = s7 * c(0.5) * g[12];
+    let h13 = kb * g[13];
+    let h14 = s7 * s5 * g[14];
+    let h15 = ka * g[15];
+    let (x2, y2, z2) = (x * x, y * y, z * z);
+    let q = c(4.0) * y2 - x2 - z2;
+    let r = c(2.0) * y2 - c(3.0) * (x2 + z2);
+    let s24 = s3 * c(0.5) * (z2 - x2);
+    let zx = c(1.5) * s3 * (z2 - x2);
+    let (xy, yz, xz) = (x * y, y * z, x * z);
+    gx = gx + h9 * zx + h10 * s3 * yz + h11 * (q - c(2.0) * x2)
+        - h12 * c(6.0) * xy
+        - h13 * c(2.0) * xz
+        - h14 * s3 * xy
+        - h15 * c(3.0) * s3 * xz;
+    gy = gy
+        + h10 * s3 * xz
+        + h11 * c(8.0) * xy
+        + h12 * (r + c(4.0) * y2)
+        + h13 * c(8.0) * yz
+        + h14 * s24;
+    gz = gz + h9 * c(3.0) * s3 * xz + h10 * s3 * xy - h11 * c(2.0) * xz - h12 * c(6.0) * yz
+        + h13 * (q - c(2.0) * z2)
+        + h14 * s3 * yz
+        + h15 * zx;
+    [gx, gy, gz]
+}
+
 fn backward<T: Real + Num>(v: &[T], g: &[T], lmax: usize) -> Vec<T> {
     let d = (lmax + 1) * (lmax + 1);
     let mut out = vec![T::zero(); v.len()];
@@ -183,7 +190,6 @@ fn backward<T: Real + Num>(v: &[T], g: &[T], lmax: usize) -> Vec<T> {
         .zip(v.par_chunks(3 * 1024))
         .zip(g.par_chunks(d * 1024))
         .for_each(|((o, vv), gg)| {
-            let mut buf = [Dual::<T>::c(0.0); 16];
             for ((orow, r), grow) in o
                 .chunks_exact_mut(3)
                 .zip(vv.chunks_exact(3))
@@ -195,18 +201,7 @@ fn backward<T: Real + Num>(v: &[T], g: &[T], lmax: usize) -> Vec<T> {
                 }
                 let inv = T::one() / nn;
                 let u = [r[0] * inv, r[1] * inv, r[2] * inv];
-                let var = |a: usize| {
-                    let mut dd = [T::zero(); 3];
-                    dd[a] = T::one();
-                    Dual { v: u[a], d: dd }
-                };
-                poly(var(0), var(1), var(2), lmax, &mut buf[..d]);
-                let mut gu = [T::zero(); 3];
-                for (y, &gc) in buf[..d].iter().zip(grow) {
-                    for a in 0..3 {
-                        gu[a] += gc * y.d[a];
-                    }
-                }
+                let gu = grad_unit(u, grow, lmax);
                 let ug = u[0] * gu[0] + u[1] * gu[1] + u[2] * gu[2];
                 for a in 0..3 {
                     orow[a] = (gu[a] - u[a] * ug) * inv;
