@@ -276,6 +276,35 @@ fn random_plans() -> Vec<FusedTp> {
     ]
 }
 
+/// The autodiff gradient of `x ↦ Σ f(x)·cot` at `x` (shape `shape`, f64) against central
+/// differences, entry by entry, within `tol(fd)`.
+fn assert_vjp_matches_central_differences(
+    f: impl Fn(&Tensor) -> Tensor,
+    x: &[f64],
+    shape: (usize, usize),
+    cot: &[f64],
+    tol: impl Fn(f64) -> f64,
+) {
+    let dev = Device::Cpu;
+    let loss = |x: &[f64]| -> f64 {
+        let y = f(&Tensor::from_slice(x, shape, &dev).unwrap());
+        to_vec(&y).iter().zip(cot).map(|(a, b)| a * b).sum()
+    };
+    let var = Var::from_slice(x, shape, &dev).unwrap();
+    let y = f(&var);
+    let ct = Tensor::from_slice(cot, y.shape(), &dev).unwrap();
+    let backward = (y * ct).unwrap().sum_all().unwrap().backward().unwrap();
+    let g = to_vec(backward.get(&var).unwrap());
+    for i in 0..x.len() {
+        let mut p = x.to_vec();
+        p[i] += 1e-6;
+        let lp = loss(&p);
+        p[i] -= 2e-6;
+        let fd = (lp - loss(&p)) / 2e-6;
+        assert!((fd - g[i]).abs() < tol(fd), "entry {i}: {fd} vs {}", g[i]);
+    }
+}
+
 fn randn(rng: &mut impl Rng, n: usize) -> Vec<f64> {
     (0..n).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect()
 }
@@ -461,36 +490,8 @@ fn edge_harmonics_match_fixture_and_gradient() {
         let d = (lmax + 1) * (lmax + 1);
         let v: Vec<f64> = randn(&mut rng, m * 3);
         let cot = randn(&mut rng, m * d);
-        let loss = |v: &[f64]| -> f64 {
-            let y = edge_spherical_harmonics(&Tensor::from_slice(v, (m, 3), &dev).unwrap(), lmax)
-                .unwrap();
-            to_vec(&y).iter().zip(&cot).map(|(a, b)| a * b).sum()
-        };
-        let var = Var::from_slice(&v, (m, 3), &dev).unwrap();
-        let y = edge_spherical_harmonics(&var, lmax).unwrap();
-        let ct = Tensor::from_slice(&cot, (m, d), &dev).unwrap();
-        let g = to_vec(
-            (y * ct)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap()
-                .get(&var)
-                .unwrap(),
-        );
-        for i in 0..v.len() {
-            let mut p = v.clone();
-            p[i] += 1e-6;
-            let lp = loss(&p);
-            p[i] -= 2e-6;
-            let fd = (lp - loss(&p)) / 2e-6;
-            assert!(
-                (fd - g[i]).abs() < 1e-6 * (1.0 + fd.abs()),
-                "lmax {lmax}, {i}: {fd} vs {}",
-                g[i]
-            );
-        }
+        let f = |x: &Tensor| edge_spherical_harmonics(x, lmax).unwrap();
+        assert_vjp_matches_central_differences(f, &v, (m, 3), &cot, |fd| 1e-6 * (1.0 + fd.abs()));
     }
 }
 
@@ -531,31 +532,8 @@ fn segment_softmax_matches_brute_force_and_gradient() {
     // Gradient.
     let z: Vec<f64> = randn(&mut rng, n_e * h);
     let cot = randn(&mut rng, n_e * h);
-    let loss = |z: &[f64]| -> f64 {
-        let a = segment_softmax(&Tensor::from_slice(z, (n_e, h), &dev).unwrap(), &edges).unwrap();
-        to_vec(&a).iter().zip(&cot).map(|(a, b)| a * b).sum()
-    };
-    let var = Var::from_slice(&z, (n_e, h), &dev).unwrap();
-    let a = segment_softmax(&var, &edges).unwrap();
-    let ct = Tensor::from_slice(&cot, (n_e, h), &dev).unwrap();
-    let g = to_vec(
-        (a * ct)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap()
-            .get(&var)
-            .unwrap(),
-    );
-    for i in 0..z.len() {
-        let mut p = z.clone();
-        p[i] += 1e-6;
-        let lp = loss(&p);
-        p[i] -= 2e-6;
-        let fd = (lp - loss(&p)) / 2e-6;
-        assert!((fd - g[i]).abs() < 1e-7, "{i}: {fd} vs {}", g[i]);
-    }
+    let f = |x: &Tensor| segment_softmax(x, &edges).unwrap();
+    assert_vjp_matches_central_differences(f, &z, (n_e, h), &cot, |_| 1e-7);
 }
 
 #[test]
