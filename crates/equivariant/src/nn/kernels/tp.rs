@@ -508,6 +508,23 @@ fn coupling<T: Real>(p: &CPath, dense: &[T], b: &[T], s: &mut [T; SMAX]) -> bool
     true
 }
 
+/// Backward of [`coupling`] to the edge attributes: `gb[j] += Σ_{i,k} C[i,j,k]·dd[i][k]`, where
+/// `dd[i][k]` is the gradient of the coupling matrix entry `s[i][k]` (dense over the tables).
+#[inline(always)]
+fn coupling_backward<T: Real>(p: &CPath, dense: &[T], dd: &[T; SMAX], gb: &mut [T]) {
+    let n = p.d1 * p.dout;
+    for (cj, g) in dense[p.dense.0..p.dense.1]
+        .chunks_exact(n)
+        .zip(gb.iter_mut())
+    {
+        let mut acc = T::zero();
+        for (&c, &d) in cj.iter().zip(&dd[..n]) {
+            acc += c * d;
+        }
+        *g += acc;
+    }
+}
+
 /// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path (overwrites `t`, of length
 /// `dout·mul2·mul1`), given the path's [`coupling`] matrix and whether it applies. With `simd` (f32, AVX2 and FMA detected) a `mul2 = 1` path with a multiple
 /// of 8 input channels runs the vectorized [`simd::couple`].
@@ -921,9 +938,7 @@ fn bwd_node_impl<T: Real>(
                                 dd[i * dout + k] = dot(arow, trow);
                             }
                         }
-                        for (n, &[i, j, k]) in ijk.iter().enumerate() {
-                            gb[j as usize] += cc[n] * dd[i as usize * dout + k as usize];
-                        }
+                        coupling_backward(p, dense, &dd, gb);
                         continue;
                     }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
@@ -998,9 +1013,7 @@ fn bwd_node_impl<T: Real>(
                                 dd[i * dout + k] = dot(&a[i * mul1..(i + 1) * mul1], gk);
                             }
                         }
-                        for (n, &[i, j, k]) in ijk.iter().enumerate() {
-                            gb[j as usize] += cc[n] * dd[i as usize * dout + k as usize];
-                        }
+                        coupling_backward(p, dense, &dd, gb);
                         continue;
                     }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
