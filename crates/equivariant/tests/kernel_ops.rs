@@ -174,99 +174,81 @@ fn fused_tp_matches_e3nn_fixtures_forward_and_gradients() {
 }
 
 /// A random conv-style plan: FCTP-like uvw paths and uvu paths, multiplicities > 1 on input 2.
+/// Every `uvw` path `ir1 ⊗ ir2 → out` the triangle rule allows, path weight `pw(i_out)`.
+fn uvw_paths(
+    ir1: &[(usize, usize)],
+    ir2: &[(usize, usize)],
+    out: &[(usize, usize)],
+    pw: impl Fn(usize) -> f64,
+) -> Vec<KernelPath> {
+    let mut paths = Vec::new();
+    for (a, &(_, l1)) in ir1.iter().enumerate() {
+        for (b, &(_, l2)) in ir2.iter().enumerate() {
+            for (c, &(_, lo)) in out.iter().enumerate() {
+                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
+                    paths.push(KernelPath {
+                        mode: PathMode::Uvw,
+                        i1: a,
+                        i2: b,
+                        i_out: c,
+                        path_weight: pw(c),
+                    });
+                }
+            }
+        }
+    }
+    paths
+}
+
+/// Every `uvu` path `ir1 ⊗ ir2 → l_out ≤ max_l`, each into an output block of its own; returns
+/// the paths and the output irreps.
+fn uvu_paths(
+    ir1: &[(usize, usize)],
+    ir2: &[(usize, usize)],
+    max_l: usize,
+    path_weight: f64,
+) -> (Vec<KernelPath>, Vec<(usize, usize)>) {
+    let (mut paths, mut out) = (Vec::new(), Vec::new());
+    for (a, &(m1, l1)) in ir1.iter().enumerate() {
+        for (b, &(_, l2)) in ir2.iter().enumerate() {
+            for lo in l1.abs_diff(l2)..=(l1 + l2).min(max_l) {
+                paths.push(KernelPath {
+                    mode: PathMode::Uvu,
+                    i1: a,
+                    i2: b,
+                    i_out: out.len(),
+                    path_weight,
+                });
+                out.push((m1, lo));
+            }
+        }
+    }
+    (paths, out)
+}
+
 fn random_plans() -> Vec<FusedTp> {
     let ir1: Vec<(usize, usize)> = vec![(3, 0), (2, 1), (2, 2)];
     let ir2: Vec<(usize, usize)> = vec![(2, 0), (1, 1), (2, 2)];
     let cg = cg_table();
-    let mut uvw = Vec::new();
     let out_uvw = vec![(2, 0), (3, 1), (1, 2)];
-    let mut uvu = Vec::new();
-    let mut out_uvu = Vec::new();
-    for (a, &(m1, l1)) in ir1.iter().enumerate() {
-        for (b, &(_, l2)) in ir2.iter().enumerate() {
-            for (c, &(_, lo)) in out_uvw.iter().enumerate() {
-                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
-                    uvw.push(KernelPath {
-                        mode: PathMode::Uvw,
-                        i1: a,
-                        i2: b,
-                        i_out: c,
-                        path_weight: 0.7 + 0.1 * c as f64,
-                    });
-                }
-            }
-            for lo in l1.abs_diff(l2)..=(l1 + l2).min(2) {
-                uvu.push(KernelPath {
-                    mode: PathMode::Uvu,
-                    i1: a,
-                    i2: b,
-                    i_out: out_uvu.len(),
-                    path_weight: 1.3,
-                });
-                out_uvu.push((m1, lo));
-            }
-        }
-    }
+    let uvw = uvw_paths(&ir1, &ir2, &out_uvw, |c| 0.7 + 0.1 * c as f64);
+    let (uvu, out_uvu) = uvu_paths(&ir1, &ir2, 2, 1.3);
     // Output multiplicities 8, 16, 32 and 64 take the register-blocked contraction.
     let wide1: Vec<(usize, usize)> = vec![(8, 0), (3, 1)];
     let wide_out: Vec<(usize, usize)> = vec![(8, 0), (16, 1), (32, 0), (64, 1)];
-    let mut wide = Vec::new();
-    for (a, &(_, l1)) in wide1.iter().enumerate() {
-        for (b, &(_, l2)) in ir2.iter().enumerate() {
-            for (c, &(_, lo)) in wide_out.iter().enumerate() {
-                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
-                    wide.push(KernelPath {
-                        mode: PathMode::Uvw,
-                        i1: a,
-                        i2: b,
-                        i_out: c,
-                        path_weight: 0.3,
-                    });
-                }
-            }
-        }
-    }
+    let wide = uvw_paths(&wide1, &ir2, &wide_out, |_| 0.3);
     // e3nn's FullyConnectedTensorProduct shape (`mul2 = 1`, output multiplicities multiples of
     // 8): the hand-vectorized f32 contraction, every output degree up to 3 (2l+1 = 1, 3, 5, 7)
     // and channel counts that are 8, 16 and 16 + 8 wide.
     let fc1: Vec<(usize, usize)> = vec![(8, 0), (16, 1), (8, 2), (3, 3)];
     let fc2: Vec<(usize, usize)> = vec![(1, 0), (1, 1), (1, 2), (1, 3)];
     let fc_out: Vec<(usize, usize)> = vec![(8, 0), (24, 1), (16, 2), (8, 3)];
-    let mut fc = Vec::new();
-    for (a, &(_, l1)) in fc1.iter().enumerate() {
-        for (b, &(_, l2)) in fc2.iter().enumerate() {
-            for (c, &(_, lo)) in fc_out.iter().enumerate() {
-                if lo >= l1.abs_diff(l2) && lo <= l1 + l2 {
-                    fc.push(KernelPath {
-                        mode: PathMode::Uvw,
-                        i1: a,
-                        i2: b,
-                        i_out: c,
-                        path_weight: 0.5,
-                    });
-                }
-            }
-        }
-    }
+    let fc = uvw_paths(&fc1, &fc2, &fc_out, |_| 0.5);
     // Depthwise paths with `mul2 = 1` and 4, 8 and 12 channels: the vectorized f32 `uvu` path
     // (8-wide chunks and a 4-wide tail).
     let dw1: Vec<(usize, usize)> = vec![(8, 0), (4, 1), (12, 2)];
     let dw2: Vec<(usize, usize)> = vec![(1, 0), (1, 1), (1, 2)];
-    let (mut dw, mut dw_out) = (Vec::new(), Vec::new());
-    for (a, &(m1, l1)) in dw1.iter().enumerate() {
-        for (b, &(_, l2)) in dw2.iter().enumerate() {
-            for lo in l1.abs_diff(l2)..=(l1 + l2).min(3) {
-                dw.push(KernelPath {
-                    mode: PathMode::Uvu,
-                    i1: a,
-                    i2: b,
-                    i_out: dw_out.len(),
-                    path_weight: 0.9,
-                });
-                dw_out.push((m1, lo));
-            }
-        }
-    }
+    let (dw, dw_out) = uvu_paths(&dw1, &dw2, 3, 0.9);
     vec![
         FusedTp::new(&dw1, &dw2, &dw_out, &dw, &cg).unwrap(),
         FusedTp::new(&ir1, &ir2, &out_uvw, &uvw, &cg).unwrap(),

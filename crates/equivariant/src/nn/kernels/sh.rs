@@ -129,7 +129,7 @@ fn forward<T: Real + Num>(v: &[T], lmax: usize) -> Vec<T> {
 /// `Σ_j g_j ∇_u Y_j(u)` with the components of `u` taken as independent (the derivatives of
 /// [`poly`] written out, l ≤ 3); the caller projects it onto the sphere's tangent plane.
 #[inline(always)]
-fn grad_unit<T: Real + Num>(u: [T; 3], g: &[T], lmax: usize) -> [T; 3] {
+fn grad_unit<T: Real>(u: [T; 3], g: &[T], lmax: usize) -> [T; 3] {
     let c = |v: f64| T::from_f64(v);
     let (x, y, z) = (u[0], u[1], u[2]);
     if lmax == 0 {

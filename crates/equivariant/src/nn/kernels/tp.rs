@@ -526,8 +526,9 @@ fn coupling_backward<T: Real>(p: &CPath, dense: &[T], dd: &[T; SMAX], gb: &mut [
 }
 
 /// `t[k][v][u] = Σ c b[v][j] aT[i][u]` for one uvw path (overwrites `t`, of length
-/// `dout·mul2·mul1`), given the path's [`coupling`] matrix and whether it applies. With `simd` (f32, AVX2 and FMA detected) a `mul2 = 1` path with a multiple
-/// of 8 input channels runs the vectorized [`simd::couple`].
+/// `dout·mul2·mul1`), given the path's [`coupling`] matrix and whether it applies. With `simd`
+/// (f32, AVX2 and FMA detected) a `mul2 = 1` path with a multiple of 8 input channels runs the
+/// vectorized [`simd::couple`].
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn uvw_t<T: Real>(
@@ -872,13 +873,8 @@ fn bwd_node_impl<T: Real>(
                     let mut vectorized = false;
                     #[cfg(target_arch = "x86_64")]
                     if inp.simd_path(p)
-                        && let (Some(gtf), Some(gwf), Some(tf), Some(gf), Some(wf)) = (
-                            T::as_f32_mut(gt),
-                            T::as_f32_mut(gw),
-                            T::as_f32(tt),
-                            T::as_f32(g),
-                            T::as_f32(w),
-                        )
+                        && let (Some(gtf), Some(tf), Some(gf), Some(wf)) =
+                            (T::as_f32_mut(gt), T::as_f32(tt), T::as_f32(g), T::as_f32(w))
                     {
                         match inp.wt.and_then(T::as_f32) {
                             // Shared weights: gt = g·Wᵀ from the transposed copy (no horizontal
@@ -891,14 +887,18 @@ fn bwd_node_impl<T: Real>(
                                 };
                                 // The weight gradient of this block of edges is one GEMM per
                                 // path (`Stage::flush`).
-                                let _ = gwf;
                                 stage.t[pi].extend_from_slice(tt);
                                 stage.g[pi].extend_from_slice(&g[..dout * mulo]);
                             }
-                            // SAFETY: as above.
-                            _ => unsafe {
-                                simd::rows_times_w_backward(gtf, gwf, tf, gf, wf, dout, mul1, mulo)
-                            },
+                            _ => {
+                                let gwf = T::as_f32_mut(gw).expect("f32, like the other slices");
+                                // SAFETY: as above.
+                                unsafe {
+                                    simd::rows_times_w_backward(
+                                        gtf, gwf, tf, gf, wf, dout, mul1, mulo,
+                                    )
+                                }
+                            }
                         }
                         vectorized = true;
                     }
