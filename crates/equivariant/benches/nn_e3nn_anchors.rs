@@ -70,6 +70,27 @@ unsafe impl GlobalAlloc for Counting {
         }
         p
     }
+    // `alloc_zeroed` and `realloc` go to mimalloc's own (which can skip zeroing fresh pages
+    // and grow in place); the trait's defaults would memset and copy.
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        // SAFETY: same contract as `GlobalAlloc::alloc_zeroed`.
+        let p = unsafe { MI.alloc_zeroed(l) };
+        if !p.is_null() {
+            let now = LIVE.fetch_add(l.size(), Ordering::Relaxed) + l.size();
+            PEAK.fetch_max(now, Ordering::Relaxed);
+        }
+        p
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new_size: usize) -> *mut u8 {
+        // SAFETY: same contract as `GlobalAlloc::realloc`.
+        let q = unsafe { MI.realloc(p, l, new_size) };
+        if !q.is_null() {
+            LIVE.fetch_sub(l.size(), Ordering::Relaxed);
+            let now = LIVE.fetch_add(new_size, Ordering::Relaxed) + new_size;
+            PEAK.fetch_max(now, Ordering::Relaxed);
+        }
+        q
+    }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         // SAFETY: same contract as `GlobalAlloc::dealloc`.
         unsafe { MI.dealloc(p, l) };

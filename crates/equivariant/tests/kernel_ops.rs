@@ -465,6 +465,57 @@ fn edge_harmonics_match_fixture_and_gradient() {
     assert!(yv[1..].iter().all(|&v| v == 0.0));
     let g = y.sum_all().unwrap().backward().unwrap();
     assert!(to_vec(g.get(&z).unwrap()).iter().all(|&v| v == 0.0));
+    // Blocks of 8 rows with a partial last block, zero vectors inside and at the end of a
+    // block, a NaN row: f32 (vectorized where the CPU allows) against f64, values and gradients.
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let m = 37;
+    let mut v: Vec<f64> = randn(&mut rng, m * 3);
+    for r in [9, 15, 36] {
+        v[3 * r..3 * r + 3].fill(0.0);
+    }
+    v[3 * 20 + 1] = f64::NAN;
+    for lmax in 0..=3usize {
+        let d = (lmax + 1) * (lmax + 1);
+        let cot = randn(&mut rng, m * d);
+        let (mut vals, mut grads) = (Vec::new(), Vec::new());
+        for dt in [DType::F64, DType::F32] {
+            let x = Var::from_tensor(
+                &Tensor::from_slice(&v, (m, 3), &dev)
+                    .unwrap()
+                    .to_dtype(dt)
+                    .unwrap(),
+            )
+            .unwrap();
+            let y = edge_spherical_harmonics(&x, lmax).unwrap();
+            let c = Tensor::from_slice(&cot, (m, d), &dev)
+                .unwrap()
+                .to_dtype(dt)
+                .unwrap();
+            let g = (&y * &c).unwrap().sum_all().unwrap().backward().unwrap();
+            vals.push(to_vec(&y));
+            grads.push(to_vec(g.get(&x).unwrap()));
+        }
+        for (a, b) in [(&vals[0], &vals[1]), (&grads[0], &grads[1])] {
+            assert_eq!(a.len(), b.len());
+            for (i, (p, q)) in a.iter().zip(b).enumerate() {
+                assert_eq!(p.is_nan(), q.is_nan(), "lmax {lmax} element {i}");
+                if !p.is_nan() {
+                    let tol = 1e-5 * (1.0 + p.abs());
+                    assert!((p - q).abs() <= tol, "lmax {lmax} element {i}: {p} vs {q}");
+                }
+            }
+        }
+        // The NaN input is not hidden: its harmonics above l = 0 and its gradient are NaN.
+        if lmax > 0 {
+            assert!(vals[1][20 * d + 1..21 * d].iter().all(|y| y.is_nan()));
+            assert!(grads[1][60..63].iter().all(|g| g.is_nan()));
+        }
+        for r in [9, 15, 36] {
+            assert_eq!(vals[1][r * d], 1.0);
+            assert!(vals[1][r * d + 1..(r + 1) * d].iter().all(|&y| y == 0.0));
+            assert!(grads[1][3 * r..3 * r + 3].iter().all(|&g| g == 0.0));
+        }
+    }
     // Gradient vs central differences, for every lmax.
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let m = 12;

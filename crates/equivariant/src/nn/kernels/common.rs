@@ -67,6 +67,19 @@ impl Real for f64 {
     }
 }
 
+/// Whether this CPU has AVX2 and FMA (the hand-vectorized f32 kernels and the
+/// `target_feature` builds of the generic loops need both).
+pub(crate) fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// The contiguous slice of a CPU storage described by `layout`, or an error naming the argument.
 pub(crate) fn cpu_slice<'a, T: WithDType>(
     op: &'static str,

@@ -16,7 +16,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tenso
 use rayon::prelude::*;
 use std::sync::Arc;
 
-use super::common::{Real, cpu_slice, float_dtype};
+use super::common::{Real, cpu_slice, float_dtype, has_avx2};
 
 /// One weight path of the linear map.
 #[derive(Debug, Clone)]
@@ -311,17 +311,6 @@ fn forward_rows_avx2<T: Real>(
     s: &mut [T],
 ) {
     forward_rows(plan, ws, b, x, y, s)
-}
-
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
 }
 
 /// Applies the fused linear map: `x` `(N, dim_in)`, `weight` `(n_weight,)`, optional `bias`

@@ -5,17 +5,22 @@
 //! Output row layout: block `l` at columns `[l², (l+1)²)`, index `m + l`; the `l = 1` block is
 //! `√3·(x, y, z)/|r|`. The polynomials are e3nn's (`_spherical_harmonics.py`), evaluated on
 //! `u = r/|r|`. Backward: with `p` the polynomial map and `g` the output cotangent,
-//! `∂L/∂r = (I − u uᵀ)(∇p(u)ᵀ g)/|r|`; the polynomial gradient is computed with forward-mode
-//! dual numbers through the same code that evaluates `p`, so forward and backward cannot drift
-//! apart. A zero vector has `Y_0 = 1`, all `l > 0` harmonics 0 and zero gradient (e3nn returns
-//! NaN there).
+//! `∂L/∂r = (I − u uᵀ)(∇p(u)ᵀ g)/|r|`, with the derivatives of the polynomials written out
+//! (checked against central differences at every `lmax` in `tests/kernel_ops.rs`).
+//!
+//! Both passes run on blocks of 8 rows through the same polynomial code: in f32 on a CPU with
+//! AVX2 and FMA as 8-lane registers (8 × 8 register transposes between rows and lanes, each
+//! block written straight into the uninitialized output), otherwise as arrays of 8 (collected
+//! into the output). A zero vector has `Y_0 = 1`, all `l > 0` harmonics 0 and zero gradient
+//! (e3nn returns NaN there); a NaN component gives NaN harmonics above `l = 0` and a NaN
+//! gradient; `Y_0`'s gradient is 0.
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 use std::ops::{Add, Mul, Sub};
 
-use super::common::{Real, cpu_slice, float_dtype};
+use super::common::{Real, cpu_slice, float_dtype, has_avx2};
 
 /// Largest degree the fused harmonics support.
 pub const MAX_SH_L: usize = 3;
@@ -42,7 +47,7 @@ pub fn spherical_harmonics_f64(v: [f64; 3], lmax: usize, out: &mut [f64]) {
     poly(v[0] / n, v[1] / n, v[2] / n, lmax, out);
 }
 
-/// Arithmetic needed by the polynomial code: floats and dual numbers.
+/// Arithmetic needed by the polynomial code: floats and blocks of [`LANES`] floats.
 trait Num: Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> {
     fn c(x: f64) -> Self;
 }
@@ -56,6 +61,45 @@ impl Num for f32 {
 impl Num for f64 {
     fn c(x: f64) -> Self {
         x
+    }
+}
+
+/// Rows evaluated together: one AVX2 register of `f32`.
+const LANES: usize = 8;
+
+/// One value per row of a block of [`LANES`] rows. The polynomial code runs on it unchanged;
+/// its element-wise loops are what the compiler vectorizes (built with AVX2 where detected).
+#[derive(Clone, Copy)]
+struct Lanes<T>([T; LANES]);
+
+impl<T: Num> Add for Lanes<T> {
+    type Output = Self;
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        Lanes(std::array::from_fn(|i| self.0[i] + o.0[i]))
+    }
+}
+
+impl<T: Num> Sub for Lanes<T> {
+    type Output = Self;
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        Lanes(std::array::from_fn(|i| self.0[i] - o.0[i]))
+    }
+}
+
+impl<T: Num> Mul for Lanes<T> {
+    type Output = Self;
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        Lanes(std::array::from_fn(|i| self.0[i] * o.0[i]))
+    }
+}
+
+impl<T: Num> Num for Lanes<T> {
+    #[inline(always)]
+    fn c(x: f64) -> Self {
+        Lanes([T::c(x); LANES])
     }
 }
 
@@ -102,38 +146,14 @@ fn poly<N: Num>(x: N, y: N, z: N, lmax: usize, out: &mut [N]) {
     out[15] = s7 * a * (s24 * z - s20 * x);
 }
 
-struct EdgeSh {
-    lmax: usize,
-}
-
-fn forward<T: Real + Num>(v: &[T], lmax: usize) -> Vec<T> {
-    let d = (lmax + 1) * (lmax + 1);
-    let n = v.len() / 3;
-    let mut out = vec![T::zero(); n * d];
-    out.par_chunks_mut(d * 1024)
-        .zip(v.par_chunks(3 * 1024))
-        .for_each(|(o, vv)| {
-            for (row, r) in o.chunks_exact_mut(d).zip(vv.chunks_exact(3)) {
-                let nn = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-                if nn == T::zero() {
-                    row[0] = T::one();
-                    continue;
-                }
-                let inv = T::one() / nn;
-                poly(r[0] * inv, r[1] * inv, r[2] * inv, lmax, row);
-            }
-        });
-    out
-}
-
 /// `Σ_j g_j ∇_u Y_j(u)` with the components of `u` taken as independent (the derivatives of
 /// [`poly`] written out, l ≤ 3); the caller projects it onto the sphere's tangent plane.
 #[inline(always)]
-fn grad_unit<T: Real>(u: [T; 3], g: &[T], lmax: usize) -> [T; 3] {
-    let c = |v: f64| T::from_f64(v);
+fn grad_unit<N: Num>(u: [N; 3], g: &[N], lmax: usize) -> [N; 3] {
+    let c = |v: f64| N::c(v);
     let (x, y, z) = (u[0], u[1], u[2]);
     if lmax == 0 {
-        return [T::zero(); 3];
+        return [c(0.0); 3];
     }
     let s3 = c(3f64.sqrt());
     let (mut gx, mut gy, mut gz) = (s3 * g[1], s3 * g[2], s3 * g[3]);
@@ -183,31 +203,415 @@ fn grad_unit<T: Real>(u: [T; 3], g: &[T], lmax: usize) -> [T; 3] {
     [gx, gy, gz]
 }
 
-fn backward<T: Real + Num>(v: &[T], g: &[T], lmax: usize) -> Vec<T> {
-    let d = (lmax + 1) * (lmax + 1);
-    let mut out = vec![T::zero(); v.len()];
-    out.par_chunks_mut(3 * 1024)
-        .zip(v.par_chunks(3 * 1024))
-        .zip(g.par_chunks(d * 1024))
-        .for_each(|((o, vv), gg)| {
-            for ((orow, r), grow) in o
-                .chunks_exact_mut(3)
-                .zip(vv.chunks_exact(3))
-                .zip(gg.chunks_exact(d))
-            {
-                let nn = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-                if nn == T::zero() {
-                    continue;
+/// The degree whose harmonics fill `d = (lmax + 1)²` columns.
+const fn lmax_of(d: usize) -> usize {
+    match d {
+        1 => 0,
+        4 => 1,
+        9 => 2,
+        _ => 3,
+    }
+}
+
+/// The unit vectors of a block of up to [`LANES`] rows of `(x, y, z)` (missing rows are zero
+/// vectors) and the reciprocal norms, `0` for a zero vector (whose harmonics above `l = 0` and
+/// gradient are then 0: every polynomial of [`poly`] with `l > 0` is homogeneous). A NaN input
+/// stays NaN.
+#[inline(always)]
+fn unit_block<T: Real + Num>(rows: &[T]) -> ([Lanes<T>; 3], Lanes<T>) {
+    let mut u = [Lanes([T::zero(); LANES]); 3];
+    for (i, r) in rows.chunks_exact(3).enumerate() {
+        for a in 0..3 {
+            u[a].0[i] = r[a];
+        }
+    }
+    let inv = Lanes(std::array::from_fn(|i| {
+        let n = (u[0].0[i] * u[0].0[i] + u[1].0[i] * u[1].0[i] + u[2].0[i] * u[2].0[i]).sqrt();
+        if n == T::zero() {
+            T::zero()
+        } else {
+            T::one() / n
+        }
+    }));
+    (u.map(|a| a * inv), inv)
+}
+
+/// Harmonics of one block of rows (`3·LANES` inputs at most), row-major.
+#[inline(always)]
+fn forward_block<T: Real + Num, const D: usize>(rows: &[T]) -> [[T; D]; LANES] {
+    let ([x, y, z], _) = unit_block(rows);
+    let mut o = [Lanes([T::zero(); LANES]); D];
+    poly(x, y, z, lmax_of(D), &mut o);
+    std::array::from_fn(|i| std::array::from_fn(|j| o[j].0[i]))
+}
+
+/// Gradient with respect to one block of rows, row-major `(x, y, z)`.
+#[inline(always)]
+fn backward_block<T: Real + Num, const D: usize>(rows: &[T], grad: &[T]) -> [[T; 3]; LANES] {
+    let (u, inv) = unit_block(rows);
+    let mut g = [Lanes([T::zero(); LANES]); D];
+    for (i, gr) in grad.chunks_exact(D).enumerate() {
+        for j in 0..D {
+            g[j].0[i] = gr[j];
+        }
+    }
+    let gu = grad_unit(u, &g, lmax_of(D));
+    let ug = u[0] * gu[0] + u[1] * gu[1] + u[2] * gu[2];
+    let o: [Lanes<T>; 3] = std::array::from_fn(|a| (gu[a] - u[a] * ug) * inv);
+    std::array::from_fn(|i| std::array::from_fn(|a| o[a].0[i]))
+}
+
+/// The f32 blocks in AVX2 registers: the same [`poly`] and [`grad_unit`] code on 8-lane
+/// vectors, with 8 × 8 register transposes between the row-major buffers and the lanes.
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use super::{LANES, Num, grad_unit, lmax_of, poly};
+    use rayon::prelude::*;
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Mul, Sub};
+
+    /// Eight `f32` lanes. Values of this type are created only inside the `target_feature`
+    /// functions of this module (run after AVX2 and FMA were detected), into which its
+    /// always-inlined operators are inlined.
+    #[derive(Clone, Copy)]
+    pub(super) struct F8(__m256);
+
+    impl Add for F8 {
+        type Output = Self;
+        #[inline(always)]
+        fn add(self, o: Self) -> Self {
+            // SAFETY: see the type's documentation.
+            F8(unsafe { _mm256_add_ps(self.0, o.0) })
+        }
+    }
+
+    impl Sub for F8 {
+        type Output = Self;
+        #[inline(always)]
+        fn sub(self, o: Self) -> Self {
+            // SAFETY: see the type's documentation.
+            F8(unsafe { _mm256_sub_ps(self.0, o.0) })
+        }
+    }
+
+    impl Mul for F8 {
+        type Output = Self;
+        #[inline(always)]
+        fn mul(self, o: Self) -> Self {
+            // SAFETY: see the type's documentation.
+            F8(unsafe { _mm256_mul_ps(self.0, o.0) })
+        }
+    }
+
+    impl Num for F8 {
+        #[inline(always)]
+        fn c(x: f64) -> Self {
+            // SAFETY: see the type's documentation.
+            F8(unsafe { _mm256_set1_ps(x as f32) })
+        }
+    }
+
+    /// Transposes an 8 × 8 block held as 8 row registers.
+    #[inline(always)]
+    fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
+        // SAFETY: only called from the `target_feature` functions below.
+        unsafe {
+            let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+            let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+            let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+            let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+            let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+            let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+            let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+            let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+            let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+            let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+            let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+            let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+            let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+            let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+            let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+            let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+            [
+                _mm256_permute2f128_ps::<0x20>(s0, s4),
+                _mm256_permute2f128_ps::<0x20>(s1, s5),
+                _mm256_permute2f128_ps::<0x20>(s2, s6),
+                _mm256_permute2f128_ps::<0x20>(s3, s7),
+                _mm256_permute2f128_ps::<0x31>(s0, s4),
+                _mm256_permute2f128_ps::<0x31>(s1, s5),
+                _mm256_permute2f128_ps::<0x31>(s2, s6),
+                _mm256_permute2f128_ps::<0x31>(s3, s7),
+            ]
+        }
+    }
+
+    /// Column `c` of an 8-row block with row stride `d` (`c < d`, `m.len() ≥ 8·d`).
+    #[inline(always)]
+    fn column(m: &[f32], d: usize, c: usize) -> __m256 {
+        let g = |i: usize| m[i * d + c];
+        // SAFETY: only called from the `target_feature` functions below.
+        unsafe { _mm256_setr_ps(g(0), g(1), g(2), g(3), g(4), g(5), g(6), g(7)) }
+    }
+
+    /// Unit vectors and reciprocal norms (0 for a zero vector, NaN stays NaN) of 8 rows.
+    #[inline(always)]
+    fn unit(rows: &[f32]) -> ([F8; 3], F8) {
+        assert!(rows.len() == 3 * LANES);
+        // SAFETY: only called from the `target_feature` functions below.
+        unsafe {
+            let [x, y, z] = [0, 1, 2].map(|a| column(rows, 3, a));
+            let n = _mm256_sqrt_ps(_mm256_add_ps(
+                _mm256_add_ps(_mm256_mul_ps(x, x), _mm256_mul_ps(y, y)),
+                _mm256_mul_ps(z, z),
+            ));
+            let zero = _mm256_setzero_ps();
+            let inv = _mm256_andnot_ps(
+                _mm256_cmp_ps::<_CMP_EQ_OQ>(n, zero),
+                _mm256_div_ps(_mm256_set1_ps(1.0), n),
+            );
+            (
+                [
+                    F8(_mm256_mul_ps(x, inv)),
+                    F8(_mm256_mul_ps(y, inv)),
+                    F8(_mm256_mul_ps(z, inv)),
+                ],
+                F8(inv),
+            )
+        }
+    }
+
+    /// Harmonics of 8 rows (`rows`: 24 floats) written row-major to `out` (`8·D` floats).
+    ///
+    /// # Safety
+    /// AVX2 and FMA; `out` must be valid for `8·D` writes.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_block<const D: usize>(rows: &[f32], out: *mut f32) {
+        let ([x, y, z], _) = unit(rows);
+        let mut o = [F8(_mm256_setzero_ps()); 16];
+        poly(x, y, z, lmax_of(D), &mut o[..D]);
+        let lo = transpose8(std::array::from_fn(|j| o[j].0));
+        // Columns past the transposed ones (8..D for D = 9; none for D = 4 or 16).
+        let from = if D > 8 { 8 } else { D };
+        let mut rest = [[0f32; LANES]; 16];
+        if D != 16 {
+            for c in from..D {
+                // SAFETY: `rest[c]` holds 8 floats.
+                unsafe { _mm256_storeu_ps(rest[c].as_mut_ptr(), o[c].0) };
+            }
+        }
+        let hi = if D == 16 {
+            transpose8(std::array::from_fn(|j| o[8 + j].0))
+        } else {
+            [_mm256_setzero_ps(); 8]
+        };
+        // SAFETY: every write is below `out + 8·D`: with `D ≥ 8` row i's first 8 floats end at
+        // `D·i + 8 ≤ 8·D`; the rest are single floats of row i.
+        unsafe {
+            for i in 0..LANES {
+                let row = out.add(D * i);
+                if D >= 8 {
+                    _mm256_storeu_ps(row, lo[i]);
+                } else {
+                    let mut t = [0f32; LANES];
+                    _mm256_storeu_ps(t.as_mut_ptr(), lo[i]);
+                    std::ptr::copy_nonoverlapping(t.as_ptr(), row, D);
                 }
-                let inv = T::one() / nn;
-                let u = [r[0] * inv, r[1] * inv, r[2] * inv];
-                let gu = grad_unit(u, grow, lmax);
-                let ug = u[0] * gu[0] + u[1] * gu[1] + u[2] * gu[2];
-                for a in 0..3 {
-                    orow[a] = (gu[a] - u[a] * ug) * inv;
+                if D == 16 {
+                    _mm256_storeu_ps(row.add(8), hi[i]);
+                } else {
+                    for (c, col) in rest.iter().enumerate().take(D).skip(from) {
+                        *row.add(c) = col[i];
+                    }
                 }
             }
-        });
+        }
+    }
+
+    /// Gradient with respect to 8 rows (`rows`: 24 floats) given their output cotangents
+    /// (`grad`: `8·D` floats), written row-major to `out` (24 floats).
+    ///
+    /// # Safety
+    /// AVX2 and FMA; `out` must be valid for 24 writes.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn backward_block<const D: usize>(rows: &[f32], grad: &[f32], out: *mut f32) {
+        assert!(grad.len() == D * LANES);
+        let (u, inv) = unit(rows);
+        let mut g = [F8(_mm256_setzero_ps()); 16];
+        let gp = grad.as_ptr();
+        if D >= 8 {
+            // SAFETY: row i's first 8 floats end at `D·i + 8 ≤ 8·D = grad.len()`.
+            let lo = transpose8(std::array::from_fn(|i| unsafe {
+                _mm256_loadu_ps(gp.add(D * i))
+            }));
+            for j in 0..8 {
+                g[j] = F8(lo[j]);
+            }
+        }
+        if D == 16 {
+            // SAFETY: as above, columns 8..16.
+            let hi = transpose8(std::array::from_fn(|i| unsafe {
+                _mm256_loadu_ps(gp.add(D * i + 8))
+            }));
+            for j in 0..8 {
+                g[8 + j] = F8(hi[j]);
+            }
+        } else {
+            for (c, gc) in g.iter_mut().enumerate().take(D).skip((D / 8) * 8) {
+                *gc = F8(column(grad, D, c));
+            }
+        }
+        let gu = grad_unit(u, &g[..D], lmax_of(D));
+        let ug = u[0] * gu[0] + u[1] * gu[1] + u[2] * gu[2];
+        let mut cols = [[0f32; LANES]; 3];
+        for a in 0..3 {
+            // SAFETY: `cols[a]` holds 8 floats.
+            unsafe { _mm256_storeu_ps(cols[a].as_mut_ptr(), ((gu[a] - u[a] * ug) * inv).0) };
+        }
+        for i in 0..LANES {
+            for (a, col) in cols.iter().enumerate() {
+                // SAFETY: `3·i + a < 24`.
+                unsafe { *out.add(3 * i + a) = col[i] };
+            }
+        }
+    }
+
+    /// Harmonics of `v` `(E, 3)`, returned `(E, (lmax+1)²)`: blocks of 8 rows in parallel,
+    /// each written straight into the result (no zero-filled buffer); the partial last block
+    /// runs on a zero-padded copy.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    pub(super) unsafe fn forward(v: &[f32], lmax: usize) -> Vec<f32> {
+        match lmax {
+            0 => vec![1.0; v.len() / 3],
+            // SAFETY (each arm): the caller's guarantee.
+            1 => unsafe { forward_d::<4>(v) },
+            2 => unsafe { forward_d::<9>(v) },
+            _ => unsafe { forward_d::<16>(v) },
+        }
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    unsafe fn forward_d<const D: usize>(v: &[f32]) -> Vec<f32> {
+        let n = v.len() / 3;
+        let mut out: Vec<f32> = Vec::with_capacity(n * D);
+        out.spare_capacity_mut()[..n * D]
+            .par_chunks_mut(D * LANES)
+            .zip(v.par_chunks(3 * LANES))
+            .for_each(|(o, rows)| {
+                // SAFETY: AVX2/FMA by the caller's guarantee; a full block's `o` holds 8·D
+                // floats, a partial one goes through the 8·D-float buffer `b`.
+                unsafe {
+                    if rows.len() == 3 * LANES {
+                        forward_block::<D>(rows, o.as_mut_ptr().cast());
+                    } else {
+                        let mut r = [0f32; 3 * LANES];
+                        r[..rows.len()].copy_from_slice(rows);
+                        let mut b = [0f32; 16 * LANES];
+                        forward_block::<D>(&r, b.as_mut_ptr());
+                        for (dst, src) in o.iter_mut().zip(&b) {
+                            dst.write(*src);
+                        }
+                    }
+                }
+            });
+        // SAFETY: the chunks cover `out[..n·D]` and each wrote all of its elements.
+        unsafe { out.set_len(n * D) };
+        out
+    }
+
+    /// The gradient with respect to `v` `(E, 3)` given the output cotangent `g`
+    /// `(E, (lmax+1)²)`, returned `(E, 3)`; blocked as [`forward`].
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    pub(super) unsafe fn backward(v: &[f32], g: &[f32], lmax: usize) -> Vec<f32> {
+        match lmax {
+            0 => vec![0.0; v.len()],
+            // SAFETY (each arm): the caller's guarantee.
+            1 => unsafe { backward_d::<4>(v, g) },
+            2 => unsafe { backward_d::<9>(v, g) },
+            _ => unsafe { backward_d::<16>(v, g) },
+        }
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    unsafe fn backward_d<const D: usize>(v: &[f32], g: &[f32]) -> Vec<f32> {
+        let n = v.len() / 3;
+        assert_eq!(g.len(), n * D);
+        let mut out: Vec<f32> = Vec::with_capacity(n * 3);
+        out.spare_capacity_mut()[..n * 3]
+            .par_chunks_mut(3 * LANES)
+            .zip(v.par_chunks(3 * LANES))
+            .zip(g.par_chunks(D * LANES))
+            .for_each(|((o, rows), grad)| {
+                // SAFETY: as in `forward_d`, with 24-float output blocks.
+                unsafe {
+                    if rows.len() == 3 * LANES {
+                        backward_block::<D>(rows, grad, o.as_mut_ptr().cast());
+                    } else {
+                        let mut r = [0f32; 3 * LANES];
+                        r[..rows.len()].copy_from_slice(rows);
+                        let mut gb = [0f32; 16 * LANES];
+                        gb[..grad.len()].copy_from_slice(grad);
+                        let mut b = [0f32; 3 * LANES];
+                        backward_block::<D>(&r, &gb[..D * LANES], b.as_mut_ptr());
+                        for (dst, src) in o.iter_mut().zip(&b) {
+                            dst.write(*src);
+                        }
+                    }
+                }
+            });
+        // SAFETY: the chunks cover `out[..n·3]` and each wrote all of its elements.
+        unsafe { out.set_len(n * 3) };
+        out
+    }
+}
+
+struct EdgeSh {
+    lmax: usize,
+}
+
+fn forward<T: Real + Num>(v: &[T], lmax: usize) -> Vec<T> {
+    match lmax {
+        0 => forward_d::<T, 1>(v),
+        1 => forward_d::<T, 4>(v),
+        2 => forward_d::<T, 9>(v),
+        _ => forward_d::<T, 16>(v),
+    }
+}
+
+/// Blocks of rows in parallel, collected straight into the output (no zero-filled buffer).
+fn forward_d<T: Real + Num, const D: usize>(v: &[T]) -> Vec<T> {
+    let mut blocks: Vec<[[T; D]; LANES]> = Vec::new();
+    v.par_chunks(3 * LANES)
+        .map(forward_block::<T, D>)
+        .collect_into_vec(&mut blocks);
+    let mut out = blocks.into_flattened().into_flattened();
+    out.truncate(v.len() / 3 * D);
+    out
+}
+
+fn backward<T: Real + Num>(v: &[T], g: &[T], lmax: usize) -> Vec<T> {
+    match lmax {
+        // `Y_0` is constant.
+        0 => vec![T::zero(); v.len()],
+        1 => backward_d::<T, 4>(v, g),
+        2 => backward_d::<T, 9>(v, g),
+        _ => backward_d::<T, 16>(v, g),
+    }
+}
+
+fn backward_d<T: Real + Num, const D: usize>(v: &[T], g: &[T]) -> Vec<T> {
+    let mut blocks: Vec<[[T; 3]; LANES]> = Vec::new();
+    v.par_chunks(3 * LANES)
+        .zip(g.par_chunks(D * LANES))
+        .map(|(rows, grad)| backward_block::<T, D>(rows, grad))
+        .collect_into_vec(&mut blocks);
+    let mut out = blocks.into_flattened().into_flattened();
+    out.truncate(v.len());
     out
 }
 
@@ -230,7 +634,16 @@ impl CustomOp1 for EdgeSh {
         let e = l.dims()[0];
         let out = match s {
             CpuStorage::F32(_) => {
-                CpuStorage::F32(forward(cpu_slice::<f32>(n, "vectors", s, l)?, self.lmax))
+                let v = cpu_slice::<f32>(n, "vectors", s, l)?;
+                #[cfg(target_arch = "x86_64")]
+                if has_avx2() {
+                    // SAFETY: AVX2 and FMA were detected at run time.
+                    return Ok((
+                        CpuStorage::F32(unsafe { avx::forward(v, self.lmax) }),
+                        Shape::from((e, (self.lmax + 1) * (self.lmax + 1))),
+                    ));
+                }
+                CpuStorage::F32(forward(v, self.lmax))
             }
             _ => CpuStorage::F64(forward(cpu_slice::<f64>(n, "vectors", s, l)?, self.lmax)),
         };
@@ -273,11 +686,19 @@ impl CustomOp2 for EdgeShBackward {
             );
         }
         let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(backward(
-                cpu_slice::<f32>(n, "vectors", s1, l1)?,
-                cpu_slice::<f32>(n, "grad", s2, l2)?,
-                self.lmax,
-            )),
+            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
+                let v = cpu_slice::<f32>(n, "vectors", s1, l1)?;
+                let g = cpu_slice::<f32>(n, "grad", s2, l2)?;
+                #[cfg(target_arch = "x86_64")]
+                if has_avx2() {
+                    // SAFETY: AVX2 and FMA were detected at run time.
+                    return Ok((
+                        CpuStorage::F32(unsafe { avx::backward(v, g, self.lmax) }),
+                        l1.shape().clone(),
+                    ));
+                }
+                CpuStorage::F32(backward(v, g, self.lmax))
+            }
             (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(backward(
                 cpu_slice::<f64>(n, "vectors", s1, l1)?,
                 cpu_slice::<f64>(n, "grad", s2, l2)?,

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use std::sync::Arc;
 
 use super::SyncPtr;
-use super::common::{EdgeIndex, Real, cpu_slice, float_dtype};
+use super::common::{EdgeIndex, Real, cpu_slice, float_dtype, has_avx2};
 #[cfg(target_arch = "x86_64")]
 use super::simd;
 
@@ -1129,17 +1129,6 @@ impl<T: Real> Stage<T> {
             self.t[pi].clear();
             self.g[pi].clear();
         }
-    }
-}
-
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 
