@@ -112,6 +112,16 @@ fn main() {
                     t.z,
                     tilt.to_degrees()
                 ));
+                if matches!(f.phase, "release" | "retreat") {
+                    // The object's centre in the palm frame, and the finger pad positions (mm).
+                    let c = (g[0].inverse() * o).translation.vector * 1000.0;
+                    let l = (g[0].inverse() * g[1]).translation.vector.y * 1000.0;
+                    let r = (g[0].inverse() * g[2]).translation.vector.y * 1000.0;
+                    line.push_str(&format!(
+                        "[c({:.1},{:.1},{:.1}) L{l:.1} R{r:.1}] ",
+                        c.x, c.y, c.z
+                    ));
+                }
             }
             if let Some(r) = ref_pose
                 && k % 4 == 0
@@ -142,6 +152,29 @@ fn main() {
         }
         if !line.is_empty() {
             println!("   {last_phase}: {line}");
+        }
+        // Largest speeds between recorded frames over the last 0.5 s of the settle.
+        let settle: Vec<_> = trace
+            .frames
+            .iter()
+            .filter(|f| f.phase == "settle")
+            .collect();
+        if let Some(end) = settle.last() {
+            let (mut v, mut w) = (0.0f64, 0.0f64);
+            for p in settle.windows(2).filter(|p| p[0].time >= end.time - 0.5) {
+                let dt = p[1].time - p[0].time;
+                let d = p[0].objects[obj].inverse() * p[1].objects[obj];
+                v = v.max(
+                    (p[1].objects[obj].translation.vector - p[0].objects[obj].translation.vector)
+                        .norm()
+                        / dt,
+                );
+                w = w.max(d.rotation.angle() / dt);
+            }
+            println!(
+                "   last 0.5 s of the settle: |v| ≤ {:.1} mm/s, |ω| ≤ {w:.3} rad/s (30 Hz frames)",
+                1000.0 * v
+            );
         }
     }
 }

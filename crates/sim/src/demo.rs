@@ -23,7 +23,9 @@
 //! **Noise:** every TCP pose is perturbed in its own frame, `T ← T · (R(ω), δ)`, with
 //! `δ ~ N(0, σ_t² I₃ / 3)` and `ω ~ N(0, σ_r² I₃ / 3)`, so the RMS offsets are
 //! σ_t = 3 mm and σ_r = 5°. The place pose uses the *noisy* in-hand transform of the pick, as
-//! EDF's oracles used the measured one.
+//! EDF's oracles used the measured one. A bottle's noisy place pose is then levelled
+//! ([`level_held`]: turned about the bottle's base centre until its axis is vertical), so the
+//! bottle place keeps the translation and yaw noise but not the tilt.
 //!
 //! **Filtering:** candidate poses are resampled (up to [`MAX_TRIES`] picks × [`PLACE_TRIES`]
 //! places) until the open
@@ -413,6 +415,24 @@ pub fn plan_place(
     }
 }
 
+/// The place TCP pose `tcp` turned about the held object's origin so that the object's axis
+/// (`tcp_obj`: object in the TCP frame) points straight up: a bottle is set down upright, as a
+/// person would. The noise's translation and its rotation about the vertical stay; only its
+/// tilt goes. A bottle released tilted by the 5° noise lands on the rim of its base, and
+/// rapier keeps it rolling there (it approximates a cylinder's cap by a square turned toward
+/// each contact), so the settle test failed on a simulator artifact rather than on the place
+/// (docs/BENCHMARK.md, "Calibration").
+pub fn level_held(tcp: &Isometry3<f64>, tcp_obj: &Isometry3<f64>) -> Isometry3<f64> {
+    let held = tcp * tcp_obj;
+    let axis = held.rotation * Vector3::z();
+    let Some(q) = UnitQuaternion::rotation_between(&axis, &Vector3::z()) else {
+        // Upside down: nothing sensible to level (the oracle never holds a bottle so).
+        return *tcp;
+    };
+    let o = held.translation.vector;
+    Isometry3::from_parts(Translation3::from(o - q * o), q) * tcp
+}
+
 /// Gripper collision parts in the world at TCP pose `tcp` and `opening`.
 fn gripper_world(g: &Gripper, tcp: &Isometry3<f64>, opening: f64) -> Vec<Part> {
     g.collision_parts(opening)
@@ -477,7 +497,10 @@ pub fn script_step(
         let obj_tcp = tcp_obj.inverse();
         for _ in 0..PLACE_TRIES {
             let (mode, placed) = plan_place(&obj.kind, target, &obj_tcp, rng).ok_or_else(wrong)?;
-            let place_tcp = noise.apply(&(placed * obj_tcp), rng);
+            let mut place_tcp = noise.apply(&(placed * obj_tcp), rng);
+            if matches!(obj.kind, ObjectKind::Bottle(_)) {
+                place_tcp = level_held(&place_tcp, &tcp_obj);
+            }
             let held_at = place_tcp * tcp_obj;
             let mut parts = gripper_world(gripper, &place_tcp, g.closed_opening);
             parts.extend(obj.geometry.collision.iter().map(|p| Part {

@@ -2,16 +2,17 @@
 //! negative controls, for every task × scenario (benchmark.md §3.7).
 //!
 //! ```text
-//! cargo run --release -p edf-sim --bin edf-calibrate -- [--episodes 100] [--controls 10] \
+//! cargo run --release -p edf-sim --bin edf-calibrate -- [--episodes 100] [--first 0] [--controls 10] \
 //!     [--tasks all|mug-on-hanger,...] [--scenarios all|default,...] [--out report.json] \
 //!     [--replay DIR] [--param NAME=VALUE ...]
 //! ```
 //!
 //! Prints one line per task × scenario (pick rate, place rate conditional on the pick, legacy
-//! z-drop rate, first-failure-label histogram, wall time) and one per negative control, and
+//! z-drop rate, first-failure-label histogram, wall time, then the failed episodes as
+//! `index:label`) and one per negative control, and
 //! writes the full [`CalibrationReport`] as JSON when `--out` is given. `--replay DIR` writes an
 //! MCAP replay of the first episode of each task × scenario (Foxglove). Evaluation episodes
-//! `0..episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
+//! `first..first + episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
 //! `--param` overrides one field of the frozen `EvalParams` (for sensitivity runs), e.g.
 //! `--param finger_force=40`.
 
@@ -30,6 +31,7 @@ use std::time::Instant;
 
 struct Args {
     episodes: u64,
+    first: u64,
     controls: usize,
     tasks: Vec<Task>,
     scenarios: Vec<Scenario>,
@@ -67,6 +69,7 @@ fn with_param(params: &EvalParams, kv: &str) -> Result<EvalParams> {
 fn parse() -> Result<Args> {
     let mut a = Args {
         episodes: 100,
+        first: 0,
         controls: 10,
         tasks: Task::ALL.to_vec(),
         scenarios: Scenario::ALL.to_vec(),
@@ -79,6 +82,7 @@ fn parse() -> Result<Args> {
         let mut val = || it.next().with_context(|| format!("{k} needs a value"));
         match k.as_str() {
             "--episodes" => a.episodes = val()?.parse()?,
+            "--first" => a.first = val()?.parse()?,
             "--controls" => a.controls = val()?.parse()?,
             "--tasks" => a.tasks = list(&val()?, &Task::ALL)?,
             "--scenarios" => a.scenarios = list(&val()?, &Scenario::ALL)?,
@@ -86,7 +90,7 @@ fn parse() -> Result<Args> {
             "--replay" => a.replay = Some(PathBuf::from(val()?)),
             "--param" => a.params = with_param(&a.params, &val()?)?,
             other => bail!(
-                "unknown argument {other:?} (expected --episodes, --controls, --tasks, --scenarios, --out, --replay, --param NAME=VALUE)"
+                "unknown argument {other:?} (expected --episodes, --first, --controls, --tasks, --scenarios, --out, --replay, --param NAME=VALUE)"
             ),
         }
     }
@@ -145,7 +149,7 @@ fn main() -> Result<()> {
         let ev = Evaluator::new(task, params.clone());
         for &scenario in &a.scenarios {
             let t = Instant::now();
-            let (stats, _) = calibrate_scenario(&ev, scenario, 0, a.episodes, &noise)?;
+            let (stats, outcomes) = calibrate_scenario(&ev, scenario, a.first, a.episodes, &noise)?;
             println!(
                 "{task:17} {scenario:18} pick {:5.1}%  place|pick {:5.1}%  per step {:5.1}% / {:5.1}% of {}  z-drop {:5.1}%  slip {:.1} mm  {:6.1} s  {:?}",
                 100.0 * stats.pick_rate(),
@@ -158,6 +162,14 @@ fn main() -> Result<()> {
                 t.elapsed().as_secs_f64(),
                 stats.labels
             );
+            // Which episodes failed, and how (for `pick_debug`).
+            let failed: Vec<String> = outcomes
+                .iter()
+                .filter_map(|o| o.failure_label().map(|l| format!("{}:{l}", o.index)))
+                .collect();
+            if !failed.is_empty() {
+                println!("  failed episodes: {}", failed.join(" "));
+            }
             report.scenarios.push(stats);
             if let Some(dir) = &a.replay {
                 replay(&ev, task, scenario, dir)?;

@@ -53,6 +53,19 @@ pub struct EvalParams {
     pub finger_mass: f64,
     /// Closing and opening speed of the motor target (m/s, per finger).
     pub finger_speed: f64,
+    /// Stiffness of the fingers' mimic coupling (N/m per finger; 0 turns it off): the URDF's
+    /// right finger mimics the left (`<mimic>`, as the Franka hand's rack), which rapier cannot
+    /// express as a joint, so a spring-damper force on each finger along its axis,
+    /// `−k·s − c·ṡ` with `s = (q_left − q_right)/2`, pulls the pair back to the palm's centre
+    /// (the two forces point the same way in the world: the rack's sideways reaction). The
+    /// grip force, which the motors cap, is untouched. Without it, two force-saturated motors
+    /// leave the pair and the held object free to float sideways in the hand (bottles ended
+    /// 10–15 mm off-centre and one finger, at its limit, dragged them on the retreat).
+    #[serde(default)]
+    pub finger_coupling_stiffness: f64,
+    /// Damping of the mimic coupling (N·s/m per finger).
+    #[serde(default)]
+    pub finger_coupling_damping: f64,
     /// Pre-grasp distance along the TCP's −z (m).
     pub approach: f64,
     /// Contact distance below which two colliders count as touching (m).
@@ -101,6 +114,8 @@ impl Default for EvalParams {
             finger_damping: 40.0,
             finger_mass: 0.5,
             finger_speed: 0.05,
+            finger_coupling_stiffness: 5000.0,
+            finger_coupling_damping: 100.0,
             approach: 0.10,
             touch_tolerance: 0.001,
             pregrasp_penetration: 0.002,
@@ -195,6 +210,8 @@ pub(crate) struct GripperBodies {
     pub finger_colliders: [Vec<ColliderHandle>; 2],
     /// Current motor target (per-finger joint value, m).
     pub target: f64,
+    /// Asymmetry `(q_left − q_right)/2` of the previous step (m), for the coupling's damping.
+    pub asymmetry: Option<f64>,
 }
 
 pub(crate) struct ObjectBody {
@@ -503,6 +520,7 @@ impl SimWorld {
             colliders,
             finger_colliders,
             target: q,
+            asymmetry: None,
         });
     }
 
@@ -602,11 +620,43 @@ impl SimWorld {
             let palm_pose = tcp * self.gripper_model.tcp.inverse();
             self.w.bodies[g.palm].set_next_kinematic_position(convert::pose(&palm_pose));
         }
+        self.couple_fingers();
         self.w.step();
         self.time += self.params.dt;
         self.steps += 1;
         if self.trace.is_some() && self.steps.is_multiple_of(self.record_every) {
             self.push_frame();
+        }
+    }
+
+    /// The mimic coupling's force for the coming step (see
+    /// [`EvalParams::finger_coupling_stiffness`]); `ṡ` by finite difference over one step.
+    fn couple_fingers(&mut self) {
+        let (k, c) = (
+            self.params.finger_coupling_stiffness,
+            self.params.finger_coupling_damping,
+        );
+        if self.gripper.is_none() || (k == 0.0 && c == 0.0) {
+            return;
+        }
+        let q = self.finger_q();
+        let s = 0.5 * (q[0] - q[1]);
+        let dt = self.params.dt;
+        let g = self.gripper.as_mut().expect("gripper present");
+        let ds = g.asymmetry.map_or(0.0, |s0| (s - s0) / dt);
+        g.asymmetry = Some(s);
+        let f = -k * s - c * ds;
+        let palm = convert::from_pose(self.w.bodies[g.palm].position());
+        for (k, fm) in [&self.gripper_model.left, &self.gripper_model.right]
+            .into_iter()
+            .enumerate()
+        {
+            // +f opens the left finger and closes the right one by the same amount.
+            let sign = if k == 0 { 1.0 } else { -1.0 };
+            let axis = palm.rotation * (fm.origin.rotation * fm.axis);
+            let b = &mut self.w.bodies[g.fingers[k]];
+            b.reset_forces(false);
+            b.add_force(convert::vector(&(axis * (sign * f))), true);
         }
     }
 
