@@ -477,3 +477,88 @@ pub(crate) unsafe fn gemm_tn_accumulate(
         }
     }
 }
+
+/// `s[..n8] = Σ_j b[j] · c[j·n8..(j+1)·n8]`: a path's coupling matrix from its zero-padded
+/// dense Clebsch–Gordan tables (`n8 = 8·chunks`, `chunks ≤ 7`), held in registers.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn coupling(c: &[f32], b: &[f32], n8: usize, s: &mut [f32]) {
+    assert!(n8.is_multiple_of(8) && (8..=56).contains(&n8));
+    assert!(c.len() >= b.len() * n8 && s.len() >= n8);
+    // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
+    unsafe {
+        match n8 / 8 {
+            1 => coupling_n::<1>(c, b, s),
+            2 => coupling_n::<2>(c, b, s),
+            3 => coupling_n::<3>(c, b, s),
+            4 => coupling_n::<4>(c, b, s),
+            5 => coupling_n::<5>(c, b, s),
+            6 => coupling_n::<6>(c, b, s),
+            _ => coupling_n::<7>(c, b, s),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn coupling_n<const C: usize>(c: &[f32], b: &[f32], s: &mut [f32]) {
+    let mut acc = [_mm256_setzero_ps(); C];
+    // SAFETY: the caller asserted `c.len() ≥ b.len()·8C` and `s.len() ≥ 8C`.
+    unsafe {
+        for (j, &bj) in b.iter().enumerate() {
+            let bv = _mm256_set1_ps(bj);
+            let cj = c.as_ptr().add(j * 8 * C);
+            for (q, a) in acc.iter_mut().enumerate() {
+                *a = _mm256_fmadd_ps(bv, _mm256_loadu_ps(cj.add(8 * q)), *a);
+            }
+        }
+        for (q, a) in acc.iter().enumerate() {
+            _mm256_storeu_ps(s.as_mut_ptr().add(8 * q), *a);
+        }
+    }
+}
+
+/// Backward of [`coupling`]: `gb[j] += c[j·n8..(j+1)·n8] · dd[..n8]` for `j < gb.len()`.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn coupling_backward(c: &[f32], dd: &[f32], n8: usize, gb: &mut [f32]) {
+    assert!(n8.is_multiple_of(8) && (8..=56).contains(&n8));
+    assert!(c.len() >= gb.len() * n8 && dd.len() >= n8);
+    // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
+    unsafe {
+        match n8 / 8 {
+            1 => coupling_backward_n::<1>(c, dd, gb),
+            2 => coupling_backward_n::<2>(c, dd, gb),
+            3 => coupling_backward_n::<3>(c, dd, gb),
+            4 => coupling_backward_n::<4>(c, dd, gb),
+            5 => coupling_backward_n::<5>(c, dd, gb),
+            6 => coupling_backward_n::<6>(c, dd, gb),
+            _ => coupling_backward_n::<7>(c, dd, gb),
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn coupling_backward_n<const C: usize>(c: &[f32], dd: &[f32], gb: &mut [f32]) {
+    // SAFETY: the caller asserted `c.len() ≥ gb.len()·8C` and `dd.len() ≥ 8C`.
+    unsafe {
+        let d: [__m256; C] = std::array::from_fn(|q| _mm256_loadu_ps(dd.as_ptr().add(8 * q)));
+        for (j, g) in gb.iter_mut().enumerate() {
+            let cj = c.as_ptr().add(j * 8 * C);
+            let mut acc = _mm256_mul_ps(_mm256_loadu_ps(cj), d[0]);
+            for (q, dq) in d.iter().enumerate().skip(1) {
+                acc = _mm256_fmadd_ps(_mm256_loadu_ps(cj.add(8 * q)), *dq, acc);
+            }
+            *g += hsum(acc);
+        }
+    }
+}

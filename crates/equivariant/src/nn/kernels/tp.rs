@@ -22,6 +22,7 @@
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Storage, Tensor, bail};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 use std::sync::Arc;
 
 use super::SyncPtr;
@@ -130,7 +131,8 @@ struct CPath {
     woff: usize,
     cg: (usize, usize),
     /// Range of the dense coupling table in `FusedTp::dense*` (`mul2 = 1` paths with
-    /// `d1·dout ≤ SMAX`; empty otherwise): `C[i, j, k]·path_weight` at `(j·d1 + i)·dout + k`.
+    /// `d1·dout ≤ MAX_COUPLED`; empty otherwise): `C[i, j, k]·path_weight` at
+    /// `j·padded8(d1·dout) + i·dout + k`, each `j` slice zero-padded to a multiple of 8.
     dense: (usize, usize),
 }
 
@@ -249,7 +251,7 @@ impl FusedTp {
                 PathMode::Uvu => b1.mul * b2.mul,
             };
             let dense_start = dense64.len();
-            if b2.mul == 1 && b1.dim * bo.dim <= SMAX {
+            if b2.mul == 1 && b1.dim * bo.dim <= MAX_COUPLED {
                 for j in 0..b2.dim {
                     for i in 0..b1.dim {
                         for k in 0..bo.dim {
@@ -261,6 +263,8 @@ impl FusedTp {
                             });
                         }
                     }
+                    let n = b1.dim * bo.dim;
+                    dense64.resize(dense64.len() + padded8(n) - n, 0.0);
                 }
             }
             cpaths.push(CPath {
@@ -406,36 +410,81 @@ impl FusedTp {
     }
 }
 
-/// Copies a mul-major row into block-transposed layout.
+/// A destination row the layout copies can write: initialized or not (outputs that are
+/// overwritten whole are not zero-filled first).
+trait Slots<T> {
+    fn put(&mut self, i: usize, v: T);
+}
+
+impl<T> Slots<T> for [T] {
+    #[inline(always)]
+    fn put(&mut self, i: usize, v: T) {
+        self[i] = v;
+    }
+}
+
+impl<T> Slots<T> for [MaybeUninit<T>] {
+    #[inline(always)]
+    fn put(&mut self, i: usize, v: T) {
+        self[i].write(v);
+    }
+}
+
+/// Copies a mul-major row into block-transposed layout (writes every element of `dst`).
 #[inline(always)]
-fn to_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
+fn to_bt<T: Copy, D: Slots<T> + ?Sized>(blocks: &[Block], src: &[T], dst: &mut D) {
     for b in blocks {
         if b.dim == 1 {
-            dst[b.off..b.off + b.mul].copy_from_slice(&src[b.off..b.off + b.mul]);
+            for i in b.off..b.off + b.mul {
+                dst.put(i, src[i]);
+            }
             continue;
         }
         for u in 0..b.mul {
             for m in 0..b.dim {
-                dst[b.off + m * b.mul + u] = src[b.off + u * b.dim + m];
+                dst.put(b.off + m * b.mul + u, src[b.off + u * b.dim + m]);
             }
         }
     }
 }
 
-/// Writes a block-transposed row back to mul-major layout.
+/// Writes a block-transposed row back to mul-major layout (every element of `dst`).
 #[inline(always)]
-fn from_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [T]) {
+fn from_bt<T: Copy, D: Slots<T> + ?Sized>(blocks: &[Block], src: &[T], dst: &mut D) {
     for b in blocks {
         if b.dim == 1 {
-            dst[b.off..b.off + b.mul].copy_from_slice(&src[b.off..b.off + b.mul]);
+            for i in b.off..b.off + b.mul {
+                dst.put(i, src[i]);
+            }
             continue;
         }
         for u in 0..b.mul {
             for m in 0..b.dim {
-                dst[b.off + u * b.dim + m] = src[b.off + m * b.mul + u];
+                dst.put(b.off + u * b.dim + m, src[b.off + m * b.mul + u]);
             }
         }
     }
+}
+
+/// `rows × dim` values written by `fill(row_index, row)`, rows in parallel, without zeroing
+/// first; `fill` must write every element of its row.
+fn par_rows<T: Send>(
+    rows: usize,
+    dim: usize,
+    fill: impl Fn(usize, &mut [MaybeUninit<T>]) + Sync + Send,
+) -> Vec<T> {
+    let n = rows * dim;
+    let mut out = Vec::with_capacity(n);
+    if dim > 0 {
+        out.spare_capacity_mut()[..n]
+            .par_chunks_mut(dim)
+            .enumerate()
+            .for_each(|(r, row)| fill(r, row));
+    }
+    // SAFETY: the rows cover `out[..n]` and `fill` writes every element of its row (the
+    // layout copies do: the blocks tile the row).
+    unsafe { out.set_len(n) };
+    out
 }
 
 #[inline(always)]
@@ -463,7 +512,15 @@ fn dot<T: Real>(x: &[T], y: &[T]) -> T {
 }
 
 /// Largest `(2l1+1)·(2l_out+1)` handled by the coupling-matrix fast path (l ≤ 3).
-const SMAX: usize = 49;
+const MAX_COUPLED: usize = 49;
+
+/// Length of the coupling-matrix buffers: [`MAX_COUPLED`] rounded up to a multiple of 8.
+const SMAX: usize = 56;
+
+/// `n` rounded up to a multiple of 8 (the coupling tables' row stride).
+const fn padded8(n: usize) -> usize {
+    n.div_ceil(8) * 8
+}
 
 /// `y += a·x` with the length dispatched to a fixed-size copy for common multiplicities.
 #[inline(always)]
@@ -491,18 +548,36 @@ fn axpy_fixed<T: Real>(y: &mut [T], a: T, x: &[T]) {
 /// `d1 × dout`), so that `t[k][u] = Σ_i s[i][k] a[i][u]`. Returns false when the degrees are too
 /// large for the stack buffer (the caller then uses the sparse loop).
 #[inline(always)]
-fn coupling<T: Real>(p: &CPath, dense: &[T], b: &[T], s: &mut [T; SMAX]) -> bool {
+fn coupling<T: Real>(p: &CPath, dense: &[T], b: &[T], s: &mut [T; SMAX], simd: bool) -> bool {
     let n = p.d1 * p.dout;
-    if p.mul2 != 1 || n > SMAX {
+    if p.mul2 != 1 || n > MAX_COUPLED {
         return false;
     }
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && let (Some(cf), Some(bf), Some(sf)) = (
+            T::as_f32(&dense[p.dense.0..p.dense.1]),
+            T::as_f32(&b[..p.d2]),
+            T::as_f32_mut(s),
+        )
+    {
+        // SAFETY: `simd` is set only after AVX2 and FMA were detected at run time.
+        unsafe { simd::coupling(cf, bf, padded8(n), sf) };
+        return true;
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = simd;
     // Dense over the `2l+1` harmonics components (the tables are small; the zeros cost less than
-    // the sparse loop's index arithmetic and dependent scalar updates).
-    let s = &mut s[..n];
+    // the sparse loop's index arithmetic and dependent scalar updates), in whole blocks of 8
+    // (the tables are zero-padded) so that the loop is vectorized.
+    let n8 = padded8(n);
+    let s = &mut s[..n8];
     s.fill(T::zero());
-    for (cj, &bj) in dense[p.dense.0..p.dense.1].chunks_exact(n).zip(b) {
-        for (sv, &c) in s.iter_mut().zip(cj) {
-            *sv += bj * c;
+    for (cj, &bj) in dense[p.dense.0..p.dense.1].chunks_exact(n8).zip(b) {
+        for (sv, cv) in s.chunks_exact_mut(8).zip(cj.chunks_exact(8)) {
+            for l in 0..8 {
+                sv[l] += bj * cv[l];
+            }
         }
     }
     true
@@ -511,17 +586,34 @@ fn coupling<T: Real>(p: &CPath, dense: &[T], b: &[T], s: &mut [T; SMAX]) -> bool
 /// Backward of [`coupling`] to the edge attributes: `gb[j] += Σ_{i,k} C[i,j,k]·dd[i][k]`, where
 /// `dd[i][k]` is the gradient of the coupling matrix entry `s[i][k]` (dense over the tables).
 #[inline(always)]
-fn coupling_backward<T: Real>(p: &CPath, dense: &[T], dd: &[T; SMAX], gb: &mut [T]) {
-    let n = p.d1 * p.dout;
+fn coupling_backward<T: Real>(p: &CPath, dense: &[T], dd: &[T; SMAX], gb: &mut [T], simd: bool) {
+    // `dd` is zero past `d1·dout`, as are the tables' padding.
+    let n8 = padded8(p.d1 * p.dout);
+    #[cfg(target_arch = "x86_64")]
+    if simd
+        && let (Some(cf), Some(df), Some(gf)) = (
+            T::as_f32(&dense[p.dense.0..p.dense.1]),
+            T::as_f32(dd),
+            T::as_f32_mut(&mut gb[..p.d2]),
+        )
+    {
+        // SAFETY: `simd` is set only after AVX2 and FMA were detected at run time.
+        unsafe { simd::coupling_backward(cf, df, n8, gf) };
+        return;
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = simd;
     for (cj, g) in dense[p.dense.0..p.dense.1]
-        .chunks_exact(n)
+        .chunks_exact(n8)
         .zip(gb.iter_mut())
     {
-        let mut acc = T::zero();
-        for (&c, &d) in cj.iter().zip(&dd[..n]) {
-            acc += c * d;
+        let mut acc = [T::zero(); 8];
+        for (cv, dv) in cj.chunks_exact(8).zip(dd[..n8].chunks_exact(8)) {
+            for l in 0..8 {
+                acc[l] += cv[l] * dv[l];
+            }
         }
-        *g += acc;
+        *g += (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]);
     }
 }
 
@@ -739,7 +831,7 @@ fn fwd_node_impl<T: Real>(
                     let dout = p.dout;
                     let tt = &mut t[..dout * mul2 * mul1];
                     let mut sm = [T::zero(); SMAX];
-                    let coupled = coupling(p, dense, b, &mut sm);
+                    let coupled = coupling(p, dense, b, &mut sm, inp.simd);
                     uvw_t(p, ijk, cc, a, b, tt, inp.simd, (&sm, coupled));
                     if inp.simd_path(p) {
                         #[cfg(target_arch = "x86_64")]
@@ -760,7 +852,7 @@ fn fwd_node_impl<T: Real>(
                 PathMode::Uvu => {
                     let (mul1, mul2) = (p.mul1, p.mul2);
                     let mut sm = [T::zero(); SMAX];
-                    if coupling(p, dense, b, &mut sm) {
+                    if coupling(p, dense, b, &mut sm, inp.simd) {
                         #[cfg(target_arch = "x86_64")]
                         if inp.simd
                             && mul1.is_multiple_of(4)
@@ -867,7 +959,7 @@ fn bwd_node_impl<T: Real>(
                     let n = dout * mul2 * mul1;
                     let tt = &mut t[..n];
                     let mut sm = [T::zero(); SMAX];
-                    let coupled = coupling(p, dense, b, &mut sm);
+                    let coupled = coupling(p, dense, b, &mut sm, inp.simd);
                     uvw_t(p, ijk, cc, a, b, tt, inp.simd, (&sm, coupled));
                     let gt = &mut gtt[..n];
                     let mut vectorized = false;
@@ -938,7 +1030,7 @@ fn bwd_node_impl<T: Real>(
                                 dd[i * dout + k] = dot(arow, trow);
                             }
                         }
-                        coupling_backward(p, dense, &dd, gb);
+                        coupling_backward(p, dense, &dd, gb, inp.simd);
                         continue;
                     }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
@@ -958,7 +1050,7 @@ fn bwd_node_impl<T: Real>(
                 }
                 PathMode::Uvu => {
                     let mut sm = [T::zero(); SMAX];
-                    if coupling(p, dense, b, &mut sm) {
+                    if coupling(p, dense, b, &mut sm, inp.simd) {
                         let dout = p.dout;
                         let mut dd = [T::zero(); SMAX];
                         let mut vectorized = false;
@@ -1013,7 +1105,7 @@ fn bwd_node_impl<T: Real>(
                                 dd[i * dout + k] = dot(&a[i * mul1..(i + 1) * mul1], gk);
                             }
                         }
-                        coupling_backward(p, dense, &dd, gb);
+                        coupling_backward(p, dense, &dd, gb, inp.simd);
                         continue;
                     }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
@@ -1133,13 +1225,10 @@ impl<T: Real> Stage<T> {
 }
 
 fn transpose_rows<T: Real>(blocks: &[Block], dim: usize, x: &[T]) -> Vec<T> {
-    let mut out = vec![T::zero(); x.len()];
-    if dim > 0 {
-        out.par_chunks_mut(dim)
-            .zip(x.par_chunks(dim))
-            .for_each(|(o, r)| to_bt(blocks, r, o));
-    }
-    out
+    let rows = x.len().checked_div(dim).unwrap_or(0);
+    par_rows(rows, dim, |r, o| {
+        to_bt(blocks, &x[r * dim..(r + 1) * dim], o)
+    })
 }
 
 /// Nodes per block for the deterministic shared-weight gradient reduction.
@@ -1187,26 +1276,32 @@ impl FusedTp {
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();
-        let mut out = vec![T::zero(); edges.n_dst() * self.dim_out];
+        let n = edges.n_dst() * self.dim_out;
+        let mut out = Vec::with_capacity(n);
         if self.dim_out == 0 {
             return out;
         }
-        out.par_chunks_mut(self.dim_out).enumerate().for_each_init(
-            || (vec![T::zero(); self.dim_out], vec![T::zero(); self.scratch]),
-            |(acc, t), (node, row)| {
-                acc.fill(T::zero());
-                if avx {
-                    #[cfg(target_arch = "x86_64")]
-                    // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
-                    unsafe {
-                        fwd_node_avx2(self, c, &inp, edges, node, acc, t)
+        out.spare_capacity_mut()[..n]
+            .par_chunks_mut(self.dim_out)
+            .enumerate()
+            .for_each_init(
+                || (vec![T::zero(); self.dim_out], vec![T::zero(); self.scratch]),
+                |(acc, t), (node, row)| {
+                    acc.fill(T::zero());
+                    if avx {
+                        #[cfg(target_arch = "x86_64")]
+                        // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                        unsafe {
+                            fwd_node_avx2(self, c, &inp, edges, node, acc, t)
+                        }
+                    } else {
+                        fwd_node_impl(self, c, &inp, edges, node, acc, t);
                     }
-                } else {
-                    fwd_node_impl(self, c, &inp, edges, node, acc, t);
-                }
-                from_bt(&self.out, acc, row);
-            },
-        );
+                    from_bt(&self.out, acc, row);
+                },
+            );
+        // SAFETY: every row of `out[..n]` was written whole by `from_bt`.
+        unsafe { out.set_len(n) };
         out
     }
 
@@ -1236,55 +1331,65 @@ impl FusedTp {
         let avx = has_avx2();
         let nw = self.weight_numel;
         let n_src = edges.n_src();
-        let mut gx1 = vec![T::zero(); n_src * self.dim1];
+        let mut gx1: Vec<T> = Vec::with_capacity(n_src * self.dim1);
         let mut gx2 = vec![T::zero(); edges.n_edges() * self.dim2];
         let mut gw = vec![T::zero(); if shared { nw } else { edges.n_edges() * nw }];
         let gb_ptr = SyncPtr(gx2.as_mut_ptr());
         let gw_ptr = SyncPtr(gw.as_mut_ptr());
         let n_blocks = n_src.div_ceil(NODE_BLOCK);
         let dim1 = self.dim1.max(1);
-        if gx1.is_empty() {
+        if n_src * self.dim1 == 0 {
             // No source features: only x2 and weight gradients could be nonzero, and with no
             // source nodes there are no edges either.
-            return (gx1, gx2, gw);
+            return (vec![T::zero(); n_src * self.dim1], gx2, gw);
         }
-        let partials: Vec<Vec<T>> = gx1
+        let partials: Vec<Vec<T>> = gx1.spare_capacity_mut()[..n_src * self.dim1]
             .par_chunks_mut(NODE_BLOCK * dim1)
             .enumerate()
-            .map(|(blk, rows)| {
-                let mut ga = vec![T::zero(); self.dim1];
-                let mut t = vec![T::zero(); self.scratch];
-                let mut gtt = vec![T::zero(); self.scratch];
-                let mut gws = vec![T::zero(); if shared { nw } else { 0 }];
-                let mut stage = Stage::new(self.paths.len());
-                for (r, row) in rows.chunks_mut(dim1).enumerate() {
-                    let node = blk * NODE_BLOCK + r;
-                    ga.fill(T::zero());
-                    if avx {
-                        #[cfg(target_arch = "x86_64")]
-                        // SAFETY: AVX2 and FMA are available (checked at run time).
-                        unsafe {
-                            bwd_node_avx2(
-                                self, c, &inp, &gt, edges, node, &mut ga, &mut t, &mut gtt,
-                                &gb_ptr, &gw_ptr, &mut gws, &mut stage,
-                            )
+            .map_init(
+                // Scratch and staging buffers live as long as a rayon job, not a node block,
+                // so the staging rows keep their capacity (no regrowth per block).
+                || {
+                    (
+                        vec![T::zero(); self.dim1],
+                        vec![T::zero(); self.scratch],
+                        vec![T::zero(); self.scratch],
+                        Stage::new(self.paths.len()),
+                    )
+                },
+                |(ga, t, gtt, stage), (blk, rows)| {
+                    let mut gws = vec![T::zero(); if shared { nw } else { 0 }];
+                    for (r, row) in rows.chunks_mut(dim1).enumerate() {
+                        let node = blk * NODE_BLOCK + r;
+                        ga.fill(T::zero());
+                        if avx {
+                            #[cfg(target_arch = "x86_64")]
+                            // SAFETY: AVX2 and FMA are available (checked at run time).
+                            unsafe {
+                                bwd_node_avx2(
+                                    self, c, &inp, &gt, edges, node, ga, t, gtt, &gb_ptr, &gw_ptr,
+                                    &mut gws, stage,
+                                )
+                            }
+                        } else {
+                            bwd_node_impl(
+                                self, c, &inp, &gt, edges, node, ga, t, gtt, &gb_ptr, &gw_ptr,
+                                &mut gws, stage,
+                            );
                         }
-                    } else {
-                        bwd_node_impl(
-                            self, c, &inp, &gt, edges, node, &mut ga, &mut t, &mut gtt, &gb_ptr,
-                            &gw_ptr, &mut gws, &mut stage,
-                        );
+                        from_bt(&self.in1, ga, row);
+                        if stage.rows(self) >= STAGE_ROWS {
+                            stage.flush(self, &mut gws);
+                        }
                     }
-                    from_bt(&self.in1, &ga, row);
-                    if stage.rows(self) >= STAGE_ROWS {
-                        stage.flush(self, &mut gws);
-                    }
-                }
-                stage.flush(self, &mut gws);
-                gws
-            })
+                    stage.flush(self, &mut gws);
+                    gws
+                },
+            )
             .collect();
         debug_assert_eq!(partials.len(), n_blocks);
+        // SAFETY: every row of `gx1` was written whole by `from_bt` (one per source node).
+        unsafe { gx1.set_len(n_src * self.dim1) };
         if shared {
             for p in &partials {
                 for (a, &b) in gw.iter_mut().zip(p) {
