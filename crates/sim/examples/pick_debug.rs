@@ -97,7 +97,16 @@ fn main() {
                 last_phase = f.phase;
             }
             if k % (if f.phase == "settle" { 8 } else { 1 }) == 0
-                && matches!(f.phase, "place_approach" | "release" | "retreat" | "settle")
+                && matches!(
+                    f.phase,
+                    "pregrasp"
+                        | "approach"
+                        | "close"
+                        | "place_approach"
+                        | "release"
+                        | "retreat"
+                        | "settle"
+                )
             {
                 let o = f.objects[obj];
                 let t = o.translation.vector * 1000.0;
@@ -112,7 +121,7 @@ fn main() {
                     t.z,
                     tilt.to_degrees()
                 ));
-                if matches!(f.phase, "release" | "retreat") {
+                if matches!(f.phase, "close" | "release" | "retreat") {
                     // The object's centre in the palm frame, and the finger pad positions (mm).
                     let c = (g[0].inverse() * o).translation.vector * 1000.0;
                     let l = (g[0].inverse() * g[1]).translation.vector.y * 1000.0;

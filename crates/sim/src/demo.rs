@@ -61,6 +61,9 @@ pub const PLACE_TRIES: usize = 20;
 /// lets a 20 N pinch carry a 7.5 cm-radius bowl through the shake (docs/BENCHMARK.md,
 /// "Calibration").
 pub const BOWL_RIM_DEPTH: f64 = 0.013;
+/// Room left for the pose noise between a placed bowl's lowest wall band and the dish's rim
+/// (m).
+pub const BOWL_PLACE_NOISE_MARGIN: f64 = 0.003;
 /// Pre-grasp distance along the TCP's −z (Diffusion-EDFs `approach_len`).
 pub const APPROACH: f64 = 0.10;
 
@@ -259,9 +262,65 @@ fn wall_direction(profile: &[(f64, f64)], z: f64) -> (f64, f64) {
     }
 }
 
-/// Plans a grasp for a manipulated object (object frame).
-pub fn plan_grasp(kind: &ObjectKind, rng: &mut impl Rng) -> Option<GraspPlan> {
+/// A mug whose axis is more than this far from vertical is grasped with
+/// [`lying_mug_grasp`] (rad).
+const MUG_UPRIGHT_LIMIT: f64 = 45.0 * PI / 180.0;
+
+/// Side rim pinch of a mug that is not upright (benchmark.md §3.5, "a lying mug is rim- or
+/// handle-grasped from the side"): the fingers straddle the wall 1 cm inside the rim at an
+/// azimuth within ± 20° of the horizontal on the side away from the handle, closing radially;
+/// the approach runs along the wall into the opening, pitched 15–40° down from the axis
+/// direction so that the hand's body clears the support. `up` is world +z in the mug frame.
+/// (The upright mixture's rim pinch keeps its 80 mm-long hand across the horizontal, which
+/// meets the table or the mug whenever the axis lies down; its handle grasp finds the handle
+/// resting on the support.)
+fn lying_mug_grasp(
+    m: &crate::objects::mug::MugParams,
+    up: &Vector3<f64>,
+    rng: &mut impl Rng,
+) -> GraspPlan {
+    // The two horizontal radial directions; the one farther from the handle (+x).
+    let side = Vector3::new(-up.y, up.x, 0.0);
+    let side = if side.norm() < 1e-9 {
+        Vector3::y()
+    } else {
+        side.normalize()
+    };
+    let side = if side.x > 0.0 { -side } else { side };
+    let exclude = 40f64.to_radians();
+    let phi = loop {
+        let phi = side.y.atan2(side.x) + rng.random_range(-20f64..=20.0).to_radians();
+        if wrap(phi).abs() > exclude {
+            break phi;
+        }
+    };
+    let pitch = rng.random_range(15f64..=40.0).to_radians();
+    let z = m.height - 0.01;
+    let r = m.outer_radius(z) - 0.5 * m.wall;
+    let tangent = Vector3::z().cross(&radial(phi));
+    // Down the wall's plane: the approach gains a downward component.
+    let tangent = if tangent.dot(up) > 0.0 {
+        -tangent
+    } else {
+        tangent
+    };
+    let approach = -Vector3::z() * pitch.cos() + tangent * pitch.sin();
+    GraspPlan {
+        mode: "rim_side".to_owned(),
+        obj_tcp: frame(
+            approach,
+            radial(phi),
+            Point3::from(radial(phi) * r + Vector3::z() * z),
+        ),
+        closed_opening: m.wall,
+    }
+}
+
+/// Plans a grasp for a manipulated object (object frame); `up` is world +z in the object
+/// frame (it selects [`lying_mug_grasp`] for a mug that is not upright).
+pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> Option<GraspPlan> {
     Some(match kind {
+        ObjectKind::Mug(m) if up.z < MUG_UPRIGHT_LIMIT.cos() => lying_mug_grasp(m, up, rng),
         ObjectKind::Mug(m) => {
             if rng.random_bool(0.7) {
                 let exclude = 40f64.to_radians();
@@ -379,12 +438,26 @@ pub fn plan_place(
             let origin = p + up * lift - r * lc.coords;
             Some((format!("peg_{k}"), pose(r, origin.coords)))
         }
-        (ObjectKind::Bowl(_), Semantics::Dish { center, normal, .. }) => {
+        (
+            ObjectKind::Bowl(bowl),
+            Semantics::Dish {
+                center,
+                normal,
+                flat_radius,
+                ..
+            },
+        ) => {
             let c = tp * center;
             let n = tp.rotation * normal;
             let r = z_to(&n)
                 * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..TAU));
-            let rho = 0.01 * rng.random::<f64>().sqrt();
+            // Centre within 1 cm, but never so far off that the bowl's lowest wall band (nearly
+            // flat: it runs from the foot out to about 0.4 of the rim radius) reaches over the
+            // dish's rising rim, less 3 mm for the pose noise: set down there, the bowl lands
+            // tilted on the rim and rocks (docs/BENCHMARK.md, "Calibration").
+            let band = bowl.outer_profile().get(1).map_or(0.0, |p| p.0);
+            let room = (flat_radius - band - BOWL_PLACE_NOISE_MARGIN).clamp(0.0, 0.01);
+            let rho = room * rng.random::<f64>().sqrt();
             let th = rng.random_range(0.0..TAU);
             let off = tp.rotation * (radial(th) * rho);
             Some(("dish".to_owned(), pose(r, (c + off + n * 0.005).coords)))
@@ -481,7 +554,8 @@ pub fn script_step(
     // peg) is resampled too: up to `MAX_TRIES` picks, each with up to `PLACE_TRIES` places.
     let mut any_pick = false;
     for _ in 0..MAX_TRIES {
-        let g = plan_grasp(&obj.kind, rng).ok_or_else(wrong)?;
+        let up = obj.pose.rotation.inverse() * Vector3::z();
+        let g = plan_grasp(&obj.kind, &up, rng).ok_or_else(wrong)?;
         let pick_tcp = noise.apply(&(obj.pose * g.obj_tcp), rng);
         if everything
             .first_hit(&gripper_world(gripper, &pick_tcp, open))?

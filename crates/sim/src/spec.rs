@@ -35,6 +35,8 @@ pub const EVAL_SEED_OFFSET: u64 = 10_000;
 pub const TABLE_COLOR: [f32; 3] = [0.55, 0.4, 0.25];
 /// Pedestal colour.
 pub const PEDESTAL_COLOR: [f32; 3] = [0.6, 0.6, 0.62];
+/// Total clearance a peg needs inside the handle loop of its mug (m): 2 mm on each side.
+pub const PEG_LOOP_MARGIN: f64 = 0.004;
 /// Pedestal footprint (15 × 15 cm).
 pub const PEDESTAL_HALF: f64 = 0.075;
 
@@ -700,7 +702,14 @@ impl EpisodeSpec {
         match id.task {
             Task::MugOnHanger => {
                 let m = MugParams::sample(which, &mut irng);
-                let h = HangerParams::sample(which, &mut irng);
+                // The pegs must fit through the handle loop with 2 mm to spare on each side
+                // (rejection; never binds in the train boxes, where the clearance is at least
+                // 22 mm and the pegs at most 18 mm thick). Unseen boxes drew 20 mm pegs for
+                // 19 mm loops: episodes no hang could solve.
+                let h = (0..crate::objects::MAX_REJECTIONS)
+                    .map(|_| HangerParams::sample(which, &mut irng))
+                    .find(|h| 2.0 * h.peg_radius + PEG_LOOP_MARGIN <= m.handle_clearance)
+                    .expect("hanger sampler: no peg fits the handle loop");
                 let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
                 let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
                 movers.push((
@@ -976,11 +985,13 @@ fn unseen_object_pose(
         0.0
     };
     match kind {
-        ObjectKind::Mug(_) => {
-            // Lying on its side with the handle up ± 30° (EDF "lying"), on the table or a
-            // pedestal.
-            let spin = FRAC_PI_2 + rng.random_range(-PI / 6.0..PI / 6.0);
-            (yaw(psi) * lay * yaw(spin), "lying".to_owned(), raise)
+        ObjectKind::Mug(m) => {
+            // Lying on its side at rest (on the table or a pedestal): on the lowest line of its
+            // body and on the handle, either side. (EDF's "handle up ± 30°" is no rest pose:
+            // the handle lifts the centre of mass above the line the body rests on, so the
+            // mug rolled away before the gripper arrived.)
+            let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            (yaw(psi) * lying_mug(m, side), "lying".to_owned(), raise)
         }
         ObjectKind::Bottle(_) => (
             yaw(psi) * lay * yaw(rng.random_range(0.0..TAU)),
@@ -992,6 +1003,37 @@ fn unseen_object_pose(
         ObjectKind::Bowl(_) => (yaw(psi), "raised".to_owned(), rng.random_range(0.02..0.07)),
         _ => (yaw(psi), "upright".to_owned(), 0.0),
     }
+}
+
+/// The rest pose (rotation) of a mug lying on its side: the axis tilted by the body's taper so
+/// that the lowest line of the conical wall is horizontal, and turned about the axis until the
+/// handle touches the support too (bisection on the handle's angle from straight down, on the
+/// `side` = ±1 of the lowest line). The centre of mass then lies between the two supports.
+fn lying_mug(m: &MugParams, side: f64) -> UnitQuaternion<f64> {
+    let parts = m.geometry(mug::COLOR).collision;
+    let (handle, body): (Vec<Part>, Vec<Part>) = parts
+        .into_iter()
+        .partition(|p| matches!(p.shape, crate::geometry::Shape::Capsule { .. }));
+    let taper = (m.rim_radius - m.outer_radius(0.0)).atan2(m.height);
+    let lay = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), FRAC_PI_2 - taper);
+    // The mug's +x (the handle) points at angle `spin` from world x in the x–z plane after
+    // `lay`; straight down is −π/2.
+    let rot = |beta: f64| lay * yaw(-FRAC_PI_2 + side * beta);
+    let gap = |beta: f64| {
+        let r = pose(rot(beta), Vector3::zeros());
+        min_z(&handle, &r) - min_z(&body, &r)
+    };
+    // gap < 0 with the handle straight down, > 0 with it straight up.
+    let (mut lo, mut hi) = (0.0, PI);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if gap(mid) < 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    rot(hi)
 }
 
 fn pedestal(name: &str, x: f64, y: f64, height: f64) -> ObjectSpec {

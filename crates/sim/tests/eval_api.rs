@@ -99,3 +99,30 @@ fn outcomes_are_bit_for_bit_deterministic() {
     );
     assert!(a.steps[0].pick.slip_translation.is_finite() || a.steps[0].pick.failure.is_some());
 }
+
+/// The unseen-pose scenarios' lying mugs and bottles are rest poses: left alone in the physics
+/// for the 3 s settle, they stay put (the only failure is `fell`: they touch the table or
+/// their pedestal). Mugs once lay with the handle up and rolled away before the gripper came.
+#[test]
+fn lying_objects_are_at_rest() {
+    for task in [Task::MugOnHanger, Task::BottlesOnShelf] {
+        let ev = Evaluator::new(task, EvalParams::default());
+        for i in 0..4 {
+            let id = EpisodeId::try_new(task, Scenario::UnseenPoses, Split::Eval, i).unwrap();
+            let s = EpisodeSpec::generate(id).unwrap();
+            let scene = Scene::build(&s);
+            let obj = s.steps[0].object;
+            assert_eq!(s.objects[obj].pose_mode, "lying");
+            let start = scene.objects[obj].pose;
+            let out = ev.evaluate_object_place(&s, &scene, 0, &start).unwrap();
+            assert_eq!(
+                out.failure.map(|f| f.label()),
+                Some("fell"),
+                "{task} episode {i}"
+            );
+            let end = edf_sim::spec::pose7::from_vec7(&out.final_pose);
+            let moved = (end.translation.vector - start.translation.vector).norm();
+            assert!(moved < 0.01, "{task} episode {i}: moved {moved} m");
+        }
+    }
+}

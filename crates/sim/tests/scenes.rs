@@ -198,3 +198,16 @@ fn dynamic_objects_are_convex_compounds_resting_on_the_table() {
         }
     }
 }
+
+/// The peg-fits-the-loop rejection of mug-on-hanger instances never binds in the train boxes,
+/// so default-scenario episodes are drawn exactly as before it existed.
+#[test]
+fn train_pegs_always_fit_train_handles() {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha12Rng::seed_from_u64(7);
+    for _ in 0..2000 {
+        let m = MugParams::sample(InstanceBox::Train, &mut rng);
+        let h = HangerParams::sample(InstanceBox::Train, &mut rng);
+        assert!(2.0 * h.peg_radius + edf_sim::spec::PEG_LOOP_MARGIN <= m.handle_clearance);
+    }
+}
