@@ -202,31 +202,40 @@ pub(crate) unsafe fn couple(s: &[f32], d1: usize, dout: usize, a: &[f32], m: usi
     assert!(
         m.is_multiple_of(8) && s.len() >= d1 * dout && a.len() >= d1 * m && t.len() >= dout * m
     );
+    assert!((1..=MAX_D).contains(&d1));
+    // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
+    unsafe {
+        match d1 {
+            1 => couple_i::<1>(s, dout, a, m, t),
+            2 => couple_i::<2>(s, dout, a, m, t),
+            3 => couple_i::<3>(s, dout, a, m, t),
+            4 => couple_i::<4>(s, dout, a, m, t),
+            5 => couple_i::<5>(s, dout, a, m, t),
+            6 => couple_i::<6>(s, dout, a, m, t),
+            _ => couple_i::<7>(s, dout, a, m, t),
+        }
+    }
+}
+
+/// [`couple`] for `d1 = I`: each block of 8 channels of the `I` input rows is loaded once and
+/// held in registers while the `dout` output rows are formed.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn couple_i<const I: usize>(s: &[f32], dout: usize, a: &[f32], m: usize, t: &mut [f32]) {
     let (sp, ap, tp) = (s.as_ptr(), a.as_ptr(), t.as_mut_ptr());
-    // SAFETY: indices are < d1·dout for s, < d1·m for a and < dout·m for t (asserted above).
+    // SAFETY: indices are < I·dout for s, < I·m for a and < dout·m for t (asserted by the
+    // caller).
     unsafe {
         let mut u0 = 0;
-        while u0 + 16 <= m {
+        while u0 < m {
+            let av: [__m256; I] = std::array::from_fn(|i| _mm256_loadu_ps(ap.add(i * m + u0)));
             for k in 0..dout {
-                let (mut c0, mut c1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
-                for i in 0..d1 {
-                    let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
-                    c0 = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), c0);
-                    c1 = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0 + 8)), c1);
+                let mut c = _mm256_mul_ps(_mm256_broadcast_ss(&*sp.add(k)), av[0]);
+                for (i, ai) in av.iter().enumerate().skip(1) {
+                    c = _mm256_fmadd_ps(_mm256_broadcast_ss(&*sp.add(i * dout + k)), *ai, c);
                 }
-                _mm256_storeu_ps(tp.add(k * m + u0), c0);
-                _mm256_storeu_ps(tp.add(k * m + u0 + 8), c1);
-            }
-            u0 += 16;
-        }
-        while u0 + 8 <= m {
-            for k in 0..dout {
-                let mut c0 = _mm256_setzero_ps();
-                for i in 0..d1 {
-                    let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
-                    c0 = _mm256_fmadd_ps(b, _mm256_loadu_ps(ap.add(i * m + u0)), c0);
-                }
-                _mm256_storeu_ps(tp.add(k * m + u0), c0);
+                _mm256_storeu_ps(tp.add(k * m + u0), c);
             }
             u0 += 8;
         }
@@ -396,25 +405,86 @@ pub(crate) unsafe fn couple_backward(
 ) {
     assert!(m.is_multiple_of(8) && s.len() >= d1 * dout && a.len() >= d1 * m);
     assert!(gt.len() >= dout * m && ga.len() >= d1 * m && dd.len() >= d1 * dout);
-    let (sp, ap, gp, gap) = (s.as_ptr(), a.as_ptr(), gt.as_ptr(), ga.as_mut_ptr());
-    // SAFETY: indices are < d1·dout for s and dd, < d1·m for a and ga and < dout·m for gt.
+    assert!((1..=MAX_D).contains(&dout));
+    // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
+    unsafe {
+        match dout {
+            1 => couple_backward_k::<1>(s, d1, a, m, gt, ga, dd),
+            2 => couple_backward_k::<2>(s, d1, a, m, gt, ga, dd),
+            3 => couple_backward_k::<3>(s, d1, a, m, gt, ga, dd),
+            4 => couple_backward_k::<4>(s, d1, a, m, gt, ga, dd),
+            5 => couple_backward_k::<5>(s, d1, a, m, gt, ga, dd),
+            6 => couple_backward_k::<6>(s, d1, a, m, gt, ga, dd),
+            _ => couple_backward_k::<7>(s, d1, a, m, gt, ga, dd),
+        }
+    }
+}
+
+/// [`couple_backward`] for `dout = K`: one sweep over the channels per input component `i`,
+/// with `ga[i]` and the `K` dot products in registers, the dots reduced together at the end.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn couple_backward_k<const K: usize>(
+    s: &[f32],
+    d1: usize,
+    a: &[f32],
+    m: usize,
+    gt: &[f32],
+    ga: &mut [f32],
+    dd: &mut [f32],
+) {
+    let (ap, gp, gap) = (a.as_ptr(), gt.as_ptr(), ga.as_mut_ptr());
+    // SAFETY: indices are < d1·K for s and dd, < d1·m for a and ga and < K·m for gt (asserted
+    // by the caller).
     unsafe {
         for i in 0..d1 {
-            for k in 0..dout {
-                let b = _mm256_broadcast_ss(&*sp.add(i * dout + k));
-                let mut dot = _mm256_setzero_ps();
-                let mut u0 = 0;
-                while u0 < m {
-                    let gv = _mm256_loadu_ps(gp.add(k * m + u0));
-                    let dst = gap.add(i * m + u0);
-                    _mm256_storeu_ps(dst, _mm256_fmadd_ps(b, gv, _mm256_loadu_ps(dst)));
-                    dot = _mm256_fmadd_ps(_mm256_loadu_ps(ap.add(i * m + u0)), gv, dot);
-                    u0 += 8;
+            let sv: [__m256; K] = std::array::from_fn(|k| _mm256_set1_ps(s[i * K + k]));
+            let mut acc = [_mm256_setzero_ps(); K];
+            let mut u0 = 0;
+            while u0 < m {
+                let av = _mm256_loadu_ps(ap.add(i * m + u0));
+                let dst = gap.add(i * m + u0);
+                let mut gav = _mm256_loadu_ps(dst);
+                for k in 0..K {
+                    let g = _mm256_loadu_ps(gp.add(k * m + u0));
+                    gav = _mm256_fmadd_ps(sv[k], g, gav);
+                    acc[k] = _mm256_fmadd_ps(av, g, acc[k]);
                 }
-                *dd.get_unchecked_mut(i * dout + k) = hsum(dot);
+                _mm256_storeu_ps(dst, gav);
+                u0 += 8;
+            }
+            if K == 1 {
+                dd[i] = hsum(acc[0]);
+            } else {
+                let sums = hsum8(std::array::from_fn(|k| {
+                    if k < K { acc[k] } else { _mm256_setzero_ps() }
+                }));
+                dd[i * K..(i + 1) * K].copy_from_slice(&sums[..K]);
             }
         }
     }
+}
+
+/// The horizontal sums of 8 registers at once (a `hadd` tree).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn hsum8(v: [__m256; 8]) -> [f32; 8] {
+    let h01 = _mm256_hadd_ps(v[0], v[1]);
+    let h23 = _mm256_hadd_ps(v[2], v[3]);
+    let h45 = _mm256_hadd_ps(v[4], v[5]);
+    let h67 = _mm256_hadd_ps(v[6], v[7]);
+    let q0 = _mm256_hadd_ps(h01, h23);
+    let q1 = _mm256_hadd_ps(h45, h67);
+    let r = _mm256_add_ps(
+        _mm256_permute2f128_ps::<0x20>(q0, q1),
+        _mm256_permute2f128_ps::<0x31>(q0, q1),
+    );
+    let mut out = [0f32; 8];
+    // SAFETY: `out` holds 8 floats.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), r) };
+    out
 }
 
 /// `gw[u·n + j] += Σ_r t[r·k + u] · g[r·n + j]` for `r < rows`, `u < k`, `j < n`

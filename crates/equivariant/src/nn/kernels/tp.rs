@@ -410,58 +410,68 @@ impl FusedTp {
     }
 }
 
-/// A destination row the layout copies can write: initialized or not (outputs that are
-/// overwritten whole are not zero-filled first).
-trait Slots<T> {
-    fn put(&mut self, i: usize, v: T);
-}
-
-impl<T> Slots<T> for [T] {
-    #[inline(always)]
-    fn put(&mut self, i: usize, v: T) {
-        self[i] = v;
-    }
-}
-
-impl<T> Slots<T> for [MaybeUninit<T>] {
-    #[inline(always)]
-    fn put(&mut self, i: usize, v: T) {
-        self[i].write(v);
-    }
-}
-
 /// Copies a mul-major row into block-transposed layout (writes every element of `dst`).
 #[inline(always)]
-fn to_bt<T: Copy, D: Slots<T> + ?Sized>(blocks: &[Block], src: &[T], dst: &mut D) {
+fn to_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [MaybeUninit<T>]) {
     for b in blocks {
-        if b.dim == 1 {
-            for i in b.off..b.off + b.mul {
-                dst.put(i, src[i]);
+        let n = b.mul * b.dim;
+        let (s, d) = (&src[b.off..b.off + n], &mut dst[b.off..b.off + n]);
+        match b.dim {
+            1 => to_bt_dim::<T, 1>(s, d),
+            3 => to_bt_dim::<T, 3>(s, d),
+            5 => to_bt_dim::<T, 5>(s, d),
+            7 => to_bt_dim::<T, 7>(s, d),
+            dim => {
+                for (u, c) in s.chunks_exact(dim).enumerate() {
+                    for (m, &v) in c.iter().enumerate() {
+                        d[m * b.mul + u].write(v);
+                    }
+                }
             }
-            continue;
         }
-        for u in 0..b.mul {
-            for m in 0..b.dim {
-                dst.put(b.off + m * b.mul + u, src[b.off + u * b.dim + m]);
-            }
+    }
+}
+
+/// [`to_bt`] of one block of `D`-dimensional irreps: `s` is `mul × D`, `d` is `D × mul`.
+#[inline(always)]
+fn to_bt_dim<T: Copy, const D: usize>(s: &[T], d: &mut [MaybeUninit<T>]) {
+    let mul = s.len() / D;
+    for m in 0..D {
+        for (x, c) in d[m * mul..(m + 1) * mul].iter_mut().zip(s.chunks_exact(D)) {
+            x.write(c[m]);
         }
     }
 }
 
 /// Writes a block-transposed row back to mul-major layout (every element of `dst`).
 #[inline(always)]
-fn from_bt<T: Copy, D: Slots<T> + ?Sized>(blocks: &[Block], src: &[T], dst: &mut D) {
+fn from_bt<T: Copy>(blocks: &[Block], src: &[T], dst: &mut [MaybeUninit<T>]) {
     for b in blocks {
-        if b.dim == 1 {
-            for i in b.off..b.off + b.mul {
-                dst.put(i, src[i]);
+        let n = b.mul * b.dim;
+        let (s, d) = (&src[b.off..b.off + n], &mut dst[b.off..b.off + n]);
+        match b.dim {
+            1 => from_bt_dim::<T, 1>(s, d),
+            3 => from_bt_dim::<T, 3>(s, d),
+            5 => from_bt_dim::<T, 5>(s, d),
+            7 => from_bt_dim::<T, 7>(s, d),
+            dim => {
+                for (u, c) in d.chunks_exact_mut(dim).enumerate() {
+                    for (m, x) in c.iter_mut().enumerate() {
+                        x.write(s[m * b.mul + u]);
+                    }
+                }
             }
-            continue;
         }
-        for u in 0..b.mul {
-            for m in 0..b.dim {
-                dst.put(b.off + u * b.dim + m, src[b.off + m * b.mul + u]);
-            }
+    }
+}
+
+/// [`from_bt`] of one block of `D`-dimensional irreps: `s` is `D × mul`, `d` is `mul × D`.
+#[inline(always)]
+fn from_bt_dim<T: Copy, const D: usize>(s: &[T], d: &mut [MaybeUninit<T>]) {
+    let mul = s.len() / D;
+    for m in 0..D {
+        for (c, &v) in d.chunks_exact_mut(D).zip(&s[m * mul..(m + 1) * mul]) {
+            c[m].write(v);
         }
     }
 }
