@@ -262,6 +262,29 @@ fn wall_direction(profile: &[(f64, f64)], z: f64) -> (f64, f64) {
     }
 }
 
+/// Half the open gripper's pad gap, a finger's thickness behind its pad and half its width (m; the bundled
+/// Franka hand, `fixtures/gripper/franka_hand.urdf`): the evaluator always opens fully.
+const OPEN_HALF_GAP: f64 = 0.040;
+const FINGER_THICKNESS: f64 = 0.018;
+const FINGER_HALF_WIDTH: f64 = 0.0105;
+
+/// How far a mug rim pinch's TCP moves outward from the middle of the wall (m) so that the
+/// open inner finger, pad and body, stays 3 mm clear of the far inner wall: zero for every mug
+/// of the train box (worst case 4 mm to spare), up to 15 mm for the narrowest unseen ones, whose
+/// far wall the fully open inner finger met (`oracle_no_pose`). Closing, the inner finger
+/// then reaches the wall first and pushes the mug outward by the offset until the other pad
+/// meets it. `z` is the pinch height; the fingertip reaches 7 mm deeper.
+fn rim_pinch_offset(m: &crate::objects::mug::MugParams, z: f64) -> f64 {
+    let r_mid = m.outer_radius(z) - 0.5 * m.wall;
+    // The far back corners of the open inner finger (half its 21 mm width to each side) must
+    // stay inside the inner wall circle at the fingertip's depth, 3 mm to spare.
+    let r_in_tip = m.outer_radius(z - 0.007) - m.wall - 0.003;
+    let reach = (r_in_tip * r_in_tip - FINGER_HALF_WIDTH * FINGER_HALF_WIDTH)
+        .max(0.0)
+        .sqrt();
+    (OPEN_HALF_GAP + FINGER_THICKNESS - r_mid - reach).clamp(0.0, 0.015)
+}
+
 /// A mug whose axis is more than this far from vertical is grasped with
 /// [`lying_mug_grasp`] (rad).
 const MUG_UPRIGHT_LIMIT: f64 = 45.0 * PI / 180.0;
@@ -296,7 +319,7 @@ fn lying_mug_grasp(
     };
     let pitch = rng.random_range(15f64..=40.0).to_radians();
     let z = m.height - 0.01;
-    let r = m.outer_radius(z) - 0.5 * m.wall;
+    let r = m.outer_radius(z) - 0.5 * m.wall + rim_pinch_offset(m, z);
     let tangent = Vector3::z().cross(&radial(phi));
     // Down the wall's plane: the approach gains a downward component.
     let tangent = if tangent.dot(up) > 0.0 {
@@ -331,7 +354,7 @@ pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> O
                     }
                 };
                 let z = m.height - 0.01;
-                let r = m.outer_radius(z) - 0.5 * m.wall;
+                let r = m.outer_radius(z) - 0.5 * m.wall + rim_pinch_offset(m, z);
                 GraspPlan {
                     mode: "rim".to_owned(),
                     obj_tcp: frame(
