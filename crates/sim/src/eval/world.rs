@@ -55,12 +55,14 @@ pub struct EvalParams {
     pub finger_speed: f64,
     /// Stiffness of the fingers' mimic coupling (N/m per finger; 0 turns it off): the URDF's
     /// right finger mimics the left (`<mimic>`, as the Franka hand's rack), which rapier cannot
-    /// express as a joint, so a spring-damper force on each finger along its axis,
-    /// `−k·s − c·ṡ` with `s = (q_left − q_right)/2`, pulls the pair back to the palm's centre
-    /// (the two forces point the same way in the world: the rack's sideways reaction). The
-    /// grip force, which the motors cap, is untouched. Without it, two force-saturated motors
-    /// leave the pair and the held object free to float sideways in the hand (bottles ended
-    /// 10–15 mm off-centre and one finger, at its limit, dragged them on the retreat).
+    /// express as a joint, so a spring-damper, `f = −k·s − c·ṡ` with
+    /// `s = (q_left − q_right)/2` on the left finger along its opening axis and `−f` on the
+    /// right one along its own, pulls the pair back to the palm's centre (the two forces point
+    /// the same way in the world: the rack's sideways reaction). The grip force, which the
+    /// motors cap, is untouched. Without it, two force-saturated motors leave the pair and the
+    /// held object free to float sideways in the hand (bottles ended 10–15 mm off-centre and
+    /// one finger, at its limit, dragged them on the retreat). A report written before the
+    /// coupling existed reads as 0, the evaluator it was run with.
     #[serde(default)]
     pub finger_coupling_stiffness: f64,
     /// Damping of the mimic coupling (N·s/m per finger).
