@@ -13,7 +13,7 @@
 //!   the loop ± 20° of swing, either face of the loop toward the post;
 //! * bowl pick: `rim` pinch at a uniform azimuth, TCP [`BOWL_RIM_DEPTH`] under the rim, tilted
 //!   into the wall's meridian so the pads lie flat on it; bowl place: axis along the dish normal,
-//!   centre within 1 cm, any yaw, 5 mm above;
+//!   centre within 1 cm, any yaw, 2 mm above (benchmark.md: 5 mm; `BOWL_PLACE_HEIGHT`);
 //! * bottle pick: `side` grasp at 40–70 % of the body height, uniform azimuth, horizontal
 //!   approach (benchmark.md §3.5 also has 25 % top-down neck grasps; they are left out because
 //!   a short cylinder pinched between flat pads at 20 N cannot carry the shake); bottle place:
@@ -64,6 +64,13 @@ pub const BOWL_RIM_DEPTH: f64 = 0.013;
 /// Room left for the pose noise between a placed bowl's lowest wall band and the dish's rim
 /// (m).
 pub const BOWL_PLACE_NOISE_MARGIN: f64 = 0.003;
+/// Height of a placed bowl's foot above the dish's flat centre at the release (m, along the
+/// dish normal). benchmark.md §3.5 says 5 mm; released that high, some bowls dropped onto the
+/// dish while the opening fingers still held one side of the rim, slid sideways onto the
+/// dish's rising rim and rocked there through the settle (`unstable`; 5 of the 6 `unstable`
+/// unseen-pose episodes of the previous calibration pass at 2 mm; docs/BENCHMARK.md,
+/// "Calibration"). The pose noise's 3 mm RMS still applies.
+pub const BOWL_PLACE_HEIGHT: f64 = 0.002;
 /// Pre-grasp distance along the TCP's −z (Diffusion-EDFs `approach_len`).
 pub const APPROACH: f64 = 0.10;
 
@@ -483,7 +490,10 @@ pub fn plan_place(
             let rho = room * rng.random::<f64>().sqrt();
             let th = rng.random_range(0.0..TAU);
             let off = tp.rotation * (radial(th) * rho);
-            Some(("dish".to_owned(), pose(r, (c + off + n * 0.005).coords)))
+            Some((
+                "dish".to_owned(),
+                pose(r, (c + off + n * BOWL_PLACE_HEIGHT).coords),
+            ))
         }
         (ObjectKind::Bottle(b), Semantics::Shelf { boards }) => {
             let k = rng.random_range(0..boards.len());
