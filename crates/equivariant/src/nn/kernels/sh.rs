@@ -67,8 +67,8 @@ impl Num for f64 {
 /// Rows evaluated together: one AVX2 register of `f32`.
 const LANES: usize = 8;
 
-/// One value per row of a block of [`LANES`] rows. The polynomial code runs on it unchanged;
-/// its element-wise loops are what the compiler vectorizes (built with AVX2 where detected).
+/// One value per row of a block of [`LANES`] rows: the polynomial code runs on it unchanged.
+/// This is the path of f64 and of CPUs without AVX2 (f32 with AVX2 runs `avx::F8`).
 #[derive(Clone, Copy)]
 struct Lanes<T>([T; LANES]);
 
