@@ -7,6 +7,8 @@
 //!   equivariant layer norm, radial bases, sinusoidal/time embeddings and the radial MLP.
 //! * [`tp`]: depthwise (`uvu`) and fully connected (`uvw`) tensor-product layers on the kernel.
 //! * [`attention`]: Equiformer graph attention, the feed-forward block and the Equiformer block.
+//! * [`dropout`]: training-time dropout ([`with_dropout`], the reference's `alpha_drop` and
+//!   `proj_drop`), a seeded per-thread scope; the identity outside it and inside [`no_grad`].
 //! * [`inference`]: [`no_grad`] evaluation (detached parameters, no backprop graph) and the
 //!   forward-only CPU fast paths it switches on.
 //!
@@ -17,6 +19,7 @@
 
 pub mod activation;
 pub mod attention;
+pub mod dropout;
 pub mod inference;
 pub mod init;
 pub mod kernels;
@@ -30,6 +33,7 @@ pub use attention::{
     EdgeGraph, EquiformerBlock, EquiformerBlockConfig, FeedForward, GraphAttention,
     GraphAttentionConfig, UnetEquiformerBlock, edge_geometry, gate_irreps,
 };
+pub use dropout::{Dropout, with_dropout};
 pub use inference::no_grad;
 pub use init::SeededVarMap;
 pub use linear::{EquivariantLinear, ScalarLinear};

@@ -6,6 +6,7 @@ use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
 use super::activation::{Gate, smooth_leaky_relu};
+use super::dropout::{alpha_dropout, proj_dropout};
 use super::inference::{fast_path, from_vec, param, to_vec};
 use super::kernels::{EdgeIndex, Real, segment_softmax};
 use super::linear::EquivariantLinear;
@@ -91,7 +92,11 @@ pub struct GraphAttentionConfig {
 /// 3. values: `Gate(Linear(h))`, then `Linear(DTP(·, Y; shared W))` to the attention irreps,
 /// 4. `out_i = Proj(Σ_e α_e,head · value_e)` (heads own contiguous channel ranges of every block).
 ///
-/// Dropouts of the reference are not applied (inference semantics; they are zero in tests).
+/// Training-time dropout as in the reference, only inside a
+/// [`with_dropout`](super::dropout::with_dropout) scope (the identity otherwise and in
+/// [`no_grad`](super::no_grad)): alpha dropout on `α` after the softmax and the post weight
+/// (per edge and head), and equivariant dropout (per node and irrep copy) on the output of
+/// `proj`; see [`dropout`](super::dropout).
 /// Parameter paths follow the reference: `sep_act.dtp_rad`, `sep_act.lin`, `sep_alpha`,
 /// `sep_value.dtp`, `sep_value.lin`, `alpha_dot`, `proj`.
 #[derive(Debug, Clone)]
@@ -238,6 +243,8 @@ impl GraphAttention {
         if let Some(pw) = &graph.post_weight {
             a = a.broadcast_mul(&pw.unsqueeze(1)?)?;
         }
+        // The reference's `alpha_dropout` (the identity outside a `with_dropout` scope).
+        let a = alpha_dropout(&a)?;
         // Values.
         let v = self.gate.forward(&self.lin.forward(&h)?)?;
         let v = self.value_dtp.forward(&v, &graph.attr, None, &identity)?;
@@ -246,7 +253,7 @@ impl GraphAttention {
                 DType::F64 => self.aggregate_then_value_lin::<f64>(&v, &a, &graph.index)?,
                 _ => self.aggregate_then_value_lin::<f32>(&v, &a, &graph.index)?,
             };
-            return self.proj.forward(&agg);
+            return proj_dropout(&self.proj.forward(&agg)?, &self.irreps_out);
         }
         let v = self.value_lin.forward(&v)?;
         // Weighted scatter-sum to destinations.
@@ -259,7 +266,8 @@ impl GraphAttention {
             weighted.device(),
         )?
         .index_add(&dst, &weighted, 0)?;
-        self.proj.forward(&agg)
+        // The reference's `proj_drop` (the identity outside a `with_dropout` scope).
+        proj_dropout(&self.proj.forward(&agg)?, &self.irreps_out)
     }
 
     /// Inference path of the value aggregation: `value_lin` is linear, so
@@ -328,12 +336,15 @@ impl GraphAttention {
 
 /// Equiformer's feed-forward network: `Linear(in → gate input of mid)`, `Gate`,
 /// `Linear(mid → out)` (the reference's FCTPs with the constant `1x0e` attribute are exactly these
-/// equivariant linear maps). Parameters `fctp_1`, `fctp_2`.
+/// equivariant linear maps). Parameters `fctp_1`, `fctp_2`. Inside a
+/// [`with_dropout`](super::dropout::with_dropout) scope the output of `fctp_2` gets the
+/// reference's `proj_drop` (equivariant dropout per node and irrep copy); the identity otherwise.
 #[derive(Debug, Clone)]
 pub struct FeedForward {
     lin1: EquivariantLinear,
     gate: Gate,
     lin2: EquivariantLinear,
+    irreps_out: Irreps,
 }
 
 impl FeedForward {
@@ -348,13 +359,20 @@ impl FeedForward {
         let gate = Gate::new(&s, &g, &gd)?;
         let lin1 = EquivariantLinear::new(irreps_in, &gate.irreps_in(), true, vb.pp("fctp_1"))?;
         let lin2 = EquivariantLinear::new(&gate.irreps_out(), irreps_out, true, vb.pp("fctp_2"))?;
-        Ok(Self { lin1, gate, lin2 })
+        Ok(Self {
+            lin1,
+            gate,
+            lin2,
+            irreps_out: irreps_out.clone(),
+        })
     }
 
     /// Applies the block to `(N, dim_in)`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.lin2
-            .forward(&self.gate.forward(&self.lin1.forward(x)?)?)
+        let y = self
+            .lin2
+            .forward(&self.gate.forward(&self.lin1.forward(x)?)?)?;
+        proj_dropout(&y, &self.irreps_out)
     }
 }
 
