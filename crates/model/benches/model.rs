@@ -118,10 +118,10 @@ fn bench(c: &mut Criterion) {
                 name: "bench".into(),
                 scene: scene.clone(),
                 grasp: grasp.clone(),
-                target: Se3::new(
+                targets: vec![Se3::new(
                     So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
                     Vector3::new(0.0, 0.0, 22.0),
-                ),
+                )],
             };
             g.bench_function(format!("train_step/{name}/{task:?}"), |b| {
                 b.iter(|| black_box(tr.step(&ex).unwrap()))

@@ -79,10 +79,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         name: "synthetic".into(),
         scene: scene(),
         grasp: grasp(),
-        target: Se3::new(
+        targets: vec![Se3::new(
             So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
             Vector3::new(0.0, 0.0, 22.0),
-        ),
+        )],
     };
     let rss0 = peak_rss_mib().unwrap_or(f64::NAN);
     let mut tr = Trainer::new(&cfg, tc)?;
@@ -91,7 +91,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let enc = tr.model().encode_scene(&ex.scene, &mut rng)?;
     let t_enc = t0.elapsed().as_secs_f64();
     let gr = tr.model().encode_grasp(&ex.grasp, &mut rng)?;
-    let poses: Vec<Se3> = (0..20).map(|_| ex.target).collect();
+    let poses: Vec<Se3> = (0..20).map(|_| ex.targets[0]).collect();
     let t0 = Instant::now();
     let _ = tr.model().scores(&enc, &gr, &poses, 0.1)?;
     let t_score = t0.elapsed().as_secs_f64();

@@ -213,11 +213,12 @@ pub struct ModelConfig {
 pub enum ModelKind {
     /// The score head `ŝ` (method.md §2.6).
     Score,
-    /// The energy critic `E(g)` (method.md §2.9); its training score is the Lie derivative
-    /// `−∂E` by central differences of step `fd_step` (radians / internal units) along each
-    /// body-frame direction, which keeps the loss differentiable with first-order autodiff.
+    /// The energy critic `E(g)` (method.md §2.9), trained on its exact autodiff Lie-derivative
+    /// score `−∂E`; the loss's parameter gradient (a mixed second derivative) is a central
+    /// difference of step `fd_step` (radians / internal units) along one body-frame direction
+    /// per sample (see [`crate::EdfModel::critic_loss_terms`]).
     Critic {
-        /// The central-difference step `h`.
+        /// The central-difference step `h` of the loss gradient.
         fd_step: f64,
     },
 }

@@ -50,6 +50,12 @@ pub enum TrainError {
         /// The contact radius in model units.
         radius: f64,
     },
+    /// A training example has no demonstrated pose.
+    #[error("demonstration `{demo}`: no target pose (expected at least one)")]
+    NoTarget {
+        /// Name of the demonstration.
+        demo: String,
+    },
     /// The loss or a gradient became NaN or infinite.
     #[error("non-finite {what} at step {step}")]
     NonFinite {

@@ -77,6 +77,14 @@ impl FieldSources {
     pub fn features(&self) -> &Tensor {
         &self.features
     }
+
+    /// The same sources with the features detached from the encoder's graph.
+    pub(crate) fn detached(&self) -> Self {
+        Self {
+            features: self.features.detach(),
+            ..self.clone()
+        }
+    }
 }
 
 /// The multiscale tensor field (see the [module docs](self)).

@@ -31,6 +31,13 @@ impl EncodedScene {
     pub fn counts(&self) -> Vec<usize> {
         self.sources.counts()
     }
+
+    /// The same encoding detached from the encoder's graph (no gradient reaches the encoder).
+    fn detached(&self) -> Self {
+        Self {
+            sources: self.sources.detached(),
+        }
+    }
 }
 
 /// The encoded grasp side: query points `q` (end-effector frame, internal units), their features
@@ -57,6 +64,15 @@ impl EncodedGrasp {
     /// Weights `(Q,)`.
     pub fn weights(&self) -> &Tensor {
         &self.weights
+    }
+
+    /// The same encoding detached from the grasp encoder's graph.
+    fn detached(&self) -> Self {
+        Self {
+            features: self.features.detach(),
+            weights: self.weights.detach(),
+            ..self.clone()
+        }
     }
 
     /// The query set moved by `Δg`: points `Δg·q`, features `D(ΔR)ψ`, weights unchanged. For a
@@ -496,10 +512,8 @@ impl EdfModel {
     /// degree), which has the exact first derivative. Returns the energies and the dimensionless
     /// scores `(A·(−∂_ω E), L·(−∂_ν E))` of the reference's critic (`score_head_ebm.py`).
     ///
-    /// Training the critic with the DSM loss needs the gradient of this score with respect to
-    /// the parameters (a second derivative), which candle's detached gradients and the fused
-    /// kernels' first-order backward passes do not provide; training therefore uses
-    /// [`EdfModel::critic_scores`] (central differences of the same first-order map).
+    /// Training the critic with the DSM loss also needs the gradient of this score with respect
+    /// to the parameters (a second derivative): see [`EdfModel::critic_loss_terms`].
     pub fn energy_scores(
         &self,
         scene: &EncodedScene,
@@ -531,40 +545,73 @@ impl EdfModel {
         Ok((e, scores))
     }
 
-    /// The critic's dimensionless training scores `(A·(−∂_ω E), L·(−∂_ν E))` `(B, 6)`, with each
-    /// derivative a central difference of step `h` of the first-order pose map
-    /// `ξ ↦ (R(q + ω × q + ν) + p, D(R)(I + Σ ω_k G_k)ψ)` (error `O(h²)`), differentiable in the
-    /// parameters with first-order autodiff.
-    pub fn critic_scores(
+    /// The critic's DSM loss terms (method.md §2.9) for `poses` against the dimensionless
+    /// target scores `targets` (rotation first, one row per pose).
+    ///
+    /// Returns the residuals `r_b = ŝ_b − s*_b` of the exact autodiff scores of
+    /// [`EdfModel::energy_scores`], and a scalar tensor `G` whose gradient with respect to the
+    /// parameters is `∇_θ Σ_b ‖ŝ_b − s*_b‖²` to `O(h²)`. That gradient needs the mixed second
+    /// derivative `∂²E/∂ξ∂θ`, which candle's first-order backward passes (and the fused kernels')
+    /// do not give; it is the parameter gradient of the directional derivative of `E` along
+    /// `u_b = c ⊙ r_b` (`c = (A, A, A, L, L, L)`):
+    ///
+    /// ```text
+    /// ∇_θ ‖ŝ_b − s*_b‖² = −2 ∇_θ ∂_ε E_b(ε u_b) ≈ −(‖u_b‖ / h) ∇_θ [E_b(h û_b) − E_b(−h û_b)]
+    /// ```
+    ///
+    /// with `û_b = u_b/‖u_b‖` and the pose entering to first order in `ξ` as in
+    /// [`EdfModel::energy_scores`]. So the loss value is exact, and its gradient is a central
+    /// difference along one direction per pose (two energy evaluations per pose, against twelve
+    /// for differencing all six score components). `h` is in radians / internal units.
+    pub fn critic_loss_terms(
         &self,
         scene: &EncodedScene,
         grasp: &EncodedGrasp,
         poses: &[Se3],
+        targets: &[[f64; 6]],
         t: f64,
         h: f64,
-    ) -> Result<Tensor> {
-        let b = poses.len();
-        let mut all = Vec::with_capacity(12 * b);
-        let mut xi = Vec::with_capacity(12 * b * 6);
-        for k in 0..6 {
-            for sign in [1.0, -1.0] {
-                for g in poses {
-                    all.push(*g);
-                    let mut v = [0.0; 6];
-                    v[k] = sign * h;
-                    xi.extend_from_slice(&v);
-                }
-            }
+    ) -> Result<(Vec<[f64; 6]>, Tensor)> {
+        if targets.len() != poses.len() {
+            candle_core::bail!(
+                "critic loss: {} target scores for {} poses",
+                targets.len(),
+                poses.len()
+            );
         }
-        let xi = Tensor::from_vec(xi, (12 * b, 6), &self.device)?.to_dtype(self.dtype)?;
-        let e = self
-            .energy_graph(scene, grasp, &all, t, Some(&xi))?
-            .reshape((6, 2, b))?;
-        let d = ((e.narrow(1, 0, 1)? - e.narrow(1, 1, 1)?)? / (-2.0 * h))?.reshape((6, b))?;
+        let b = poses.len();
+        if b == 0 {
+            return Ok((Vec::new(), Tensor::zeros((), self.dtype, &self.device)?));
+        }
+        // The residuals are values only: their pass need not reach the encoders.
+        let (_, scores) = self.energy_scores(&scene.detached(), &grasp.detached(), poses, t)?;
         let (a, l) = (self.cfg.ang_mult, self.cfg.lin_mult);
-        let scale =
-            Tensor::from_vec(vec![a, a, a, l, l, l], (6, 1), &self.device)?.to_dtype(self.dtype)?;
-        d.broadcast_mul(&scale)?.t()?.contiguous()
+        let c = [a, a, a, l, l, l];
+        let mut residuals = Vec::with_capacity(b);
+        let mut xi = vec![0.0; 2 * b * 6];
+        let mut weights = vec![0.0; b];
+        for (i, (s, target)) in scores.iter().zip(targets).enumerate() {
+            let s = s.to_rot_first();
+            let r: [f64; 6] = std::array::from_fn(|k| s[k] - target[k]);
+            let u: [f64; 6] = std::array::from_fn(|k| c[k] * r[k]);
+            let norm = u.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if norm > 0.0 && norm.is_finite() {
+                for k in 0..6 {
+                    xi[i * 6 + k] = h * u[k] / norm;
+                    xi[(b + i) * 6 + k] = -h * u[k] / norm;
+                }
+                weights[i] = -norm / h;
+            } else if !norm.is_finite() {
+                weights[i] = f64::NAN;
+            }
+            residuals.push(r);
+        }
+        let both: Vec<Se3> = poses.iter().chain(poses).copied().collect();
+        let xi = Tensor::from_vec(xi, (2 * b, 6), &self.device)?.to_dtype(self.dtype)?;
+        let e = self.energy_graph(scene, grasp, &both, t, Some(&xi))?;
+        let diff = (e.narrow(0, 0, b)? - e.narrow(0, b, b)?)?;
+        let w = Tensor::from_vec(weights, b, &self.device)?.to_dtype(self.dtype)?;
+        Ok((residuals, (diff * w)?.sum_all()?))
     }
 
     fn energy_graph(

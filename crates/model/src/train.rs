@@ -3,7 +3,8 @@
 //! One optimizer step uses one demonstration (`n_batches: 1`). For every time interval
 //! `[t_max, t_min]` of the [`TrainConfig`], one `t ~ U[t_min, t_max]` is drawn, and
 //! `n_origins` diffusion origins `x_ref` are drawn among the grasp points in contact with the
-//! scene at the demonstrated pose `g0` (weights = number of scene points within the contact
+//! scene at the demonstrated pose `g0` (with several demonstrated poses, each sample's `g0` is
+//! drawn uniformly among them, so the data distribution is their uniform mixture; weights = number of scene points within the contact
 //! radius of the grasp point, scene moved into the end-effector frame by `g0⁻¹`; without
 //! replacement as the reference's `torch.multinomial`). Each origin gives one noisy pose
 //! `g = g0·Tr(x)·δ·Tr(−x)`, `δ ~ B_t`, and its target score carried to the end-effector origin
@@ -26,12 +27,14 @@
 //! stream `2⁶³ + e`), so a run resumed from the checkpoint of step `k` (parameters, Adam moments
 //! and the step counter) reproduces the uninterrupted run exactly.
 //!
-//! **Critic:** a [`crate::ModelKind::Critic`] model is trained with the same loss on
-//! [`crate::EdfModel::critic_scores`] (central differences of the energy along the six
-//! body-frame directions), because the exact Lie derivative would need second-order autodiff.
+//! **Critic:** a [`crate::ModelKind::Critic`] model is trained with the same loss on its exact
+//! autodiff score `−∂E` ([`crate::EdfModel::energy_scores`]); the loss's parameter gradient,
+//! a mixed second derivative that candle's first-order autodiff does not give, is a central
+//! difference of step `fd_step` along one direction per sample
+//! ([`crate::EdfModel::critic_loss_terms`]).
 //!
-//! **Not applied:** only the first target pose of a demonstration step is used; the reference's dropout (alpha and projection dropout 0.1) — the layers of
-//! `edf-equivariant` have inference semantics — and the colour/position augmentations.
+//! **Not applied:** the colour/position augmentations of the real-robot configs (the
+//! simulated data have none, as the reference's sim configs).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -62,26 +65,34 @@ pub struct TrainingExample {
     pub scene: Cloud,
     /// Grasp cloud (end-effector frame).
     pub grasp: Cloud,
-    /// Demonstrated end-effector pose (internal units).
-    pub target: Se3,
+    /// The demonstrated end-effector poses (internal units): one, or several when the
+    /// demonstrator gave several valid modes. Training draws each sample's target uniformly
+    /// among them.
+    pub targets: Vec<Se3>,
 }
 
 impl TrainingExample {
-    /// Preprocesses a demonstration step with the model's [`crate::PreprocessConfig`]; the
-    /// first target pose is the demonstrated one.
+    /// Preprocesses a demonstration step with the model's [`crate::PreprocessConfig`], keeping
+    /// all of its target poses.
     pub fn from_step(name: &str, step: &DemoStep, cfg: &ModelConfig) -> Result<Self, ModelError> {
         let scene = preprocess_scene(step.scene_cloud(), &cfg.preprocess)?;
         let grasp = preprocess_grasp(step.grasp_cloud(), &cfg.preprocess)?;
-        let g = Se3::from_isometry(&step.target_poses()[0]);
-        let target = Se3::new(
-            *g.rotation(),
-            g.translation() * cfg.preprocess.unit_per_metre,
-        );
+        let targets = step
+            .target_poses()
+            .iter()
+            .map(|p| {
+                let g = Se3::from_isometry(p);
+                Se3::new(
+                    *g.rotation(),
+                    g.translation() * cfg.preprocess.unit_per_metre,
+                )
+            })
+            .collect();
         Ok(Self {
             name: name.into(),
             scene,
             grasp,
-            target,
+            targets,
         })
     }
 }
@@ -154,6 +165,34 @@ pub fn sample_origins(
         out.push(Vector3::from(ex.grasp.positions()[i]));
     }
     Ok(out)
+}
+
+/// How many of `n` samples go to each of `k` target poses: all to the only one, else each
+/// sample's target drawn uniformly (so the demonstrated modes are a uniform mixture). Returns
+/// `(target index, count)` for the targets drawn at least once, in index order.
+fn target_draws(k: usize, n: usize, rng: &mut impl Rng) -> Vec<(usize, usize)> {
+    if k == 1 {
+        return vec![(0, n)];
+    }
+    let mut per = vec![0; k];
+    for _ in 0..n {
+        per[rng.random_range(0..k)] += 1;
+    }
+    per.into_iter()
+        .enumerate()
+        .filter(|(_, c)| *c > 0)
+        .collect()
+}
+
+/// Adds the target pose's index to a missing-contact error of a multi-target example.
+fn name_target(e: TrainError, ex: &TrainingExample, j: usize) -> TrainError {
+    match e {
+        TrainError::NoContact { demo, radius } if ex.targets.len() > 1 => TrainError::NoContact {
+            demo: format!("{demo} (target pose {j})"),
+            radius,
+        },
+        e => e,
+    }
 }
 
 /// A progress event.
@@ -355,59 +394,96 @@ impl Trainer {
         &self.cfg
     }
 
-    /// The loss of step `step` on `ex` as a differentiable scalar, with its parts.
+    /// The loss of step `step` on `ex` as a differentiable scalar (for the critic, a scalar
+    /// whose parameter gradient is the loss's, see [`EdfModel::critic_loss_terms`]), with its
+    /// exact parts.
     fn loss(&self, ex: &TrainingExample, step: u64) -> Result<(Tensor, StepLoss), TrainError> {
+        if ex.targets.is_empty() {
+            return Err(TrainError::NoTarget {
+                demo: ex.name.clone(),
+            });
+        }
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
         rng.set_stream(step);
         let mcfg = self.model.config();
         let radius = self.cfg.contact_radius_m * mcfg.preprocess.unit_per_metre;
-        let counts = contact_counts(&ex.scene, &ex.grasp, &ex.target, radius);
+        let counts: Vec<Vec<usize>> = ex
+            .targets
+            .iter()
+            .map(|g| contact_counts(&ex.scene, &ex.grasp, g, radius))
+            .collect();
         let kernel = self.model.kernel();
         let scene = self.model.encode_scene(&ex.scene, &mut rng)?;
         let grasp = self.model.encode_grasp(&ex.grasp, &mut rng)?;
         let mut ang_terms = Vec::new();
         let mut lin_terms = Vec::new();
+        let mut residuals: Vec<[f64; 6]> = Vec::new();
+        let mut critic_terms = Vec::new();
         for &[t_max, t_min] in &self.cfg.time_intervals {
             let t = if t_max > t_min {
                 rng.random_range(t_min..t_max)
             } else {
                 t_min
             };
-            let origins = sample_origins(ex, &counts, self.cfg.n_origins, radius, &mut rng)?;
             let at = kernel.at(t)?;
             let sampler = at.sampler();
-            let mut poses = Vec::with_capacity(origins.len());
-            let mut targets = Vec::with_capacity(origins.len() * 6);
-            for x in &origins {
-                let (g, s) = sampler.diffuse(&at, &ex.target, x, &mut rng)?;
-                let d: Twist = kernel.to_dimensionless(t, &s)?;
-                poses.push(g);
-                targets.extend(d.to_rot_first().iter().copied());
+            let mut poses = Vec::with_capacity(self.cfg.n_origins);
+            let mut targets = Vec::with_capacity(self.cfg.n_origins);
+            for (j, n) in target_draws(ex.targets.len(), self.cfg.n_origins, &mut rng) {
+                let origins = sample_origins(ex, &counts[j], n, radius, &mut rng)
+                    .map_err(|e| name_target(e, ex, j))?;
+                for x in &origins {
+                    let (g, s) = sampler.diffuse(&at, &ex.targets[j], x, &mut rng)?;
+                    let d: Twist = kernel.to_dimensionless(t, &s)?;
+                    poses.push(g);
+                    let d = d.to_rot_first();
+                    targets.push(std::array::from_fn::<f64, 6, _>(|k| d[k]));
+                }
             }
-            let pred = match mcfg.kind {
-                crate::config::ModelKind::Score => self.model.scores(&scene, &grasp, &poses, t)?,
-                crate::config::ModelKind::Critic { fd_step } => self
-                    .model
-                    .critic_scores(&scene, &grasp, &poses, t, fd_step)?,
-            };
-            let target = Tensor::from_vec(targets, (poses.len(), 6), pred.device())?
-                .to_dtype(pred.dtype())?;
-            let diff = (pred - target)?.sqr()?;
-            ang_terms.push(diff.narrow(1, 0, 3)?.sum(1)?);
-            lin_terms.push(diff.narrow(1, 3, 3)?.sum(1)?);
+            match mcfg.kind {
+                crate::config::ModelKind::Score => {
+                    let pred = self.model.scores(&scene, &grasp, &poses, t)?;
+                    let flat: Vec<f64> = targets.iter().flatten().copied().collect();
+                    let target = Tensor::from_vec(flat, (poses.len(), 6), pred.device())?
+                        .to_dtype(pred.dtype())?;
+                    let diff = (pred - target)?.sqr()?;
+                    ang_terms.push(diff.narrow(1, 0, 3)?.sum(1)?);
+                    lin_terms.push(diff.narrow(1, 3, 3)?.sum(1)?);
+                }
+                crate::config::ModelKind::Critic { fd_step } => {
+                    let (r, g) = self
+                        .model
+                        .critic_loss_terms(&scene, &grasp, &poses, &targets, t, fd_step)?;
+                    residuals.extend(r);
+                    critic_terms.push(g);
+                }
+            }
         }
-        let ang = Tensor::cat(&ang_terms, 0)?.mean_all()?;
-        let lin = Tensor::cat(&lin_terms, 0)?.mean_all()?;
-        let loss = (&ang + &lin)?;
         let f = |x: &Tensor| -> Result<f64, TrainError> {
             Ok(x.to_dtype(DType::F64)?.to_scalar::<f64>()?)
         };
+        if critic_terms.is_empty() {
+            let ang = Tensor::cat(&ang_terms, 0)?.mean_all()?;
+            let lin = Tensor::cat(&lin_terms, 0)?.mean_all()?;
+            let loss = (&ang + &lin)?;
+            let parts = StepLoss {
+                loss: f(&loss)?,
+                angular: f(&ang)?,
+                linear: f(&lin)?,
+            };
+            return Ok((loss, parts));
+        }
+        let n = residuals.len() as f64;
+        let sq = |r: &[f64]| r.iter().map(|x| x * x).sum::<f64>();
+        let angular = residuals.iter().map(|r| sq(&r[..3])).sum::<f64>() / n;
+        let linear = residuals.iter().map(|r| sq(&r[3..])).sum::<f64>() / n;
+        let total = (Tensor::stack(&critic_terms, 0)?.sum_all()? / n)?;
         let parts = StepLoss {
-            loss: f(&loss)?,
-            angular: f(&ang)?,
-            linear: f(&lin)?,
+            loss: angular + linear,
+            angular,
+            linear,
         };
-        Ok((loss, parts))
+        Ok((total, parts))
     }
 
     /// The loss on `ex` with the random draws (times, origins, noise, FPS starts) of step

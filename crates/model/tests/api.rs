@@ -134,7 +134,7 @@ fn a_diverging_run_stops_with_the_step_and_keeps_the_last_checkpoint() {
         name: "diverge".into(),
         grasp: Cloud::try_new("grasp cloud", vec![[0.0, 0.0, 10.0]], vec![[0.5; 3]]).unwrap(),
         scene,
-        target: Se3::from_translation(Vector3::new(0.0, 0.0, -10.0)),
+        targets: vec![Se3::from_translation(Vector3::new(0.0, 0.0, -10.0))],
     };
     let mut tc = TrainConfig::reference(Resolution::Low, 5, 1);
     tc.contact_radius_m = 0.05;
@@ -177,6 +177,6 @@ fn a_demonstration_step_becomes_a_training_example_in_model_units() {
     let ex = TrainingExample::from_step("demo/0/place", &step, &cfg).unwrap();
     assert_eq!(ex.name, "demo/0/place");
     assert_eq!(ex.scene.len(), 10);
-    assert!((ex.target.translation() - Vector3::new(10.0, 20.0, 30.0)).norm() < 1e-9);
+    assert!((ex.targets[0].translation() - Vector3::new(10.0, 20.0, 30.0)).norm() < 1e-9);
     assert!((ex.grasp.positions()[0][0] - 50.0).abs() < 1e-3);
 }

@@ -1,5 +1,6 @@
-//! The energy critic: its autodiff Lie-derivative score against central differences (f64), and
-//! its left invariance (f32).
+//! The energy critic: its autodiff Lie-derivative score against central differences (f64), the
+//! parameter gradient of its DSM loss against central differences of the exact loss (f64), its
+//! left invariance (f32), and a training step.
 
 mod common;
 
@@ -80,24 +81,101 @@ fn critic_energy_is_left_invariant() {
     }
 }
 
+/// The exact DSM loss `Σ_b ‖ŝ_b − s*_b‖²` of the critic's autodiff scores, with the scene and
+/// grasp encoded afresh (they depend on the parameters) from fixed seeds.
+fn exact_critic_loss(
+    m: &EdfModel,
+    scene: &edf_model::Cloud,
+    poses: &[Se3],
+    targets: &[[f64; 6]],
+) -> f64 {
+    let enc = m
+        .encode_scene(scene, &mut ChaCha8Rng::seed_from_u64(4))
+        .unwrap();
+    let gr = m
+        .encode_grasp(scene, &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap();
+    let (_, s) = m.energy_scores(&enc, &gr, poses, 1.0).unwrap();
+    s.iter()
+        .zip(targets)
+        .map(|(s, t)| {
+            let s = s.to_rot_first();
+            (0..6).map(|k| (s[k] - t[k]).powi(2)).sum::<f64>()
+        })
+        .sum()
+}
+
 #[test]
-fn critic_training_scores_match_the_autodiff_scores() {
-    let m = model(DType::F64);
+fn critic_loss_gradient_matches_finite_differences_of_the_exact_loss() {
+    use rand::Rng;
+    let mut cfg = common::tiny(Task::Pick);
+    cfg.field.time = None;
+    let vars = SeededVarMap::new(11);
+    let m = EdfModel::new(&cfg, vars.var_builder(DType::F64, &Device::Cpu)).unwrap();
     let scene = common::random_cloud(160, 10.0, 1);
-    let mut rng = ChaCha8Rng::seed_from_u64(4);
-    let enc = m.encode_scene(&scene, &mut rng).unwrap();
-    let gr = m.encode_grasp(&scene, &mut rng).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
     let poses: Vec<Se3> = (0..3).map(|_| common::random_pose(&mut rng, 3.0)).collect();
-    let (_, exact) = m.energy_scores(&enc, &gr, &poses, 1.0).unwrap();
-    let fd = m.critic_scores(&enc, &gr, &poses, 1.0, 1e-4).unwrap();
-    let fd = fd.to_vec2::<f64>().unwrap();
-    for (x, y) in exact.iter().zip(&fd) {
-        let y = Vector6::from_column_slice(y);
-        let err = (x.to_rot_first() - y).norm() / y.norm();
-        // O(h²) truncation of the central difference (the soft cutoffs have large higher
-        // derivatives near the radii).
-        assert!(err < 1e-4, "relative error {err}");
+    let targets: Vec<[f64; 6]> = (0..3)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-2.0..2.0)))
+        .collect();
+    let enc = m
+        .encode_scene(&scene, &mut ChaCha8Rng::seed_from_u64(4))
+        .unwrap();
+    let gr = m
+        .encode_grasp(&scene, &mut ChaCha8Rng::seed_from_u64(5))
+        .unwrap();
+    let (r, g) = m
+        .critic_loss_terms(&enc, &gr, &poses, &targets, 1.0, 1e-4)
+        .unwrap();
+    let l0 = exact_critic_loss(&m, &scene, &poses, &targets);
+    let lr: f64 = r.iter().flatten().map(|x| x * x).sum();
+    assert!(
+        (lr - l0).abs() <= 1e-12 * l0,
+        "residuals give {lr}, exact loss {l0}"
+    );
+    let grads = g.backward().unwrap();
+    // A random direction in parameter space: the analytic directional derivative against a
+    // central difference of the exact loss.
+    let data = vars.varmap.data().lock().unwrap();
+    let mut named: Vec<_> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    drop(data);
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut analytic = 0.0;
+    let mut dirs = Vec::new();
+    for (_, v) in &named {
+        let t = v.as_tensor();
+        let n = t.elem_count();
+        let d: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let d = candle_core::Tensor::from_vec(d, t.shape(), &Device::Cpu).unwrap();
+        if let Some(gv) = grads.get(t) {
+            analytic += (gv * &d)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap();
+        }
+        dirs.push(d);
     }
+    let eps = 1e-5;
+    let shift = |sign: f64| {
+        for ((_, v), d) in named.iter().zip(&dirs) {
+            let moved = (v.as_tensor() + (d * (sign * eps)).unwrap()).unwrap();
+            v.set(&moved).unwrap();
+        }
+    };
+    shift(1.0);
+    let lp = exact_critic_loss(&m, &scene, &poses, &targets);
+    shift(-2.0);
+    let lm = exact_critic_loss(&m, &scene, &poses, &targets);
+    shift(1.0);
+    let fd = (lp - lm) / (2.0 * eps);
+    let err = (analytic - fd).abs() / fd.abs();
+    eprintln!(
+        "critic loss gradient: analytic {analytic:.6e}, finite differences {fd:.6e}, relative error {err:.2e}"
+    );
+    assert!(fd.abs() > 1e-6, "degenerate direction: {fd}");
+    assert!(err < 1e-4, "relative error {err}");
 }
 
 #[test]
@@ -113,7 +191,7 @@ fn a_critic_trains_with_the_dsm_loss_at_a_fixed_time() {
         name: "critic/0".into(),
         scene: common::random_cloud(160, 10.0, 1),
         grasp: common::random_cloud(20, 2.0, 3),
-        target: Se3::identity(),
+        targets: vec![Se3::identity()],
     };
     let mut tr = Trainer::new(&cfg, tc).unwrap();
     let before = tr.evaluate(&ex, 50).unwrap().loss;

@@ -31,10 +31,10 @@ fn overfit_score_points_back_to_the_demonstration() {
         name: "overfit/0/pick".into(),
         scene,
         grasp,
-        target: Se3::new(
+        targets: vec![Se3::new(
             So3::exp(&Vector3::new(0.3, -0.2, 0.1)),
             Vector3::new(0.0, 0.0, -10.0),
-        ),
+        )],
     };
     let steps: u64 = std::env::var("EDF_OVERFIT_STEPS")
         .ok()
@@ -61,7 +61,7 @@ fn overfit_score_points_back_to_the_demonstration() {
     let t = 0.01;
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let radius = tc.contact_radius_m * 100.0;
-    let counts = contact_counts(&ex.scene, &ex.grasp, &ex.target, radius);
+    let counts = contact_counts(&ex.scene, &ex.grasp, &ex.targets[0], radius);
     let origins = sample_origins(&ex, &counts, 10, radius, &mut rng).unwrap();
     let at = k.at(t).unwrap();
     let sampler = at.sampler();
@@ -69,7 +69,7 @@ fn overfit_score_points_back_to_the_demonstration() {
     let gr = m.encode_grasp(&ex.grasp, &mut rng).unwrap();
     let mut cos = Vec::new();
     for x in &origins {
-        let (g, target) = sampler.diffuse(&at, &ex.target, x, &mut rng).unwrap();
+        let (g, target) = sampler.diffuse(&at, &ex.targets[0], x, &mut rng).unwrap();
         let want = k.to_dimensionless(t, &target).unwrap().to_rot_first();
         let got = m.score_twists(&enc, &gr, &[g], t).unwrap()[0].to_rot_first();
         cos.push(got.dot(&want) / (got.norm() * want.norm()));

@@ -26,10 +26,10 @@ fn example(name: &str) -> TrainingExample {
         name: name.into(),
         scene,
         grasp,
-        target: Se3::new(
+        targets: vec![Se3::new(
             So3::exp(&Vector3::new(0.3, -0.2, 0.1)),
             Vector3::new(0.0, 0.0, -10.0),
-        ),
+        )],
     }
 }
 
@@ -119,11 +119,49 @@ fn resuming_from_a_checkpoint_reproduces_the_loss_curve() {
 #[test]
 fn a_grasp_cloud_that_touches_nothing_names_the_demonstration() {
     let mut ex = example("far/3/pick");
-    ex.target = Se3::from_translation(Vector3::new(0.0, 0.0, 500.0));
+    ex.targets[0] = Se3::from_translation(Vector3::new(0.0, 0.0, 500.0));
     let mut tr = Trainer::new(&model_cfg(), train_cfg(1)).unwrap();
     match tr.step(&ex) {
         Err(TrainError::NoContact { demo, .. }) => assert_eq!(demo, "far/3/pick"),
         other => panic!("expected NoContact, got {other:?}"),
+    }
+}
+
+#[test]
+fn every_target_pose_of_a_multi_mode_demonstration_is_trained_on() {
+    // The second mode puts the grasp cloud far from the scene: drawing any sample from it must
+    // fail, naming the demonstration and the pose (with 4 origins in each of two intervals, all
+    // eight landing on the first mode has probability 2⁻⁸; the seed is fixed).
+    let mut ex = example("modes/1/pick");
+    ex.targets
+        .push(Se3::from_translation(Vector3::new(0.0, 0.0, 500.0)));
+    let mut tr = Trainer::new(&model_cfg(), train_cfg(1)).unwrap();
+    match tr.step(&ex) {
+        Err(TrainError::NoContact { demo, .. }) => {
+            assert_eq!(demo, "modes/1/pick (target pose 1)")
+        }
+        other => panic!("expected NoContact, got {other:?}"),
+    }
+    // Two copies of the same mode train like one (the draws change, the data do not).
+    let mut twice = example("modes/2/pick");
+    twice.targets.push(twice.targets[0]);
+    let l = Trainer::new(&model_cfg(), train_cfg(1))
+        .unwrap()
+        .step(&twice)
+        .unwrap();
+    assert!(l.loss.is_finite() && l.loss > 0.0);
+}
+
+#[test]
+fn an_example_without_target_poses_is_an_error() {
+    let mut ex = example("empty/0/pick");
+    ex.targets.clear();
+    let mut tr = Trainer::new(&model_cfg(), train_cfg(1)).unwrap();
+    match tr.step(&ex) {
+        Err(e @ TrainError::NoTarget { .. }) => {
+            assert!(e.to_string().contains("empty/0/pick"), "{e}")
+        }
+        other => panic!("expected NoTarget, got {other:?}"),
     }
 }
 
