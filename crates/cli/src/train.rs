@@ -119,6 +119,16 @@ pub fn default_lr(preset: PresetName) -> f64 {
     }
 }
 
+/// Training-time dropout `(alpha_drop, proj_drop)`: the reference's 0.1 and 0.1 for the
+/// reference preset; none for the cpu preset, whose step count and learning rate were chosen by
+/// measurement without dropout (its effect at that short schedule has not been measured).
+pub fn default_dropout(preset: PresetName) -> (f64, f64) {
+    match preset {
+        PresetName::Reference => (0.1, 0.1),
+        PresetName::Cpu => (0.0, 0.0),
+    }
+}
+
 /// The model and training configurations of one model of a run.
 pub fn model_configs(
     info: &RunInfo,
@@ -140,6 +150,7 @@ pub fn model_configs(
     };
     t.checkpoint_every = checkpoint_every;
     t.adam.lr = info.lr;
+    (t.alpha_drop, t.proj_drop) = default_dropout(info.preset);
     (m, t)
 }
 

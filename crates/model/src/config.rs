@@ -637,12 +637,21 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Write a checkpoint every this many steps (and at the end); 0 disables periodic ones.
     pub checkpoint_every: u64,
+    /// Training-time dropout of the attention weights (the reference's `alpha_drop`, 0.1 in
+    /// every released config, method.md §4); 0 disables it. Absent in older checkpoints: 0.
+    #[serde(default)]
+    pub alpha_drop: f64,
+    /// Training-time equivariant dropout of the attention projections and feed-forward outputs
+    /// (the reference's `proj_drop`, 0.1); 0 disables it. Absent in older checkpoints: 0.
+    #[serde(default)]
+    pub proj_drop: f64,
 }
 
 impl TrainConfig {
     /// The training intervals of method.md §2.8 for a real-robot model of `resolution`
     /// (low: `[1, 0.15], [0.15, 0.01]`; high: `[0.1, 0.03], [0.03, 0.003]`), 10 origins,
-    /// contact radius 2 cm, reference Adam, `steps` steps.
+    /// contact radius 2 cm, reference Adam, the reference's dropout (`alpha_drop` and
+    /// `proj_drop` 0.1), `steps` steps.
     pub fn reference(resolution: Resolution, steps: u64, seed: u64) -> Self {
         let time_intervals = match resolution {
             Resolution::Low => vec![[1.0, 0.15], [0.15, 0.01]],
@@ -656,6 +665,8 @@ impl TrainConfig {
             steps,
             seed,
             checkpoint_every: 0,
+            alpha_drop: 0.1,
+            proj_drop: 0.1,
         }
     }
 
@@ -710,6 +721,14 @@ impl TrainConfig {
         }
         if !(a.eps > 0.0 && a.weight_decay >= 0.0) {
             return bad("adam", "eps > 0 and weight_decay >= 0");
+        }
+        for (field, p) in [
+            ("alpha_drop", self.alpha_drop),
+            ("proj_drop", self.proj_drop),
+        ] {
+            if !(0.0..1.0).contains(&p) {
+                return bad(field, "a dropout rate in [0, 1)");
+            }
         }
         Ok(())
     }

@@ -15,8 +15,8 @@
 //! `irreps_out` when its embedding irreps differ, giving one featured point set per scale.
 //!
 //! **Differences from the reference:** the block is the tensor-field Equiformer block with its
-//! pre-norms applied (the reference's U-Net block discards them, §11 item 10); dropout is not
-//! applied; the number of up-path graph blocks per scale (`n_layers[n] − 1`) and the absence of
+//! pre-norms applied (the reference's U-Net block discards them, §11 item 10); dropout applies
+//! only inside a training step's `with_dropout` scope ([`crate::train`]); the number of up-path graph blocks per scale (`n_layers[n] − 1`) and the absence of
 //! extra graph blocks at the coarsest level on the way up follow method.md §3.3 as read here, not
 //! the reference source.
 

@@ -33,6 +33,13 @@
 //! difference of step `fd_step` along one direction per sample
 //! ([`crate::EdfModel::critic_loss_terms`]).
 //!
+//! **Dropout:** optimizer steps run the encoders and the score head's forward passes inside an
+//! [`edf_equivariant::nn::dropout::with_dropout`] scope at [`TrainConfig::alpha_drop`] and
+//! [`TrainConfig::proj_drop`] (the reference's 0.1 and 0.1 in [`TrainConfig::reference`]); the
+//! masks are seeded by the seed and the step on a stream of their own, so resuming reproduces
+//! them. [`Trainer::evaluate`] runs without dropout. A critic drops only in its encoders: its
+//! exact-score pass and its gradient pass must evaluate the same energy.
+//!
 //! **Not applied:** the colour/position augmentations of the real-robot configs (the
 //! simulated data have none, as the reference's sim configs).
 
@@ -43,6 +50,7 @@ use std::time::Instant;
 use candle_core::{DType, Device, Tensor, Var};
 use edf_data::DemoStep;
 use edf_equivariant::nn::SeededVarMap;
+use edf_equivariant::nn::dropout::{Dropout, with_dropout};
 use edf_equivariant::pointcloud::radius_bipartite;
 use edf_lie::{Se3, Twist};
 use nalgebra::Vector3;
@@ -397,7 +405,25 @@ impl Trainer {
     /// The loss of step `step` on `ex` as a differentiable scalar (for the critic, a scalar
     /// whose parameter gradient is the loss's, see [`EdfModel::critic_loss_terms`]), with its
     /// exact parts.
-    fn loss(&self, ex: &TrainingExample, step: u64) -> Result<(Tensor, StepLoss), TrainError> {
+    ///
+    /// With `training`, the forward passes run inside an [`with_dropout`] scope at the
+    /// configured rates (masks seeded by the seed and `step`); [`Trainer::evaluate`] passes
+    /// `false` (inference semantics, as `model.eval()`).
+    fn loss(
+        &self,
+        ex: &TrainingExample,
+        step: u64,
+        training: bool,
+    ) -> Result<(Tensor, StepLoss), TrainError> {
+        let drop = if training {
+            Dropout::new(self.cfg.alpha_drop, self.cfg.proj_drop)?
+        } else {
+            Dropout::new(0.0, 0.0)?
+        };
+        // The masks come from their own stream, so runs without dropout draw exactly as before.
+        let mut drop_rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
+        drop_rng.set_stream((1u64 << 62) + step);
+        let (encoder_seed, field_seed): (u64, u64) = (drop_rng.random(), drop_rng.random());
         if ex.targets.is_empty() {
             return Err(TrainError::NoTarget {
                 demo: ex.name.clone(),
@@ -413,8 +439,11 @@ impl Trainer {
             .map(|g| contact_counts(&ex.scene, &ex.grasp, g, radius))
             .collect();
         let kernel = self.model.kernel();
-        let scene = self.model.encode_scene(&ex.scene, &mut rng)?;
-        let grasp = self.model.encode_grasp(&ex.grasp, &mut rng)?;
+        let (scene, grasp) = with_dropout(drop, encoder_seed, || {
+            let scene = self.model.encode_scene(&ex.scene, &mut rng)?;
+            let grasp = self.model.encode_grasp(&ex.grasp, &mut rng)?;
+            Ok::<_, TrainError>((scene, grasp))
+        })?;
         let mut ang_terms = Vec::new();
         let mut lin_terms = Vec::new();
         let mut residuals: Vec<[f64; 6]> = Vec::new();
@@ -442,7 +471,9 @@ impl Trainer {
             }
             match mcfg.kind {
                 crate::config::ModelKind::Score => {
-                    let pred = self.model.scores(&scene, &grasp, &poses, t)?;
+                    let seed = field_seed ^ ang_terms.len() as u64;
+                    let pred =
+                        with_dropout(drop, seed, || self.model.scores(&scene, &grasp, &poses, t))?;
                     let flat: Vec<f64> = targets.iter().flatten().copied().collect();
                     let target = Tensor::from_vec(flat, (poses.len(), 6), pred.device())?
                         .to_dtype(pred.dtype())?;
@@ -451,6 +482,8 @@ impl Trainer {
                     lin_terms.push(diff.narrow(1, 3, 3)?.sum(1)?);
                 }
                 crate::config::ModelKind::Critic { fd_step } => {
+                    // No dropout in the energy passes: the residual pass and the gradient pass
+                    // must see the same function (the encoders above do drop).
                     let (r, g) = self
                         .model
                         .critic_loss_terms(&scene, &grasp, &poses, &targets, t, fd_step)?;
@@ -489,13 +522,13 @@ impl Trainer {
     /// The loss on `ex` with the random draws (times, origins, noise, FPS starts) of step
     /// `stream`, without updating anything: a fixed set of streams gives a fixed evaluation.
     pub fn evaluate(&self, ex: &TrainingExample, stream: u64) -> Result<StepLoss, TrainError> {
-        Ok(self.loss(ex, stream)?.1)
+        Ok(self.loss(ex, stream, false)?.1)
     }
 
     /// One optimizer step on `ex`. A non-finite loss or gradient returns
     /// [`TrainError::NonFinite`] naming the step and leaves the parameters untouched.
     pub fn step(&mut self, ex: &TrainingExample) -> Result<StepLoss, TrainError> {
-        let (loss, parts) = self.loss(ex, self.step)?;
+        let (loss, parts) = self.loss(ex, self.step, true)?;
         if !parts.loss.is_finite() {
             return Err(TrainError::NonFinite {
                 what: "loss".into(),

@@ -166,6 +166,33 @@ fn an_example_without_target_poses_is_an_error() {
 }
 
 #[test]
+fn dropout_is_seeded_and_only_active_in_optimizer_steps() {
+    let ex = example("drop/0/pick");
+    let with = |alpha: f64, proj: f64| {
+        let mut tc = train_cfg(1);
+        (tc.alpha_drop, tc.proj_drop) = (alpha, proj);
+        Trainer::new(&model_cfg(), tc).unwrap()
+    };
+    // Evaluation has inference semantics: the rates do not matter.
+    let (mut a, mut b, mut none) = (with(0.5, 0.5), with(0.5, 0.5), with(0.0, 0.0));
+    assert_eq!(a.evaluate(&ex, 3).unwrap(), none.evaluate(&ex, 3).unwrap());
+    // Same seed, same masks; the masks change the step's loss.
+    let (la, lb, ln) = (
+        a.step(&ex).unwrap(),
+        b.step(&ex).unwrap(),
+        none.step(&ex).unwrap(),
+    );
+    assert_eq!(la, lb);
+    assert_ne!(la.loss, ln.loss, "dropout at 0.5 left the loss unchanged");
+    let mut bad = train_cfg(1);
+    bad.proj_drop = 1.0;
+    match Trainer::new(&model_cfg(), bad) {
+        Err(TrainError::Config { field, .. }) => assert_eq!(field, "proj_drop"),
+        other => panic!("expected a config error, got {:?}", other.err()),
+    }
+}
+
+#[test]
 fn every_epoch_visits_every_demonstration_once() {
     let data: Vec<TrainingExample> = (0..3).map(|i| example(&format!("tiny/{i}/pick"))).collect();
     let mut tc = train_cfg(6);
