@@ -245,8 +245,12 @@ fn wall_at(outer: &[(f64, f64)], inner: &[(f64, f64)], z: f64) -> (f64, f64) {
     (interp(outer), interp(inner))
 }
 
-/// Largest tilt of a bowl rim pinch away from top-down (rad).
-const MAX_WALL_TILT: f64 = 15.0 * PI / 180.0;
+/// Largest tilt of a bowl rim pinch away from top-down (rad): the bowl sampler's bound on the
+/// top wall band ([`crate::objects::bowl::MAX_TOP_BAND_TILT`]), so the pads lie flat on the
+/// wall of every bowl. (Clamped at 15°, the pads met the 35–54° top band of a conical unseen
+/// bowl on two lines, rim and fingertip; the closing pinch turned the bowl 15–30° in the hand,
+/// or the bowl slid out of it in the lift: docs/BENCHMARK.md, "Calibration".)
+const MAX_WALL_TILT: f64 = crate::objects::bowl::MAX_TOP_BAND_TILT;
 
 /// Unit direction `(dr, dz)` of a revolved wall profile (points ordered upward) at height `z`,
 /// pointing up along the wall.
@@ -257,7 +261,7 @@ fn wall_direction(profile: &[(f64, f64)], z: f64) -> (f64, f64) {
         .or_else(|| profile.windows(2).last());
     match seg {
         Some(w) => {
-            // Tilted by at most `MAX_WALL_TILT` (a flared lip would turn the hand sideways).
+            // Tilted by at most `MAX_WALL_TILT` (a steeper flare would turn the hand sideways).
             let (dr, dz) = (w[1].0 - w[0].0, w[1].1 - w[0].1);
             if dz <= 0.0 {
                 return (0.0, 1.0);

@@ -20,6 +20,14 @@ pub const BANDS: usize = 4;
 pub const FOOT_HEIGHT: f64 = 0.006;
 /// Foot-ring radial width.
 pub const FOOT_WIDTH: f64 = 0.005;
+/// Largest angle between the top band of the wall (the faceted band a rim pinch holds) and the
+/// bowl axis (rad). A gripper pinches the wall with its pads flat on this band, so its hand,
+/// 208 mm long along the closing axis, leans out by the same angle; on a shallower, more open
+/// cone (the unseen conical bowls reach 54°) the hand's lower end meets the table or the dish
+/// before the pads reach the wall, and with the pads at a smaller angle than the wall the pinch
+/// turns the bowl in the hand or loses it (docs/BENCHMARK.md, "Calibration"). Unseen instances
+/// with a steeper band are rejected by the sampler; every cap bowl passes (at most 21°).
+pub const MAX_TOP_BAND_TILT: f64 = 40.0 * std::f64::consts::PI / 180.0;
 
 /// Wall profile family.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -97,7 +105,9 @@ impl BowlParams {
                 profile,
                 mass: MASS.sample(rng),
             };
-            if which == InstanceBox::Train || !p.in_train_box() {
+            if which == InstanceBox::Train
+                || (!p.in_train_box() && p.top_band_tilt() <= MAX_TOP_BAND_TILT)
+            {
                 return p;
             }
         }
@@ -112,6 +122,14 @@ impl BowlParams {
             && t.foot_frac.contains(self.foot_frac)
             && t.wall.contains(self.wall)
             && self.profile == BowlProfile::Cap
+    }
+
+    /// Angle between the top band of the outer wall and the axis (rad; positive when the wall
+    /// opens outward).
+    pub fn top_band_tilt(&self) -> f64 {
+        let o = self.outer_profile();
+        let (a, b) = (o[o.len() - 2], o[o.len() - 1]);
+        (b.0 - a.0).atan2(b.1 - a.1)
     }
 
     /// Foot radius.
