@@ -61,6 +61,10 @@ fn fused_linear_matches_composed_ops_and_central_differences() {
         ("4x0e+3x1o+2x0e+2x2e", "3x0e+2x1o+1x1e+2x0e+1x2e", false),
         ("2x1o+3x0e", "5x0e+2x1o+4x1o", true),
         ("1x2e", "3x0e", true),
+        // Scalar outputs of a multiplicity without a compile-time kernel (the scratch-buffer
+        // path), alone and beside a smaller vector path.
+        ("6x0e", "5x0e", true),
+        ("3x0e+1x1o", "7x0e+2x1o", false),
     ];
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     for (si, so, bias) in cases {

@@ -58,10 +58,12 @@ pub(crate) struct LinearPlan {
 const W_CHUNKS: usize = 16;
 
 impl LinearPlan {
+    /// Scratch a row needs: the largest `d · mul_out` of any path, scalar paths included (the
+    /// forward's [`path_fwd_dyn`] uses it for every multiplicity without a fixed-size kernel).
     fn scratch_len(&self) -> usize {
         self.paths
             .iter()
-            .map(|p| if p.d == 1 { 0 } else { p.d * p.mul_out })
+            .map(|p| p.d * p.mul_out)
             .max()
             .unwrap_or(0)
     }
