@@ -1,7 +1,10 @@
 //! Times DSM training steps of a preset on a synthetic 1 cm-voxel scene (a 60 × 60 cm table and a
 //! 12 cm box, ≈4100 points) and reports the peak resident memory of the process.
 //!
-//! `cargo run --profile bench -p edf-model --example train_steps -- <cpu|reference> <pick|place> [steps]`
+//! `cargo run --profile bench -p edf-model --example train_steps -- <cpu|reference> <pick|place> [steps] [score|critic]`
+//!
+//! Score models train as the low-resolution model, critics at their fixed time; the reference
+//! preset with the reference's dropout (0.1/0.1), the cpu preset without (as `edf train`).
 
 use std::time::Instant;
 
@@ -72,9 +75,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         _ => Task::Pick,
     };
     let steps: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
-    let cfg = ModelConfig::preset(preset, task, Resolution::Low);
-    let mut tc = TrainConfig::reference(Resolution::Low, steps, 0);
+    let critic = args.get(4).map(String::as_str) == Some("critic");
+    let (cfg, mut tc) = if critic {
+        (
+            ModelConfig::critic_preset(preset, task),
+            TrainConfig::critic(steps, 0),
+        )
+    } else {
+        (
+            ModelConfig::preset(preset, task, Resolution::Low),
+            TrainConfig::reference(Resolution::Low, steps, 0),
+        )
+    };
     tc.contact_radius_m = 0.05;
+    if preset == Preset::Cpu {
+        (tc.alpha_drop, tc.proj_drop) = (0.0, 0.0);
+    }
     let ex = TrainingExample {
         name: "synthetic".into(),
         scene: scene(),
@@ -93,7 +109,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let gr = tr.model().encode_grasp(&ex.grasp, &mut rng)?;
     let poses: Vec<Se3> = (0..20).map(|_| ex.targets[0]).collect();
     let t0 = Instant::now();
-    let _ = tr.model().scores(&enc, &gr, &poses, 0.1)?;
+    if critic {
+        let _ = tr.model().energy_scores(&enc, &gr, &poses, 0.03)?;
+    } else {
+        let _ = tr.model().scores(&enc, &gr, &poses, 0.1)?;
+    }
     let t_score = t0.elapsed().as_secs_f64();
     eprintln!(
         "forward: encode scene {t_enc:.3} s ({:?} points per scale), scores of 20 poses {t_score:.3} s",
@@ -108,7 +128,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     times.sort_by(f64::total_cmp);
     println!(
-        "{preset:?} {task:?}: {} scene points; median step {:.3} s over {steps} steps; peak RSS {:.0} MiB (before model {:.0} MiB)",
+        "{preset:?} {task:?}{}: {} scene points; median step {:.3} s over {steps} steps; peak RSS {:.0} MiB (before model {:.0} MiB)",
+        if critic { " critic" } else { "" },
         ex.scene.len(),
         times[times.len() / 2],
         peak_rss_mib().unwrap_or(f64::NAN),
