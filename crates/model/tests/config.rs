@@ -46,6 +46,48 @@ fn cpu_presets_build() {
     }
 }
 
+/// A cloud of `n` seeded points in the cube `centre ± h` (internal units).
+fn cloud(n: usize, h: f64, centre: [f64; 3], seed: u64) -> edf_model::Cloud {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let p = (0..n)
+        .map(|_| std::array::from_fn(|k| centre[k] + rng.random_range(-h..h)))
+        .collect();
+    let c = (0..n).map(|_| [0.5; 3]).collect();
+    edf_model::Cloud::try_new("cloud", p, c).unwrap()
+}
+
+#[test]
+fn every_preset_encodes_and_evaluates_poses() {
+    // Every layer shape of every preset runs once (the reference's widths reach kernel paths
+    // the narrow test configurations do not).
+    use edf_lie::Se3;
+    use rand::SeedableRng;
+    let scene = cloud(400, 20.0, [0.0; 3], 1);
+    let grasp = cloud(200, 4.0, [0.0, 0.0, 5.0], 2);
+    let poses = [
+        Se3::identity(),
+        Se3::from_translation([1.0, -2.0, 3.0].into()),
+    ];
+    for c in all() {
+        let vars = SeededVarMap::new(0);
+        let m = EdfModel::new(&c, vars.var_builder(DType::F32, &Device::Cpu)).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let enc = m.encode_scene(&scene, &mut rng).unwrap();
+        let gr = m.encode_grasp(&grasp, &mut rng).unwrap();
+        let out = match c.kind {
+            edf_model::ModelKind::Score => m.scores(&enc, &gr, &poses, 0.1).unwrap(),
+            edf_model::ModelKind::Critic { .. } => m.energies(&enc, &gr, &poses, 0.03).unwrap(),
+        };
+        let v = out.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let what = format!("{:?} {:?} {:?}", c.task, c.resolution, c.kind);
+        assert!(
+            !v.is_empty() && v.iter().all(|x| x.is_finite()),
+            "{what}: {v:?}"
+        );
+    }
+}
+
 #[test]
 fn a_bad_config_names_its_field() {
     let mut c = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
