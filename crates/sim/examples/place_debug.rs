@@ -43,6 +43,7 @@ fn main() {
         };
         let placed = s.placed_obj;
         let measured = Cell::new(None::<Isometry3<f64>>);
+        let mut trace = edf_sim::eval::Trace::default();
         let (out, poses) = ev
             .evaluate_step_with(
                 &spec,
@@ -53,7 +54,7 @@ fn main() {
                     measured.set(Some(*t));
                     placed * t.inverse()
                 },
-                None,
+                if k == want { Some(&mut trace) } else { None },
             )
             .expect("eval");
         let label = out
@@ -124,6 +125,53 @@ fn main() {
                     d.translation.vector * 1000.0
                 );
                 check("measured in-hand", &m);
+            }
+            // What each finger overlaps (static test on the recorded poses) through the
+            // release and the retreat, with the object's tilt and position.
+            for f in trace
+                .frames
+                .iter()
+                .filter(|f| matches!(f.phase, "place_approach" | "release" | "retreat"))
+            {
+                let Some(gp) = f.gripper else { continue };
+                let mut sc = scene.clone();
+                for (o, p) in sc.objects.iter_mut().zip(&f.objects) {
+                    o.pose = *p;
+                }
+                let world = StaticWorld::new(&sc, &[]).expect("world");
+                let hits = |fi: &edf_sim::gripper::Finger, pose: &Isometry3<f64>| {
+                    let parts: Vec<Part> = fi
+                        .collision
+                        .iter()
+                        .map(|p| Part {
+                            shape: p.shape.clone(),
+                            pose: pose * p.pose,
+                        })
+                        .collect();
+                    name(world.first_hit(&parts).expect("hit"))
+                };
+                let o = f.objects[obj];
+                let tilt = (o.rotation * nalgebra::Vector3::z())
+                    .z
+                    .clamp(-1.0, 1.0)
+                    .acos();
+                let c = (gp[0].inverse() * o).translation.vector * 1000.0;
+                let ly = (gp[0].inverse() * gp[1]).translation.vector.y * 1000.0;
+                let ry = (gp[0].inverse() * gp[2]).translation.vector.y * 1000.0;
+                println!(
+                    "  {:.3} {:14} obj ({:.1},{:.1},{:.1}) tilt {:.1}° palm c ({:.1},{:.1},{:.1}) L {ly:.1} {} R {ry:.1} {}",
+                    f.time,
+                    f.phase,
+                    1000.0 * o.translation.vector.x,
+                    1000.0 * o.translation.vector.y,
+                    1000.0 * o.translation.vector.z,
+                    tilt.to_degrees(),
+                    c.x,
+                    c.y,
+                    c.z,
+                    hits(&g.left, &gp[1]),
+                    hits(&g.right, &gp[2])
+                );
             }
         }
         if !out.success() {

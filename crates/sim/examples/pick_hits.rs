@@ -1,0 +1,83 @@
+//! Diagnostic: samples the scripted oracle's pick candidates for step 0 of one evaluation
+//! episode (as `demo::script_step` does, with the pose noise) and counts, over `N`
+//! candidates, what each gripper link (palm, left finger, right finger) hits in the scene at
+//! the pick pose and at the pre-grasp pose 10 cm back: the reason the oracle finds no
+//! interference-free pick (`oracle_no_pose`).
+//!
+//! `cargo run --release -p edf-sim --example pick_hits -- TASK SCENARIO EPISODE [N]`
+
+use edf_sim::collide::StaticWorld;
+use edf_sim::demo::{APPROACH, PoseNoise, plan_grasp};
+use edf_sim::geometry::Part;
+use edf_sim::gripper::Gripper;
+use edf_sim::scene::Scene;
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use std::collections::BTreeMap;
+
+fn main() {
+    let a: Vec<String> = std::env::args().skip(1).collect();
+    let task: Task = a
+        .first()
+        .map_or("mug-on-hanger", |s| s)
+        .parse()
+        .expect("task");
+    let sc: Scenario = a
+        .get(1)
+        .map_or("combined", |s| s)
+        .parse()
+        .expect("scenario");
+    let ep: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let n: usize = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(100);
+    let spec = EpisodeSpec::generate(EpisodeId::try_new(task, sc, Split::Eval, ep).expect("id"))
+        .expect("spec");
+    let scene = Scene::build(&spec);
+    let g = Gripper::franka();
+    let step = spec.steps[0];
+    let obj = &scene.objects[step.object];
+    let world = StaticWorld::new(&scene, &[]).expect("world");
+    let mut rng = spec.id.pose_rng();
+    rng.set_word_pos(1 << 40);
+    let up = obj.pose.rotation.inverse() * Vector3::z();
+    println!(
+        "object {} up (object frame) ({:.2},{:.2},{:.2}), origin z {:.1} mm, {:?}",
+        obj.name,
+        up.x,
+        up.y,
+        up.z,
+        1000.0 * obj.pose.translation.vector.z,
+        obj.kind
+    );
+    let back = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, -APPROACH),
+        UnitQuaternion::identity(),
+    );
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    let mut free = 0;
+    for _ in 0..n {
+        let plan = plan_grasp(&obj.kind, &up, &mut rng).expect("grasp");
+        let tcp = PoseNoise::default().apply(&(obj.pose * plan.obj_tcp), &mut rng);
+        let mut clear = true;
+        for (what, t) in [("pick", tcp), ("pre-grasp", tcp * back)] {
+            for (link, p) in g.collision_parts(g.max_opening()) {
+                let part = Part {
+                    shape: p.shape,
+                    pose: t * p.pose,
+                };
+                if let Some(i) = world.first_hit(&[part]).expect("hit") {
+                    clear = false;
+                    *counts
+                        .entry(format!("{what} {link:?} -> {}", scene.objects[i].name))
+                        .or_insert(0) += 1;
+                }
+            }
+        }
+        if clear {
+            free += 1;
+        }
+    }
+    println!("{free} of {n} candidates free");
+    for (k, v) in counts {
+        println!("  {k}: {v}");
+    }
+}
