@@ -161,6 +161,22 @@ pub enum QueryConfig {
     },
 }
 
+/// Scene keypoints, the scene side of the reference's `PointAttentiveScoreModel` (method.md
+/// §3.6, its simulation low-resolution models): FPS keypoints of the scene cloud get features
+/// and weights `w ∈ (0, 1)` from fields over the encoder's scales (as the place queries do from
+/// the grasp cloud), and the score field reads from these keypoints alone, its attention weights
+/// multiplied by the keypoints' weights after the softmax (`use_src_point_attn`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneKeypointConfig {
+    /// FPS ratio of the scene cloud giving the keypoints (the reference's 0.05; bottle 0.01).
+    pub fps_ratio: f64,
+    /// The keypoint feature field over the encoder's scales (its weight field is the same with
+    /// `weight_emb_dim`x0e output); must have `time: None`.
+    pub field: FieldConfig,
+    /// Width of the scalar weight pre-embedding.
+    pub weight_emb_dim: usize,
+}
+
 /// The orbital lever of the angular score (method.md §2.6, §11 item 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -191,7 +207,11 @@ pub struct ModelConfig {
     pub preprocess: PreprocessConfig,
     /// Scene encoder.
     pub encoder: EncoderConfig,
-    /// Scene tensor field φ_t.
+    /// Scene keypoints (the reference's `PointAttentiveScoreModel`); `None`: the score field
+    /// reads the encoder's scales directly (`MultiscaleScoreModel`, every preset).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_keypoints: Option<SceneKeypointConfig>,
+    /// Scene tensor field φ_t (with scene keypoints: exactly one scale, over the keypoints).
     pub field: FieldConfig,
     /// Grasp side.
     pub query: QueryConfig,
@@ -361,6 +381,7 @@ impl ModelConfig {
                 unit_per_metre: 100.0,
             },
             encoder,
+            scene_keypoints: None,
             field,
             query,
             head: HeadConfig {
@@ -372,6 +393,35 @@ impl ModelConfig {
             sh_lmax: 2,
             kind: ModelKind::Score,
         }
+    }
+
+    /// This configuration as the reference's `PointAttentiveScoreModel` (method.md §3.6, the
+    /// simulation low-resolution models): scene keypoints by FPS of `fps_ratio` of the scene
+    /// cloud, their features from a time-independent field over the encoder's scales (this
+    /// configuration's field radii and widths, without time, output = the encoder's irreps), and
+    /// the score field reduced to one global (infinite-radius) scale over the keypoints, its
+    /// time conditioning and widths kept. No preset uses it; `edf train` does not either.
+    pub fn with_scene_keypoints(mut self, fps_ratio: f64) -> Self {
+        let keypoint_field = FieldConfig {
+            time: None,
+            irreps_out: self.encoder.irreps_out.clone(),
+            irreps_emb: self.encoder.irreps_out.clone(),
+            r_cluster: self.field.r_cluster.clone(),
+            ..self.field.clone()
+        };
+        let weight_emb_dim = keypoint_field
+            .irreps_out
+            .parse::<edf_equivariant::Irreps>()
+            .ok()
+            .and_then(|i| i.blocks().first().map(|b| b.mul))
+            .unwrap_or(16);
+        self.field.r_cluster = vec![None];
+        self.scene_keypoints = Some(SceneKeypointConfig {
+            fps_ratio,
+            field: keypoint_field,
+            weight_emb_dim,
+        });
+        self
     }
 
     /// The energy-critic preset of method.md §4 (`pick_ebm` / `place_ebm`): the high-resolution
@@ -420,8 +470,28 @@ impl ModelConfig {
             }
         }
         self.encoder.validate("encoder")?;
-        self.field
-            .validate("field", self.encoder.irreps_emb.len())?;
+        match &self.scene_keypoints {
+            None => self
+                .field
+                .validate("field", self.encoder.irreps_emb.len())?,
+            Some(k) => {
+                if !(k.fps_ratio > 0.0 && k.fps_ratio <= 1.0) {
+                    return bad("scene_keypoints.fps_ratio", "a ratio in (0, 1]");
+                }
+                k.field
+                    .validate("scene_keypoints.field", self.encoder.irreps_emb.len())?;
+                if k.field.time.is_some() {
+                    return bad(
+                        "scene_keypoints.field.time",
+                        "null (the keypoint fields are time-independent)",
+                    );
+                }
+                if k.weight_emb_dim == 0 {
+                    return bad("scene_keypoints.weight_emb_dim", "at least 1");
+                }
+                self.field.validate("field", 1)?;
+            }
+        }
         match &self.query {
             QueryConfig::Static { points } => {
                 if points.is_empty() {

@@ -46,6 +46,7 @@ pub struct FieldSources {
     offsets: Vec<usize>,
     positions: Tensor,
     features: Tensor,
+    point_weights: Option<Tensor>,
 }
 
 impl FieldSources {
@@ -65,7 +66,27 @@ impl FieldSources {
             offsets,
             positions,
             features: Tensor::cat(&feats, 0)?,
+            point_weights: None,
         })
+    }
+
+    /// The same sources with per-point weights `(ΣN,)` that multiply every edge's attention
+    /// weight after the softmax (the reference's `use_src_point_attn`).
+    pub fn with_point_weights(mut self, weights: Tensor) -> Result<Self> {
+        let n = self.positions.dim(0)?;
+        if weights.dims() != [n] {
+            candle_core::bail!(
+                "field sources: point weights of shape {:?} for {n} points",
+                weights.dims()
+            );
+        }
+        self.point_weights = Some(weights);
+        Ok(self)
+    }
+
+    /// The per-point attention weights, if any.
+    pub fn point_weights(&self) -> Option<&Tensor> {
+        self.point_weights.as_ref()
     }
 
     /// Number of points per scale.
@@ -82,6 +103,7 @@ impl FieldSources {
     pub(crate) fn detached(&self) -> Self {
         Self {
             features: self.features.detach(),
+            point_weights: self.point_weights.as_ref().map(Tensor::detach),
             ..self.clone()
         }
     }
@@ -262,6 +284,13 @@ impl TensorField {
             remap[i as usize] = k as u32;
         }
         let features = param(&src.features);
+        let post_weight = match &src.point_weights {
+            Some(w) => {
+                let idx = Tensor::from_slice(&all_src, all_src.len(), &self.device)?;
+                Some(param(w).index_select(&idx, 0)?)
+            }
+            None => None,
+        };
         let (positions, features) = if used.len() == n_src {
             (src.positions.clone(), features)
         } else {
@@ -328,7 +357,7 @@ impl TensorField {
             attr,
             scalars: Tensor::cat(&scalars, 0)?,
             logit_bias: Some(Tensor::cat(&biases, 0)?),
-            post_weight: None,
+            post_weight,
         };
         self.block.forward(&features, None, &graph)
     }

@@ -10,6 +10,12 @@
 //! ([`EdfModel::energies`], [`EdfModel::energy_scores`]), the sampler adapters
 //! ([`ModelScoreField`], [`ModelEnergyField`]), and DSM training with checkpoints ([`train`]).
 //!
+//! **Model classes.** Every preset is the reference's `MultiscaleScoreModel`: the field reads the
+//! encoder's scales. [`ModelConfig::with_scene_keypoints`] gives its `PointAttentiveScoreModel`
+//! (the reference's simulation low-resolution models): the field reads weighted FPS keypoints
+//! of the scene. The one-scale `ForwardOnly` encoder of its simulation high-resolution models
+//! is an [`EncoderConfig`] with one scale and `up_path: false`.
+//!
 //! **What it is not for.** Sampling (that is `edf-sampler`, which never sees candle), Lie-group
 //! maths and the diffusion kernel (`edf-lie`), the irreps layers (`edf-equivariant`), datasets
 //! on disk (`edf-data`) and pipelines (the CLI).
@@ -62,7 +68,7 @@ pub mod train;
 pub use config::{
     AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, ModelKind,
     OrbitalLever, PreprocessConfig, Preset, QueryConfig, REFERENCE_HAND_TO_TCP_CM, Resolution,
-    Task, TimeEmbeddingConfig, TrainConfig,
+    SceneKeypointConfig, Task, TimeEmbeddingConfig, TrainConfig,
 };
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};

@@ -226,10 +226,73 @@ struct GraspEncoder {
     crop: Option<BoxBounds>,
     fps_ratio: f64,
     encoder: MultiscaleEncoder,
+    keypoints: KeypointHead,
+}
+
+/// Features `ψ(q)` and weights `w(q) = sigmoid(Linear(SiLU(LayerNorm(w_emb(q)))))` of keypoints
+/// read from fields over an encoded cloud (the reference's `KeypointExtractor`, method.md §3.5).
+struct KeypointHead {
     psi: TensorField,
     weight_field: TensorField,
     weight_norm: ScalarLayerNorm,
     weight_lin: ScalarLinear,
+}
+
+impl KeypointHead {
+    /// Parameters `psi`, `w`, `w_post.{0,2}` under `vb`.
+    fn new(
+        field: &crate::config::FieldConfig,
+        weight_emb_dim: usize,
+        irreps_src: &Irreps,
+        lmax: usize,
+        vb: VarBuilder,
+    ) -> std::result::Result<Self, ModelError> {
+        let psi = TensorField::new(field, irreps_src, lmax, vb.pp("psi"))?;
+        let wcfg = crate::config::FieldConfig {
+            irreps_out: format!("{weight_emb_dim}x0e"),
+            ..field.clone()
+        };
+        let weight_field = TensorField::new(&wcfg, irreps_src, lmax, vb.pp("w"))?;
+        let weight_norm = ScalarLayerNorm::new(weight_emb_dim, vb.pp("w_post").pp(0))?;
+        let weight_lin = ScalarLinear::new(weight_emb_dim, 1, true, vb.pp("w_post").pp(2))?;
+        Ok(Self {
+            psi,
+            weight_field,
+            weight_norm,
+            weight_lin,
+        })
+    }
+
+    /// Features `(M, dim)` and weights `(M,)` at `points`.
+    fn evaluate(
+        &self,
+        sources: &FieldSources,
+        points: &[[f64; 3]],
+        dtype: DType,
+        device: &Device,
+    ) -> Result<(Tensor, Tensor)> {
+        let qp = positions_tensor(points, dtype, device)?;
+        let features = self.psi.forward(sources, points, &qp, None)?;
+        let w = self.weight_field.forward(sources, points, &qp, None)?;
+        let w = self
+            .weight_lin
+            .forward(&candle_nn::ops::silu(&self.weight_norm.forward(&w)?)?)?;
+        Ok((features, candle_nn::ops::sigmoid(&w.squeeze(1)?)?))
+    }
+}
+
+/// The scene keypoints of a `PointAttentiveScoreModel` (see [`crate::SceneKeypointConfig`]).
+struct SceneKeypoints {
+    fps_ratio: f64,
+    head: KeypointHead,
+}
+
+/// `n` FPS points of `cloud` (random start from `rng`).
+fn fps_points(cloud: &Cloud, ratio: f64, rng: &mut impl Rng) -> Result<Vec<[f64; 3]>> {
+    let m = fps_count(cloud.len(), ratio);
+    let idx = farthest_point_sampling(cloud.positions(), m, rng)
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    Ok(idx.iter().map(|&i| cloud.positions()[i as usize]).collect())
 }
 
 /// The Diffusion-EDFs score model `ŝ(g | O_s, O_e, t)` (dimensionless, method.md §2.5–2.6).
@@ -242,6 +305,7 @@ struct GraspEncoder {
 pub struct EdfModel {
     cfg: ModelConfig,
     encoder: MultiscaleEncoder,
+    scene_keypoints: Option<SceneKeypoints>,
     field: TensorField,
     grasp: GraspSide,
     head_nu: VectorHead,
@@ -258,12 +322,24 @@ impl EdfModel {
         cfg.validate()?;
         let lmax = cfg.sh_lmax;
         let encoder = MultiscaleEncoder::new(&cfg.encoder, lmax, vb.pp("scene").pp("encoder"))?;
-        let field = TensorField::new(
-            &cfg.field,
-            encoder.irreps_out(),
-            lmax,
-            vb.pp("scene").pp("field"),
-        )?;
+        let scene_keypoints = match &cfg.scene_keypoints {
+            Some(k) => Some(SceneKeypoints {
+                fps_ratio: k.fps_ratio,
+                head: KeypointHead::new(
+                    &k.field,
+                    k.weight_emb_dim,
+                    encoder.irreps_out(),
+                    lmax,
+                    vb.pp("scene").pp("keypoints"),
+                )?,
+            }),
+            None => None,
+        };
+        let field_src = match &scene_keypoints {
+            Some(k) => k.head.psi.irreps_out().clone(),
+            None => encoder.irreps_out().clone(),
+        };
+        let field = TensorField::new(&cfg.field, &field_src, lmax, vb.pp("scene").pp("field"))?;
         let phi = field.irreps_out().clone();
         let vq = vb.pp("query");
         let (grasp, psi_irreps) = match &cfg.query {
@@ -296,25 +372,15 @@ impl EdfModel {
                 weight_emb_dim,
             } => {
                 let genc = MultiscaleEncoder::new(ecfg, lmax, vq.pp("encoder"))?;
-                let psi = TensorField::new(fcfg, genc.irreps_out(), lmax, vq.pp("psi"))?;
-                let wcfg = crate::config::FieldConfig {
-                    irreps_out: format!("{weight_emb_dim}x0e"),
-                    ..fcfg.clone()
-                };
-                let weight_field = TensorField::new(&wcfg, genc.irreps_out(), lmax, vq.pp("w"))?;
-                let weight_norm = ScalarLayerNorm::new(*weight_emb_dim, vq.pp("w_post").pp(0))?;
-                let weight_lin =
-                    ScalarLinear::new(*weight_emb_dim, 1, true, vq.pp("w_post").pp(2))?;
-                let psi_irreps = psi.irreps_out().clone();
+                let keypoints =
+                    KeypointHead::new(fcfg, *weight_emb_dim, genc.irreps_out(), lmax, vq.clone())?;
+                let psi_irreps = keypoints.psi.irreps_out().clone();
                 (
                     GraspSide::Encoded(Box::new(GraspEncoder {
                         crop: *crop,
                         fps_ratio: *fps_ratio,
                         encoder: genc,
-                        psi,
-                        weight_field,
-                        weight_norm,
-                        weight_lin,
+                        keypoints,
                     })),
                     psi_irreps,
                 )
@@ -327,6 +393,7 @@ impl EdfModel {
         Ok(Self {
             cfg: cfg.clone(),
             encoder,
+            scene_keypoints,
             field,
             grasp,
             head_nu,
@@ -355,12 +422,25 @@ impl EdfModel {
         }
     }
 
-    /// Encodes a preprocessed scene cloud (world frame, internal units).
+    /// Encodes a preprocessed scene cloud (world frame, internal units). With scene keypoints,
+    /// they are drawn by FPS (random start from `rng`) after the encoder and carry the features
+    /// and weights of their fields.
     pub fn encode_scene(&self, scene: &Cloud, rng: &mut impl Rng) -> Result<EncodedScene> {
         let scales = self.encoder.forward(scene, rng)?;
-        Ok(EncodedScene {
-            sources: FieldSources::new(&scales)?,
-        })
+        let sources = FieldSources::new(&scales)?;
+        let Some(k) = &self.scene_keypoints else {
+            return Ok(EncodedScene { sources });
+        };
+        let positions = fps_points(scene, k.fps_ratio, rng)?;
+        let (features, weights) =
+            k.head
+                .evaluate(&sources, &positions, self.dtype, &self.device)?;
+        let keypoints = FieldSources::new(&[crate::encoder::FeaturedPoints {
+            positions,
+            features,
+        }])?
+        .with_point_weights(weights)?;
+        Ok(EncodedScene { sources: keypoints })
     }
 
     /// Encodes the grasp side. Static (pick) queries ignore `grasp` (the reference uses the
@@ -383,10 +463,7 @@ impl EdfModel {
                     crop,
                     fps_ratio,
                     encoder,
-                    psi,
-                    weight_field,
-                    weight_norm,
-                    weight_lin,
+                    keypoints,
                 } = &**ge;
                 let cloud = match crop {
                     Some(b) => grasp
@@ -396,16 +473,9 @@ impl EdfModel {
                 };
                 let scales = encoder.forward(&cloud, rng)?;
                 let sources = FieldSources::new(&scales)?;
-                let m = fps_count(cloud.len(), *fps_ratio);
-                let idx = farthest_point_sampling(cloud.positions(), m, rng)
-                    .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-                let points: Vec<[f64; 3]> =
-                    idx.iter().map(|&i| cloud.positions()[i as usize]).collect();
-                let qp = positions_tensor(&points, self.dtype, &self.device)?;
-                let features = psi.forward(&sources, &points, &qp, None)?;
-                let w = weight_field.forward(&sources, &points, &qp, None)?;
-                let w = weight_lin.forward(&candle_nn::ops::silu(&weight_norm.forward(&w)?)?)?;
-                let weights = candle_nn::ops::sigmoid(&w.squeeze(1)?)?;
+                let points = fps_points(&cloud, *fps_ratio, rng)?;
+                let (features, weights) =
+                    keypoints.evaluate(&sources, &points, self.dtype, &self.device)?;
                 Ok(EncodedGrasp {
                     points,
                     features,

@@ -89,6 +89,35 @@ fn every_preset_encodes_and_evaluates_poses() {
 }
 
 #[test]
+fn point_attentive_configs_validate_round_trip_and_name_bad_fields() {
+    let c =
+        ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low).with_scene_keypoints(0.05);
+    c.validate().unwrap();
+    assert_eq!(c.field.r_cluster, vec![None]);
+    let json = serde_json::to_string(&c).unwrap();
+    assert_eq!(serde_json::from_str::<ModelConfig>(&json).unwrap(), c);
+    // Without scene keypoints the key is absent, so older checkpoints' configs read unchanged.
+    let plain = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
+    assert!(
+        !serde_json::to_string(&plain)
+            .unwrap()
+            .contains("scene_keypoints")
+    );
+    let mut two = c.clone();
+    two.field.r_cluster = vec![None, None];
+    match two.validate() {
+        Err(ModelError::Config { field, .. }) => assert_eq!(field, "field.r_cluster"),
+        other => panic!("expected a config error, got {other:?}"),
+    }
+    let mut timed = c;
+    timed.scene_keypoints.as_mut().unwrap().field.time = timed.field.time.clone();
+    match timed.validate() {
+        Err(ModelError::Config { field, .. }) => assert_eq!(field, "scene_keypoints.field.time"),
+        other => panic!("expected a config error, got {other:?}"),
+    }
+}
+
+#[test]
 fn a_bad_config_names_its_field() {
     let mut c = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
     c.field.r_cluster.pop();

@@ -185,3 +185,68 @@ fn bi_equivariance_holds_after_brief_training() {
         assert!(e < 1e-3, "{task:?} trained: right relative error {e}");
     }
 }
+
+/// A tiny `PointAttentiveScoreModel` (scene keypoints, one global field scale).
+fn point_attentive(task: Task, seed: u64) -> EdfModel {
+    let cfg = common::tiny(task).with_scene_keypoints(0.25);
+    let vars = SeededVarMap::new(seed);
+    EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).unwrap()
+}
+
+#[test]
+fn point_attentive_scores_are_bi_equivariant() {
+    for task in [Task::Pick, Task::Place] {
+        let m = point_attentive(task, 3);
+        let scene = common::random_cloud(160, 10.0, 1);
+        let enc = m
+            .encode_scene(&scene, &mut ChaCha8Rng::seed_from_u64(5))
+            .unwrap();
+        // 160 points at ratio 0.25: one scale of 40 keypoints, each with a weight in (0, 1).
+        assert_eq!(enc.counts(), vec![40]);
+        check_left_on(&m, task);
+        let through_encoder = task == Task::Place;
+        let e = right_error_on(&point_attentive(task, 4), through_encoder);
+        eprintln!("{task:?} point-attentive: right relative error {e:.2e}");
+        assert!(
+            e < 1e-3,
+            "{task:?} point-attentive: right relative error {e}"
+        );
+    }
+}
+
+#[test]
+fn point_attentive_keypoint_weights_scale_the_attention() {
+    // Setting every keypoint weight's logit bias far negative (weights → 0) must change the
+    // scores: the weights enter after the softmax, so they are not normalized away.
+    let m = point_attentive(Task::Pick, 3);
+    let scene = common::random_cloud(160, 10.0, 1);
+    let gr = m
+        .encode_grasp(&scene, &mut ChaCha8Rng::seed_from_u64(6))
+        .unwrap();
+    let poses = [Se3::identity()];
+    let score = |m: &EdfModel| {
+        let enc = m
+            .encode_scene(&scene, &mut ChaCha8Rng::seed_from_u64(5))
+            .unwrap();
+        m.score_twists(&enc, &gr, &poses, 0.3).unwrap()[0].to_rot_first()
+    };
+    let before = score(&m);
+    let cfg = common::tiny(Task::Pick).with_scene_keypoints(0.25);
+    let vars = SeededVarMap::new(3);
+    let m2 = EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).unwrap();
+    {
+        let data = vars.varmap.data().lock().unwrap();
+        let bias = data
+            .iter()
+            .find(|(k, _)| k.starts_with("scene.keypoints.w_post.2") && k.ends_with("bias"))
+            .map(|(_, v)| v.clone())
+            .expect("keypoint weight bias");
+        bias.set(&(bias.as_tensor().ones_like().unwrap() * -30.0).unwrap())
+            .unwrap();
+    }
+    let after = score(&m2);
+    assert!(
+        (before - after).norm() > 1e-3 * before.norm(),
+        "{before:?} vs {after:?}"
+    );
+}

@@ -193,6 +193,17 @@ fn dropout_is_seeded_and_only_active_in_optimizer_steps() {
 }
 
 #[test]
+fn a_point_attentive_model_trains() {
+    let ex = example("keypoints/0/pick");
+    let cfg = model_cfg().with_scene_keypoints(0.1);
+    let mut tr = Trainer::new(&cfg, train_cfg(1)).unwrap();
+    let before = tr.evaluate(&ex, 100).unwrap();
+    let l = tr.step(&ex).unwrap();
+    assert!(l.loss.is_finite() && l.loss > 0.0);
+    assert_ne!(before.loss, tr.evaluate(&ex, 100).unwrap().loss);
+}
+
+#[test]
 fn every_epoch_visits_every_demonstration_once() {
     let data: Vec<TrainingExample> = (0..3).map(|i| example(&format!("tiny/{i}/pick"))).collect();
     let mut tc = train_cfg(6);
