@@ -2,12 +2,13 @@
 //! episode (as `demo::script_step` does, with the pose noise) and counts, over `N`
 //! candidates, what each gripper link (palm, left finger, right finger) hits in the scene at
 //! the pick pose and at the pre-grasp pose 10 cm back: the reason the oracle finds no
-//! interference-free pick (`oracle_no_pose`).
+//! interference-free pick (`oracle_no_pose`). For every free pick it also tries the oracle's
+//! place candidates and counts what the closed gripper and the held object hit there.
 //!
 //! `cargo run --release -p edf-sim --example pick_hits -- TASK SCENARIO EPISODE [N]`
 
 use edf_sim::collide::StaticWorld;
-use edf_sim::demo::{APPROACH, PoseNoise, plan_grasp};
+use edf_sim::demo::{APPROACH, PLACE_TRIES, PoseNoise, plan_grasp, plan_place};
 use edf_sim::geometry::Part;
 use edf_sim::gripper::Gripper;
 use edf_sim::scene::Scene;
@@ -72,8 +73,49 @@ fn main() {
                 }
             }
         }
-        if clear {
-            free += 1;
+        if !clear {
+            continue;
+        }
+        free += 1;
+        let tcp_obj = tcp.inverse() * obj.pose;
+        let obj_tcp = tcp_obj.inverse();
+        let others = StaticWorld::new(&scene, &[step.object]).expect("world");
+        for _ in 0..PLACE_TRIES {
+            let (_, placed) = plan_place(&obj.kind, &scene.objects[step.target], &obj_tcp, &mut rng)
+                .expect("place");
+            let place_tcp = PoseNoise::default().apply(&(placed * obj_tcp), &mut rng);
+            let held = place_tcp * tcp_obj;
+            let mut ok = true;
+            for (link, p) in g.collision_parts(plan.closed_opening) {
+                let part = Part {
+                    shape: p.shape,
+                    pose: place_tcp * p.pose,
+                };
+                if let Some(i) = others.first_hit(&[part]).expect("hit") {
+                    ok = false;
+                    *counts
+                        .entry(format!("place {link:?} -> {}", scene.objects[i].name))
+                        .or_insert(0) += 1;
+                }
+            }
+            let parts: Vec<Part> = obj
+                .geometry
+                .collision
+                .iter()
+                .map(|p| Part {
+                    shape: p.shape.clone(),
+                    pose: held * p.pose,
+                })
+                .collect();
+            if let Some(i) = others.first_hit(&parts).expect("hit") {
+                ok = false;
+                *counts
+                    .entry(format!("place object -> {}", scene.objects[i].name))
+                    .or_insert(0) += 1;
+            }
+            if ok {
+                *counts.entry("place free".to_owned()).or_insert(0) += 1;
+            }
         }
     }
     println!("{free} of {n} candidates free");
