@@ -81,8 +81,9 @@ fn main() {
         let obj_tcp = tcp_obj.inverse();
         let others = StaticWorld::new(&scene, &[step.object]).expect("world");
         for _ in 0..PLACE_TRIES {
-            let (_, placed) = plan_place(&obj.kind, &scene.objects[step.target], &obj_tcp, &mut rng)
-                .expect("place");
+            let (_, placed) =
+                plan_place(&obj.kind, &scene.objects[step.target], &obj_tcp, &mut rng)
+                    .expect("place");
             let place_tcp = PoseNoise::default().apply(&(placed * obj_tcp), &mut rng);
             let held = place_tcp * tcp_obj;
             let mut ok = true;
