@@ -42,6 +42,16 @@ fn main() {
         // to change at any time.
         unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     }
+    // candle 0.11's CPU thread pool spins 25 000 times after every op before its workers park.
+    // Under any other load, such as the second training job of `edf train --jobs 2`, the
+    // spinning workers take the cores from the threads doing the work: 50 spins made the cpu
+    // preset's steps 25-30 % faster there, with identical results (docs/PERFORMANCE.md,
+    // "Pipelines"). Keep the user's value if one is set.
+    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+        // SAFETY: the first thing main does, before any thread exists that could read the
+        // environment concurrently.
+        unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "50") };
+    }
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Train(a) => edf_cli::train::run(&a),
