@@ -179,4 +179,13 @@ fn a_demonstration_step_becomes_a_training_example_in_model_units() {
     assert_eq!(ex.scene.len(), 10);
     assert!((ex.targets[0].translation() - Vector3::new(10.0, 20.0, 30.0)).norm() < 1e-9);
     assert!((ex.grasp.positions()[0][0] - 50.0).abs() < 1e-3);
+    // Every demonstrated mode is kept, in order.
+    let other = Isometry3::from_parts(
+        Translation3::new(-0.1, 0.0, 0.2),
+        UnitQuaternion::identity(),
+    );
+    let two = DemoStep::try_new(cloud(10, 0.0), cloud(3, 0.5), vec![pose, other]).unwrap();
+    let ex = TrainingExample::from_step("demo/1/place", &two, &cfg).unwrap();
+    assert_eq!(ex.targets.len(), 2);
+    assert!((ex.targets[1].translation() - Vector3::new(-10.0, 0.0, 20.0)).norm() < 1e-9);
 }
