@@ -5,12 +5,14 @@
 
 #![cfg(feature = "nn")]
 
+mod common;
+
+use common::{DEV, ir, randn, to_vec};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{DType, Tensor, Var};
 use candle_nn::VarBuilder;
 use edf_equivariant::equivariance::{EquivarianceCheck, Slot, check_equivariant};
-use edf_equivariant::irreps::Irreps;
 use edf_equivariant::nn::dropout::{Dropout, active, alpha_dropout, proj_dropout, with_dropout};
 use edf_equivariant::nn::kernels::EdgeIndex;
 use edf_equivariant::nn::{
@@ -21,31 +23,7 @@ use edf_equivariant::pointcloud::radius_graph;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const DEV: Device = Device::Cpu;
 const RADIUS: f64 = 0.7;
-
-fn ir(s: &str) -> Irreps {
-    s.parse().unwrap()
-}
-
-fn to_vec(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
-}
-
-fn randn(rng: &mut impl Rng, shape: (usize, usize), dtype: DType) -> Tensor {
-    let v: Vec<f64> = (0..shape.0 * shape.1)
-        .map(|_| rng.random::<f64>() * 2.0 - 1.0)
-        .collect();
-    Tensor::from_vec(v, shape, &DEV)
-        .unwrap()
-        .to_dtype(dtype)
-        .unwrap()
-}
 
 fn block_cfg() -> EquiformerBlockConfig {
     EquiformerBlockConfig {

@@ -4,9 +4,11 @@
 
 #![cfg(feature = "nn")]
 
-use candle_core::{DType, Device, Tensor};
+mod common;
+
+use candle_core::{DType, Tensor};
 use candle_nn::VarBuilder;
-use edf_equivariant::irreps::Irreps;
+use common::{DEV, ir, randn, to_vec};
 use edf_equivariant::nn::inference::{is_no_grad, param};
 use edf_equivariant::nn::kernels::EdgeIndex;
 use edf_equivariant::nn::{
@@ -16,31 +18,6 @@ use edf_equivariant::nn::{
 use edf_equivariant::pointcloud::{radius_bipartite, radius_graph};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-const DEV: Device = Device::Cpu;
-
-fn ir(s: &str) -> Irreps {
-    s.parse().unwrap()
-}
-
-fn to_vec(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
-}
-
-fn randn(rng: &mut impl Rng, shape: (usize, usize), dtype: DType) -> Tensor {
-    let v: Vec<f64> = (0..shape.0 * shape.1)
-        .map(|_| rng.random::<f64>() * 2.0 - 1.0)
-        .collect();
-    Tensor::from_vec(v, shape, &DEV)
-        .unwrap()
-        .to_dtype(dtype)
-        .unwrap()
-}
 
 fn new_vb(seed: u64, dtype: DType) -> (SeededVarMap, VarBuilder<'static>) {
     let m = SeededVarMap::new(seed);

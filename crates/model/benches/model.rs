@@ -113,6 +113,10 @@ fn bench(c: &mut Criterion) {
             let cfg = ModelConfig::preset(preset, task, Resolution::Low);
             let mut tc = TrainConfig::reference(Resolution::Low, u64::MAX, 0);
             tc.contact_radius_m = 0.05;
+            if preset == Preset::Cpu {
+                // As `edf train`: the cpu preset trains without dropout.
+                (tc.alpha_drop, tc.proj_drop) = (0.0, 0.0);
+            }
             let mut tr = Trainer::new(&cfg, tc).unwrap();
             let ex = TrainingExample {
                 name: "bench".into(),
