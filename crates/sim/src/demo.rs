@@ -376,11 +376,17 @@ pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> O
                     closed_opening: m.wall,
                 }
             } else {
+                // The outermost point of the handle's centre line; where several tie (the
+                // straight outer bar of a D-shaped handle), the middle of them. (The first of
+                // them was the bar's top corner: the pads held the tube only at the bend, and
+                // three of the unseen-instance mugs slipped in the shake.)
                 let c = m.centerline(40);
-                let p = c
-                    .iter()
-                    .copied()
-                    .fold(c[0], |a, b| if b.x > a.x { b } else { a });
+                let x_max = c.iter().map(|q| q.x).fold(f64::NEG_INFINITY, f64::max);
+                let tied: Vec<Point3<f64>> =
+                    c.iter().copied().filter(|q| q.x >= x_max - 1e-9).collect();
+                let p = Point3::from(
+                    tied.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / tied.len() as f64,
+                );
                 let flip = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
                 GraspPlan {
                     mode: "handle".to_owned(),
