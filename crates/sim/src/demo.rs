@@ -71,6 +71,11 @@ pub const BOWL_PLACE_NOISE_MARGIN: f64 = 0.003;
 /// unseen-pose episodes of the previous calibration pass at 2 mm; docs/BENCHMARK.md,
 /// "Calibration"). The pose noise's 3 mm RMS still applies.
 pub const BOWL_PLACE_HEIGHT: f64 = 0.002;
+/// Height the hand must keep above the table top at a mug's planned hang pose (m). The
+/// evaluator places from the measured in-hand transform, and a rim-pinched mug turns 10–15° in
+/// the hand during the pick; on a low peg that swung a hand planned 5–6 mm above the table
+/// 6–12 mm into it (`place_penetration`; docs/BENCHMARK.md, "Calibration").
+pub const MUG_PLACE_HAND_CLEARANCE: f64 = 0.02;
 /// Pre-grasp distance along the TCP's −z (Diffusion-EDFs `approach_len`).
 pub const APPROACH: f64 = 0.10;
 
@@ -624,7 +629,13 @@ pub fn script_step(
                 shape: p.shape.clone(),
                 pose: held_at * p.pose,
             }));
-            if others.first_hit(&parts)?.is_none() {
+            // A hung mug's hand must stay `MUG_PLACE_HAND_CLEARANCE` above the table.
+            let clear = !matches!(obj.kind, ObjectKind::Mug(_))
+                || crate::geometry::min_z(
+                    &gripper_world(gripper, &place_tcp, g.closed_opening),
+                    &Isometry3::identity(),
+                ) >= MUG_PLACE_HAND_CLEARANCE;
+            if clear && others.first_hit(&parts)?.is_none() {
                 return Ok(ScriptedStep {
                     step,
                     pick_mode: g.mode,
