@@ -6,10 +6,12 @@
 //! `cargo run --release -p edf-sim --example oracle_steps -- TASK SCENARIO FIRST COUNT`, or
 //! `-- TASK SCENARIO I,J,K` for a list of episodes.
 
+mod common;
+
 use edf_sim::demo::PoseNoise;
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeId, EpisodeSpec, ObjectKind, Scenario, Split, Task};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, ObjectKind, Split};
 use rayon::prelude::*;
 
 fn describe(kind: &ObjectKind) -> String {
@@ -54,12 +56,7 @@ fn describe(kind: &ObjectKind) -> String {
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let task: Task = a
-        .first()
-        .map_or("bowls-on-dishes", |s| s)
-        .parse()
-        .expect("task");
-    let sc: Scenario = a.get(1).map_or("default", |s| s).parse().expect("scenario");
+    let (task, sc) = common::task_and_scenario(&a);
     let episodes: Vec<u64> = match a.get(2) {
         Some(l) if l.contains(',') => l.split(',').map(|x| x.parse().expect("episode")).collect(),
         f => {
@@ -89,12 +86,7 @@ fn main() {
                     )
                 });
                 let label = match out.steps.get(k) {
-                    Some(o) => o
-                        .pick
-                        .failure
-                        .map(|f| f.label())
-                        .or_else(|| o.place.as_ref().and_then(|p| p.failure.map(|f| f.label())))
-                        .unwrap_or("ok"),
+                    Some(o) => o.failure_label().unwrap_or("ok"),
                     None if k == out.steps.len() && out.oracle_infeasible => "oracle_no_pose",
                     None => "-",
                 };

@@ -8,19 +8,16 @@
 //!
 //! `NAME=VALUE` overrides an `EvalParams` field (JSON value), as `edf-calibrate --param`.
 
+mod common;
+
 use edf_sim::demo::{PoseNoise, script_step};
 use edf_sim::eval::{EvalParams, Evaluator, Trace};
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Split};
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let task: Task = a
-        .first()
-        .map_or("bowls-on-dishes", |s| s)
-        .parse()
-        .expect("task");
-    let sc: Scenario = a.get(1).map_or("default", |s| s).parse().expect("scenario");
+    let (task, sc) = common::task_and_scenario(&a);
     let first: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let n: u64 = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
     let mut params = serde_json::to_value(EvalParams::default()).expect("json");
@@ -63,16 +60,7 @@ fn main() {
             .expect("eval")
             .0;
         let obj = s.step.object;
-        let label = out
-            .pick
-            .failure
-            .map(|f| f.label())
-            .or_else(|| {
-                out.place
-                    .as_ref()
-                    .and_then(|p| p.failure.map(|f| f.label()))
-            })
-            .unwrap_or("ok");
+        let label = out.failure_label().unwrap_or("ok");
         println!(
             "ep {i} mode {} opening {:.1} mm -> {label} slip {:.1} mm {:.1} deg",
             s.pick_mode,

@@ -7,23 +7,20 @@
 //!
 //! `cargo run --release -p edf-sim --example place_debug -- TASK SCENARIO EPISODE STEP`
 
+mod common;
+
 use edf_sim::collide::StaticWorld;
 use edf_sim::demo::{PoseNoise, script_step};
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::geometry::Part;
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Split};
 use nalgebra::Isometry3;
 use std::cell::Cell;
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let task: Task = a
-        .first()
-        .map_or("bowls-on-dishes", |s| s)
-        .parse()
-        .expect("task");
-    let sc: Scenario = a.get(1).map_or("default", |s| s).parse().expect("scenario");
+    let (task, sc) = common::task_and_scenario(&a);
     let ep: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let want: usize = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(0);
     let ev = Evaluator::new(task, EvalParams::default());
@@ -57,16 +54,7 @@ fn main() {
                 if k == want { Some(&mut trace) } else { None },
             )
             .expect("eval");
-        let label = out
-            .pick
-            .failure
-            .map(|f| f.label())
-            .or_else(|| {
-                out.place
-                    .as_ref()
-                    .and_then(|p| p.failure.map(|f| f.label()))
-            })
-            .unwrap_or("ok");
+        let label = out.failure_label().unwrap_or("ok");
         println!(
             "step {k}: {label}  pick {} place {}  slip {:.1} mm {:.1}°  pen {:.1} mm",
             s.pick_mode,

@@ -178,6 +178,15 @@ impl StepOutcome {
     pub fn success(&self) -> bool {
         self.pick.success() && self.place.as_ref().is_some_and(PlaceOutcome::success)
     }
+
+    /// The step's failure label (the pick's, else the place's), if any.
+    pub fn failure_label(&self) -> Option<&'static str> {
+        self.pick.failure.map(|f| f.label()).or_else(|| {
+            self.place
+                .as_ref()
+                .and_then(|p| p.failure.map(|f| f.label()))
+        })
+    }
 }
 
 /// Every step of an episode (steps after a failed one are not run).
@@ -219,15 +228,7 @@ impl EpisodeOutcome {
         if self.oracle_infeasible && self.steps.iter().all(StepOutcome::success) {
             return Some("oracle_no_pose");
         }
-        for s in &self.steps {
-            if let Some(f) = s.pick.failure {
-                return Some(f.label());
-            }
-            if let Some(f) = s.place.as_ref().and_then(|p| p.failure) {
-                return Some(f.label());
-            }
-        }
-        None
+        self.steps.iter().find_map(StepOutcome::failure_label)
     }
 }
 
