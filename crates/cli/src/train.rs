@@ -120,8 +120,8 @@ pub fn default_lr(preset: PresetName) -> f64 {
 }
 
 /// Training-time dropout `(alpha_drop, proj_drop)`: the reference's 0.1 and 0.1 for the
-/// reference preset; none for the cpu preset, whose step count and learning rate were chosen by
-/// measurement without dropout (its effect at that short schedule has not been measured).
+/// reference preset; none for the cpu preset, whose short schedule gave a 7 % higher held-out
+/// loss with dropout (docs/PERFORMANCE.md, "Dropout in the cpu preset").
 pub fn default_dropout(preset: PresetName) -> (f64, f64) {
     match preset {
         PresetName::Reference => (0.1, 0.1),
