@@ -3,8 +3,11 @@
 
 #![cfg(feature = "nn")]
 
+mod common;
+
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarBuilder;
+use common::randn;
 use edf_equivariant::equivariance::{EquivarianceCheck, Slot, assert_equivariant};
 use edf_equivariant::irreps::Irreps;
 use edf_equivariant::nn::kernels::EdgeIndex;
@@ -41,16 +44,6 @@ fn flat(v: &Value) -> Vec<f64> {
         Value::Number(n) => vec![n.as_f64().unwrap()],
         _ => panic!("not numeric"),
     }
-}
-
-fn randn(rng: &mut impl Rng, shape: (usize, usize), dtype: DType) -> Tensor {
-    let v: Vec<f64> = (0..shape.0 * shape.1)
-        .map(|_| rng.random::<f64>() * 2.0 - 1.0)
-        .collect();
-    Tensor::from_vec(v, shape, &DEV)
-        .unwrap()
-        .to_dtype(dtype)
-        .unwrap()
 }
 
 /// Equivariance of `f(features, positions)` through the crate's `assert_equivariant`: rotations

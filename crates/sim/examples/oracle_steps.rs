@@ -56,7 +56,7 @@ fn describe(kind: &ObjectKind) -> String {
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let (task, sc) = common::task_and_scenario(&a);
+    let (task, sc) = common::task_and_scenario(&a, "bowls-on-dishes", "default");
     let episodes: Vec<u64> = match a.get(2) {
         Some(l) if l.contains(',') => l.split(',').map(|x| x.parse().expect("episode")).collect(),
         f => {

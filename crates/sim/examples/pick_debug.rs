@@ -17,7 +17,7 @@ use edf_sim::spec::{EpisodeId, EpisodeSpec, Split};
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let (task, sc) = common::task_and_scenario(&a);
+    let (task, sc) = common::task_and_scenario(&a, "bowls-on-dishes", "default");
     let first: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let n: u64 = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
     let mut params = serde_json::to_value(EvalParams::default()).expect("json");

@@ -7,27 +7,20 @@
 //!
 //! `cargo run --release -p edf-sim --example pick_hits -- TASK SCENARIO EPISODE [N]`
 
+mod common;
+
 use edf_sim::collide::StaticWorld;
 use edf_sim::demo::{APPROACH, PLACE_TRIES, PoseNoise, plan_grasp, plan_place};
 use edf_sim::geometry::Part;
 use edf_sim::gripper::Gripper;
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Split};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::collections::BTreeMap;
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let task: Task = a
-        .first()
-        .map_or("mug-on-hanger", |s| s)
-        .parse()
-        .expect("task");
-    let sc: Scenario = a
-        .get(1)
-        .map_or("combined", |s| s)
-        .parse()
-        .expect("scenario");
+    let (task, sc) = common::task_and_scenario(&a, "mug-on-hanger", "combined");
     let ep: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let n: usize = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(100);
     let spec = EpisodeSpec::generate(EpisodeId::try_new(task, sc, Split::Eval, ep).expect("id"))

@@ -20,7 +20,7 @@ use std::cell::Cell;
 
 fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    let (task, sc) = common::task_and_scenario(&a);
+    let (task, sc) = common::task_and_scenario(&a, "bowls-on-dishes", "default");
     let ep: u64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let want: usize = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(0);
     let ev = Evaluator::new(task, EvalParams::default());
