@@ -20,7 +20,7 @@ use edf_equivariant::nn::{
     GraphAttention, GraphAttentionConfig, RadialBasisConfig, SeededVarMap, edge_geometry, no_grad,
 };
 use edf_equivariant::pointcloud::radius_graph;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 const RADIUS: f64 = 0.7;
@@ -87,15 +87,7 @@ impl Setup {
         )
         .unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(12);
-        let pos: Vec<[f64; 3]> = (0..n)
-            .map(|_| {
-                [
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                    rng.random::<f64>(),
-                ]
-            })
-            .collect();
+        let pos = common::unit_cube_points(&mut rng, n);
         let edges = radius_graph(&pos, RADIUS, Some(12)).unwrap();
         let index = EdgeIndex::new(&edges, n, n).unwrap();
         assert!(index.n_edges() > 2 * n, "{} edges", index.n_edges());

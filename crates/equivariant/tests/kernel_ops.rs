@@ -2,7 +2,10 @@
 
 #![cfg(feature = "nn")]
 
+mod common;
+
 use candle_core::{DType, Device, Tensor, Var};
+use common::to_vec;
 use edf_equivariant::nn::kernels::{
     EdgeIndex, FusedTp, KernelPath, PathMode, edge_spherical_harmonics, fused_tensor_product,
     segment_softmax, spherical_harmonics_f64,
@@ -92,15 +95,6 @@ fn plan_of_case(case: &Value) -> FusedTp {
         cg_table(),
     )
     .unwrap()
-}
-
-fn to_vec(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
 }
 
 #[test]

@@ -7,7 +7,7 @@ mod common;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarBuilder;
-use common::randn;
+use common::{randn, to_vec};
 use edf_equivariant::equivariance::{EquivarianceCheck, Slot, assert_equivariant};
 use edf_equivariant::irreps::Irreps;
 use edf_equivariant::nn::kernels::EdgeIndex;
@@ -27,15 +27,6 @@ const DEV: Device = Device::Cpu;
 
 fn ir(s: &str) -> Irreps {
     s.parse().unwrap()
-}
-
-fn to_vec(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1()
-        .unwrap()
 }
 
 fn flat(v: &Value) -> Vec<f64> {
@@ -330,15 +321,7 @@ fn block_gradients_match_central_differences_f64() {
     let block = EquiformerBlock::new(&cfg, vb.pp("block")).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let n = 9;
-    let pos: Vec<[f64; 3]> = (0..n)
-        .map(|_| {
-            [
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-            ]
-        })
-        .collect();
+    let pos = common::unit_cube_points(&mut rng, n);
     let g = graph_for(&pos, 0.7, &rbf, 2, DType::F64);
     assert!(g.index.n_edges() > 10);
     let x = randn(&mut rng, (n, cfg.irreps_src.dim()), DType::F64);
@@ -421,15 +404,7 @@ fn checkpoint_names_are_module_paths_and_round_trip() {
     let (m2, vb2) = new_vb(8, DType::F32);
     let block2 = EquiformerBlock::new(&cfg, vb2.pp("block")).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(9);
-    let pos: Vec<[f64; 3]> = (0..12)
-        .map(|_| {
-            [
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-                rng.random::<f64>(),
-            ]
-        })
-        .collect();
+    let pos = common::unit_cube_points(&mut rng, 12);
     let rbf_cfg = RadialBasisConfig {
         num_basis: 8,
         cutoff: 0.6,

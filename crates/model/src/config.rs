@@ -414,7 +414,8 @@ impl ModelConfig {
             .parse::<edf_equivariant::Irreps>()
             .ok()
             .and_then(|i| i.blocks().first().map(|b| b.mul))
-            .unwrap_or(16);
+            // Unparsable encoder irreps fail `validate` before this width is used.
+            .unwrap_or(1);
         self.field.r_cluster = vec![None];
         self.scene_keypoints = Some(SceneKeypointConfig {
             fps_ratio,

@@ -24,6 +24,13 @@ pub fn to_vec(t: &Tensor) -> Vec<f64> {
         .unwrap()
 }
 
+/// `n` seeded points in the unit cube `[0, 1)³`.
+pub fn unit_cube_points(rng: &mut impl Rng, n: usize) -> Vec<[f64; 3]> {
+    (0..n)
+        .map(|_| [rng.random(), rng.random(), rng.random()])
+        .collect()
+}
+
 /// A `shape` tensor of `dtype` with entries uniform in `[-1, 1)` from `rng`.
 pub fn randn(rng: &mut impl Rng, shape: (usize, usize), dtype: DType) -> Tensor {
     let v: Vec<f64> = (0..shape.0 * shape.1)
