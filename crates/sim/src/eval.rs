@@ -39,6 +39,7 @@
 
 pub mod calibrate;
 mod checks;
+mod dispatch;
 mod episode;
 pub mod replay;
 mod world;

@@ -126,3 +126,41 @@ fn lying_objects_are_at_rest() {
         }
     }
 }
+
+/// The scripted oracle on bowls episode 70 (unseen instances) succeeds: its second bowl, 93.7 mm
+/// wide, is set 2 mm above an 85.6 mm dish. It used to hop and rock on the dish rim through
+/// the settle (`unstable`): after the release, parry's cached convex–convex manifolds reported
+/// 3–25 mm contacts with rim staves the bowl was 4–16 mm away from (a fresh query of the same
+/// pair finds nothing), and the solver pushed the bowl out of them. The evaluator's contact
+/// guard (`EvalParams::contact_guard_depth`) drops such contacts; with it off, the old failure
+/// comes back.
+#[test]
+fn phantom_contacts_do_not_rock_a_placed_bowl() {
+    let id = EpisodeId::try_new(
+        Task::BowlsOnDishes,
+        Scenario::UnseenInstances,
+        Split::Eval,
+        70,
+    )
+    .unwrap();
+    let s = EpisodeSpec::generate(id).unwrap();
+    let labels = |guard: f64| {
+        let ev = Evaluator::new(
+            Task::BowlsOnDishes,
+            EvalParams {
+                contact_guard_depth: guard,
+                ..EvalParams::default()
+            },
+        );
+        let out = ev.oracle_episode(&s, &Default::default()).unwrap();
+        out.steps
+            .iter()
+            .map(|st| st.failure_label().unwrap_or("ok"))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        labels(EvalParams::default().contact_guard_depth),
+        ["ok", "ok", "ok"]
+    );
+    assert_eq!(labels(0.0), ["ok", "unstable"]);
+}

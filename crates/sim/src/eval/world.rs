@@ -68,6 +68,13 @@ pub struct EvalParams {
     /// Damping of the mimic coupling (N·s/m per finger).
     #[serde(default)]
     pub finger_coupling_damping: f64,
+    /// Depth beyond which a convex–convex contact is recomputed from scratch and dropped if the
+    /// fresh query does not see it (m; 0 turns the check off). Parry's persistent manifold can
+    /// report deep contacts between shapes millimetres apart (bowls hopped on their dishes;
+    /// `eval::dispatch` has the details). A report written before the check existed reads as
+    /// 0, the evaluator it was run with.
+    #[serde(default)]
+    pub contact_guard_depth: f64,
     /// Pre-grasp distance along the TCP's −z (m).
     pub approach: f64,
     /// Contact distance below which two colliders count as touching (m).
@@ -118,6 +125,7 @@ impl Default for EvalParams {
             finger_speed: 0.05,
             finger_coupling_stiffness: 5000.0,
             finger_coupling_damping: 100.0,
+            contact_guard_depth: 0.001,
             approach: 0.10,
             touch_tolerance: 0.001,
             pregrasp_penetration: 0.002,
@@ -298,6 +306,9 @@ impl SimWorld {
         include: &Include<'_>,
     ) -> Result<Self, EvalError> {
         let mut w = PhysicsWorld::new();
+        w.narrow_phase = NarrowPhase::with_query_dispatcher(super::dispatch::GuardedDispatcher {
+            guard_depth: params.contact_guard_depth as f32,
+        });
         w.gravity = Vector::new(0.0, 0.0, -9.81);
         w.integration_parameters.dt = params.dt as f32;
         w.integration_parameters.num_solver_iterations = params.solver_iterations;
