@@ -20,7 +20,7 @@ use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha12Rng;
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{FRAC_PI_2, FRAC_PI_8, PI, TAU};
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_3, FRAC_PI_8, PI, TAU};
 use std::fmt;
 use std::str::FromStr;
 use thiserror::Error;
@@ -873,11 +873,27 @@ fn try_layout(
         let y = xy[1] + sym(rng, 0.05);
         let psi = rng.random_range(0.0..TAU);
         let mut spec = p.spec.clone();
-        let (rot, mode, support) = if wide {
+        let (mut rot, mode, support) = if wide {
             unseen_object_pose(&spec.kind, psi, rng)
         } else {
             (yaw(psi), "upright".to_owned(), 0.0)
         };
+        // A lying mug is pinched through its opening, the hand 10 cm back along the axis: with
+        // the opening toward the hanger, every pre-grasp pose is inside the hanger (no pick
+        // exists). Such a mug is turned half a turn about z (no extra draw, so every other
+        // episode is unchanged).
+        if mode == "lying"
+            && matches!(spec.kind, ObjectKind::Mug(_))
+            && let Some((_, txy, _)) = targets.first()
+        {
+            let axis = rot * Vector3::z();
+            let to_target = Vector3::new(txy[0] - x, txy[1] - y, 0.0);
+            if axis.dot(&to_target)
+                > LYING_MUG_MAX_FACING.cos() * axis.xy().norm() * to_target.norm()
+            {
+                rot = yaw(PI) * rot;
+            }
+        }
         let mut fp = p.footprint(&rot);
         if support > 0.0 {
             fp = fp.cover_square(PEDESTAL_HALF);
@@ -971,6 +987,10 @@ fn try_layout(
     out.extend(extra);
     Some(out)
 }
+
+/// A lying mug's opening (its axis, in the horizontal plane) keeps more than this angle from
+/// the direction to its hanger's nominal position (rad).
+pub const LYING_MUG_MAX_FACING: f64 = FRAC_PI_3;
 
 /// Unseen poses of a manipulated object: `(rotation, mode, support height)`.
 fn unseen_object_pose(

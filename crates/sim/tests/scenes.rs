@@ -211,3 +211,30 @@ fn train_pegs_always_fit_train_handles() {
         assert!(2.0 * h.peg_radius + edf_sim::spec::PEG_LOOP_MARGIN <= m.handle_clearance);
     }
 }
+
+/// A lying mug is pinched through its opening with the hand 10 cm back along its axis, so its
+/// opening never faces the hanger (`spec::LYING_MUG_MAX_FACING` from the hanger's nominal
+/// position; the hanger itself is jittered by up to 10 cm, hence the looser bound here).
+/// Before the rule, 4 of 100 combined-scenario episodes had no pick at all.
+#[test]
+fn lying_mugs_do_not_open_toward_the_hanger() {
+    let mut lying = 0;
+    for scenario in [Scenario::UnseenPoses, Scenario::Combined] {
+        for i in 0..100 {
+            let s = spec(Task::MugOnHanger, scenario, Split::Eval, i);
+            let mug = &s.objects[s.steps[0].object];
+            if mug.pose_mode != "lying" {
+                continue;
+            }
+            lying += 1;
+            let hanger = &s.objects[s.steps[0].target];
+            let m = mug.pose;
+            let h = hanger.pose;
+            let axis = (m.rotation * nalgebra::Vector3::z()).xy().normalize();
+            let to = (h.translation.vector - m.translation.vector).xy().normalize();
+            let angle = axis.dot(&to).clamp(-1.0, 1.0).acos().to_degrees();
+            assert!(angle > 30.0, "{scenario:?} episode {i}: opening {angle:.0}° from the hanger");
+        }
+    }
+    assert!(lying > 100, "only {lying} lying mugs");
+}
