@@ -39,6 +39,22 @@ impl StaticWorld {
         Ok(Self { shapes })
     }
 
+    /// Loose parts (world frame), all reported as object 0 by [`Self::first_hit`].
+    ///
+    /// # Errors
+    /// [`ConvertError`] for a part parry cannot represent.
+    pub fn from_parts(parts: &[Part]) -> Result<Self, ConvertError> {
+        let shapes = parts
+            .iter()
+            .map(|p| {
+                let (pose, shape) = convert::part(p)?;
+                let aabb = shape.compute_aabb(&pose);
+                Ok((0, pose, shape, aabb))
+            })
+            .collect::<Result<_, ConvertError>>()?;
+        Ok(Self { shapes })
+    }
+
     /// The index of the first object that intersects any of `parts` (world frame), if any.
     /// Unsupported shape pairs count as no intersection.
     ///

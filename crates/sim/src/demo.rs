@@ -441,6 +441,47 @@ pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> O
     })
 }
 
+/// The pose of mug `m` hung by its handle on the peg from `a` (root) to `b` (tip) of radius
+/// `peg_radius`, all in one frame: the peg axis through the handle loop at `insertion` of the
+/// peg's length, the loop plane perpendicular to the peg with its face `flip` = ±1 toward the
+/// post, the centre of mass below the loop centre turned by `swing` (rad) about the peg, and the
+/// mug lifted along the peg normal by up to 1 cm while the peg stays 2 mm clear of the loop's
+/// inner boundary (benchmark.md §3.5, "Mug place").
+pub fn hang_pose(
+    m: &crate::objects::mug::MugParams,
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    peg_radius: f64,
+    insertion: f64,
+    flip: f64,
+    swing: f64,
+) -> Isometry3<f64> {
+    let d = (b - a).normalize();
+    let p = a + (b - a) * insertion;
+    // The loop plane is perpendicular to the peg (so the peg stays clear of the body on both
+    // sides of the loop), either face of the loop toward the post.
+    let y_w = d * flip;
+    // Hanging: the centre of mass below the loop centre (gravity projected onto the loop
+    // plane), ± the swing about the peg.
+    let lc = m.loop_center();
+    let com = Point3::new(0.0, 0.0, 0.5 * m.height);
+    let v = (com - lc).normalize(); // in the mug's x–z plane
+    let down = (-Vector3::z() + d * d.z).normalize();
+    let t = UnitQuaternion::from_axis_angle(&Unit::new_normalize(y_w), swing) * down;
+    let src = Matrix3::from_columns(&[v, Vector3::y(), v.cross(&Vector3::y())]);
+    let dst = Matrix3::from_columns(&[t, y_w, t.cross(&y_w)]);
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+        dst * src.transpose(),
+    ));
+    // Hanging, the loop's vertical extent is the handle clearance (the wall below, the handle
+    // tube above the peg).
+    let up = -down;
+    let inner_half = 0.5 * m.handle_clearance;
+    let lift = (inner_half - peg_radius - 0.002).clamp(0.0, 0.01);
+    let origin = p + up * lift - r * lc.coords;
+    pose(r, origin.coords)
+}
+
 /// Plans where the object goes (its world pose) given the target and the in-hand transform
 /// `obj_tcp` (TCP in the object frame). Returns `(mode, object pose)`.
 pub fn plan_place(
@@ -454,34 +495,21 @@ pub fn plan_place(
         (ObjectKind::Mug(m), Semantics::Hanger { pegs }) => {
             let k = rng.random_range(0..pegs.len());
             let s = &pegs[k];
-            let (a, b) = (tp * s.a, tp * s.b);
-            let d = (b - a).normalize();
-            let p = a + (b - a) * rng.random_range(0.4..=0.7);
-            // The loop plane is perpendicular to the peg (so the peg stays clear of the body on
-            // both sides of the loop), either face of the loop toward the post.
+            let insertion = rng.random_range(0.4..=0.7);
             let flip = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-            let y_w = d * flip;
-            // Hanging: the centre of mass below the loop centre (gravity projected onto the
-            // loop plane), ± 20° of swing about the peg.
-            let lc = m.loop_center();
-            let com = Point3::new(0.0, 0.0, 0.5 * m.height);
-            let v = (com - lc).normalize(); // in the mug's x–z plane
-            let down = (-Vector3::z() + d * d.z).normalize();
             let swing = rng.random_range(-20f64..=20.0).to_radians();
-            let t = UnitQuaternion::from_axis_angle(&Unit::new_normalize(y_w), swing) * down;
-            let src = Matrix3::from_columns(&[v, Vector3::y(), v.cross(&Vector3::y())]);
-            let dst = Matrix3::from_columns(&[t, y_w, t.cross(&y_w)]);
-            let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-                dst * src.transpose(),
-            ));
-            // Lift along the peg normal by up to 1 cm while the peg stays 2 mm clear of the
-            // loop's inner boundary. Hanging, the loop's vertical extent is the handle
-            // clearance (the wall below, the handle tube above the peg).
-            let up = -down;
-            let inner_half = 0.5 * m.handle_clearance;
-            let lift = (inner_half - s.radius - 0.002).clamp(0.0, 0.01);
-            let origin = p + up * lift - r * lc.coords;
-            Some((format!("peg_{k}"), pose(r, origin.coords)))
+            Some((
+                format!("peg_{k}"),
+                hang_pose(
+                    m,
+                    &(tp * s.a),
+                    &(tp * s.b),
+                    s.radius,
+                    insertion,
+                    flip,
+                    swing,
+                ),
+            ))
         }
         (
             ObjectKind::Bowl(bowl),

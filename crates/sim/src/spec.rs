@@ -706,9 +706,15 @@ impl EpisodeSpec {
                 // (rejection; never binds in the train boxes, where the clearance is at least
                 // 22 mm and the pegs at most 18 mm thick). Unseen boxes drew 20 mm pegs for
                 // 19 mm loops: episodes no hang could solve.
+                // The mug must also hang from some peg without touching the hanger or the
+                // table (rejection; never binds in the train boxes, tested). Tall unseen mugs
+                // on short, steep or low pegs had no interference-free hang at all.
                 let h = (0..crate::objects::MAX_REJECTIONS)
                     .map(|_| HangerParams::sample(which, &mut irng))
-                    .find(|h| 2.0 * h.peg_radius + PEG_LOOP_MARGIN <= m.handle_clearance)
+                    .find(|h| {
+                        2.0 * h.peg_radius + PEG_LOOP_MARGIN <= m.handle_clearance
+                            && mug_can_hang(&m, h)
+                    })
                     .expect("hanger sampler: no peg fits the handle loop");
                 let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
                 let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
@@ -986,6 +992,43 @@ fn try_layout(
     }
     out.extend(extra);
     Some(out)
+}
+
+/// Height a hung mug keeps above the table top in [`mug_can_hang`] (m).
+pub const HANG_TABLE_CLEARANCE: f64 = 0.03;
+
+/// Whether mug `m` can hang from hanger `h` (both in the hanger's frame, the table top at
+/// z = 0): some peg, insertion (40, 55 or 70 % of its length), loop face and swing (0, ±20°)
+/// of the oracle's hang poses ([`crate::demo::hang_pose`]) leaves the mug clear of the hanger
+/// and at least [`HANG_TABLE_CLEARANCE`] above the table.
+pub fn mug_can_hang(m: &MugParams, h: &HangerParams) -> bool {
+    let hanger = h.geometry(hanger::COLOR);
+    let Ok(world) = crate::collide::StaticWorld::from_parts(&hanger.collision) else {
+        return false;
+    };
+    let crate::objects::Semantics::Hanger { pegs } = &hanger.semantics else {
+        return false;
+    };
+    let mug = m.geometry(mug::COLOR).collision;
+    let swings = [0.0, 20f64.to_radians(), -20f64.to_radians()];
+    pegs.iter().any(|s| {
+        [0.55, 0.4, 0.7].iter().any(|&ins| {
+            [1.0, -1.0].iter().any(|&flip| {
+                swings.iter().any(|&swing| {
+                    let at = crate::demo::hang_pose(m, &s.a, &s.b, s.radius, ins, flip, swing);
+                    let parts: Vec<Part> = mug
+                        .iter()
+                        .map(|p| Part {
+                            shape: p.shape.clone(),
+                            pose: at * p.pose,
+                        })
+                        .collect();
+                    min_z(&mug, &at) >= HANG_TABLE_CLEARANCE
+                        && world.first_hit(&parts).is_ok_and(|hit| hit.is_none())
+                })
+            })
+        })
+    })
 }
 
 /// A lying mug's opening (its axis, in the horizontal plane) keeps more than this angle from

@@ -212,6 +212,28 @@ fn train_pegs_always_fit_train_handles() {
     }
 }
 
+/// Neither does the mug-can-hang rejection: every train mug hangs from every train hanger
+/// (`spec::mug_can_hang`), while some unseen pairs cannot (tall mugs on short, steep or low
+/// pegs), which the sampler redraws.
+#[test]
+fn train_mugs_can_hang_from_train_hangers() {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha12Rng::seed_from_u64(8);
+    for _ in 0..200 {
+        let m = MugParams::sample(InstanceBox::Train, &mut rng);
+        let h = HangerParams::sample(InstanceBox::Train, &mut rng);
+        assert!(edf_sim::spec::mug_can_hang(&m, &h), "{m:?} {h:?}");
+    }
+    let unseen = (0..200)
+        .filter(|_| {
+            let m = MugParams::sample(InstanceBox::Unseen, &mut rng);
+            let h = HangerParams::sample(InstanceBox::Unseen, &mut rng);
+            !edf_sim::spec::mug_can_hang(&m, &h)
+        })
+        .count();
+    assert!(unseen > 0, "no unseen mug–hanger pair is infeasible");
+}
+
 /// A lying mug is pinched through its opening with the hand 10 cm back along its axis, so its
 /// opening never faces the hanger (`spec::LYING_MUG_MAX_FACING` from the hanger's nominal
 /// position; the hanger itself is jittered by up to 10 cm, hence the looser bound here).
@@ -231,9 +253,14 @@ fn lying_mugs_do_not_open_toward_the_hanger() {
             let m = mug.pose;
             let h = hanger.pose;
             let axis = (m.rotation * nalgebra::Vector3::z()).xy().normalize();
-            let to = (h.translation.vector - m.translation.vector).xy().normalize();
+            let to = (h.translation.vector - m.translation.vector)
+                .xy()
+                .normalize();
             let angle = axis.dot(&to).clamp(-1.0, 1.0).acos().to_degrees();
-            assert!(angle > 30.0, "{scenario:?} episode {i}: opening {angle:.0}° from the hanger");
+            assert!(
+                angle > 30.0,
+                "{scenario:?} episode {i}: opening {angle:.0}° from the hanger"
+            );
         }
     }
     assert!(lying > 100, "only {lying} lying mugs");
