@@ -4,7 +4,7 @@
 //! ```text
 //! cargo run --release -p edf-sim --bin edf-calibrate -- [--episodes 100] [--first 0] [--controls 10] \
 //!     [--tasks all|mug-on-hanger,...] [--scenarios all|default,...] [--out report.json] \
-//!     [--replay DIR] [--param NAME=VALUE ...]
+//!     [--replay DIR] [--param NAME=VALUE ...] [--noise MM,DEG]
 //! ```
 //!
 //! Prints one line per task × scenario (pick rate, place rate conditional on the pick, legacy
@@ -14,7 +14,8 @@
 //! MCAP replay of the first episode of each task × scenario (Foxglove). Evaluation episodes
 //! `first..first + episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
 //! `--param` overrides one field of the frozen `EvalParams` (for sensitivity runs), e.g.
-//! `--param finger_force=40`.
+//! `--param finger_force=40`. `--noise MM,DEG` sets the oracle's pose noise (RMS translation in
+//! millimetres, RMS rotation in degrees; default 3,5) for the noise sweep of benchmark.md §3.7.
 
 use anyhow::{Context, Result, bail};
 use edf_sim::camera::{CameraRig, RenderConfig};
@@ -38,6 +39,7 @@ struct Args {
     out: Option<PathBuf>,
     replay: Option<PathBuf>,
     params: EvalParams,
+    noise: PoseNoise,
 }
 
 fn list<T>(s: &str, all: &[T]) -> Result<Vec<T>>
@@ -66,6 +68,28 @@ fn with_param(params: &EvalParams, kv: &str) -> Result<EvalParams> {
     Ok(serde_json::from_value(j)?)
 }
 
+/// `MM,DEG` → the oracle's pose noise.
+fn noise(s: &str) -> Result<PoseNoise> {
+    let (t, r) = s
+        .split_once(',')
+        .with_context(|| format!("--noise {s:?}: expected MM,DEG (e.g. 3,5)"))?;
+    let t: f64 = t
+        .trim()
+        .parse()
+        .with_context(|| format!("--noise: bad translation {t:?} (millimetres)"))?;
+    let r: f64 = r
+        .trim()
+        .parse()
+        .with_context(|| format!("--noise: bad rotation {r:?} (degrees)"))?;
+    if !(t.is_finite() && r.is_finite() && t >= 0.0 && r >= 0.0) {
+        bail!("--noise {s:?}: both values must be finite and non-negative");
+    }
+    Ok(PoseNoise {
+        translation: 1e-3 * t,
+        rotation: r.to_radians(),
+    })
+}
+
 fn parse() -> Result<Args> {
     let mut a = Args {
         episodes: 100,
@@ -76,6 +100,7 @@ fn parse() -> Result<Args> {
         out: None,
         replay: None,
         params: EvalParams::default(),
+        noise: PoseNoise::default(),
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -89,8 +114,9 @@ fn parse() -> Result<Args> {
             "--out" => a.out = Some(PathBuf::from(val()?)),
             "--replay" => a.replay = Some(PathBuf::from(val()?)),
             "--param" => a.params = with_param(&a.params, &val()?)?,
+            "--noise" => a.noise = noise(&val()?)?,
             other => bail!(
-                "unknown argument {other:?} (expected --episodes, --first, --controls, --tasks, --scenarios, --out, --replay, --param NAME=VALUE)"
+                "unknown argument {other:?} (expected --episodes, --first, --controls, --tasks, --scenarios, --out, --replay, --param NAME=VALUE, --noise MM,DEG)"
             ),
         }
     }
@@ -138,7 +164,7 @@ fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path)
 fn main() -> Result<()> {
     let a = parse()?;
     let params = a.params.clone();
-    let noise = PoseNoise::default();
+    let noise = a.noise;
     let mut report = CalibrationReport {
         params: params.clone(),
         noise: [noise.translation, noise.rotation],
