@@ -68,3 +68,30 @@ fn replay_holds_every_recorded_pose_and_the_cloud() {
     assert_eq!(per_topic["/scene_cloud"], 1);
     assert!(per_topic["/phase"] >= 5, "{per_topic:?}");
 }
+
+/// A whole episode can be recorded (every step, for `edf-calibrate --replay`): the three bowls'
+/// frames follow one another on one clock, and recording does not change the outcome.
+#[test]
+fn a_whole_episode_is_traced_on_one_clock() {
+    let task = Task::BowlsOnDishes;
+    let spec =
+        EpisodeSpec::generate(EpisodeId::try_new(task, Scenario::Default, Split::Eval, 0).unwrap())
+            .unwrap();
+    let ev = Evaluator::new(task, EvalParams::default());
+    let mut trace = Trace::default();
+    let traced = ev
+        .oracle_episode_traced(&spec, &PoseNoise::default(), &mut trace)
+        .unwrap();
+    let plain = ev.oracle_episode(&spec, &PoseNoise::default()).unwrap();
+    assert_eq!(traced, plain);
+    assert_eq!(traced.steps.len(), 3);
+    let times: Vec<f64> = trace.frames.iter().map(|f| f.time).collect();
+    assert!(times.windows(2).all(|w| w[0] < w[1]), "times go back");
+    // Every step's pregrasp phase shows up, one after another.
+    let starts = trace
+        .frames
+        .windows(2)
+        .filter(|w| w[0].phase != "pregrasp" && w[1].phase == "pregrasp")
+        .count();
+    assert!(starts >= 2, "{starts} later steps");
+}

@@ -11,7 +11,9 @@
 //! z-drop rate, first-failure-label histogram, wall time, then the failed episodes as
 //! `index:label`) and one per negative control, and
 //! writes the full [`CalibrationReport`] as JSON when `--out` is given. `--replay DIR` writes an
-//! MCAP replay of the first episode of each task × scenario (Foxglove). Evaluation episodes
+//! MCAP replay (Foxglove) of the run's first episode (`--first`, default 0) of each task ×
+//! scenario, every step of it, as `DIR/<task>_<scenario>_<index>.mcap`; so `--first 37
+//! --episodes 1 --replay DIR` replays episode 37. Evaluation episodes
 //! `first..first + episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
 //! `--param` overrides one field of the frozen `EvalParams` (for sensitivity runs), e.g.
 //! `--param finger_force=40`. `--noise MM,DEG` sets the oracle's pose noise (RMS translation in
@@ -19,7 +21,7 @@
 
 use anyhow::{Context, Result, bail};
 use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::{PoseNoise, script_step, workspace};
+use edf_sim::demo::{PoseNoise, workspace};
 use edf_sim::eval::replay::write_replay;
 use edf_sim::eval::{
     CalibrationReport, ControlKind, EvalParams, Evaluator, Trace, calibrate_scenario,
@@ -123,30 +125,19 @@ fn parse() -> Result<Args> {
     Ok(a)
 }
 
-fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path) -> Result<()> {
-    let spec = EpisodeSpec::generate(EpisodeId::try_new(task, scenario, Split::Eval, 0)?)?;
+fn replay(
+    ev: &Evaluator,
+    task: Task,
+    scenario: Scenario,
+    index: u64,
+    noise: &PoseNoise,
+    dir: &std::path::Path,
+) -> Result<()> {
+    let spec = EpisodeSpec::generate(EpisodeId::try_new(task, scenario, Split::Eval, index)?)?;
     let scene = Scene::build(&spec);
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
-    let s = script_step(
-        &spec,
-        &scene,
-        0,
-        ev.gripper(),
-        &PoseNoise::default(),
-        &mut rng,
-    )?;
+    // As the calibration: every step, each placed from the measured in-hand transform.
     let mut trace = Trace::default();
-    // As the calibration: the place pose from the measured in-hand transform.
-    let placed = s.placed_obj;
-    ev.evaluate_step_with(
-        &spec,
-        &scene,
-        0,
-        &s.pick_tcp,
-        &|tcp_obj| placed * tcp_obj.inverse(),
-        Some(&mut trace),
-    )?;
+    ev.oracle_episode_traced(&spec, noise, &mut trace)?;
     let cfg = RenderConfig {
         width: 160,
         height: 120,
@@ -155,7 +146,7 @@ fn replay(ev: &Evaluator, task: Task, scenario: Scenario, dir: &std::path::Path)
     };
     let cloud = CameraRig::ceiling(cfg.width, cfg.height).scene_cloud(&scene, &cfg, &[])?;
     std::fs::create_dir_all(dir)?;
-    let path = dir.join(format!("{task}_{scenario}_0.mcap"));
+    let path = dir.join(format!("{task}_{scenario}_{index}.mcap"));
     write_replay(&path, &scene, &cloud, &trace)?;
     println!("replay: {}", path.display());
     Ok(())
@@ -198,7 +189,7 @@ fn main() -> Result<()> {
             }
             report.scenarios.push(stats);
             if let Some(dir) = &a.replay {
-                replay(&ev, task, scenario, dir)?;
+                replay(&ev, task, scenario, a.first, &noise, dir)?;
             }
         }
     }

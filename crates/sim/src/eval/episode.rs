@@ -481,6 +481,30 @@ impl Evaluator {
         spec: &EpisodeSpec,
         noise: &PoseNoise,
     ) -> Result<EpisodeOutcome, EvalError> {
+        self.oracle_episode_with(spec, noise, None)
+    }
+
+    /// [`Evaluator::oracle_episode`], also recording every step into `trace` (for a replay
+    /// of the whole episode): each step's frames follow the previous step's, their times
+    /// shifted so that the episode's clock runs on.
+    ///
+    /// # Errors
+    /// As [`Evaluator::oracle_episode`].
+    pub fn oracle_episode_traced(
+        &self,
+        spec: &EpisodeSpec,
+        noise: &PoseNoise,
+        trace: &mut Trace,
+    ) -> Result<EpisodeOutcome, EvalError> {
+        self.oracle_episode_with(spec, noise, Some(trace))
+    }
+
+    fn oracle_episode_with(
+        &self,
+        spec: &EpisodeSpec,
+        noise: &PoseNoise,
+        mut trace: Option<&mut Trace>,
+    ) -> Result<EpisodeOutcome, EvalError> {
         if spec.id.task != self.task {
             return Err(EvalError::WrongTask {
                 expected: self.task,
@@ -507,6 +531,7 @@ impl Evaluator {
             // The oracle places from the measured in-hand transform (benchmark.md §3.5:
             // `T_tcp = T_obj_place · T_obj→tcp`), as EDF's oracles did.
             let placed = s.placed_obj;
+            let mut step_trace = Trace::default();
             let (out, poses) = self.run_step(
                 spec,
                 &scene,
@@ -514,8 +539,15 @@ impl Evaluator {
                 k,
                 &s.pick_tcp,
                 &|tcp_obj| placed * tcp_obj.inverse(),
-                None,
+                trace.as_ref().map(|_| &mut step_trace),
             )?;
+            if let Some(t) = trace.as_deref_mut() {
+                let start = t.frames.last().map_or(0.0, |f| f.time + self.params.dt);
+                t.frames.extend(step_trace.frames.into_iter().map(|mut f| {
+                    f.time += start;
+                    f
+                }));
+            }
             let ok = out.success();
             steps.push(out);
             if !ok {
