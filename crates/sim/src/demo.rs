@@ -653,10 +653,7 @@ pub fn script_step(
             }
             let held_at = place_tcp * tcp_obj;
             let mut parts = gripper_world(gripper, &place_tcp, g.closed_opening);
-            parts.extend(obj.geometry.collision.iter().map(|p| Part {
-                shape: p.shape.clone(),
-                pose: held_at * p.pose,
-            }));
+            parts.extend(crate::geometry::placed(&obj.geometry.collision, &held_at));
             // A hung mug's hand must stay `MUG_PLACE_HAND_CLEARANCE` above the table.
             let clear = !matches!(obj.kind, ObjectKind::Mug(_))
                 || crate::geometry::min_z(

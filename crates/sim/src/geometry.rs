@@ -295,6 +295,17 @@ pub fn pose(rotation: UnitQuaternion<f64>, t: Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(t), rotation)
 }
 
+/// The parts moved rigidly by `at` (object frame → `at`'s frame).
+pub fn placed(parts: &[Part], at: &Isometry3<f64>) -> Vec<Part> {
+    parts
+        .iter()
+        .map(|p| Part {
+            shape: p.shape.clone(),
+            pose: at * p.pose,
+        })
+        .collect()
+}
+
 /// Lowest z over all parts placed at `pose` (for resting an object on a surface). Exact for
 /// every shape kind (support point in -z).
 pub fn min_z(parts: &[Part], pose: &Isometry3<f64>) -> f64 {

@@ -1016,15 +1016,10 @@ pub fn mug_can_hang(m: &MugParams, h: &HangerParams) -> bool {
             [1.0, -1.0].iter().any(|&flip| {
                 swings.iter().any(|&swing| {
                     let at = crate::demo::hang_pose(m, &s.a, &s.b, s.radius, ins, flip, swing);
-                    let parts: Vec<Part> = mug
-                        .iter()
-                        .map(|p| Part {
-                            shape: p.shape.clone(),
-                            pose: at * p.pose,
-                        })
-                        .collect();
                     min_z(&mug, &at) >= HANG_TABLE_CLEARANCE
-                        && world.first_hit(&parts).is_ok_and(|hit| hit.is_none())
+                        && world
+                            .first_hit(&crate::geometry::placed(&mug, &at))
+                            .is_ok_and(|hit| hit.is_none())
                 })
             })
         })

@@ -481,14 +481,11 @@ fn object_control_pose(
             UnitQuaternion::identity(),
             Vector3::new(0.0, 0.0, 0.005 * k as f64),
         ) * candidate;
-        let placed: Vec<Part> = parts
-            .iter()
-            .map(|p| Part {
-                shape: p.shape.clone(),
-                pose: lift * p.pose,
-            })
-            .collect();
-        if world.first_hit(&placed).ok()?.is_none() {
+        if world
+            .first_hit(&crate::geometry::placed(parts, &lift))
+            .ok()?
+            .is_none()
+        {
             return Some(lift);
         }
     }
