@@ -238,3 +238,113 @@ impl PersistentQueryDispatcher<ContactManifoldData, ContactData> for GuardedDisp
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parry3d::math::{Rotation, Vector};
+    use parry3d::shape::SharedShape;
+
+    /// A wall stave of the bowl of calibration episode 70 (unseen instances, step 1) and a rim
+    /// stave of its dish, 15 mm apart, as the narrow phase saw them after the release (recorded
+    /// from the evaluator, bowl frame), with the separating direction parry had cached from the
+    /// step before.
+    fn recorded_pair() -> (SharedShape, SharedShape, Pose, Vector) {
+        let v = |x: f32, y: f32, z: f32| Vector::new(x, y, z);
+        let bowl = SharedShape::convex_hull(&[
+            v(0.037750456, 0.037750456, 0.006),
+            v(0.049166545, 0.049166545, 0.0104096485),
+            v(0.036540497, 0.036540497, 0.012026447),
+            v(0.046903983, 0.046903983, 0.015821295),
+            v(0.0204304, 0.049323346, 0.006),
+            v(0.026608743, 0.06423919, 0.0104096485),
+            v(0.019775575, 0.047742464, 0.012026447),
+            v(0.025384253, 0.061283007, 0.015821295),
+        ])
+        .expect("bowl stave");
+        let dish = SharedShape::convex_hull(&[
+            v(-0.01838725, 0.06862215, 0.0),
+            v(-0.022348769, 0.08340674, 0.009382352),
+            v(-0.01838725, 0.06862215, 0.006),
+            v(-0.022348769, 0.08340674, 0.015382352),
+            v(-0.03552144, 0.06152494, 0.0),
+            v(-0.043174505, 0.074780434, 0.009382352),
+            v(-0.03552144, 0.06152494, 0.006),
+            v(-0.043174505, 0.074780434, 0.015382352),
+        ])
+        .expect("dish stave");
+        let pos12 = Pose::from_parts(
+            v(-0.006189794, -0.0071218843, -0.007646959),
+            Rotation::from_xyzw(-0.019053994, -0.00054343557, -0.5827675, 0.81241536),
+        );
+        (bowl, dish, pos12, v(0.24852045, 0.29194185, -0.92358404))
+    }
+
+    /// The recorded pair's manifold by `d`, starting from an empty manifold with or without the
+    /// cached direction.
+    fn manifold(
+        d: &dyn PersistentQueryDispatcher<ContactManifoldData, ContactData>,
+        cached: bool,
+    ) -> ContactManifold<ContactManifoldData, ContactData> {
+        let (bowl, dish, pos12, n) = recorded_pair();
+        let mut m = ContactManifold::new();
+        if cached {
+            m.local_n1 = n;
+        }
+        d.contact_manifold_convex_convex(
+            &pos12,
+            bowl.as_ref(),
+            dish.as_ref(),
+            None,
+            None,
+            0.002,
+            &mut m,
+        )
+        .expect("supported");
+        m
+    }
+
+    #[test]
+    fn the_recorded_pair_is_apart() {
+        let (bowl, dish, pos12, _) = recorded_pair();
+        let d = DefaultQueryDispatcher
+            .distance(&pos12, bowl.as_ref(), dish.as_ref())
+            .expect("supported");
+        assert!(d.distance > 0.01, "{}", d.distance);
+        // Parry's own manifold from scratch sees nothing either.
+        assert!(manifold(&DefaultQueryDispatcher, false).points.is_empty());
+    }
+
+    #[test]
+    fn a_cached_direction_makes_parry_report_a_phantom_contact_and_the_guard_drops_it() {
+        // Without the guard: a 25 mm penetration of shapes 15 mm apart. If parry is fixed, this
+        // assertion fails and the guard can go (its cost: docs/PERFORMANCE.md).
+        let phantom = manifold(&DefaultQueryDispatcher, true);
+        assert!(deepest(&phantom) < -0.02, "{}", deepest(&phantom));
+        let guarded = manifold(&GuardedDispatcher { guard_depth: 0.001 }, true);
+        assert!(guarded.points.is_empty(), "{:?}", guarded.points.len());
+        // Off, the guard changes nothing.
+        let off = manifold(&GuardedDispatcher { guard_depth: 0.0 }, true);
+        assert_eq!(deepest(&off), deepest(&phantom));
+    }
+
+    #[test]
+    fn real_deep_contacts_are_kept_with_their_impulses() {
+        // Two boxes 3 mm into each other: the guard recomputes the manifold, finds the same
+        // depth, and keeps the points (and their warm-start data).
+        let a = SharedShape::cuboid(0.02, 0.02, 0.02);
+        let pos12 = Pose::from_translation(Vector::new(0.0, 0.0, 0.037));
+        let g = GuardedDispatcher { guard_depth: 0.001 };
+        let mut m = ContactManifold::<ContactManifoldData, ContactData>::new();
+        g.contact_manifold_convex_convex(&pos12, a.as_ref(), a.as_ref(), None, None, 0.002, &mut m)
+            .expect("supported");
+        assert!((deepest(&m) + 0.003).abs() < 1e-4, "{}", deepest(&m));
+        for p in &mut m.points {
+            p.data.impulse = 1.5;
+        }
+        g.contact_manifold_convex_convex(&pos12, a.as_ref(), a.as_ref(), None, None, 0.002, &mut m)
+            .expect("supported");
+        assert!((deepest(&m) + 0.003).abs() < 1e-4, "{}", deepest(&m));
+        assert!(m.points.iter().all(|p| p.data.impulse == 1.5));
+    }
+}
