@@ -92,16 +92,10 @@ fn main() {
                         .or_insert(0) += 1;
                 }
             }
-            let parts: Vec<Part> = obj
-                .geometry
-                .collision
-                .iter()
-                .map(|p| Part {
-                    shape: p.shape.clone(),
-                    pose: held * p.pose,
-                })
-                .collect();
-            if let Some(i) = others.first_hit(&parts).expect("hit") {
+            if let Some(i) = others
+                .first_hit(&edf_sim::geometry::placed(&obj.geometry.collision, &held))
+                .expect("hit")
+            {
                 ok = false;
                 *counts
                     .entry(format!("place object -> {}", scene.objects[i].name))

@@ -79,15 +79,8 @@ fn main() {
                         pose: tcp * p.pose,
                     })
                     .collect();
-                let held: Vec<Part> = scene.objects[obj]
-                    .geometry
-                    .collision
-                    .iter()
-                    .map(|p| Part {
-                        shape: p.shape.clone(),
-                        pose: placed * p.pose,
-                    })
-                    .collect();
+                let held =
+                    edf_sim::geometry::placed(&scene.objects[obj].geometry.collision, &placed);
                 let parts: Vec<Part> = g
                     .collision_parts(s.closed_opening)
                     .into_iter()
@@ -128,15 +121,11 @@ fn main() {
                 }
                 let world = StaticWorld::new(&sc, &[]).expect("world");
                 let hits = |fi: &edf_sim::gripper::Finger, pose: &Isometry3<f64>| {
-                    let parts: Vec<Part> = fi
-                        .collision
-                        .iter()
-                        .map(|p| Part {
-                            shape: p.shape.clone(),
-                            pose: pose * p.pose,
-                        })
-                        .collect();
-                    name(world.first_hit(&parts).expect("hit"))
+                    name(
+                        world
+                            .first_hit(&edf_sim::geometry::placed(&fi.collision, pose))
+                            .expect("hit"),
+                    )
                 };
                 let o = f.objects[obj];
                 let tilt = (o.rotation * nalgebra::Vector3::z())

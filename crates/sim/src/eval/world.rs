@@ -2,7 +2,7 @@
 //! and the contact queries the checks need.
 
 use crate::convert;
-use crate::geometry::Part;
+use crate::geometry::{Part, placed};
 use crate::gripper::{Finger, Gripper, GripperLink};
 use crate::scene::Scene;
 use crate::spec::{BodyKind, Role};
@@ -888,26 +888,12 @@ pub(crate) fn held_parts(
     held: Option<(&[Part], &Isometry3<f64>)>,
 ) -> Vec<Part> {
     let to_tcp = g.tcp.inverse();
-    let mut out: Vec<Part> = g
-        .palm_collision
-        .iter()
-        .map(|p| Part {
-            shape: p.shape.clone(),
-            pose: to_tcp * p.pose,
-        })
-        .collect();
+    let mut out = placed(&g.palm_collision, &to_tcp);
     for (k, f) in [&g.left, &g.right].into_iter().enumerate() {
-        let m = to_tcp * finger_local(f, q[k]);
-        out.extend(f.collision.iter().map(|p| Part {
-            shape: p.shape.clone(),
-            pose: m * p.pose,
-        }));
+        out.extend(placed(&f.collision, &(to_tcp * finger_local(f, q[k]))));
     }
     if let Some((parts, tcp_obj)) = held {
-        out.extend(parts.iter().map(|p| Part {
-            shape: p.shape.clone(),
-            pose: tcp_obj * p.pose,
-        }));
+        out.extend(placed(parts, tcp_obj));
     }
     out
 }
