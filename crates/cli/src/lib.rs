@@ -19,6 +19,7 @@
 //! each model, and gives the same result as an uninterrupted run with the same seed.
 
 pub mod checkpoint;
+pub mod diagnose;
 pub mod eval;
 pub mod plot;
 pub mod run;

@@ -4,6 +4,7 @@
 //! edf train  [--task mug-on-hanger] [--preset cpu] [--out DIR] [--seed N] …
 //! edf eval   [--task …] [--scenario default|…|all] [--episodes N] [--run DIR] …
 //! edf export --run DIR --out DIR
+//! edf diagnose recall --run DIR | edf diagnose selection --eval DIR
 //! ```
 
 use clap::{Parser, Subcommand};
@@ -27,6 +28,8 @@ enum Command {
     Eval(edf_cli::eval::EvalArgs),
     /// Copy a run's models with their parameters only (no optimizer state), for shipping.
     Export(edf_cli::train::ExportArgs),
+    /// Measure why a trained policy misses: recall at demonstrated poses, sample selection.
+    Diagnose(edf_cli::diagnose::DiagnoseArgs),
 }
 
 /// `mi_option_purge_delay` in mimalloc's `mi_option_e` (v2 and v3).
@@ -57,6 +60,7 @@ fn main() {
         Command::Train(a) => edf_cli::train::run(&a),
         Command::Eval(a) => edf_cli::eval::run(&a),
         Command::Export(a) => edf_cli::train::export_run(&a),
+        Command::Diagnose(a) => edf_cli::diagnose::run(&a),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");

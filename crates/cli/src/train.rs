@@ -22,7 +22,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use edf_data::{Dataset, DatasetMeta, StepKind};
 use edf_model::train::{MANIFEST, TrainEvent};
-use edf_model::{ModelConfig, TrainConfig, Trainer, TrainingExample};
+use edf_model::{LrSchedule, ModelConfig, TimeSampling, TrainConfig, Trainer, TrainingExample};
 use edf_sim::demo::episode_demos;
 use edf_sim::gripper::Gripper;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
@@ -30,7 +30,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::checkpoint::read_manifest;
 use crate::plot::{PlotSpec, Series, line_plot, moving_average};
-use crate::run::{ModelId, PresetName, RunDir, RunInfo, write_atomic};
+use crate::run::{ModelId, PresetName, Role, RunDir, RunInfo, Stage, write_atomic};
 
 /// Arguments of `edf train`.
 #[derive(Debug, Clone, clap::Args)]
@@ -151,7 +151,44 @@ pub fn model_configs(
     t.checkpoint_every = checkpoint_every;
     t.adam.lr = info.lr;
     (t.alpha_drop, t.proj_drop) = default_dropout(info.preset);
+    if id.role.resolution().is_some() {
+        t.contact_radius_m = sim_contact_radius_m(info.task, id.stage);
+    }
+    (t.lr_schedule, t.time_sampling) = default_schedule(info.preset, id.role);
     (m, t)
+}
+
+/// Contact radius of the diffusion origins in metres (method.md §2.3): the reference's
+/// simulation values (method.md §3.6), pick 5 cm, place 3 cm for the mug, 5 cm for the bottle;
+/// the bowl, which has no simulated reference, places with the mug's 3 cm.
+pub fn sim_contact_radius_m(task: SimTask, stage: Stage) -> f64 {
+    match (stage, task) {
+        (Stage::Pick, _) | (Stage::Place, SimTask::BottlesOnShelf) => 0.05,
+        (Stage::Place, SimTask::MugOnHanger | SimTask::BowlsOnDishes) => 0.03,
+    }
+}
+
+/// The learning-rate schedule and the draw of diffusion times of a score model. The
+/// reference preset keeps the reference's constant rate and uniform times. The cpu preset's
+/// 500 steps at 5e-3 warm up over 25 steps and decay to 5 % of the rate on a half cosine, so
+/// the last steps refine the weights rather than jitter at the full rate; its high-resolution
+/// models draw their times log-uniformly, with the density the sampler's log-spaced schedule
+/// visits them (docs/PERFORMANCE.md, "Training recipe").
+pub fn default_schedule(preset: PresetName, role: Role) -> (LrSchedule, TimeSampling) {
+    match preset {
+        PresetName::Reference => (LrSchedule::Constant, TimeSampling::Uniform),
+        PresetName::Cpu => (
+            LrSchedule::WarmupCosine {
+                warmup: 25,
+                final_ratio: 0.05,
+            },
+            if role == Role::High {
+                TimeSampling::LogUniform
+            } else {
+                TimeSampling::Uniform
+            },
+        ),
+    }
 }
 
 /// A model's training seed: the run's seed mixed with the model's name (FNV-1a), so models
@@ -444,18 +481,28 @@ fn check_dataset(ds: &Dataset, info: &RunInfo, path: &Path) -> Result<()> {
 
 /// Scripted, physics-filtered demonstrations of the task's default scenario (demo split).
 pub fn generate_dataset(info: &RunInfo, quiet: bool) -> Result<Dataset> {
+    generate_episodes(info, 0..info.demos, quiet)
+}
+
+/// [`generate_dataset`] for the demo-split episodes `episodes` (those from `info.demos` on
+/// are demonstrations the run never trained on).
+pub fn generate_episodes(
+    info: &RunInfo,
+    episodes: std::ops::Range<u64>,
+    quiet: bool,
+) -> Result<Dataset> {
     let gripper = Gripper::franka();
     let cfg = info.demo_config();
     let bar = if quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(info.demos)
+        ProgressBar::new(episodes.end.saturating_sub(episodes.start))
     };
     bar.set_style(style(
         "demos      [{bar:30}] {pos}/{len} {elapsed} eta {eta}",
     ));
     let mut demos = Vec::new();
-    for i in 0..info.demos {
+    for i in episodes {
         let id = EpisodeId::try_new(info.task, Scenario::Default, Split::Demo, i)?;
         let spec = EpisodeSpec::generate(id)?;
         let d = episode_demos(&spec, &gripper, &cfg)
@@ -476,8 +523,8 @@ pub fn generate_dataset(info: &RunInfo, quiet: bool) -> Result<Dataset> {
 /// The training examples of one stage, preprocessed for `cfg`.
 pub fn examples(ds: &Dataset, id: ModelId, cfg: &ModelConfig) -> Result<Vec<TrainingExample>> {
     let kind = match id.stage {
-        crate::run::Stage::Pick => StepKind::Pick,
-        crate::run::Stage::Place => StepKind::Place,
+        Stage::Pick => StepKind::Pick,
+        Stage::Place => StepKind::Place,
     };
     ds.demos
         .iter()
@@ -760,4 +807,69 @@ pub fn export_run(args: &ExportArgs) -> Result<()> {
         bytes as f64 / 1e6
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn place_models_use_the_reference_simulation_contact_radius_and_the_cpu_recipe() {
+        let info = |task, preset| RunInfo {
+            task,
+            preset,
+            seed: 0,
+            demos: 10,
+            score_steps: 500,
+            critic_steps: 250,
+            camera: crate::run::default_camera(),
+            lr: default_lr(preset),
+        };
+        let radius = |task, stage, role| {
+            model_configs(&info(task, PresetName::Cpu), ModelId { stage, role }, 0)
+                .1
+                .contact_radius_m
+        };
+        assert_eq!(radius(SimTask::MugOnHanger, Stage::Pick, Role::High), 0.05);
+        assert_eq!(radius(SimTask::MugOnHanger, Stage::Place, Role::Low), 0.03);
+        assert_eq!(
+            radius(SimTask::BowlsOnDishes, Stage::Place, Role::High),
+            0.03
+        );
+        assert_eq!(
+            radius(SimTask::BottlesOnShelf, Stage::Place, Role::High),
+            0.05
+        );
+        // The critic keeps the critic preset's radius.
+        assert_eq!(
+            radius(SimTask::MugOnHanger, Stage::Place, Role::Critic),
+            TrainConfig::critic(1, 0).contact_radius_m
+        );
+        let cfg = |preset, role| {
+            model_configs(
+                &info(SimTask::MugOnHanger, preset),
+                ModelId {
+                    stage: Stage::Place,
+                    role,
+                },
+                0,
+            )
+            .1
+        };
+        let hi = cfg(PresetName::Cpu, Role::High);
+        assert_eq!(hi.time_sampling, TimeSampling::LogUniform);
+        assert!(matches!(
+            hi.lr_schedule,
+            LrSchedule::WarmupCosine { warmup: 25, .. }
+        ));
+        assert_eq!(
+            cfg(PresetName::Cpu, Role::Low).time_sampling,
+            TimeSampling::Uniform
+        );
+        let reference = cfg(PresetName::Reference, Role::High);
+        assert_eq!(
+            (reference.lr_schedule, reference.time_sampling),
+            (LrSchedule::Constant, TimeSampling::Uniform)
+        );
+    }
 }

@@ -106,6 +106,52 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
     .unwrap();
     assert_eq!(json["scenarios"][0]["episodes"], 1, "{json}");
 
+    // The diagnoses run on the tiny run: recall on its demonstration and one held-out one,
+    // selection on an episode whose pick is the oracle's (so that a place is sampled).
+    let rows = edf_cli::diagnose::recall(&edf_cli::diagnose::RecallArgs {
+        run: out.clone(),
+        held_out: 1,
+        steps: 2,
+        dtau: 0.02,
+        out: None,
+        seed: 0,
+    })
+    .expect("recall on the tiny run");
+    assert_eq!(rows.len(), 8, "4 score models × (1 train + 1 held-out)");
+    assert!(rows.iter().any(|r| r.set == "held-out" && r.episode == 1));
+    for r in &rows {
+        assert!(
+            r.tcp_mm.is_finite() && r.tcp_deg.is_finite() && r.small_t_loss.is_finite(),
+            "{r:?}"
+        );
+        assert!(r.contact_mm >= 0.0, "{r:?}");
+    }
+    let scripted = dir.path().join("report-scripted");
+    edf_cli::eval::run(&edf_cli::eval::EvalArgs {
+        run: Some(RunDir::new(&out).root().to_owned()),
+        out: Some(scripted.clone()),
+        episodes: 1,
+        langevin_steps: Some(2),
+        place_samples: 3,
+        drop_lowest: Some(1),
+        drop_highest: Some(1),
+        scripted_pick: true,
+        no_mcap: true,
+        no_png: true,
+        quiet: true,
+        ..edf_cli::eval::EvalArgs::defaults()
+    })
+    .expect("one evaluation episode with the oracle's pick");
+    let sel = edf_cli::diagnose::selection(&edf_cli::diagnose::SelectionArgs {
+        eval: scripted,
+        out: None,
+        seed: 0,
+    })
+    .expect("selection on the scripted-pick episode");
+    assert_eq!(sel.len(), 1);
+    assert_eq!(sel[0].sample_mm.len(), 3);
+    assert!(sel[0].passing <= 3 && sel[0].critic_mm >= 0.0);
+
     // Training longer continues the run; step counts never shrink.
     let mut longer = args(&out);
     longer.steps = Some(2);

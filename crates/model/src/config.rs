@@ -276,9 +276,10 @@ impl ModelConfig {
     /// * `Cpu`: the same method and scales with every width shrunk: features
     ///   `16x0e+8x1e+4x2e`, embeddings `8/4/2` and `16/8/4`, 2 heads, radial MLPs
     ///   `[16, 16]`/`[32, 16]` wide, time embedding `[32, 32, 16]`, length encoding 16, 8 averaged
-    ///   vectors in the head, feed-forward multiplier 2; place queries FPS 0.05 of the grasp
-    ///   cloud. These widths were chosen to make a training step take well under a second on a
-    ///   2-core CPU for ~10³-point scenes; they were not tuned for accuracy.
+    ///   vectors in the head, feed-forward multiplier 2; place queries FPS 0.03 of the grasp
+    ///   cloud (the reference simulation's ratio, method.md §3.6). These widths were chosen to
+    ///   make a training step take well under a second on a 2-core CPU for ~10³-point scenes;
+    ///   they were not tuned for accuracy.
     pub fn preset(preset: Preset, task: Task, resolution: Resolution) -> Self {
         let cpu = preset == Preset::Cpu;
         let (f0, f1, f2) = if cpu { (16, 8, 4) } else { (64, 32, 16) };
@@ -356,7 +357,7 @@ impl ModelConfig {
                         min: [-30.0, -30.0, 8.0 - REFERENCE_HAND_TO_TCP_CM],
                         max: [30.0, 30.0, 100.0 - REFERENCE_HAND_TO_TCP_CM],
                     }),
-                    fps_ratio: if cpu { 0.05 } else { 0.1 },
+                    fps_ratio: if cpu { 0.03 } else { 0.1 },
                     encoder: EncoderConfig {
                         pool_ratio: gpool,
                         radius: gr.iter().map(|&r| Some(r)).collect(),
@@ -716,6 +717,97 @@ pub struct TrainConfig {
     /// (the reference's `proj_drop`, 0.1); 0 disables it. Absent in older checkpoints: 0.
     #[serde(default)]
     pub proj_drop: f64,
+    /// How each step's diffusion time is drawn within an interval. Absent in older
+    /// checkpoints: uniform, the reference's.
+    #[serde(default)]
+    pub time_sampling: TimeSampling,
+    /// The learning-rate schedule over the `steps` steps. Absent in older checkpoints:
+    /// constant, the reference's.
+    #[serde(default)]
+    pub lr_schedule: LrSchedule,
+}
+
+/// How a training step draws its diffusion time `t` in an interval `[t_min, t_max]`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeSampling {
+    /// `t ~ U(t_min, t_max)` (the reference, method.md §2.8).
+    #[default]
+    Uniform,
+    /// `ln t ~ U(ln t_min, ln t_max)`: the density the sampler's log-spaced schedule visits
+    /// the interval with (method.md §2.7), so the small times the last Langevin steps run at
+    /// are trained as often as they are used. Over `[0.003, 0.03]` half the draws fall below
+    /// 0.0095, against a quarter for the uniform draw.
+    LogUniform,
+}
+
+impl TimeSampling {
+    /// Draws `t` in `[t_min, t_max)` (exactly `t_min` when the interval is a point).
+    pub fn draw(self, t_max: f64, t_min: f64, rng: &mut impl rand::Rng) -> f64 {
+        if t_max <= t_min {
+            return t_min;
+        }
+        match self {
+            Self::Uniform => rng.random_range(t_min..t_max),
+            Self::LogUniform => rng
+                .random_range(t_min.ln()..t_max.ln())
+                .exp()
+                .clamp(t_min, t_max),
+        }
+    }
+}
+
+/// The learning rate of step `k` of `n` as a multiple of [`AdamConfig::lr`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The same rate at every step (the reference).
+    #[default]
+    Constant,
+    /// A linear warm-up from `1/(warmup+1)` of the rate over the first `warmup` steps, then a
+    /// half-cosine decay from the full rate at step `warmup` to `final_ratio` of it at the last
+    /// step, so the last steps fine-tune the weights instead of jittering at the full rate.
+    WarmupCosine {
+        /// Warm-up steps.
+        warmup: u64,
+        /// The rate at the last step as a fraction of the full rate, in `[0, 1]`.
+        final_ratio: f64,
+    },
+}
+
+impl LrSchedule {
+    /// The multiplier of step `k` (0-based) of `n` steps.
+    pub fn factor(self, k: u64, n: u64) -> f64 {
+        match self {
+            Self::Constant => 1.0,
+            Self::WarmupCosine {
+                warmup,
+                final_ratio,
+            } => {
+                if k < warmup {
+                    return (k + 1) as f64 / (warmup + 1) as f64;
+                }
+                let span = n.saturating_sub(1).saturating_sub(warmup);
+                if span == 0 {
+                    return 1.0;
+                }
+                let u = ((k - warmup) as f64 / span as f64).min(1.0);
+                final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + (std::f64::consts::PI * u).cos())
+            }
+        }
+    }
+
+    fn validate(self) -> Result<(), crate::TrainError> {
+        if let Self::WarmupCosine { final_ratio, .. } = self
+            && !(0.0..=1.0).contains(&final_ratio)
+        {
+            return Err(crate::TrainError::Config {
+                field: "lr_schedule.final_ratio".into(),
+                expected: "a fraction of the learning rate in [0, 1]".into(),
+            });
+        }
+        Ok(())
+    }
 }
 
 impl TrainConfig {
@@ -738,6 +830,8 @@ impl TrainConfig {
             checkpoint_every: 0,
             alpha_drop: 0.1,
             proj_drop: 0.1,
+            time_sampling: TimeSampling::Uniform,
+            lr_schedule: LrSchedule::Constant,
         }
     }
 
@@ -801,6 +895,6 @@ impl TrainConfig {
                 return bad(field, "a dropout rate in [0, 1)");
             }
         }
-        Ok(())
+        self.lr_schedule.validate()
     }
 }

@@ -66,9 +66,9 @@ pub mod preprocess;
 pub mod train;
 
 pub use config::{
-    AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, ModelConfig, ModelKind,
-    OrbitalLever, PreprocessConfig, Preset, QueryConfig, REFERENCE_HAND_TO_TCP_CM, Resolution,
-    SceneKeypointConfig, Task, TimeEmbeddingConfig, TrainConfig,
+    AdamConfig, BoxBounds, EncoderConfig, FieldConfig, HeadConfig, LrSchedule, ModelConfig,
+    ModelKind, OrbitalLever, PreprocessConfig, Preset, QueryConfig, REFERENCE_HAND_TO_TCP_CM,
+    Resolution, SceneKeypointConfig, Task, TimeEmbeddingConfig, TimeSampling, TrainConfig,
 };
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};

@@ -288,6 +288,7 @@ impl Adam {
         &mut self,
         grads: &candle_core::backprop::GradStore,
         step: u64,
+        lr: f64,
     ) -> Result<(), TrainError> {
         let mut gs = Vec::with_capacity(self.vars.len());
         for (name, var) in &self.vars {
@@ -324,7 +325,7 @@ impl Adam {
                 &self.v[k]
             };
             let denom = ((second.sqrt()? / bc2.sqrt())? + c.eps)?;
-            let upd = ((&self.m[k] / denom)? * (c.lr / bc1))?;
+            let upd = ((&self.m[k] / denom)? * (lr / bc1))?;
             self.vars[k].1.set(&(theta - upd)?)?;
         }
         Ok(())
@@ -415,108 +416,7 @@ impl Trainer {
         step: u64,
         training: bool,
     ) -> Result<(Tensor, StepLoss), TrainError> {
-        let drop = if training {
-            Dropout::new(self.cfg.alpha_drop, self.cfg.proj_drop)?
-        } else {
-            Dropout::new(0.0, 0.0)?
-        };
-        // The masks come from their own stream, so runs without dropout draw exactly as before.
-        let mut drop_rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
-        drop_rng.set_stream((1u64 << 62) + step);
-        let (encoder_seed, field_seed): (u64, u64) = (drop_rng.random(), drop_rng.random());
-        if ex.targets.is_empty() {
-            return Err(TrainError::NoTarget {
-                demo: ex.name.clone(),
-            });
-        }
-        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
-        rng.set_stream(step);
-        let mcfg = self.model.config();
-        let radius = self.cfg.contact_radius_m * mcfg.preprocess.unit_per_metre;
-        let counts: Vec<Vec<usize>> = ex
-            .targets
-            .iter()
-            .map(|g| contact_counts(&ex.scene, &ex.grasp, g, radius))
-            .collect();
-        let kernel = self.model.kernel();
-        let (scene, grasp) = with_dropout(drop, encoder_seed, || {
-            let scene = self.model.encode_scene(&ex.scene, &mut rng)?;
-            let grasp = self.model.encode_grasp(&ex.grasp, &mut rng)?;
-            Ok::<_, TrainError>((scene, grasp))
-        })?;
-        let mut ang_terms = Vec::new();
-        let mut lin_terms = Vec::new();
-        let mut residuals: Vec<[f64; 6]> = Vec::new();
-        let mut critic_terms = Vec::new();
-        for &[t_max, t_min] in &self.cfg.time_intervals {
-            let t = if t_max > t_min {
-                rng.random_range(t_min..t_max)
-            } else {
-                t_min
-            };
-            let at = kernel.at(t)?;
-            let sampler = at.sampler();
-            let mut poses = Vec::with_capacity(self.cfg.n_origins);
-            let mut targets = Vec::with_capacity(self.cfg.n_origins);
-            for (j, n) in target_draws(ex.targets.len(), self.cfg.n_origins, &mut rng) {
-                let origins = sample_origins(ex, &counts[j], n, radius, &mut rng)
-                    .map_err(|e| name_target(e, ex, j))?;
-                for x in &origins {
-                    let (g, s) = sampler.diffuse(&at, &ex.targets[j], x, &mut rng)?;
-                    let d: Twist = kernel.to_dimensionless(t, &s)?;
-                    poses.push(g);
-                    let d = d.to_rot_first();
-                    targets.push(std::array::from_fn::<f64, 6, _>(|k| d[k]));
-                }
-            }
-            match mcfg.kind {
-                crate::config::ModelKind::Score => {
-                    let seed = field_seed ^ ang_terms.len() as u64;
-                    let pred =
-                        with_dropout(drop, seed, || self.model.scores(&scene, &grasp, &poses, t))?;
-                    let flat: Vec<f64> = targets.iter().flatten().copied().collect();
-                    let target = Tensor::from_vec(flat, (poses.len(), 6), pred.device())?
-                        .to_dtype(pred.dtype())?;
-                    let diff = (pred - target)?.sqr()?;
-                    ang_terms.push(diff.narrow(1, 0, 3)?.sum(1)?);
-                    lin_terms.push(diff.narrow(1, 3, 3)?.sum(1)?);
-                }
-                crate::config::ModelKind::Critic { fd_step } => {
-                    // No dropout in the energy passes: the residual pass and the gradient pass
-                    // must see the same function (the encoders above do drop).
-                    let (r, g) = self
-                        .model
-                        .critic_loss_terms(&scene, &grasp, &poses, &targets, t, fd_step)?;
-                    residuals.extend(r);
-                    critic_terms.push(g);
-                }
-            }
-        }
-        let f = |x: &Tensor| -> Result<f64, TrainError> {
-            Ok(x.to_dtype(DType::F64)?.to_scalar::<f64>()?)
-        };
-        if critic_terms.is_empty() {
-            let ang = Tensor::cat(&ang_terms, 0)?.mean_all()?;
-            let lin = Tensor::cat(&lin_terms, 0)?.mean_all()?;
-            let loss = (&ang + &lin)?;
-            let parts = StepLoss {
-                loss: f(&loss)?,
-                angular: f(&ang)?,
-                linear: f(&lin)?,
-            };
-            return Ok((loss, parts));
-        }
-        let n = residuals.len() as f64;
-        let sq = |r: &[f64]| r.iter().map(|x| x * x).sum::<f64>();
-        let angular = residuals.iter().map(|r| sq(&r[..3])).sum::<f64>() / n;
-        let linear = residuals.iter().map(|r| sq(&r[3..])).sum::<f64>() / n;
-        let total = (Tensor::stack(&critic_terms, 0)?.sum_all()? / n)?;
-        let parts = StepLoss {
-            loss: angular + linear,
-            angular,
-            linear,
-        };
-        Ok((total, parts))
+        dsm_loss(&self.model, &self.cfg, ex, step, training)
     }
 
     /// The loss on `ex` with the random draws (times, origins, noise, FPS starts) of step
@@ -536,7 +436,8 @@ impl Trainer {
             });
         }
         let grads = loss.backward()?;
-        self.adam.step(&grads, self.step)?;
+        let lr = self.cfg.adam.lr * self.cfg.lr_schedule.factor(self.step, self.cfg.steps);
+        self.adam.step(&grads, self.step, lr)?;
         self.step += 1;
         Ok(parts)
     }
@@ -675,4 +576,128 @@ impl Trainer {
         tr.step = m.step;
         Ok(tr)
     }
+}
+
+/// The denoising score-matching loss of `model` on `ex` with the random draws of step `stream`
+/// under `cfg` (times, origins, noise), without dropout and without updating anything: what
+/// [`Trainer::evaluate`] computes, for a model loaded without its optimizer (an exported
+/// checkpoint), and with any time intervals (for example only the smallest times,
+/// `edf diagnose recall`).
+///
+/// # Errors
+/// [`TrainError`] for a bad configuration, a demonstration without targets or contact, or a
+/// failing forward pass.
+pub fn evaluate_loss(
+    model: &EdfModel,
+    cfg: &TrainConfig,
+    ex: &TrainingExample,
+    stream: u64,
+) -> Result<StepLoss, TrainError> {
+    cfg.validate()?;
+    Ok(dsm_loss(model, cfg, ex, stream, false)?.1)
+}
+
+/// The loss of step `step` (see [`Trainer::loss`]).
+fn dsm_loss(
+    model: &EdfModel,
+    cfg: &TrainConfig,
+    ex: &TrainingExample,
+    step: u64,
+    training: bool,
+) -> Result<(Tensor, StepLoss), TrainError> {
+    let drop = if training {
+        Dropout::new(cfg.alpha_drop, cfg.proj_drop)?
+    } else {
+        Dropout::new(0.0, 0.0)?
+    };
+    // The masks come from their own stream, so runs without dropout draw exactly as before.
+    let mut drop_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    drop_rng.set_stream((1u64 << 62) + step);
+    let (encoder_seed, field_seed): (u64, u64) = (drop_rng.random(), drop_rng.random());
+    if ex.targets.is_empty() {
+        return Err(TrainError::NoTarget {
+            demo: ex.name.clone(),
+        });
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    rng.set_stream(step);
+    let mcfg = model.config();
+    let radius = cfg.contact_radius_m * mcfg.preprocess.unit_per_metre;
+    let counts: Vec<Vec<usize>> = ex
+        .targets
+        .iter()
+        .map(|g| contact_counts(&ex.scene, &ex.grasp, g, radius))
+        .collect();
+    let kernel = model.kernel();
+    let (scene, grasp) = with_dropout(drop, encoder_seed, || {
+        let scene = model.encode_scene(&ex.scene, &mut rng)?;
+        let grasp = model.encode_grasp(&ex.grasp, &mut rng)?;
+        Ok::<_, TrainError>((scene, grasp))
+    })?;
+    let mut ang_terms = Vec::new();
+    let mut lin_terms = Vec::new();
+    let mut residuals: Vec<[f64; 6]> = Vec::new();
+    let mut critic_terms = Vec::new();
+    for &[t_max, t_min] in &cfg.time_intervals {
+        let t = cfg.time_sampling.draw(t_max, t_min, &mut rng);
+        let at = kernel.at(t)?;
+        let sampler = at.sampler();
+        let mut poses = Vec::with_capacity(cfg.n_origins);
+        let mut targets = Vec::with_capacity(cfg.n_origins);
+        for (j, n) in target_draws(ex.targets.len(), cfg.n_origins, &mut rng) {
+            let origins = sample_origins(ex, &counts[j], n, radius, &mut rng)
+                .map_err(|e| name_target(e, ex, j))?;
+            for x in &origins {
+                let (g, s) = sampler.diffuse(&at, &ex.targets[j], x, &mut rng)?;
+                let d: Twist = kernel.to_dimensionless(t, &s)?;
+                poses.push(g);
+                let d = d.to_rot_first();
+                targets.push(std::array::from_fn::<f64, 6, _>(|k| d[k]));
+            }
+        }
+        match mcfg.kind {
+            crate::config::ModelKind::Score => {
+                let seed = field_seed ^ ang_terms.len() as u64;
+                let pred = with_dropout(drop, seed, || model.scores(&scene, &grasp, &poses, t))?;
+                let flat: Vec<f64> = targets.iter().flatten().copied().collect();
+                let target = Tensor::from_vec(flat, (poses.len(), 6), pred.device())?
+                    .to_dtype(pred.dtype())?;
+                let diff = (pred - target)?.sqr()?;
+                ang_terms.push(diff.narrow(1, 0, 3)?.sum(1)?);
+                lin_terms.push(diff.narrow(1, 3, 3)?.sum(1)?);
+            }
+            crate::config::ModelKind::Critic { fd_step } => {
+                // No dropout in the energy passes: the residual pass and the gradient pass
+                // must see the same function (the encoders above do drop).
+                let (r, g) =
+                    model.critic_loss_terms(&scene, &grasp, &poses, &targets, t, fd_step)?;
+                residuals.extend(r);
+                critic_terms.push(g);
+            }
+        }
+    }
+    let f =
+        |x: &Tensor| -> Result<f64, TrainError> { Ok(x.to_dtype(DType::F64)?.to_scalar::<f64>()?) };
+    if critic_terms.is_empty() {
+        let ang = Tensor::cat(&ang_terms, 0)?.mean_all()?;
+        let lin = Tensor::cat(&lin_terms, 0)?.mean_all()?;
+        let loss = (&ang + &lin)?;
+        let parts = StepLoss {
+            loss: f(&loss)?,
+            angular: f(&ang)?,
+            linear: f(&lin)?,
+        };
+        return Ok((loss, parts));
+    }
+    let n = residuals.len() as f64;
+    let sq = |r: &[f64]| r.iter().map(|x| x * x).sum::<f64>();
+    let angular = residuals.iter().map(|r| sq(&r[..3])).sum::<f64>() / n;
+    let linear = residuals.iter().map(|r| sq(&r[3..])).sum::<f64>() / n;
+    let total = (Tensor::stack(&critic_terms, 0)?.sum_all()? / n)?;
+    let parts = StepLoss {
+        loss: angular + linear,
+        angular,
+        linear,
+    };
+    Ok((total, parts))
 }

@@ -146,3 +146,66 @@ fn training_presets_have_the_intervals_of_method_section_2_8() {
         assert!(c.adam.amsgrad);
     }
 }
+
+#[test]
+fn the_learning_rate_schedule_warms_up_then_decays_on_a_half_cosine() {
+    use edf_model::{LrSchedule, TrainConfig};
+    assert_eq!(LrSchedule::Constant.factor(0, 10), 1.0);
+    assert_eq!(LrSchedule::Constant.factor(9, 10), 1.0);
+    let s = LrSchedule::WarmupCosine {
+        warmup: 4,
+        final_ratio: 0.1,
+    };
+    let f: Vec<f64> = (0..15).map(|k| s.factor(k, 15)).collect();
+    // Linear warm-up 1/5 … 4/5, the full rate at step 4, the final ratio at the last step.
+    for (k, want) in [(0, 0.2), (1, 0.4), (3, 0.8), (4, 1.0), (14, 0.1)] {
+        assert!(
+            (f[k] - want).abs() < 1e-12,
+            "step {k}: {} (want {want})",
+            f[k]
+        );
+    }
+    // Half way through the decay: the mean of the full and the final rate.
+    assert!(
+        (s.factor(9, 15) - 0.55).abs() < 1e-12,
+        "{}",
+        s.factor(9, 15)
+    );
+    assert!(f[4..].windows(2).all(|w| w[1] < w[0]), "decays: {f:?}");
+    // Older manifests read as constant; a ratio above 1 is refused, naming the field.
+    let mut c = TrainConfig::sim(Resolution::High, 15, 0);
+    assert_eq!(c.lr_schedule, LrSchedule::Constant);
+    let mut json = serde_json::to_value(&c).unwrap();
+    json.as_object_mut().unwrap().remove("lr_schedule");
+    json.as_object_mut().unwrap().remove("time_sampling");
+    let back: TrainConfig = serde_json::from_value(json).unwrap();
+    assert_eq!(back, c);
+    c.lr_schedule = LrSchedule::WarmupCosine {
+        warmup: 1,
+        final_ratio: 1.5,
+    };
+    let err = c.validate().unwrap_err().to_string();
+    assert!(err.contains("lr_schedule.final_ratio"), "{err}");
+}
+
+#[test]
+fn log_uniform_times_fill_the_small_end_of_an_interval() {
+    use edf_model::TimeSampling;
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let n = 20_000;
+    let below = |s: TimeSampling, rng: &mut rand_chacha::ChaCha8Rng| {
+        (0..n)
+            .map(|_| s.draw(0.03, 0.003, rng))
+            .inspect(|t| assert!((0.003..=0.03).contains(t), "{t}"))
+            .filter(|t| *t < 0.03f64.sqrt() * 0.003f64.sqrt())
+            .count() as f64
+            / n as f64
+    };
+    // Below the geometric mean: half of the log-uniform draws, a fifth or so of the uniform.
+    let log = below(TimeSampling::LogUniform, &mut rng);
+    let uni = below(TimeSampling::Uniform, &mut rng);
+    assert!((log - 0.5).abs() < 0.02, "{log}");
+    assert!((uni - (0.0095 - 0.003) / 0.027).abs() < 0.02, "{uni}");
+    assert_eq!(TimeSampling::LogUniform.draw(0.03, 0.03, &mut rng), 0.03);
+}

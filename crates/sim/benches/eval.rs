@@ -2,7 +2,7 @@
 //! thread (the calibration runs many of these in parallel with rayon).
 
 use criterion::{Criterion, criterion_main};
-use edf_sim::demo::{PoseNoise, script_step};
+use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
@@ -25,7 +25,7 @@ fn bench(c: &mut Criterion) {
             &scene,
             0,
             ev.gripper(),
-            &PoseNoise::default(),
+            &DemoNoise::default(),
             &mut rng,
         )
         .unwrap();

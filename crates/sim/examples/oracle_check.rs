@@ -3,7 +3,7 @@
 //!
 //! `cargo run --release -p edf-sim --example oracle_check -- [EPISODES]`
 
-use edf_sim::demo::{PoseNoise, script_step};
+use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::gripper::Gripper;
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
@@ -26,7 +26,7 @@ fn main() {
                 let mut rng = spec.id.pose_rng();
                 for k in 0..spec.steps.len() {
                     total += 1;
-                    match script_step(&spec, &scene, k, &g, &PoseNoise::default(), &mut rng) {
+                    match script_step(&spec, &scene, k, &g, &DemoNoise::default(), &mut rng) {
                         Ok(s) => {
                             ok += 1;
                             let place = s.place_mode.trim_end_matches(char::is_numeric).to_owned();

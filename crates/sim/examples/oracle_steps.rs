@@ -8,7 +8,7 @@
 
 mod common;
 
-use edf_sim::demo::PoseNoise;
+use edf_sim::demo::DemoNoise;
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, ObjectKind, Split};
@@ -74,7 +74,7 @@ fn main() {
                     .expect("spec");
             let scene = Scene::build(&spec);
             let out = ev
-                .oracle_episode(&spec, &PoseNoise::default())
+                .oracle_episode(&spec, &DemoNoise::default())
                 .expect("eval");
             let mut s = format!("ep {i}: {}\n", out.failure_label().unwrap_or("ok"));
             for (k, st) in spec.steps.iter().enumerate() {

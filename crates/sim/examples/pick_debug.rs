@@ -10,7 +10,7 @@
 
 mod common;
 
-use edf_sim::demo::{PoseNoise, script_step};
+use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::eval::{EvalParams, Evaluator, Trace};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Split};
@@ -37,7 +37,7 @@ fn main() {
             &scene,
             0,
             ev.gripper(),
-            &PoseNoise::default(),
+            &DemoNoise::default(),
             &mut rng,
         ) {
             Ok(s) => s,

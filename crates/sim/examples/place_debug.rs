@@ -10,7 +10,7 @@
 mod common;
 
 use edf_sim::collide::StaticWorld;
-use edf_sim::demo::{PoseNoise, script_step};
+use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::geometry::Part;
 use edf_sim::scene::Scene;
@@ -31,7 +31,7 @@ fn main() {
     rng.set_word_pos(1 << 40);
     let g = ev.gripper();
     for k in 0..=want.min(spec.steps.len() - 1) {
-        let s = match script_step(&spec, &scene, k, g, &PoseNoise::default(), &mut rng) {
+        let s = match script_step(&spec, &scene, k, g, &DemoNoise::default(), &mut rng) {
             Ok(s) => s,
             Err(e) => {
                 println!("step {k}: oracle: {e}");

@@ -7,7 +7,7 @@
 
 use anyhow::{Context, Result};
 use edf_sim::camera::{CameraRig, RayScene, RenderConfig};
-use edf_sim::demo::{GRIPPER_LABEL, PoseNoise, script_step};
+use edf_sim::demo::{DemoNoise, GRIPPER_LABEL, script_step};
 use edf_sim::gripper::Gripper;
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split};
@@ -32,7 +32,7 @@ fn main() -> Result<()> {
     let gripper = Gripper::franka();
     let mut rng = spec.id.pose_rng();
     rng.set_word_pos(1 << 40);
-    let step = script_step(&spec, &scene, 0, &gripper, &PoseNoise::default(), &mut rng)?;
+    let step = script_step(&spec, &scene, 0, &gripper, &DemoNoise::default(), &mut rng)?;
     let mut parts: Vec<_> = gripper
         .render_parts(step.closed_opening)
         .into_iter()

@@ -22,10 +22,14 @@
 //!
 //! **Noise:** every TCP pose is perturbed in its own frame, `T ← T · (R(ω), δ)`, with
 //! `δ ~ N(0, σ_t² I₃ / 3)` and `ω ~ N(0, σ_r² I₃ / 3)`, so the RMS offsets are
-//! σ_t = 3 mm and σ_r = 5°. The place pose uses the *noisy* in-hand transform of the pick, as
-//! EDF's oracles used the measured one. A bottle's noisy place pose is then levelled
-//! ([`level_held`]: turned about the bottle's base centre until its axis is vertical), so the
-//! bottle place keeps the translation and yaw noise but not the tilt.
+//! σ_t = 3 mm and σ_r = 5° ([`DemoNoise`] holds one [`PoseNoise`] for the pick, one for the
+//! place). The planned place pose uses the *noisy* in-hand transform of the pick. A bottle's
+//! noisy place pose is then levelled ([`level_held`]: turned about the bottle's base centre
+//! until its axis is vertical), so the bottle place keeps the translation and yaw noise but not
+//! the tilt. Executed (by the calibration's oracle and by the physics filter of the
+//! demonstrations), the place starts from the in-hand transform the evaluator measured after
+//! the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, and a filtered demonstration records that
+//! transform's grasp cloud ([`place_observation`]) and place pose.
 //!
 //! **Filtering:** candidate poses are resampled (up to [`MAX_TRIES`] picks × [`PLACE_TRIES`]
 //! places) until the open
@@ -153,6 +157,28 @@ impl Default for PoseNoise {
         Self {
             translation: 0.003,
             rotation: 5f64.to_radians(),
+        }
+    }
+}
+
+/// The pose noise of a scripted step: one magnitude for the pick pose, one for the place pose.
+/// Its default is the design's 3 mm / 5° on both, for the demonstrations and the scripted
+/// oracle of the calibration alike (docs/BENCHMARK.md, "Scripted demonstrations": accepted
+/// demonstrations clear the place gate with this noise and with 10° on the place).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DemoNoise {
+    /// Noise of the pick TCP pose.
+    pub pick: PoseNoise,
+    /// Noise of the place TCP pose.
+    pub place: PoseNoise,
+}
+
+impl DemoNoise {
+    /// The same magnitudes for both poses.
+    pub fn same(noise: PoseNoise) -> Self {
+        Self {
+            pick: noise,
+            place: noise,
         }
     }
 }
@@ -602,7 +628,7 @@ pub fn script_step(
     scene: &Scene,
     step_index: usize,
     gripper: &Gripper,
-    noise: &PoseNoise,
+    noise: &DemoNoise,
     rng: &mut impl Rng,
 ) -> Result<ScriptedStep, DemoGenError> {
     let step = spec.steps[step_index];
@@ -632,7 +658,7 @@ pub fn script_step(
     for _ in 0..MAX_TRIES {
         let up = obj.pose.rotation.inverse() * Vector3::z();
         let g = plan_grasp(&obj.kind, &up, rng).ok_or_else(wrong)?;
-        let pick_tcp = noise.apply(&(obj.pose * g.obj_tcp), rng);
+        let pick_tcp = noise.pick.apply(&(obj.pose * g.obj_tcp), rng);
         if everything
             .first_hit(&gripper_world(gripper, &pick_tcp, open))?
             .is_some()
@@ -647,7 +673,7 @@ pub fn script_step(
         let obj_tcp = tcp_obj.inverse();
         for _ in 0..PLACE_TRIES {
             let (mode, placed) = plan_place(&obj.kind, target, &obj_tcp, rng).ok_or_else(wrong)?;
-            let mut place_tcp = noise.apply(&(placed * obj_tcp), rng);
+            let mut place_tcp = noise.place.apply(&(placed * obj_tcp), rng);
             if matches!(obj.kind, ObjectKind::Bottle(_)) {
                 place_tcp = level_held(&place_tcp, &tcp_obj);
             }
@@ -684,8 +710,8 @@ pub struct DemoConfig {
     pub scene: RenderConfig,
     /// Grasp cameras.
     pub grasp: RenderConfig,
-    /// Pose noise.
-    pub noise: PoseNoise,
+    /// Pose noise of the pick and the place.
+    pub noise: DemoNoise,
     /// Which check a scripted candidate must pass to be kept.
     pub filter: DemoFilter,
 }
@@ -733,7 +759,7 @@ impl Default for DemoConfig {
                 crop: Some(CropBox::cube(0.2)),
                 ..RenderConfig::default()
             },
-            noise: PoseNoise::default(),
+            noise: DemoNoise::default(),
             filter: DemoFilter::physics(),
         }
     }
@@ -776,6 +802,105 @@ pub fn grasp_cloud(
     let rs = RayScene::new(&parts)?;
     let rig = CameraRig::grasp(cfg.width, cfg.height);
     crate::camera::fuse(&rig.render(&rs, cfg), cfg.crop.as_ref())
+}
+
+/// The finger opening when closed on the held object at `tcp_obj` (object pose in the TCP
+/// frame): rays from both finger pads at full opening toward each other, over a 7 × 7 grid of
+/// the pad area,
+/// give how far each finger travels before it touches the object; the fingers stop there.
+/// Falls back to the fully closed opening when the object is not between the pads.
+///
+/// The evaluator does not expose the fingers' joint values after the pick, so the opening is
+/// recomputed from the geometry, identically for demonstrations and evaluation
+/// ([`place_observation`]); for a centred grasp it reproduces the planned contact width.
+///
+/// # Errors
+/// [`CameraError`] if the object's shapes cannot be built.
+pub fn closed_opening(
+    gripper: &Gripper,
+    object: &crate::scene::SceneObject,
+    tcp_obj: &Isometry3<f64>,
+) -> Result<f64, CameraError> {
+    // The collision shapes: what the evaluator's fingers close on.
+    let parts: Vec<_> = object
+        .geometry
+        .collision
+        .iter()
+        .map(|p| {
+            let part = Part {
+                shape: p.shape.clone(),
+                pose: tcp_obj * p.pose,
+            };
+            (
+                1,
+                RenderPart {
+                    part,
+                    color: [0.5; 3],
+                },
+            )
+        })
+        .collect();
+    let rs = RayScene::new(&parts)?;
+    let max = gripper.max_opening();
+    let min = gripper.left.limits.0 + gripper.right.limits.0;
+    let [l, r] = gripper.pad_centers(max);
+    let gap = (r - l).norm();
+    if gap <= 0.0 {
+        return Ok(min);
+    }
+    let dir = (r - l) / gap;
+    // The pad area: the finger's extent across (x) and along (z) the TCP frame, whose axes the
+    // finger frames share.
+    let (mut lo, mut hi) = (
+        Vector3::repeat(f64::INFINITY),
+        Vector3::repeat(f64::NEG_INFINITY),
+    );
+    for (a, b) in gripper.left.collision.iter().filter_map(|p| p.bounds()) {
+        lo = lo.inf(&a.coords);
+        hi = hi.sup(&b.coords);
+    }
+    if !(lo.x < hi.x && lo.z < hi.z) {
+        lo = Vector3::zeros();
+        hi = Vector3::zeros();
+    }
+    let (mut dl, mut dr) = (gap, gap);
+    const N: usize = 7;
+    for i in 0..N {
+        for j in 0..N {
+            let s = |k: usize| 0.05 + 0.9 * k as f64 / (N - 1) as f64;
+            let dx = lo.x + (hi.x - lo.x) * s(i) - 0.5 * (lo.x + hi.x);
+            let dz = lo.z + (hi.z - lo.z) * s(j) - 0.5 * (lo.z + hi.z);
+            let off = Vector3::new(dx, 0.0, dz);
+            if let Some(h) = rs.cast(&(l + off), &dir, gap) {
+                dl = dl.min(h.t);
+            }
+            if let Some(h) = rs.cast(&(r + off), &-dir, gap) {
+                dr = dr.min(h.t);
+            }
+        }
+    }
+    if dl + dr >= gap {
+        return Ok(min);
+    }
+    Ok((max - dl - dr).clamp(min, max))
+}
+
+/// The place stage's grasp observation, built the same way for demonstrations and for
+/// evaluation: the object held at `tcp_obj` (object pose in the TCP frame, as the evaluator
+/// measured it after the pick), the fingers closed on it ([`closed_opening`]), rendered by the
+/// grasp cameras. Returns the cloud and the opening.
+///
+/// # Errors
+/// [`CameraError`] if a shape cannot be built.
+pub fn place_observation(
+    gripper: &Gripper,
+    object: &crate::scene::SceneObject,
+    tcp_obj: &Isometry3<f64>,
+    cfg: &RenderConfig,
+) -> Result<(PointCloud, f64), CameraError> {
+    let opening = closed_opening(gripper, object, tcp_obj)?;
+    let cloud = grasp_cloud(gripper, opening, Some((object, tcp_obj)), cfg)?;
+    Ok((cloud, opening))
 }
 
 /// All demonstrations of one episode: one per task step (three for bowls-on-dishes, in colour
@@ -833,10 +958,12 @@ pub fn episode_demos(
         let pick_scene = rig.scene_cloud(&scene, &salt(&scene_cfg, 0), &[])?;
         let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &salt(&cfg.grasp, 1))?;
         let place_scene = rig.scene_cloud(&scene, &salt(&scene_cfg, 2), &[obj])?;
-        let place_grasp = grasp_cloud(
+        // The place observation at the in-hand transform the physics filter measured (the
+        // planned one without physics), built as the evaluation builds it.
+        let (place_grasp, _) = place_observation(
             gripper,
-            s.closed_opening,
-            Some((&scene.objects[obj], &s.tcp_obj)),
+            &scene.objects[obj],
+            &s.tcp_obj,
             &salt(&cfg.grasp, 3),
         )?;
         let pick = DemoStep::try_new(pick_scene, pick_grasp, vec![s.pick_tcp])?

@@ -102,6 +102,14 @@ pub enum EvalError {
         /// Objects in the spec.
         spec: usize,
     },
+    /// An object index outside the scene.
+    #[error("object index {index} out of range (the scene has {objects} objects)")]
+    ObjectOutOfRange {
+        /// The index asked for.
+        index: usize,
+        /// Objects in the scene.
+        objects: usize,
+    },
     /// The step's object is not a dynamic body.
     #[error("step object {0:?} is not a dynamic body (expected a manipulated object)")]
     NotDynamic(String),

@@ -2,7 +2,7 @@
 //! relations geometrically (the physics check comes with the evaluator).
 
 use edf_sim::camera::{CropBox, RenderConfig};
-use edf_sim::demo::{DemoConfig, DemoFilter, PoseNoise, episode_demos, script_step};
+use edf_sim::demo::{DemoConfig, DemoFilter, DemoNoise, PoseNoise, episode_demos, script_step};
 use edf_sim::gripper::Gripper;
 use edf_sim::objects::Semantics;
 use edf_sim::scene::Scene;
@@ -23,7 +23,7 @@ fn tiny() -> DemoConfig {
             crop: Some(CropBox::cube(0.2)),
             ..r
         },
-        noise: PoseNoise::default(),
+        noise: DemoNoise::default(),
         filter: DemoFilter::Geometric,
     }
 }
@@ -84,10 +84,10 @@ fn noise_free_oracle_poses_satisfy_the_task_relations() {
             let scene = Scene::build(&s);
             let mut rng = ChaCha8Rng::seed_from_u64(i);
             for k in 0..s.steps.len() {
-                let exact = PoseNoise {
+                let exact = DemoNoise::same(PoseNoise {
                     translation: 0.0,
                     rotation: 0.0,
-                };
+                });
                 let st = script_step(&s, &scene, k, &g, &exact, &mut rng).unwrap();
                 modes.insert(format!("{task}:{}:{}", st.pick_mode, st.place_mode));
                 let obj = &scene.objects[st.step.object];
@@ -210,4 +210,97 @@ fn physics_filtered_demos_pass_the_evaluator() {
             "kept demonstration {k} fails the evaluator: {out:?}"
         );
     }
+}
+
+#[test]
+fn closed_opening_is_the_contact_width_across_the_pads() {
+    use edf_sim::demo::closed_opening;
+    use nalgebra::Isometry3;
+    let gripper = Gripper::franka();
+    let mut checked = 0;
+    for (task, index) in [
+        (Task::MugOnHanger, 0),
+        (Task::MugOnHanger, 1),
+        (Task::MugOnHanger, 2),
+        (Task::BowlsOnDishes, 0),
+        (Task::BottlesOnShelf, 0),
+        (Task::BottlesOnShelf, 1),
+    ] {
+        let spec = spec(task, Scenario::Default, Split::Demo, index);
+        let scene = Scene::build(&spec);
+        let mut rng = spec.id.pose_rng();
+        rng.set_word_pos(1 << 40);
+        let s = script_step(&spec, &scene, 0, &gripper, &DemoNoise::default(), &mut rng).unwrap();
+        let o = closed_opening(&gripper, &scene.objects[s.step.object], &s.tcp_obj).unwrap();
+        // Flat 21 × 54 mm pads close to the widest cut of the collision hull across the
+        // pad area: wider than a curved, tapering wall's thickness (mug and bowl rims),
+        // narrower than the nominal diameter of a faceted bottle hull (flat to flat).
+        assert!(
+            o > s.closed_opening - 3e-3 && o < s.closed_opening + 5e-3,
+            "{task} {index} {}: estimated {o}, planned {}",
+            s.pick_mode,
+            s.closed_opening
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 6);
+    // Nothing between the pads: fully closed.
+    let spec = spec(Task::MugOnHanger, Scenario::Default, Split::Demo, 0);
+    let scene = Scene::build(&spec);
+    let far = Isometry3::translation(1.0, 0.0, 0.0);
+    let mug = &scene.objects[spec.steps[0].object];
+    let o = closed_opening(&gripper, mug, &far).unwrap();
+    assert_eq!(o, gripper.left.limits.0 + gripper.right.limits.0);
+}
+
+/// A physics-filtered demonstration records the place observation the evaluator gives the
+/// policy: the grasp cloud at the in-hand transform measured after executing the recorded
+/// pick, and a place target that puts the object where the plan did from that transform.
+#[test]
+fn a_demonstration_sees_the_place_observation_of_the_evaluator() {
+    use edf_sim::demo::place_observation;
+    use edf_sim::eval::{EvalParams, Evaluator};
+    use std::cell::Cell;
+    let task = Task::MugOnHanger;
+    let cfg = DemoConfig {
+        filter: DemoFilter::physics(),
+        ..tiny()
+    };
+    let mut checked = 0;
+    for index in 0..2 {
+        let spec = spec(task, Scenario::Default, Split::Demo, index);
+        let demos = episode_demos(&spec, &Gripper::franka(), &cfg).unwrap();
+        let d = &demos[0];
+        let scene = Scene::build(&spec);
+        let ev = Evaluator::new(task, EvalParams::default());
+        let measured = Cell::new(None);
+        let place_tcp = d.place.target_poses()[0];
+        let (out, _) = ev
+            .evaluate_step_with(
+                &spec,
+                &scene,
+                0,
+                &d.pick.target_poses()[0],
+                &|tcp_obj| {
+                    measured.set(Some(*tcp_obj));
+                    place_tcp
+                },
+                None,
+            )
+            .unwrap();
+        assert!(
+            out.success(),
+            "episode {index}: the recorded demo passes again"
+        );
+        let tcp_obj = measured.get().expect("the pick held the mug");
+        let object = &scene.objects[spec.steps[0].object];
+        let (cloud, _) = place_observation(ev.gripper(), object, &tcp_obj, &cfg.grasp).unwrap();
+        assert_eq!(
+            cloud.points(),
+            d.place.grasp_cloud().points(),
+            "episode {index}: the demo's grasp cloud is the evaluator's observation"
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 2);
 }

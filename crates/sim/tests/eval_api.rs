@@ -164,3 +164,45 @@ fn phantom_contacts_do_not_rock_a_placed_bowl() {
     );
     assert_eq!(labels(0.0), ["ok", "unstable"]);
 }
+
+/// The static place gate: clear at the oracle's hang pose, deep when that pose is pushed 3 cm
+/// down into the hanger (the `mug_into_hanger` control), and an error for a bad object index.
+#[test]
+fn static_place_penetration_separates_the_oracle_from_the_control() {
+    use edf_sim::demo::{DemoNoise, PoseNoise, closed_opening, script_step};
+    let task = Task::MugOnHanger;
+    let ev = Evaluator::new(task, EvalParams::default());
+    let mut checked = 0;
+    for index in 0..3 {
+        let s = spec(task, index);
+        let scene = Scene::build(&s);
+        let mut rng = s.id.pose_rng();
+        rng.set_word_pos(1 << 40);
+        let exact = DemoNoise::same(PoseNoise {
+            translation: 0.0,
+            rotation: 0.0,
+        });
+        let st = script_step(&s, &scene, 0, ev.gripper(), &exact, &mut rng).unwrap();
+        let obj = st.step.object;
+        let opening = closed_opening(ev.gripper(), &scene.objects[obj], &st.tcp_obj).unwrap();
+        let down = Isometry3::translation(0.0, 0.0, -0.03) * st.place_tcp;
+        let d = ev
+            .static_place_penetration(&scene, obj, &st.tcp_obj, opening, &[st.place_tcp, down])
+            .unwrap();
+        let gate = EvalParams::default().max_penetration;
+        assert!(d[0] <= gate, "episode {index}: oracle pose {} m deep", d[0]);
+        assert!(
+            d[1] > gate,
+            "episode {index}: 3 cm into the hanger only {} m",
+            d[1]
+        );
+        checked += 1;
+    }
+    assert_eq!(checked, 3);
+    let s = spec(task, 0);
+    let scene = Scene::build(&s);
+    assert!(matches!(
+        ev.static_place_penetration(&scene, 99, &Isometry3::identity(), 0.05, &[]),
+        Err(EvalError::ObjectOutOfRange { index: 99, .. })
+    ));
+}

@@ -1,7 +1,7 @@
 //! MCAP replays of an evaluated step read back with the `mcap` crate.
 
 use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::{PoseNoise, script_step};
+use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::eval::replay::encode_replay;
 use edf_sim::eval::{EvalParams, Evaluator, Trace};
 use edf_sim::scene::Scene;
@@ -23,7 +23,7 @@ fn replay_holds_every_recorded_pose_and_the_cloud() {
         &scene,
         0,
         ev.gripper(),
-        &PoseNoise::default(),
+        &DemoNoise::default(),
         &mut rng,
     )
     .unwrap();
@@ -80,9 +80,9 @@ fn a_whole_episode_is_traced_on_one_clock() {
     let ev = Evaluator::new(task, EvalParams::default());
     let mut trace = Trace::default();
     let traced = ev
-        .oracle_episode_traced(&spec, &PoseNoise::default(), &mut trace)
+        .oracle_episode_traced(&spec, &DemoNoise::default(), &mut trace)
         .unwrap();
-    let plain = ev.oracle_episode(&spec, &PoseNoise::default()).unwrap();
+    let plain = ev.oracle_episode(&spec, &DemoNoise::default()).unwrap();
     assert_eq!(traced, plain);
     assert_eq!(traced.steps.len(), 3);
     let times: Vec<f64> = trace.frames.iter().map(|f| f.time).collect();

@@ -9,14 +9,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use edf_data::PointCloud;
 use edf_model::{preprocess_grasp, preprocess_scene};
-use edf_sim::camera::{CameraError, CameraRig, RayScene, RenderConfig};
-use edf_sim::demo::{PoseNoise, grasp_cloud, script_step};
+use edf_sim::camera::{CameraRig, RenderConfig};
+use edf_sim::demo::{DemoNoise, grasp_cloud, place_observation, script_step};
 use edf_sim::eval::{EpisodeOutcome, Evaluator, StepOutcome, Trace};
-use edf_sim::geometry::{Part, RenderPart};
-use edf_sim::gripper::Gripper;
-use edf_sim::scene::{Scene, SceneObject};
+use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeSpec, pose7};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -196,87 +194,6 @@ fn invalid_pose() -> Isometry3<f64> {
     )
 }
 
-/// The finger opening when closed on the held object at `tcp_obj` (object pose in the TCP
-/// frame): rays from both finger pads at full opening toward each other, over a 7 × 7 grid of
-/// the pad area,
-/// give how far each finger travels before it touches the object; the fingers stop there.
-/// Falls back to the fully closed opening when the object is not between the pads.
-///
-/// The evaluator does not expose the fingers' joint values after the pick, so the opening is
-/// recomputed from the geometry; the demonstrations use the planned contact width, which this
-/// reproduces for a centred grasp.
-///
-/// # Errors
-/// [`CameraError`] if the object's shapes cannot be built.
-pub fn closed_opening(
-    gripper: &Gripper,
-    object: &SceneObject,
-    tcp_obj: &Isometry3<f64>,
-) -> Result<f64, CameraError> {
-    // The collision shapes: what the evaluator's fingers close on.
-    let parts: Vec<_> = object
-        .geometry
-        .collision
-        .iter()
-        .map(|p| {
-            let part = Part {
-                shape: p.shape.clone(),
-                pose: tcp_obj * p.pose,
-            };
-            (
-                1,
-                RenderPart {
-                    part,
-                    color: [0.5; 3],
-                },
-            )
-        })
-        .collect();
-    let rs = RayScene::new(&parts)?;
-    let max = gripper.max_opening();
-    let min = gripper.left.limits.0 + gripper.right.limits.0;
-    let [l, r] = gripper.pad_centers(max);
-    let gap = (r - l).norm();
-    if gap <= 0.0 {
-        return Ok(min);
-    }
-    let dir = (r - l) / gap;
-    // The pad area: the finger's extent across (x) and along (z) the TCP frame, whose axes the
-    // finger frames share.
-    let (mut lo, mut hi) = (
-        Vector3::repeat(f64::INFINITY),
-        Vector3::repeat(f64::NEG_INFINITY),
-    );
-    for (a, b) in gripper.left.collision.iter().filter_map(|p| p.bounds()) {
-        lo = lo.inf(&a.coords);
-        hi = hi.sup(&b.coords);
-    }
-    if !(lo.x < hi.x && lo.z < hi.z) {
-        lo = Vector3::zeros();
-        hi = Vector3::zeros();
-    }
-    let (mut dl, mut dr) = (gap, gap);
-    const N: usize = 7;
-    for i in 0..N {
-        for j in 0..N {
-            let s = |k: usize| 0.05 + 0.9 * k as f64 / (N - 1) as f64;
-            let dx = lo.x + (hi.x - lo.x) * s(i) - 0.5 * (lo.x + hi.x);
-            let dz = lo.z + (hi.z - lo.z) * s(j) - 0.5 * (lo.z + hi.z);
-            let off = Vector3::new(dx, 0.0, dz);
-            if let Some(h) = rs.cast(&(l + off), &dir, gap) {
-                dl = dl.min(h.t);
-            }
-            if let Some(h) = rs.cast(&(r + off), &-dir, gap) {
-                dr = dr.min(h.t);
-            }
-        }
-    }
-    if dl + dr >= gap {
-        return Ok(min);
-    }
-    Ok((max - dl - dr).clamp(min, max))
-}
-
 /// The place stage's result, handed out of the evaluator's callback.
 struct PlaceResult {
     sample: StageSample,
@@ -325,7 +242,7 @@ pub fn run_episode(
                 &scene,
                 k,
                 gripper,
-                &PoseNoise::default(),
+                &DemoNoise::default(),
                 &mut oracle_rng,
             )
             .with_context(|| format!("episode {ep} step {k}: the scripted pick"))?;
@@ -343,8 +260,7 @@ pub fn run_episode(
         let place_of = |tcp_obj: &Isometry3<f64>| -> Isometry3<f64> {
             let t = Instant::now();
             let res = (|| -> Result<PlaceResult> {
-                let opening = closed_opening(gripper, object, tcp_obj)?;
-                let grasp = grasp_cloud(gripper, opening, Some((object, tcp_obj)), &ctx.grasp_cfg)
+                let (grasp, opening) = place_observation(gripper, object, tcp_obj, &ctx.grasp_cfg)
                     .context("rendering the grasp cloud of the held object")?;
                 let observe = t.elapsed();
                 let mut r = rng_cell.borrow_mut();
@@ -478,53 +394,4 @@ pub fn run_episode(
         seed: spec.seed,
         steps,
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use edf_sim::demo::{PoseNoise, script_step};
-    use edf_sim::spec::{EpisodeId, Scenario, Split, Task};
-
-    #[test]
-    fn closed_opening_is_the_contact_width_across_the_pads() {
-        let gripper = Gripper::franka();
-        let mut checked = 0;
-        for (task, index) in [
-            (Task::MugOnHanger, 0),
-            (Task::MugOnHanger, 1),
-            (Task::MugOnHanger, 2),
-            (Task::BowlsOnDishes, 0),
-            (Task::BottlesOnShelf, 0),
-            (Task::BottlesOnShelf, 1),
-        ] {
-            let id = EpisodeId::try_new(task, Scenario::Default, Split::Demo, index).unwrap();
-            let spec = EpisodeSpec::generate(id).unwrap();
-            let scene = Scene::build(&spec);
-            let mut rng = spec.id.pose_rng();
-            rng.set_word_pos(1 << 40);
-            let s =
-                script_step(&spec, &scene, 0, &gripper, &PoseNoise::default(), &mut rng).unwrap();
-            let o = closed_opening(&gripper, &scene.objects[s.step.object], &s.tcp_obj).unwrap();
-            // Flat 21 × 54 mm pads close to the widest cut of the collision hull across the
-            // pad area: wider than a curved, tapering wall's thickness (mug and bowl rims),
-            // narrower than the nominal diameter of a faceted bottle hull (flat to flat).
-            assert!(
-                o > s.closed_opening - 3e-3 && o < s.closed_opening + 5e-3,
-                "{task} {index} {}: estimated {o}, planned {}",
-                s.pick_mode,
-                s.closed_opening
-            );
-            checked += 1;
-        }
-        assert_eq!(checked, 6);
-        // Nothing between the pads: fully closed.
-        let id = EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Demo, 0).unwrap();
-        let spec = EpisodeSpec::generate(id).unwrap();
-        let scene = Scene::build(&spec);
-        let far = Isometry3::translation(1.0, 0.0, 0.0);
-        let mug = &scene.objects[spec.steps[0].object];
-        let o = closed_opening(&gripper, mug, &far).unwrap();
-        assert_eq!(o, gripper.left.limits.0 + gripper.right.limits.0);
-    }
 }

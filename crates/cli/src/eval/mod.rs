@@ -39,7 +39,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use edf_sampler::{InitialPoses, RankConfig, Sampler, SamplerConfig, SchedulePreset};
+use edf_sampler::{InitialPoses, Piece, RankConfig, Sampler, SamplerConfig, SchedulePreset};
 use edf_sim::camera::{CameraRig, RenderConfig};
 use edf_sim::demo::workspace;
 use edf_sim::eval::{EvalParams, Evaluator};
@@ -59,6 +59,9 @@ pub const SHIPPED_DIR: &str = "fixtures/checkpoints";
 
 /// Default of `--initial-height`: the reference's simulation seed, 0.3 m above the table top.
 pub const DEFAULT_INITIAL_HEIGHT_M: f64 = 0.3;
+
+/// Default of `--refine-steps` (docs/BENCHMARK.md, "Learned policy").
+pub const DEFAULT_REFINE_STEPS: usize = 0;
 
 /// Arguments of `edf eval`.
 #[derive(Debug, Clone, clap::Args)]
@@ -94,6 +97,12 @@ pub struct EvalArgs {
     /// Langevin steps per schedule piece instead of the preset's (same time ranges).
     #[arg(long)]
     pub langevin_steps: Option<usize>,
+    /// Noise-free refinement steps appended to the high-resolution stage at its smallest
+    /// diffusion time, with its last piece's Δτ: the annealed chain ends still moving, and
+    /// these drift-only steps let the samples settle on their mode (docs/BENCHMARK.md,
+    /// "Learned policy").
+    #[arg(long, default_value_t = DEFAULT_REFINE_STEPS)]
+    pub refine_steps: usize,
     /// Height (metres above the table top, world z) of the pose every sample starts from
     /// (identity rotation over the table centre). The reference's simulation seed
     /// `(0, 0, 0.8)` m sits 0.3 m above its table, whose top is near z = 0.5 m there; ours is
@@ -147,6 +156,7 @@ impl EvalArgs {
             seed: 0,
             schedule: "simulation".into(),
             langevin_steps: None,
+            refine_steps: DEFAULT_REFINE_STEPS,
             initial_height: DEFAULT_INITIAL_HEIGHT_M,
             pick_samples: 20,
             place_samples: 10,
@@ -215,6 +225,12 @@ pub fn sampler_config(args: &EvalArgs) -> Result<SamplerConfig> {
                 p.steps = n;
             }
         }
+    }
+    if args.refine_steps > 0 {
+        let last = cfg.stages.last_mut().expect("a preset has stages");
+        let end = *last.pieces.last().expect("a stage has pieces");
+        last.pieces
+            .push(Piece::refinement(end.t_min, args.refine_steps, end.dtau));
     }
     if !(args.initial_height.is_finite() && (0.0..=2.0).contains(&args.initial_height)) {
         bail!(
@@ -644,6 +660,26 @@ mod tests {
                 "{smax} {smin} vs {hi} {lo}"
             );
         }
+        // `--refine-steps N` appends N noise-free steps at the high stage's last time.
+        let mut plain = EvalArgs::defaults();
+        plain.refine_steps = 0;
+        let p = sampler_config(&plain).unwrap();
+        let mut tail = plain.clone();
+        tail.refine_steps = 7;
+        let t = sampler_config(&tail).unwrap();
+        let last = t.stages[1].pieces.last().unwrap();
+        let before = *p.stages[1].pieces.last().unwrap();
+        assert_eq!(t.total_steps(), p.total_steps() + 7);
+        assert_eq!(
+            (
+                last.steps,
+                last.temperature,
+                last.t_max,
+                last.t_min,
+                last.dtau
+            ),
+            (7, 0.0, before.t_min, before.t_min, before.dtau)
+        );
         assert!(Cli::try_parse_from(["edf", "--task", "kitchen"]).is_err());
         assert!(parse_schedule("fast").is_err());
         assert_ne!(

@@ -21,7 +21,7 @@
 
 use anyhow::{Context, Result, bail};
 use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::{PoseNoise, workspace};
+use edf_sim::demo::{DemoNoise, PoseNoise, workspace};
 use edf_sim::eval::replay::write_replay;
 use edf_sim::eval::{
     CalibrationReport, ControlKind, EvalParams, Evaluator, Trace, calibrate_scenario,
@@ -130,7 +130,7 @@ fn replay(
     task: Task,
     scenario: Scenario,
     index: u64,
-    noise: &PoseNoise,
+    noise: &DemoNoise,
     dir: &std::path::Path,
 ) -> Result<()> {
     let spec = EpisodeSpec::generate(EpisodeId::try_new(task, scenario, Split::Eval, index)?)?;
@@ -155,10 +155,10 @@ fn replay(
 fn main() -> Result<()> {
     let a = parse()?;
     let params = a.params.clone();
-    let noise = a.noise;
+    let noise = DemoNoise::same(a.noise);
     let mut report = CalibrationReport {
         params: params.clone(),
-        noise: [noise.translation, noise.rotation],
+        noise: [a.noise.translation, a.noise.rotation],
         scenarios: Vec::new(),
         controls: Vec::new(),
     };

@@ -4,7 +4,7 @@
 use super::EvalError;
 use super::episode::{EpisodeOutcome, Evaluator, StepOutcome};
 use crate::collide::StaticWorld;
-use crate::demo::{PoseNoise, ScriptedStep, script_step};
+use crate::demo::{DemoNoise, ScriptedStep, script_step};
 use crate::geometry::{Part, min_z, pose};
 use crate::objects::Semantics;
 use crate::scene::Scene;
@@ -93,7 +93,7 @@ pub fn calibrate_scenario(
     scenario: Scenario,
     first: u64,
     n: u64,
-    noise: &PoseNoise,
+    noise: &DemoNoise,
 ) -> Result<(ScenarioStats, Vec<EpisodeOutcome>), EvalError> {
     let outcomes: Vec<EpisodeOutcome> = (first..first + n)
         .into_par_iter()
@@ -146,6 +146,13 @@ pub fn calibrate_scenario(
 /// of candidates tried, or `None` when none passed. The demo writer can call this in place of
 /// [`script_step`].
 ///
+/// Each candidate places as the oracle of the calibration does: from the in-hand transform the
+/// evaluator measured after the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, so the object goes
+/// where the noisy plan put it whatever it turned in the hand. The accepted step carries what
+/// was executed: `tcp_obj` is the measured in-hand transform and `place_tcp` the place pose
+/// derived from it (`placed_obj` is unchanged), so a demonstration records the observation and
+/// the action the evaluator will see.
+///
 /// # Errors
 /// [`EvalError`] for invalid input or an oracle failure.
 pub fn filter_scripted_step(
@@ -153,14 +160,30 @@ pub fn filter_scripted_step(
     spec: &EpisodeSpec,
     scene: &Scene,
     step: usize,
-    noise: &PoseNoise,
+    noise: &DemoNoise,
     rng: &mut impl Rng,
     max_tries: usize,
 ) -> Result<Option<(ScriptedStep, StepOutcome, usize)>, EvalError> {
     for k in 1..=max_tries {
-        let s = script_step(spec, scene, step, ev.gripper(), noise, rng)?;
-        let (out, _) = ev.evaluate_step(spec, scene, step, &s.pick_tcp, &s.place_tcp, None)?;
-        if out.success() {
+        let mut s = script_step(spec, scene, step, ev.gripper(), noise, rng)?;
+        let placed = s.placed_obj;
+        let measured = std::cell::Cell::new(None);
+        let (out, _) = ev.evaluate_step_with(
+            spec,
+            scene,
+            step,
+            &s.pick_tcp,
+            &|tcp_obj| {
+                measured.set(Some(*tcp_obj));
+                placed * tcp_obj.inverse()
+            },
+            None,
+        )?;
+        if out.success()
+            && let Some(tcp_obj) = measured.get()
+        {
+            s.tcp_obj = tcp_obj;
+            s.place_tcp = placed * tcp_obj.inverse();
             return Ok(Some((s, out, k)));
         }
     }
@@ -264,7 +287,7 @@ pub fn negative_controls(
     params: &super::EvalParams,
     kinds: &[ControlKind],
     trials: usize,
-    noise: &PoseNoise,
+    noise: &DemoNoise,
 ) -> Result<Vec<ControlResult>, EvalError> {
     kinds
         .iter()
@@ -324,7 +347,7 @@ fn control_trial(
     ev: &Evaluator,
     kind: ControlKind,
     i: u64,
-    noise: &PoseNoise,
+    noise: &DemoNoise,
 ) -> Result<Option<Trial>, EvalError> {
     let id = EpisodeId::try_new(kind.task(), Scenario::Default, Split::Eval, i)
         .map_err(crate::demo::DemoGenError::from)?;

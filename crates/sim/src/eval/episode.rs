@@ -6,7 +6,7 @@ use super::world::{
     EvalParams, Include, Owner, SceneShapes, SimWorld, Trace, held_parts, interp, shift,
 };
 use crate::convert;
-use crate::demo::{DemoGenError, PoseNoise, ScriptedStep, script_step};
+use crate::demo::{DemoGenError, DemoNoise, ScriptedStep, script_step};
 use crate::gripper::Gripper;
 use crate::scene::Scene;
 use crate::spec::{EpisodeSpec, Role, Task};
@@ -341,6 +341,52 @@ impl Evaluator {
         self.evaluate_step_with(spec, scene, step, pick_tcp, &|_| *place_tcp, trace)
     }
 
+    /// The place test's static penetration gate for each candidate place TCP pose, without
+    /// running physics: the gripper with its fingers at `opening` (split evenly between the
+    /// two fingers) and object `obj` held at `tcp_obj` (object pose in the TCP frame), placed
+    /// rigidly at each pose, against the scene's fixed environment (m, 0 when clear). The place
+    /// test also measures the simulated bodies and fails above
+    /// [`EvalParams::max_penetration`]; this is the part a sampler's candidates can be sorted
+    /// by before one is executed (`edf diagnose selection`).
+    ///
+    /// # Errors
+    /// [`EvalError`] if a shape cannot be converted or `obj` is not in the scene.
+    pub fn static_place_penetration(
+        &self,
+        scene: &Scene,
+        obj: usize,
+        tcp_obj: &Isometry3<f64>,
+        opening: f64,
+        place_tcps: &[Isometry3<f64>],
+    ) -> Result<Vec<f64>, EvalError> {
+        let object = scene.objects.get(obj).ok_or(EvalError::ObjectOutOfRange {
+            index: obj,
+            objects: scene.objects.len(),
+        })?;
+        let shapes = SceneShapes::new(scene)?;
+        let sim = SimWorld::new(
+            scene,
+            &shapes,
+            None,
+            &self.params,
+            &self.gripper,
+            &Include {
+                skip: &[obj],
+                skip_environment: false,
+            },
+        )?;
+        let q = [0.5 * opening; 2];
+        let parts = held_parts(
+            &self.gripper,
+            q,
+            Some((&object.geometry.collision, tcp_obj)),
+        );
+        place_tcps
+            .iter()
+            .map(|p| static_depth(&sim, &parts, p))
+            .collect()
+    }
+
     /// Like [`Evaluator::evaluate_step`], but the place TCP pose is computed from the
     /// measured in-hand transform (object pose in the TCP frame after the pick), as EDF's
     /// oracles did: `place_of(tcp_obj)`. With `trace`, poses are recorded as in
@@ -479,7 +525,7 @@ impl Evaluator {
     pub fn oracle_episode(
         &self,
         spec: &EpisodeSpec,
-        noise: &PoseNoise,
+        noise: &DemoNoise,
     ) -> Result<EpisodeOutcome, EvalError> {
         self.oracle_episode_with(spec, noise, None)
     }
@@ -493,7 +539,7 @@ impl Evaluator {
     pub fn oracle_episode_traced(
         &self,
         spec: &EpisodeSpec,
-        noise: &PoseNoise,
+        noise: &DemoNoise,
         trace: &mut Trace,
     ) -> Result<EpisodeOutcome, EvalError> {
         self.oracle_episode_with(spec, noise, Some(trace))
@@ -502,7 +548,7 @@ impl Evaluator {
     fn oracle_episode_with(
         &self,
         spec: &EpisodeSpec,
-        noise: &PoseNoise,
+        noise: &DemoNoise,
         mut trace: Option<&mut Trace>,
     ) -> Result<EpisodeOutcome, EvalError> {
         if spec.id.task != self.task {
