@@ -59,7 +59,7 @@ impl Stage {
     }
 }
 
-/// Which of the three models of a stage (method.md §2.8–2.9).
+/// Which of the three models of a stage (docs/METHOD.md §2.8–2.9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Role {
@@ -188,7 +188,7 @@ pub struct RunInfo {
     pub lr: f64,
 }
 
-/// The reference's Adam learning rate, 3e-4 (method.md §5).
+/// The reference's Adam learning rate, 3e-4 (docs/METHOD.md §5).
 pub fn reference_lr() -> f64 {
     edf_model::AdamConfig::default().lr
 }

@@ -101,7 +101,7 @@ pub struct ExportArgs {
 }
 
 /// Steps per score model when `--steps` is not given: the reference simulation schedule
-/// (10 demonstrations × 201 epochs, method.md §5) for the reference preset; for the cpu preset
+/// (10 demonstrations × 201 epochs, docs/METHOD.md §5) for the reference preset; for the cpu preset
 /// the count that fits the time budget of docs/PERFORMANCE.md.
 pub fn default_steps(preset: PresetName) -> u64 {
     match preset {

@@ -1,4 +1,4 @@
-//! Demonstration records (method.md §7): a pick step and a place step, each with a scene cloud,
+//! Demonstration records (docs/METHOD.md §7): a pick step and a place step, each with a scene cloud,
 //! a grasp cloud and one or more target end-effector poses; and datasets of them.
 
 use std::collections::BTreeMap;
@@ -10,7 +10,7 @@ use thiserror::Error;
 use crate::cloud::PointCloud;
 use crate::pose::{self, PoseError};
 
-/// Which step of a demonstration (method.md §1: two policies, pick then place).
+/// Which step of a demonstration (docs/METHOD.md §1: two policies, pick then place).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StepKind {

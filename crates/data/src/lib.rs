@@ -3,7 +3,7 @@
 //!
 //! **Owns:** [`PointCloud`] (positions in metres as `f32`, RGB in `[0, 1]`, optional per-point
 //! labels), pose validation for nalgebra [`Isometry3<f64>`](nalgebra::Isometry3) poses, the
-//! demonstration record of method.md §7 ([`Demonstration`]: a pick [`DemoStep`] and a place
+//! demonstration record of docs/METHOD.md §7 ([`Demonstration`]: a pick [`DemoStep`] and a place
 //! [`DemoStep`], each with a world-frame scene cloud, an end-effector-frame grasp cloud and one or
 //! more target poses), [`Dataset`] files ([`write_dataset`], [`read_dataset`]) and PLY export
 //! ([`write_ply`]).

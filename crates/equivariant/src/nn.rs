@@ -1,4 +1,4 @@
-//! Equiformer layers on candle (f32, CPU kernels fused), method.md §3.1–3.4.
+//! Equiformer layers on candle (f32, CPU kernels fused), docs/METHOD.md §3.1–3.4.
 //!
 //! Layer stack, bottom up:
 //! * [`kernels`]: the fused custom ops — per-edge tensor product with gather/scatter, segment

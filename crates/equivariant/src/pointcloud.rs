@@ -165,7 +165,7 @@ fn cell_key(
 
 /// Voxel-grid downsampling: points are binned into axis-aligned cubes of side `voxel_size`
 /// anchored at the cloud's minimum corner `m` (voxel `floor((x − m) / voxel_size)`, as the
-/// reference's `edf_interface` voxel filter, method.md §5), and each occupied voxel becomes one
+/// reference's `edf_interface` voxel filter, docs/METHOD.md §5), and each occupied voxel becomes one
 /// point at the mean of its points' positions, with the mean of their colors.
 ///
 /// Anchoring at the minimum corner makes the result translation-equivariant, and keeps a flat

@@ -1,7 +1,7 @@
 //! The isotropic Gaussian on SO(3), IGSO(3)(ε).
 //!
 //! Density with respect to the **normalized** Haar measure, as a function of the rotation angle
-//! `ω ∈ [0, π]` (method.md §2.3):
+//! `ω ∈ [0, π]` (docs/METHOD.md §2.3):
 //!
 //! ```text
 //! f(ω; ε) = Σ_{l ≥ 0} (2l+1) e^{−l(l+1)ε} sin((l+½)ω) / sin(ω/2)

@@ -1,13 +1,13 @@
 //! The SE(3) Brownian diffusion kernel of Diffusion-EDFs and its denoising targets.
 //!
 //! `B_t(g) = N(p; 0, σ_t² I) · IGSO(3)(R; ε_t)` with `σ_t = L√t` and `ε_t = A² t / 2`
-//! (method.md §2.2). `L` (`lin_mult`) is in the poses' length unit and `A` (`ang_mult`) is
+//! (docs/METHOD.md §2.2). `L` (`lin_mult`) is in the poses' length unit and `A` (`ang_mult`) is
 //! dimensionless; the reference uses `L = 15 cm`, `A = 2.5`.
 //!
 //! A noisy pose is drawn about a diffusion origin `x` given in end-effector coordinates
-//! (method.md §2.4): `g = g0 · Tr(x) · δ · Tr(−x)` with `δ ~ B_t`. The score of `B_t` at `δ` is
+//! (docs/METHOD.md §2.4): `g = g0 · Tr(x) · δ · Tr(−x)` with `δ ~ B_t`. The score of `B_t` at `δ` is
 //! body-frame at the frame `x`; carried to the end-effector origin it becomes
-//! `s_ω = s_ω^δ + x × s_ν^δ`, `s_ν = s_ν^δ` (method.md §2.5).
+//! `s_ω = s_ω^δ + x × s_ν^δ`, `s_ν = s_ν^δ` (docs/METHOD.md §2.5).
 
 use nalgebra::Vector3;
 use rand::Rng;
@@ -71,7 +71,7 @@ impl Se3Kernel {
     }
 
     /// The network's dimensionless target for a physical score: `(A√t s_ω, L√t s_ν)`
-    /// (method.md §2.5).
+    /// (docs/METHOD.md §2.5).
     pub fn to_dimensionless(&self, t: f64, score: &Twist) -> Result<Twist, LieError> {
         let st = positive("diffusion time t", t)?.sqrt();
         Ok(Twist::new(

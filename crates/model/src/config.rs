@@ -1,5 +1,5 @@
 //! Serializable configuration of the model and of training, with the `reference` and `cpu`
-//! presets (method.md §4–5).
+//! presets (docs/METHOD.md §4–5).
 //!
 //! Lengths inside [`ModelConfig`] (radii, query points, `lin_mult`) are in the model's internal
 //! unit, set by [`PreprocessConfig::unit_per_metre`] (100: centimetres, as the reference);
@@ -13,13 +13,13 @@ use crate::error::ModelError;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
-    /// Picking: the grasp side is a few learned static query points (method.md §3.5).
+    /// Picking: the grasp side is a few learned static query points (docs/METHOD.md §3.5).
     Pick,
     /// Placing: the grasp side is encoded from the grasp cloud (gripper plus held object).
     Place,
 }
 
-/// Which stage of the low→high-resolution cascade a model serves (method.md §2.8).
+/// Which stage of the low→high-resolution cascade a model serves (docs/METHOD.md §2.8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Resolution {
@@ -33,7 +33,7 @@ pub enum Resolution {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
-    /// The reference implementation's real-robot sizes (method.md §4).
+    /// The reference implementation's real-robot sizes (docs/METHOD.md §4).
     Reference,
     /// Shrunk sizes for training on a 2-core CPU (see [`ModelConfig::preset`]).
     Cpu,
@@ -55,7 +55,7 @@ impl BoxBounds {
     }
 }
 
-/// Preprocessing of the scene and grasp clouds (method.md §1, §4 "preprocessing").
+/// Preprocessing of the scene and grasp clouds (docs/METHOD.md §1, §4 "preprocessing").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PreprocessConfig {
     /// Workspace box (metres, world frame) the scene cloud is cropped to; `None` keeps all.
@@ -66,7 +66,7 @@ pub struct PreprocessConfig {
     pub unit_per_metre: f64,
 }
 
-/// The multiscale equivariant encoder of a point cloud (method.md §3.3).
+/// The multiscale equivariant encoder of a point cloud (docs/METHOD.md §3.3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EncoderConfig {
     /// Input feature irreps (`3x0e`: RGB).
@@ -96,7 +96,7 @@ pub struct EncoderConfig {
     pub max_neighbors: usize,
 }
 
-/// Time conditioning of a tensor field (method.md §3.4).
+/// Time conditioning of a tensor field (docs/METHOD.md §3.4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TimeEmbeddingConfig {
     /// `time_emb_mlp`: sinusoidal width, then MLP widths (e.g. `[256, 128, 64]`).
@@ -105,7 +105,7 @@ pub struct TimeEmbeddingConfig {
     pub max_time: f64,
 }
 
-/// The multiscale tensor field evaluating features at arbitrary points (method.md §3.4).
+/// The multiscale tensor field evaluating features at arbitrary points (docs/METHOD.md §3.4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FieldConfig {
     /// Bipartite radius per scale (internal units); `None`: connect to all points of the scale.
@@ -132,7 +132,7 @@ pub struct FieldConfig {
     pub max_neighbors: usize,
 }
 
-/// The grasp side: where the query points and their features come from (method.md §3.5).
+/// The grasp side: where the query points and their features come from (docs/METHOD.md §3.5).
 // A config value built once per model; boxing would only complicate its JSON shape.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -161,7 +161,7 @@ pub enum QueryConfig {
     },
 }
 
-/// Scene keypoints, the scene side of the reference's `PointAttentiveScoreModel` (method.md
+/// Scene keypoints, the scene side of the reference's `PointAttentiveScoreModel` (docs/METHOD.md
 /// §3.6, its simulation low-resolution models): FPS keypoints of the scene cloud get features
 /// and weights `w ∈ (0, 1)` from fields over the encoder's scales (as the place queries do from
 /// the grasp cloud), and the score field reads from these keypoints alone, its attention weights
@@ -177,7 +177,7 @@ pub struct SceneKeypointConfig {
     pub weight_emb_dim: usize,
 }
 
-/// The orbital lever of the angular score (method.md §2.6, §11 item 2).
+/// The orbital lever of the angular score (docs/METHOD.md §2.6, §11 item 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OrbitalLever {
@@ -187,7 +187,7 @@ pub enum OrbitalLever {
     Reference,
 }
 
-/// The score head (method.md §2.6).
+/// The score head (docs/METHOD.md §2.6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeadConfig {
     /// Number of type-1 vectors each head averages (`n_irreps_prescore`, 32).
@@ -231,9 +231,9 @@ pub struct ModelConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ModelKind {
-    /// The score head `ŝ` (method.md §2.6).
+    /// The score head `ŝ` (docs/METHOD.md §2.6).
     Score,
-    /// The energy critic `E(g)` (method.md §2.9), trained on its exact autodiff Lie-derivative
+    /// The energy critic `E(g)` (docs/METHOD.md §2.9), trained on its exact autodiff Lie-derivative
     /// score `−∂E`; the loss's parameter gradient (a mixed second derivative) is a central
     /// difference of step `fd_step` (radians / internal units) along one body-frame direction
     /// per sample (see [`crate::EdfModel::critic_loss_terms`]).
@@ -266,7 +266,7 @@ pub const REFERENCE_HAND_TO_TCP_CM: f64 = 10.5;
 impl ModelConfig {
     /// A preset for `task` and `resolution`.
     ///
-    /// * `Reference`: the real-robot configs of method.md §4 (features `64x0e+32x1e+16x2e`,
+    /// * `Reference`: the real-robot configs of docs/METHOD.md §4 (features `64x0e+32x1e+16x2e`,
     ///   embeddings `32/16/8` on the two fine scales and `64/32/16` on the two coarse ones,
     ///   4 heads, 4 scales, U-Net radius 3 cm, pool 0.2 (low-res) / 0.25 (high-res), key-field
     ///   radii 5, 10, 20, ∞ cm (low-res) or 3.5, 5, 6.5, 8 cm (high-res pick), time embedding
@@ -395,7 +395,7 @@ impl ModelConfig {
         }
     }
 
-    /// This configuration as the reference's `PointAttentiveScoreModel` (method.md §3.6, the
+    /// This configuration as the reference's `PointAttentiveScoreModel` (docs/METHOD.md §3.6, the
     /// simulation low-resolution models): scene keypoints by FPS of `fps_ratio` of the scene
     /// cloud, their features from a time-independent field over the encoder's scales (this
     /// configuration's field radii and widths, without time, output = the encoder's irreps), and
@@ -425,7 +425,7 @@ impl ModelConfig {
         self
     }
 
-    /// The energy-critic preset of method.md §4 (`pick_ebm` / `place_ebm`): the high-resolution
+    /// The energy-critic preset of docs/METHOD.md §4 (`pick_ebm` / `place_ebm`): the high-resolution
     /// pick architecture (pool 0.25, key-field radii 3.5–8 cm) or the place architecture, with
     /// the time encoding switched off, as a [`ModelKind::Critic`] with `h = 1e-3`.
     pub fn critic_preset(preset: Preset, task: Task) -> Self {
@@ -660,7 +660,7 @@ impl FieldConfig {
     }
 }
 
-/// Adam settings (method.md §5: `lr 3e-4, betas (0.9, 0.98), eps 1e-9, weight_decay 1e-4`
+/// Adam settings (docs/METHOD.md §5: `lr 3e-4, betas (0.9, 0.98), eps 1e-9, weight_decay 1e-4`
 /// coupled L2, AMSGrad).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AdamConfig {
@@ -691,7 +691,7 @@ impl Default for AdamConfig {
     }
 }
 
-/// Denoising score-matching training (method.md §2.4–2.5, §2.8, §5).
+/// Denoising score-matching training (docs/METHOD.md §2.4–2.5, §2.8, §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
     /// Time intervals `[t_max, t_min]`; each step draws one `t` uniformly in each.
@@ -709,7 +709,7 @@ pub struct TrainConfig {
     /// Write a checkpoint every this many steps (and at the end); 0 disables periodic ones.
     pub checkpoint_every: u64,
     /// Training-time dropout of the attention weights (the reference's `alpha_drop`, 0.1 in
-    /// every released config, method.md §4); 0 disables it. Absent in older checkpoints: 0.
+    /// every released config, docs/METHOD.md §4); 0 disables it. Absent in older checkpoints: 0.
     #[serde(default)]
     pub alpha_drop: f64,
     /// Training-time equivariant dropout of the attention projections and feed-forward outputs
@@ -719,7 +719,7 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    /// The training intervals of method.md §2.8 for a real-robot model of `resolution`
+    /// The training intervals of docs/METHOD.md §2.8 for a real-robot model of `resolution`
     /// (low: `[1, 0.15], [0.15, 0.01]`; high: `[0.1, 0.03], [0.03, 0.003]`), 10 origins,
     /// contact radius 2 cm, reference Adam, the reference's dropout (`alpha_drop` and
     /// `proj_drop` 0.1), `steps` steps.
@@ -741,7 +741,7 @@ impl TrainConfig {
         }
     }
 
-    /// The simulation configs' intervals (method.md §2.8: low `[1, 0.15], [0.15, 0.05]`, high
+    /// The simulation configs' intervals (docs/METHOD.md §2.8: low `[1, 0.15], [0.15, 0.05]`, high
     /// `[0.1, 0.03], [0.03, 0.003]`) with the sim pick contact radius 5 cm; otherwise as
     /// [`TrainConfig::reference`].
     pub fn sim(resolution: Resolution, steps: u64, seed: u64) -> Self {
@@ -753,7 +753,7 @@ impl TrainConfig {
         c
     }
 
-    /// The critic's fixed time `[0.03, 0.03]` (method.md §2.9).
+    /// The critic's fixed time `[0.03, 0.03]` (docs/METHOD.md §2.9).
     pub fn critic(steps: u64, seed: u64) -> Self {
         Self {
             time_intervals: vec![[0.03, 0.03]],

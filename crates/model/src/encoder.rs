@@ -1,4 +1,4 @@
-//! The multiscale equivariant point-cloud encoder (method.md §3.3, down path and midstream of
+//! The multiscale equivariant point-cloud encoder (docs/METHOD.md §3.3, down path and midstream of
 //! `unet_feature_extractor.py`).
 //!
 //! Scale `n`: farthest point sampling keeps `⌈pool_ratio[n]·N⌉` of the current points; one
@@ -17,7 +17,7 @@
 //! **Differences from the reference:** the block is the tensor-field Equiformer block with its
 //! pre-norms applied (the reference's U-Net block discards them, §11 item 10); dropout applies
 //! only inside a training step's `with_dropout` scope ([`crate::train`]); the number of up-path graph blocks per scale (`n_layers[n] − 1`) and the absence of
-//! extra graph blocks at the coarsest level on the way up follow method.md §3.3 as read here, not
+//! extra graph blocks at the coarsest level on the way up follow docs/METHOD.md §3.3 as read here, not
 //! the reference source.
 
 use candle_core::{DType, Device, Result, Tensor};

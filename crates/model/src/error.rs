@@ -39,7 +39,7 @@ pub enum TrainError {
     #[error(transparent)]
     Model(#[from] ModelError),
     /// No grasp point touches the scene at the demonstrated pose, so the contact-based diffusion
-    /// origin (method.md §2.4) cannot be drawn.
+    /// origin (docs/METHOD.md §2.4) cannot be drawn.
     #[error(
         "demonstration `{demo}`: no grasp point has a scene point within the contact radius \
          {radius} (model units) at the demonstrated pose"

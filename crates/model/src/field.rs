@@ -1,4 +1,4 @@
-//! The multiscale tensor field (method.md §3.4, `MultiscaleTensorField`): irreps features at
+//! The multiscale tensor field (docs/METHOD.md §3.4, `MultiscaleTensorField`): irreps features at
 //! arbitrary query points from the featured points of every encoder scale.
 //!
 //! For scale `n`, every query connects to the scale's points within `r_cluster[n]` (bipartite

@@ -1,7 +1,7 @@
 //! # edf-model
 //!
 //! The bi-equivariant EDF score model of Diffusion-EDFs (Ryu et al., CVPR 2024) on candle, and
-//! its denoising score-matching training (method.md §2.4–2.6, §2.8, §3, §5).
+//! its denoising score-matching training (docs/METHOD.md §2.4–2.6, §2.8, §3, §5).
 //!
 //! **What it owns.** Preprocessing of scene and grasp clouds ([`preprocess`]), the multiscale
 //! equivariant scene encoder ([`encoder`]), the multiscale tensor field `φ_t(x | O_s)`
@@ -24,7 +24,7 @@
 //! `ŝ = (A√t s_ω, L√t s_ν)`; only [`ModelScoreField`] converts it to physical units (with
 //! [`edf_lie::Se3Kernel::to_physical`], and metres ↔ internal units), so training targets and
 //! network outputs never mix units. The orbital lever defaults to `A·q/L`, which makes the
-//! *physical* score exactly right-equivariant for any `A` (method.md §11 item 2); the
+//! *physical* score exactly right-equivariant for any `A` (docs/METHOD.md §11 item 2); the
 //! reference's `q/L` is [`OrbitalLever::Reference`].
 //!
 //! **Inference.** [`ModelScoreField`] and [`ModelEnergyField`] evaluate inside

@@ -1,4 +1,4 @@
-//! The bi-equivariant score model (method.md §2.6, §3.5): scene EDF, grasp side, score head and
+//! The bi-equivariant score model (docs/METHOD.md §2.6, §3.5): scene EDF, grasp side, score head and
 //! the batched score API.
 
 use candle_core::{D, DType, Device, Result, Tensor};
@@ -180,7 +180,7 @@ fn cross(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     )
 }
 
-/// One score-head branch (`SeparableFCTP`, method.md §2.6 step 3): depthwise TP of the scene
+/// One score-head branch (`SeparableFCTP`, docs/METHOD.md §2.6 step 3): depthwise TP of the scene
 /// feature with the rotated query feature (shared weights), linear, gate to
 /// `1x0e + n×1e`, and the mean of the `n` vectors.
 struct VectorHead {
@@ -230,7 +230,7 @@ struct GraspEncoder {
 }
 
 /// Features `ψ(q)` and weights `w(q) = sigmoid(Linear(SiLU(LayerNorm(w_emb(q)))))` of keypoints
-/// read from fields over an encoded cloud (the reference's `KeypointExtractor`, method.md §3.5).
+/// read from fields over an encoded cloud (the reference's `KeypointExtractor`, docs/METHOD.md §3.5).
 struct KeypointHead {
     psi: TensorField,
     weight_field: TensorField,
@@ -295,7 +295,7 @@ fn fps_points(cloud: &Cloud, ratio: f64, rng: &mut impl Rng) -> Result<Vec<[f64;
     Ok(idx.iter().map(|&i| cloud.positions()[i as usize]).collect())
 }
 
-/// The Diffusion-EDFs score model `ŝ(g | O_s, O_e, t)` (dimensionless, method.md §2.5–2.6).
+/// The Diffusion-EDFs score model `ŝ(g | O_s, O_e, t)` (dimensionless, docs/METHOD.md §2.5–2.6).
 ///
 /// Per pose `g = (R, p)` and query `q` with feature `ψ_q` and weight `w_q`: the scene field is
 /// read at `x = Rq + p`, both head branches take `φ_t(x) ⊗ D(R)ψ_q` to a world vector, which
@@ -562,7 +562,7 @@ impl EdfModel {
             .collect())
     }
 
-    /// The energy critic on the same encoders (method.md §2.9):
+    /// The energy critic on the same encoders (docs/METHOD.md §2.9):
     /// `E(g) = (1/dim_φ) Σ_q w_q ‖φ_t(Rq + p) − D(R)ψ_q‖²` for every pose, `(B,)`.
     /// `t` is passed to the scene field (ignored when it is time-independent, as the reference
     /// critic's). Requires the field's and the queries' irreps to agree.
@@ -615,7 +615,7 @@ impl EdfModel {
         Ok((e, scores))
     }
 
-    /// The critic's DSM loss terms (method.md §2.9) for `poses` against the dimensionless
+    /// The critic's DSM loss terms (docs/METHOD.md §2.9) for `poses` against the dimensionless
     /// target scores `targets` (rotation first, one row per pose).
     ///
     /// Returns the residuals `r_b = ŝ_b − s*_b` of the exact autodiff scores of

@@ -1,4 +1,4 @@
-//! Preprocessing (method.md §1, §4): crop the scene to the workspace, voxel-downsample both
+//! Preprocessing (docs/METHOD.md §1, §4): crop the scene to the workspace, voxel-downsample both
 //! clouds, and convert metres to the model's internal length unit.
 
 use edf_data::PointCloud;

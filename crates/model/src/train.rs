@@ -1,4 +1,4 @@
-//! Denoising score-matching training (method.md §2.4–2.5, §2.8, §5).
+//! Denoising score-matching training (docs/METHOD.md §2.4–2.5, §2.8, §5).
 //!
 //! One optimizer step uses one demonstration (`n_batches: 1`). For every time interval
 //! `[t_max, t_min]` of the [`TrainConfig`], one `t ~ U[t_min, t_max]` is drawn, and

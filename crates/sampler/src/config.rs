@@ -1,5 +1,5 @@
 //! Sampler configuration: the piecewise log-spaced schedule, the annealing exponents, the
-//! initial-pose policy and the named presets of method.md §2.7.
+//! initial-pose policy and the named presets of docs/METHOD.md §2.7.
 
 use edf_lie::{Se3, So3};
 use nalgebra::Vector3;
@@ -271,7 +271,7 @@ impl InitialPoses {
     }
 }
 
-/// The schedules the reference actually runs (method.md §2.7).
+/// The schedules the reference actually runs (docs/METHOD.md §2.7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SchedulePreset {
@@ -335,7 +335,7 @@ impl SchedulePreset {
 
 /// The evaluation notebooks' schedule: low-res `[1→0.15]`, `[0.15→0.05]` at Δτ 0.04; high-res
 /// `[0.09→0.03]`, `[0.03→0.012]` at Δτ 0.02 and a noise-free `[0.012]` piece at Δτ 0.02. The
-/// jump from 0.05 back up to 0.09 between the stages is the reference's (method.md §11.13).
+/// jump from 0.05 back up to 0.09 between the stages is the reference's (docs/METHOD.md §11.13).
 fn real_notebook(a: usize, b: usize, c: usize, d: usize, e: usize) -> (Vec<Piece>, Vec<Piece>) {
     (
         vec![
@@ -379,7 +379,7 @@ impl SamplerConfig {
         }
     }
 
-    /// A named preset of method.md §2.7 with its reference seed pose.
+    /// A named preset of docs/METHOD.md §2.7 with its reference seed pose.
     pub fn preset(preset: SchedulePreset) -> Self {
         Self {
             initial: preset.initial_poses(),

@@ -46,7 +46,7 @@ pub trait ScoreField {
 /// A batched energy critic `E(g)` (lower is better), used to rank final samples.
 ///
 /// The reference critic is trained at one fixed `t` and evaluated with its time encodings
-/// switched off (method.md §2.9), so the trait takes no diffusion time; an implementation that
+/// switched off (docs/METHOD.md §2.9), so the trait takes no diffusion time; an implementation that
 /// needs one fixes it at construction.
 pub trait EnergyField {
     /// Writes `E(g)` for every pose of `poses` into `out` (same length as `poses`).

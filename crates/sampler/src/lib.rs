@@ -4,7 +4,7 @@
 //! implementation runs it, the low→high-resolution cascade, and energy-critic ranking.
 //!
 //! **What it owns.** The piecewise log-spaced schedule and its named presets
-//! ([`SchedulePreset`], method.md §2.7), the Langevin update ([`StepCoefficients`],
+//! ([`SchedulePreset`], docs/METHOD.md §2.7), the Langevin update ([`StepCoefficients`],
 //! [`first_order_update`]), the cascade of stages ([`Sampler`]), trajectory recording
 //! ([`Trajectory`]), ranking by a critic ([`rank_by_energy`]), the [`ScoreField`] and
 //! [`EnergyField`] traits, and closed-form fields for testing ([`closed_form`]).
@@ -19,7 +19,7 @@
 //! densities, and the network's dimensionless output never leaks in (the model converts it
 //! with [`edf_lie::Se3Kernel::to_physical`]; see [`field`] for the units contract).
 //!
-//! ## The update (method.md §2.7, `ScoreModelBase.sample`)
+//! ## The update (docs/METHOD.md §2.7, `ScoreModelBase.sample`)
 //!
 //! Each stage runs its pieces `[t_max → t_min] × N` (log-spaced, both ends included), each with
 //! its own `Δτ` and base temperature `T_base`. At every step, with the field's scales `A`

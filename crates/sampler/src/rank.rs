@@ -1,4 +1,4 @@
-//! Energy-critic ranking of final samples (method.md §2.9).
+//! Energy-critic ranking of final samples (docs/METHOD.md §2.9).
 
 use edf_lie::Se3;
 use serde::{Deserialize, Serialize};

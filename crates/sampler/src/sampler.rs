@@ -73,7 +73,7 @@ impl StepCoefficients {
 ///
 /// The translation uses the rotation **before** the update, as `ScoreModelBase.sample` does
 /// (`dx = quaternion_apply(q, lin_disp)` with the old `q`). It agrees with `g · exp(ξ)` to
-/// first order (method.md §2.1, §11.15). `½ q ⊗ (0, Δω)` is orthogonal to `q` in R⁴, so
+/// first order (docs/METHOD.md §2.1, §11.15). `½ q ⊗ (0, Δω)` is orthogonal to `q` in R⁴, so
 /// `|q + dq| ≥ 1` and the normalization is always well defined.
 pub fn first_order_update(pose: &Se3, displacement: &Twist) -> Se3 {
     let q = pose.rotation().unit_quaternion().quaternion();

@@ -244,7 +244,7 @@ fn step_coefficients_follow_the_reference_formulas() {
     let want_w = s.omega * (c.alpha_omega / 2.0) + zw * (c.temperature * c.alpha_omega).sqrt();
     let want_n = s.nu * (c.alpha_nu / 2.0) + zn * (c.temperature * c.alpha_nu).sqrt();
     assert!((d.omega - want_w).norm() < 1e-15 && (d.nu - want_n).norm() < 1e-15);
-    // With k1 = 0.5 the drift does not depend on t (method.md §2.7): (α/2)·ŝ/(L√t).
+    // With k1 = 0.5 the drift does not depend on t (docs/METHOD.md §2.7): (α/2)·ŝ/(L√t).
     let c2 = StepCoefficients::new(&k, &piece, 0.01, 0.5, 1.0);
     let drift = |c: &StepCoefficients, t: f64| c.alpha_nu / 2.0 / (0.15 * t.sqrt());
     assert!((drift(&c, t) - drift(&c2, 0.01)).abs() < 1e-15);

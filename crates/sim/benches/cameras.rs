@@ -1,4 +1,4 @@
-//! Camera speed: all nine ceiling cameras at 320 × 240 (benchmark.md §3.4; target < 1 s on
+//! Camera speed: all nine ceiling cameras at 320 × 240 (docs/BENCHMARK_DESIGN.md §3.4; target < 1 s on
 //! 2 cores), plus the fused, cropped cloud of a whole scene and the six grasp cameras.
 //!
 //! `cargo bench -p edf-sim --bench cameras`

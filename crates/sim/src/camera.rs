@@ -1,6 +1,6 @@
 //! Simulated depth cameras: pinhole ray casting against the scene's render parts (parry shapes
 //! in a parry BVH), shaded RGB, optional depth noise, and fusion of several cameras into one
-//! cropped point cloud (benchmark.md §3.4).
+//! cropped point cloud (docs/BENCHMARK_DESIGN.md §3.4).
 //!
 //! **Camera frame:** OpenCV (x right, y down, z forward); a camera's pose maps camera
 //! coordinates into the parent frame (world for scene cameras, the TCP frame for grasp
@@ -218,7 +218,7 @@ pub struct CropBox {
 }
 
 impl CropBox {
-    /// The scene workspace of benchmark.md §3.4: x, y ± 0.4 m, z from −0.02 to `z_max` above
+    /// The scene workspace of docs/BENCHMARK_DESIGN.md §3.4: x, y ± 0.4 m, z from −0.02 to `z_max` above
     /// the table.
     pub fn workspace(z_max: f64) -> Self {
         Self {

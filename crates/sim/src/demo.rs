@@ -1,5 +1,5 @@
 //! Scripted demonstrations: multimodal pick and place poses computed from the procedural
-//! parameters (benchmark.md §3.5), human-like pose noise, and the demonstration records
+//! parameters (docs/BENCHMARK_DESIGN.md §3.5), human-like pose noise, and the demonstration records
 //! (scene cloud, grasp cloud, target TCP pose for a pick and a place step).
 //!
 //! **Grasp frame:** the TCP frame approaches along +z and closes along ±y. A grasp is planned
@@ -13,9 +13,9 @@
 //!   the loop ± 20° of swing, either face of the loop toward the post;
 //! * bowl pick: `rim` pinch at a uniform azimuth, TCP [`BOWL_RIM_DEPTH`] under the rim, tilted
 //!   into the wall's meridian so the pads lie flat on it; bowl place: axis along the dish normal,
-//!   centre within 1 cm, any yaw, 2 mm above (benchmark.md: 5 mm; `BOWL_PLACE_HEIGHT`);
+//!   centre within 1 cm, any yaw, 2 mm above (docs/BENCHMARK_DESIGN.md: 5 mm; `BOWL_PLACE_HEIGHT`);
 //! * bottle pick: `side` grasp at 40–70 % of the body height, uniform azimuth, horizontal
-//!   approach (benchmark.md §3.5 also has 25 % top-down neck grasps; they are left out because
+//!   approach (docs/BENCHMARK_DESIGN.md §3.5 also has 25 % top-down neck grasps; they are left out because
 //!   a short cylinder pinched between flat pads at 20 N cannot carry the shake); bottle place:
 //!   `board_k`, upright at least `r + 2 cm` from the board edges, 5 mm above, yaw such that
 //!   the gripper comes in from the open front (± 30°).
@@ -56,7 +56,7 @@ pub const MAX_TRIES: usize = 100;
 /// Place candidates tried per feasible pick.
 pub const PLACE_TRIES: usize = 20;
 /// Depth of the TCP below a bowl's rim in a rim pinch (m; at most 3/4 of the top band of the
-/// faceted wall). benchmark.md §3.5 says 1 cm (as for the mug); 1.3 cm puts 20 mm of each
+/// faceted wall). docs/BENCHMARK_DESIGN.md §3.5 says 1 cm (as for the mug); 1.3 cm puts 20 mm of each
 /// 54 mm pad on the wall (the pad reaches 7 mm past the TCP) instead of 17 mm, which is what
 /// lets a 20 N pinch carry a 7.5 cm-radius bowl through the shake (docs/BENCHMARK.md,
 /// "Calibration").
@@ -65,7 +65,7 @@ pub const BOWL_RIM_DEPTH: f64 = 0.013;
 /// (m).
 pub const BOWL_PLACE_NOISE_MARGIN: f64 = 0.003;
 /// Height of a placed bowl's foot above the dish's flat centre at the release (m, along the
-/// dish normal). benchmark.md §3.5 says 5 mm; released that high, some bowls dropped onto the
+/// dish normal). docs/BENCHMARK_DESIGN.md §3.5 says 5 mm; released that high, some bowls dropped onto the
 /// dish while the opening fingers still held one side of the rim, slid sideways onto the
 /// dish's rising rim and rocked there through the settle (`unstable`; 5 of the 6 `unstable`
 /// unseen-pose episodes of the previous calibration pass at 2 mm; docs/BENCHMARK.md,
@@ -148,7 +148,7 @@ pub struct PoseNoise {
 }
 
 impl Default for PoseNoise {
-    /// 3 mm and 5° (benchmark.md §3.5).
+    /// 3 mm and 5° (docs/BENCHMARK_DESIGN.md §3.5).
     fn default() -> Self {
         Self {
             translation: 0.003,
@@ -305,7 +305,7 @@ fn rim_pinch_offset(m: &crate::objects::mug::MugParams, z: f64) -> f64 {
 /// [`lying_mug_grasp`] (rad).
 const MUG_UPRIGHT_LIMIT: f64 = 45.0 * PI / 180.0;
 
-/// Side rim pinch of a mug that is not upright (benchmark.md §3.5, "a lying mug is rim- or
+/// Side rim pinch of a mug that is not upright (docs/BENCHMARK_DESIGN.md §3.5, "a lying mug is rim- or
 /// handle-grasped from the side"): the fingers straddle the wall 1 cm inside the rim at an
 /// azimuth within ± 20° of the horizontal on the side away from the handle, closing radially;
 /// the approach runs along the wall into the opening, pitched 15–40° down from the axis
@@ -446,7 +446,7 @@ pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> O
 /// peg's length, the loop plane perpendicular to the peg with its face `flip` = ±1 toward the
 /// post, the centre of mass below the loop centre turned by `swing` (rad) about the peg, and the
 /// mug lifted along the peg normal by up to 1 cm while the peg stays 2 mm clear of the loop's
-/// inner boundary (benchmark.md §3.5, "Mug place").
+/// inner boundary (docs/BENCHMARK_DESIGN.md §3.5, "Mug place").
 pub fn hang_pose(
     m: &crate::objects::mug::MugParams,
     a: &Point3<f64>,

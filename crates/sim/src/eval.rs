@@ -1,4 +1,4 @@
-//! The rapier floating-gripper evaluator (benchmark.md §3.1, §3.6–3.8): executes a pick and a
+//! The rapier floating-gripper evaluator (docs/BENCHMARK_DESIGN.md §3.1, §3.6–3.8): executes a pick and a
 //! place in physics, with the environment's collisions on throughout, and labels every failure.
 //!
 //! **What it replaces.** The original benchmark switched the environment's collisions off and

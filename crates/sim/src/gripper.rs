@@ -1,7 +1,7 @@
 //! The parallel-jaw gripper, read from a URDF with urdf-rs.
 //!
 //! The description (`fixtures/gripper/franka_hand.urdf`, Franka-hand dimensions from
-//! benchmark.md §2) has four links: `palm`, `left_finger`, `right_finger` (prismatic joints
+//! docs/BENCHMARK_DESIGN.md §2) has four links: `palm`, `left_finger`, `right_finger` (prismatic joints
 //! `left_finger_joint` / `right_finger_joint`, joint value = half the opening) and `tcp` (fixed,
 //! 0.105 m along the palm's +z). Its `<collision>` boxes are the physics colliders; its
 //! `<visual>` boxes, with their material colours, are what the grasp cameras render. Only

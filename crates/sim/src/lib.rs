@@ -1,5 +1,5 @@
 //! edf-sim: procedural pick-and-place scenes, simulated depth cameras, the gripper description
-//! and scripted demonstrations for the Diffusion-EDFs benchmark (benchmark.md §3).
+//! and scripted demonstrations for the Diffusion-EDFs benchmark (docs/BENCHMARK_DESIGN.md §3).
 //!
 //! **Owns:** the object families and their train/unseen parameter boxes ([`objects`]), episode
 //! specifications derived from `(task, scenario, split, index)` by seeded ChaCha streams

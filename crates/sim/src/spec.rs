@@ -2,7 +2,7 @@
 //! serializable [`EpisodeSpec`] from `(task, scenario, split, index)`.
 //!
 //! **Seeds.** Demonstration episodes use ChaCha seeds `index` (`index < 10 000`), evaluation
-//! episodes `10 000 + index`, so the two never overlap (benchmark.md §3.3). The ChaCha *stream*
+//! episodes `10 000 + index`, so the two never overlap (docs/BENCHMARK_DESIGN.md §3.3). The ChaCha *stream*
 //! separates tasks, scenarios and the two random sources of an episode: the instance stream
 //! (object parameters and colours; demonstrations `2k` and `2k + 1` share instance `k`, "five
 //! instances × two") and the pose stream (placements, distractors).
@@ -108,7 +108,7 @@ impl FromStr for Task {
     }
 }
 
-/// An evaluation scenario (Table 1 of the paper, benchmark.md §3.3).
+/// An evaluation scenario (Table 1 of the paper, docs/BENCHMARK_DESIGN.md §3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Scenario {
@@ -536,7 +536,7 @@ pub struct EpisodeSpec {
 const LAYOUT_ATTEMPTS: usize = 200;
 /// Clearance between the footprints of task objects.
 const OBJECT_GAP: f64 = 0.01;
-/// Clearance between distractors and everything else (benchmark.md §3.3).
+/// Clearance between distractors and everything else (docs/BENCHMARK_DESIGN.md §3.3).
 const DISTRACTOR_GAP: f64 = 0.08;
 
 /// An object waiting for a pose: its kind, static data and the hull points of its collision

@@ -1,4 +1,4 @@
-//! Equiformer's graph attention ("MLP attention", method.md §3.2), its feed-forward block and the
+//! Equiformer's graph attention ("MLP attention", docs/METHOD.md §3.2), its feed-forward block and the
 //! tensor-field variant of the Equiformer block (`gnn_block.EquiformerBlock`).
 
 use candle_core::{DType, Result, Tensor, bail};
@@ -507,7 +507,7 @@ impl EquiformerBlock {
 }
 
 /// The U-Net / forward-only extractor variant of the Equiformer block (`block.EquiformerBlock`,
-/// method.md §3.2): `msg = Lin_src(f_src)[src] + Lin_dst(f_dst)[dst]`,
+/// docs/METHOD.md §3.2): `msg = Lin_src(f_src)[src] + Lin_dst(f_dst)[dst]`,
 /// `out = f_dst + GA(msg)`, then `out = out + FFN(LN(out))`; destination and output irreps are
 /// the embedding irreps.
 ///

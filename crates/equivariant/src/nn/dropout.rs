@@ -1,4 +1,4 @@
-//! Training-time dropout of the Equiformer layers (method.md §3.2 and §4: the reference trains
+//! Training-time dropout of the Equiformer layers (docs/METHOD.md §3.2 and §4: the reference trains
 //! with `alpha_drop 0.1` and `proj_drop 0.1`), switched on per thread by [`with_dropout`].
 //!
 //! Outside a [`with_dropout`] scope, and always inside [`no_grad`](super::no_grad) (whichever
@@ -84,7 +84,7 @@ pub struct Dropout {
 
 impl Dropout {
     /// The rates of every released Diffusion-EDFs configuration: `alpha_drop 0.1`,
-    /// `proj_drop 0.1` (method.md §4).
+    /// `proj_drop 0.1` (docs/METHOD.md §4).
     pub const REFERENCE: Self = Self {
         alpha: 0.1,
         proj: 0.1,

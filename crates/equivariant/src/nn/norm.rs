@@ -1,4 +1,4 @@
-//! Equivariant layer normalization (Equiformer's `EquivariantLayerNormV2`, method.md §3.1).
+//! Equivariant layer normalization (Equiformer's `EquivariantLayerNormV2`, docs/METHOD.md §3.1).
 
 use candle_core::{D, Result, Tensor};
 use candle_nn::{Init, VarBuilder};

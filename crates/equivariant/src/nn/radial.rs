@@ -1,6 +1,6 @@
 //! Scalar edge and time encodings: the Gaussian radial basis with finite cutoff, sinusoidal
 //! embeddings, the radial MLP that turns them into per-edge tensor-product weights, and the time
-//! embedding (method.md §3.3–3.4).
+//! embedding (docs/METHOD.md §3.3–3.4).
 
 use candle_core::{D, DType, Result, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
@@ -333,7 +333,7 @@ pub struct TimeEmbedding {
 }
 
 impl TimeEmbedding {
-    /// `widths[0]` is the sinusoidal dimension; `max_time` scales `t` (method.md §3.4: n = 1e4).
+    /// `widths[0]` is the sinusoidal dimension; `max_time` scales `t` (docs/METHOD.md §3.4: n = 1e4).
     pub fn new(widths: &[usize], max_time: f64, vb: VarBuilder) -> Result<Self> {
         if widths.len() < 2 {
             bail!("TimeEmbedding: need at least [sin_dim, out], got {widths:?}");

@@ -1,5 +1,5 @@
 //! `edf-calibrate`: the scripted oracle's success rates under the rapier evaluator, and the
-//! negative controls, for every task × scenario (benchmark.md §3.7).
+//! negative controls, for every task × scenario (docs/BENCHMARK_DESIGN.md §3.7).
 //!
 //! ```text
 //! cargo run --release -p edf-sim --bin edf-calibrate -- [--episodes 100] [--first 0] [--controls 10] \
@@ -17,7 +17,7 @@
 //! `first..first + episodes` (seeds from 10 000); rayon runs episodes in parallel (`RAYON_NUM_THREADS`).
 //! `--param` overrides one field of the frozen `EvalParams` (for sensitivity runs), e.g.
 //! `--param finger_force=40`. `--noise MM,DEG` sets the oracle's pose noise (RMS translation in
-//! millimetres, RMS rotation in degrees; default 3,5) for the noise sweep of benchmark.md §3.7.
+//! millimetres, RMS rotation in degrees; default 3,5) for the noise sweep of docs/BENCHMARK_DESIGN.md §3.7.
 
 use anyhow::{Context, Result, bail};
 use edf_sim::camera::{CameraRig, RenderConfig};

@@ -1,5 +1,5 @@
 //! Oracle calibration, negative controls, and the filter that keeps only scripted
-//! demonstrations the evaluator accepts (benchmark.md §3.5, §3.7).
+//! demonstrations the evaluator accepts (docs/BENCHMARK_DESIGN.md §3.5, §3.7).
 
 use super::EvalError;
 use super::episode::{EpisodeOutcome, Evaluator, StepOutcome};
@@ -167,7 +167,7 @@ pub fn filter_scripted_step(
     Ok(None)
 }
 
-/// A negative control of benchmark.md §3.7.
+/// A negative control of docs/BENCHMARK_DESIGN.md §3.7.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ControlKind {

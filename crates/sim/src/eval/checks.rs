@@ -1,4 +1,4 @@
-//! Task relations of the place test (benchmark.md §3.6, step 6), from the semantic geometry.
+//! Task relations of the place test (docs/BENCHMARK_DESIGN.md §3.6, step 6), from the semantic geometry.
 
 use super::episode::PlaceFailure;
 use super::world::{EvalParams, Owner, SimWorld};

@@ -15,7 +15,7 @@ use parry3d::query::{self, ShapeCastOptions};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
-/// Why a pick failed (benchmark.md §3.6).
+/// Why a pick failed (docs/BENCHMARK_DESIGN.md §3.6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PickFailure {
@@ -50,7 +50,7 @@ impl PickFailure {
     }
 }
 
-/// Why a place failed (benchmark.md §3.6).
+/// Why a place failed (docs/BENCHMARK_DESIGN.md §3.6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PlaceFailure {
@@ -416,7 +416,7 @@ impl Evaluator {
         Ok((StepOutcome { pick, place }, poses))
     }
 
-    /// The place check without a gripper (the "teleport" mode of benchmark.md §3.8): the
+    /// The place check without a gripper (the "teleport" mode of docs/BENCHMARK_DESIGN.md §3.8): the
     /// object is set at `object_pose` at rest, then the penetration gate, the z-drop on that
     /// snapshot, the settle and the task relation run as in the place test.
     ///
@@ -528,7 +528,7 @@ impl Evaluator {
                 }
                 Err(e) => return Err(e.into()),
             };
-            // The oracle places from the measured in-hand transform (benchmark.md §3.5:
+            // The oracle places from the measured in-hand transform (docs/BENCHMARK_DESIGN.md §3.5:
             // `T_tcp = T_obj_place · T_obj→tcp`), as EDF's oracles did.
             let placed = s.placed_obj;
             let mut step_trace = Trace::default();
@@ -564,7 +564,7 @@ impl Evaluator {
         })
     }
 
-    /// The pick test (benchmark.md §3.6 "Pick").
+    /// The pick test (docs/BENCHMARK_DESIGN.md §3.6 "Pick").
     pub(crate) fn pick(
         &self,
         sim: &mut SimWorld,
@@ -705,7 +705,7 @@ impl Evaluator {
             && sim.object_min_z(obj) > self.params.min_lift_height
     }
 
-    /// The place test (benchmark.md §3.6 "Place").
+    /// The place test (docs/BENCHMARK_DESIGN.md §3.6 "Place").
     #[allow(clippy::too_many_arguments)] // One call site; the pieces of one place test.
     fn place(
         &self,

@@ -1,4 +1,4 @@
-//! Bottle: body cylinder, shoulder frustum, neck and cap (benchmark.md §3.2).
+//! Bottle: body cylinder, shoulder frustum, neck and cap (docs/BENCHMARK_DESIGN.md §3.2).
 //!
 //! Frame: origin at the centre of the base, z along the axis. Collision: four convex parts
 //! (cylinder, hull of the shoulder frustum, neck cylinder, cap cylinder); render: the revolved

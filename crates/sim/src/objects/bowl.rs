@@ -1,4 +1,4 @@
-//! Bowl: revolved wall on a foot ring (benchmark.md §3.2).
+//! Bowl: revolved wall on a foot ring (docs/BENCHMARK_DESIGN.md §3.2).
 //!
 //! Frame: origin at the centre of the foot ring's base, z along the axis. The outer wall runs
 //! from the top of the foot ring `(foot_radius, FOOT_HEIGHT)` to the rim `(rim_radius, height)`;

@@ -1,4 +1,4 @@
-//! Dish / plate: a flat centre disc and a tilted rim (benchmark.md §3.2). Fixed by default.
+//! Dish / plate: a flat centre disc and a tilted rim (docs/BENCHMARK_DESIGN.md §3.2). Fixed by default.
 //!
 //! Frame: origin at the centre of the underside, z up. The plate is a sheet of thickness
 //! [`THICKNESS`]: flat out to `flat_radius`, then rising at `rim_angle` to the rim at

@@ -1,4 +1,4 @@
-//! Distractors: the procedural "unseen" family of benchmark.md §3.2 (torus, cone, box, sphere,
+//! Distractors: the procedural "unseen" family of docs/BENCHMARK_DESIGN.md §3.2 (torus, cone, box, sphere,
 //! random convex blob), 4–10 cm, random colours. Dynamic, or visual-only by scene flag.
 //!
 //! Frame: the object rests on its origin (lowest point at z = 0), centred in x and y.

@@ -1,4 +1,4 @@
-//! Procedural object families (benchmark.md §3.2).
+//! Procedural object families (docs/BENCHMARK_DESIGN.md §3.2).
 //!
 //! Each family has a serializable parameter set, a sampler for the "train" and "unseen" boxes
 //! (unseen instances have at least one parameter outside the train box, by rejection sampling),

@@ -1,4 +1,4 @@
-//! Mug: revolved tapered wall with a bottom, plus a handle (benchmark.md §3.2).
+//! Mug: revolved tapered wall with a bottom, plus a handle (docs/BENCHMARK_DESIGN.md §3.2).
 //!
 //! Frame: origin at the centre of the base, z along the axis, the handle in the +x half of the
 //! x–z plane. Collision: `STAVES` convex staves (hulls of annular-sector frustums), a bottom

@@ -1,4 +1,4 @@
-//! Shelf: fixed cuboid boards between two sides, with a back panel (benchmark.md §3.2).
+//! Shelf: fixed cuboid boards between two sides, with a back panel (docs/BENCHMARK_DESIGN.md §3.2).
 //!
 //! Frame: origin at the centre of the footprint on the table, x along the boards' width, the
 //! open front toward −y, the back panel at +y. Board `k` (from 0) has its top face at
