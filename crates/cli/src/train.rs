@@ -158,8 +158,8 @@ pub fn model_configs(
     (m, t)
 }
 
-/// Contact radius of the diffusion origins in metres (method.md §2.3): the reference's
-/// simulation values (method.md §3.6), pick 5 cm, place 3 cm for the mug, 5 cm for the bottle;
+/// Contact radius of the diffusion origins in metres (docs/METHOD.md §2.4): the reference's
+/// simulation values (docs/METHOD.md §2.4, §4), pick 5 cm, place 3 cm for the mug, 5 cm for the bottle;
 /// the bowl, which has no simulated reference, places with the mug's 3 cm.
 pub fn sim_contact_radius_m(task: SimTask, stage: Stage) -> f64 {
     match (stage, task) {

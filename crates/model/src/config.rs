@@ -277,7 +277,7 @@ impl ModelConfig {
     ///   `16x0e+8x1e+4x2e`, embeddings `8/4/2` and `16/8/4`, 2 heads, radial MLPs
     ///   `[16, 16]`/`[32, 16]` wide, time embedding `[32, 32, 16]`, length encoding 16, 8 averaged
     ///   vectors in the head, feed-forward multiplier 2; place queries FPS 0.03 of the grasp
-    ///   cloud (the reference simulation's ratio, method.md §3.6). These widths were chosen to
+    ///   cloud (the reference simulation's ratio, docs/METHOD.md §3.5, §4). These widths were chosen to
     ///   make a training step take well under a second on a 2-core CPU for ~10³-point scenes;
     ///   they were not tuned for accuracy.
     pub fn preset(preset: Preset, task: Task, resolution: Resolution) -> Self {
@@ -731,11 +731,11 @@ pub struct TrainConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TimeSampling {
-    /// `t ~ U(t_min, t_max)` (the reference, method.md §2.8).
+    /// `t ~ U(t_min, t_max)` (the reference, docs/METHOD.md §2.8).
     #[default]
     Uniform,
     /// `ln t ~ U(ln t_min, ln t_max)`: the density the sampler's log-spaced schedule visits
-    /// the interval with (method.md §2.7), so the small times the last Langevin steps run at
+    /// the interval with (docs/METHOD.md §2.7), so the small times the last Langevin steps run at
     /// are trained as often as they are used. Over `[0.003, 0.03]` half the draws fall below
     /// 0.0095, against a quarter for the uniform draw.
     LogUniform,
