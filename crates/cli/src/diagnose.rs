@@ -216,7 +216,9 @@ fn small_t_loss(model: &LoadedModel, name: &str, step: &edf_data::DemoStep) -> R
     let mut sum = 0.0;
     const DRAWS: u64 = 4;
     for k in 0..DRAWS {
-        sum += evaluate_loss(&model.model, &cfg, &ex, k)?.loss;
+        // Score models only: their loss needs no gradient, so the fused kernels skip what a
+        // backward pass would keep.
+        sum += edf_equivariant::nn::no_grad(|| evaluate_loss(&model.model, &cfg, &ex, k))?.loss;
     }
     Ok(sum / DRAWS as f64)
 }
