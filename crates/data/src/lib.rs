@@ -58,7 +58,7 @@
 //! # }
 //! ```
 
-mod atomic;
+pub mod atomic;
 pub mod cloud;
 pub mod demo;
 pub mod mcap_io;
