@@ -14,7 +14,8 @@ use edf_equivariant::nn::SeededVarMap;
 use edf_model::train::{CheckpointManifest, MANIFEST};
 use edf_model::{EdfModel, ModelConfig};
 
-use crate::run::{ModelId, RunDir, write_atomic};
+use crate::run::{ModelId, RunDir};
+use edf_data::atomic::write_file;
 
 /// A model loaded for inference, with the manifest it came from.
 pub struct LoadedModel {
@@ -46,12 +47,114 @@ pub fn read_manifest(dir: &Path) -> Result<CheckpointManifest> {
     })
 }
 
+/// What a checkpoint's tensor file must hold besides the parameters `model.<path>`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Contents {
+    /// Parameters only, or parameters and Adam state (a loadable model).
+    Parameters,
+    /// Parameters and the complete Adam state: `adam.{m,v,vmax}.<path>` of each parameter's
+    /// shape and the step counter `adam.t` (a resumable training checkpoint).
+    Training,
+}
+
+/// The parameters the model of `cfg` has, by path, with their shapes.
+fn parameter_shapes(cfg: &ModelConfig) -> Result<BTreeMap<String, Vec<usize>>> {
+    let vars = SeededVarMap::new(0);
+    EdfModel::new(cfg, vars.var_builder(DType::F32, &Device::Cpu))
+        .context("building the model of the checkpoint's configuration")?;
+    let data = vars.varmap.data().lock().expect("varmap lock");
+    Ok(data
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().dims().to_vec()))
+        .collect())
+}
+
+/// Reads the tensor file of a checkpoint and checks it against the model of its manifest:
+/// every parameter present with its shape and finite values, no tensor the model does not
+/// have, and with [`Contents::Training`] the Adam state complete and finite as well.
+///
+/// # Errors
+/// A missing, truncated or unreadable file, or the first tensor that is missing, extra,
+/// mis-shaped or not finite; the message names the file and the tensor.
+pub fn verify_tensors(
+    dir: &Path,
+    manifest: &CheckpointManifest,
+    contents: Contents,
+) -> Result<std::collections::HashMap<String, Tensor>> {
+    let tpath = dir.join(&manifest.tensors);
+    let tensors = candle_core::safetensors::load(&tpath, &Device::Cpu).with_context(|| {
+        format!(
+            "reading {} (missing, truncated or not a safetensors file)",
+            tpath.display()
+        )
+    })?;
+    let shapes = parameter_shapes(&manifest.model)?;
+    let has_adam = tensors.keys().any(|k| k.starts_with("adam."));
+    let mut expected: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (name, shape) in &shapes {
+        expected.insert(format!("model.{name}"), shape.clone());
+        if contents == Contents::Training || has_adam {
+            for part in ["m", "v", "vmax"] {
+                expected.insert(format!("adam.{part}.{name}"), shape.clone());
+            }
+        }
+    }
+    if contents == Contents::Training || has_adam {
+        expected.insert("adam.t".into(), vec![1]);
+    }
+    if let Some(extra) = tensors.keys().filter(|k| !expected.contains_key(*k)).min() {
+        bail!(
+            "{}: tensor `{extra}` is not part of the model of {} (written by another version \
+             or another model)",
+            tpath.display(),
+            dir.join(MANIFEST).display()
+        );
+    }
+    for (key, shape) in &expected {
+        let t = tensors
+            .get(key)
+            .with_context(|| format!("{}: tensor `{key}` is missing", tpath.display()))?;
+        if t.dims() != shape.as_slice() {
+            bail!(
+                "{}: tensor `{key}` has shape {:?}, the model expects {shape:?}",
+                tpath.display(),
+                t.dims()
+            );
+        }
+        if key == "adam.t" {
+            if t.dtype() != DType::I64 {
+                bail!(
+                    "{}: tensor `adam.t` is {:?}, expected i64",
+                    tpath.display(),
+                    t.dtype()
+                );
+            }
+            continue;
+        }
+        let finite = t
+            .to_dtype(DType::F32)
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .with_context(|| format!("{}: reading tensor `{key}`", tpath.display()))?
+            .iter()
+            .all(|v| v.is_finite());
+        if !finite {
+            bail!(
+                "{}: tensor `{key}` holds NaN or infinite values",
+                tpath.display()
+            );
+        }
+    }
+    Ok(tensors)
+}
+
 /// Loads the model of the checkpoint in `dir`. With `expect`, the checkpoint's model
 /// configuration must equal it.
 ///
 /// # Errors
-/// A missing or corrupt manifest or tensor file, a missing or mis-shaped parameter, or a
-/// configuration that differs from `expect`; every message names the file.
+/// A missing or corrupt manifest or tensor file, a missing, extra, mis-shaped or non-finite
+/// tensor, or a configuration that differs from `expect`; every message names the file (and
+/// the tensor).
 pub fn load_model(dir: &Path, expect: Option<&ModelConfig>) -> Result<LoadedModel> {
     let manifest = read_manifest(dir)?;
     if let Some(cfg) = expect
@@ -65,8 +168,7 @@ pub fn load_model(dir: &Path, expect: Option<&ModelConfig>) -> Result<LoadedMode
         );
     }
     let tpath = dir.join(&manifest.tensors);
-    let tensors = candle_core::safetensors::load(&tpath, &Device::Cpu)
-        .with_context(|| format!("reading {}", tpath.display()))?;
+    let tensors = verify_tensors(dir, &manifest, Contents::Parameters)?;
     let vars = SeededVarMap::new(0);
     {
         let mut data = vars.varmap.data().lock().expect("varmap lock");
@@ -76,18 +178,8 @@ pub fn load_model(dir: &Path, expect: Option<&ModelConfig>) -> Result<LoadedMode
             }
         }
     }
-    let n_loaded = vars.varmap.data().lock().expect("varmap lock").len();
     let model = EdfModel::new(&manifest.model, vars.var_builder(DType::F32, &Device::Cpu))
         .with_context(|| format!("{}: parameters do not fit the model", tpath.display()))?;
-    let n_model = vars.varmap.data().lock().expect("varmap lock").len();
-    if n_model != n_loaded {
-        bail!(
-            "{}: {} of the model's {} parameters are missing from the checkpoint",
-            tpath.display(),
-            n_model - n_loaded,
-            n_model
-        );
-    }
     Ok(LoadedModel {
         model,
         manifest,
@@ -140,20 +232,20 @@ pub fn export(src: &Path, dst: &Path) -> Result<u64> {
     }
     std::fs::create_dir_all(dst).with_context(|| format!("creating {}", dst.display()))?;
     let file = "weights.safetensors";
-    let tmp = dst.join(format!(".{file}.{}.tmp", std::process::id()));
-    candle_core::safetensors::save(&params, &tmp)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, dst.join(file))
-        .with_context(|| format!("writing {}", dst.join(file).display()))?;
+    edf_data::atomic::write_via_path(&dst.join(file), |tmp| {
+        candle_core::safetensors::save(&params, tmp)
+    })
+    .map_err(|e| anyhow::anyhow!("{e}"))
+    .with_context(|| format!("writing {}", dst.join(file).display()))?;
     manifest.tensors = file.into();
-    write_atomic(&dst.join(MANIFEST), &serde_json::to_vec_pretty(&manifest)?)?;
+    write_file(&dst.join(MANIFEST), &serde_json::to_vec_pretty(&manifest)?)?;
     // The loss history travels with the weights (the report plots it).
     for extra in ["metrics.jsonl", "loss.png"] {
         let from = src.join(extra);
         if from.exists() {
             let bytes =
                 std::fs::read(&from).with_context(|| format!("reading {}", from.display()))?;
-            write_atomic(&dst.join(extra), &bytes)?;
+            write_file(&dst.join(extra), &bytes)?;
         }
     }
     let mut total = 0;

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 
-use crate::run::write_atomic;
+use edf_data::atomic::write_file;
 
 /// An RGB colour.
 pub type Rgb = [u8; 3];
@@ -336,7 +336,7 @@ pub fn line_plot(path: &Path, spec: &PlotSpec, series: &[Series]) -> Result<()> 
         let mut wr = enc.write_header().context("encoding PNG")?;
         wr.write_image_data(&c.px).context("encoding PNG")?;
     }
-    write_atomic(path, &bytes)
+    Ok(write_file(path, &bytes)?)
 }
 
 /// A trailing moving average over `window` points (shorter at the start).

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use anyhow::{Context, Result, bail};
+use edf_data::atomic::write_file;
 use edf_model::{Preset, Resolution};
 use edf_sim::spec::Task as SimTask;
 use serde::{Deserialize, Serialize};
@@ -198,6 +199,31 @@ pub fn default_camera() -> [usize; 2] {
     [320, 240]
 }
 
+/// The largest camera side, in pixels.
+pub const MAX_CAMERA_SIDE: usize = 2048;
+/// The most pixels per camera (1280 × 1024): the nine ceiling cameras of a render then hold
+/// about 12 million points.
+pub const MAX_CAMERA_PIXELS: usize = 1280 * 1024;
+
+/// Checks a camera resolution: each side 8 to [`MAX_CAMERA_SIDE`] pixels, at most
+/// [`MAX_CAMERA_PIXELS`] pixels.
+///
+/// # Errors
+/// A resolution outside the limits, with the limits.
+pub fn check_camera([w, h]: [usize; 2]) -> Result<()> {
+    if !(8..=MAX_CAMERA_SIDE).contains(&w) || !(8..=MAX_CAMERA_SIDE).contains(&h) {
+        bail!("camera resolution {w}x{h}: each side must be 8 to {MAX_CAMERA_SIDE} pixels");
+    }
+    if w * h > MAX_CAMERA_PIXELS {
+        bail!(
+            "camera resolution {w}x{h}: {} pixels per camera, at most {MAX_CAMERA_PIXELS} \
+             (1280x1024) are allowed",
+            w * h
+        );
+    }
+    Ok(())
+}
+
 impl RunInfo {
     /// The demonstration configuration of this run: `edf_sim`'s defaults (physics filter,
     /// perfect depth) at the run's camera resolution.
@@ -259,8 +285,10 @@ impl RunDir {
                 self.root.display()
             )
         })?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a valid run description", p.display()))
+        let info: RunInfo = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a valid run description", p.display()))?;
+        check_camera(info.camera).with_context(|| format!("{}: field camera", p.display()))?;
+        Ok(info)
     }
 
     /// Writes `run.json` atomically (creating the directory).
@@ -271,32 +299,138 @@ impl RunDir {
         std::fs::create_dir_all(&self.root)
             .with_context(|| format!("creating {}", self.root.display()))?;
         let json = serde_json::to_vec_pretty(info)?;
-        write_atomic(&self.info_path(), &json)
+        Ok(write_file(&self.info_path(), &json)?)
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename, so a
-/// reader never sees a half-written file.
+/// The path `p` resolves to, with every symbolic link of its existing part followed: the
+/// longest existing ancestor is canonicalized and the rest appended (`..` in the rest is
+/// resolved lexically).
 ///
 /// # Errors
-/// On I/O failure, naming the file.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let res = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = res {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("writing {}", path.display()));
+/// When the current directory or an existing ancestor cannot be read.
+pub fn resolve_path(p: &Path) -> Result<PathBuf> {
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir()
+            .context("reading the current directory")?
+            .join(p)
+    };
+    let mut rest: Vec<std::ffi::OsString> = Vec::new();
+    let mut base = abs.as_path();
+    loop {
+        match base.canonicalize() {
+            Ok(c) => {
+                let mut out = c;
+                for part in rest.iter().rev() {
+                    if part.as_os_str() == std::ffi::OsStr::new("..") {
+                        out.pop();
+                    } else if part.as_os_str() != std::ffi::OsStr::new(".") {
+                        out.push(part);
+                    }
+                }
+                return Ok(out);
+            }
+            Err(_) => match (base.parent(), base.file_name()) {
+                (Some(parent), Some(name)) => {
+                    rest.push(name.to_owned());
+                    base = parent;
+                }
+                (Some(parent), None) => base = parent,
+                _ => bail!("{}: no part of this path exists", p.display()),
+            },
+        }
+    }
+}
+
+/// The `fixtures/` directory (any directory named `fixtures`) that contains `p`, as written
+/// or once symbolic links are followed, if any.
+///
+/// # Errors
+/// As [`resolve_path`].
+pub fn protected_ancestor(p: &Path) -> Result<Option<PathBuf>> {
+    let is_fixtures = |a: &Path| a.file_name() == Some(std::ffi::OsStr::new("fixtures"));
+    if let Some(a) = p.ancestors().find(|a| is_fixtures(a)) {
+        return Ok(Some(a.to_path_buf()));
+    }
+    let real = resolve_path(p)?;
+    Ok(real
+        .ancestors()
+        .find(|a| is_fixtures(a))
+        .map(Path::to_path_buf))
+}
+
+/// Refuses an output directory inside the repository's `fixtures/` (the shipped checkpoints
+/// and test data), by the path it resolves to, so a symbolic link does not get around it.
+///
+/// # Errors
+/// When `p` lies inside `fixtures/`; the message names the argument and both paths.
+pub fn refuse_protected(flag: &str, p: &Path) -> Result<()> {
+    if let Some(fixtures) = protected_ancestor(p)? {
+        bail!(
+            "{flag} {}: resolves to {}, inside {}, which holds the shipped checkpoints and \
+             test data and is never written; choose a directory under runs/",
+            p.display(),
+            resolve_path(p)?.display(),
+            fixtures.display()
+        );
     }
     Ok(())
+}
+
+/// The lock file of a model directory, held while a process trains that model.
+pub const TRAIN_LOCK: &str = "train.lock";
+
+/// An exclusive lock on a model directory (`train.lock`, released when dropped or when the
+/// process dies), so two processes never train, checkpoint and prune one model at once.
+#[derive(Debug)]
+pub struct ModelLock {
+    _file: std::fs::File,
+}
+
+impl ModelLock {
+    /// Takes the lock of `dir` (creating the directory), recording this process's id in it.
+    ///
+    /// # Errors
+    /// When another process holds it (the message names that process's id), or on I/O failure.
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        use std::io::Write;
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let path = dir.join(TRAIN_LOCK);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                let holder = holder.trim();
+                bail!(
+                    "{} is locked: {} is training this model in the same directory; wait for \
+                     it to finish (or stop it), or train other models with --only",
+                    path.display(),
+                    if holder.is_empty() {
+                        "another process".to_owned()
+                    } else {
+                        format!("process {holder}")
+                    }
+                );
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("locking {}", path.display()));
+            }
+        }
+        file.set_len(0)
+            .and_then(|()| write!(file, "{}", std::process::id()))
+            .and_then(|()| file.flush())
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(Self { _file: file })
+    }
 }
 
 #[cfg(test)]
@@ -309,6 +443,7 @@ mod tests {
         assert_eq!(ids.len(), 6);
         let run = RunDir::new("/r");
         let mut dirs: Vec<_> = ids.iter().map(|&i| run.model_dir(i)).collect();
+        dirs.sort();
         dirs.dedup();
         assert_eq!(dirs.len(), 6);
         assert_eq!(ids[0].name(), "pick-low");
@@ -337,5 +472,47 @@ mod tests {
         run.write_info(&info).unwrap();
         assert_eq!(run.read_info().unwrap(), info);
         assert!("gpu".parse::<PresetName>().is_err());
+    }
+
+    #[test]
+    fn fixtures_are_protected_through_symbolic_links() {
+        let dir = tempfile::tempdir().unwrap();
+        let ws = dir.path().join("ws");
+        std::fs::create_dir_all(ws.join("fixtures/checkpoints/shipped")).unwrap();
+        std::fs::create_dir_all(ws.join("runs")).unwrap();
+        std::os::unix::fs::symlink(ws.join("fixtures/checkpoints"), dir.path().join("link"))
+            .unwrap();
+        for bad in [
+            ws.join("fixtures"),
+            ws.join("fixtures/checkpoints/shipped"),
+            ws.join("fixtures/new/deeper"),
+            ws.join("runs/../fixtures/x"),
+            dir.path().join("link/shipped"),
+            dir.path().join("link/not-yet/there"),
+        ] {
+            let err = refuse_protected("--out", &bad).unwrap_err().to_string();
+            assert!(err.contains("--out") && err.contains("fixtures"), "{err}");
+        }
+        for fine in [
+            ws.join("runs/a"),
+            dir.path().join("fixtures-not"),
+            ws.clone(),
+        ] {
+            refuse_protected("--out", &fine).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_model_directory_has_one_trainer_at_a_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = dir.path().join("models/pick-low");
+        let held = ModelLock::acquire(&m).unwrap();
+        let err = ModelLock::acquire(&m).unwrap_err().to_string();
+        assert!(
+            err.contains("train.lock") && err.contains(&format!("process {}", std::process::id())),
+            "{err}"
+        );
+        drop(held);
+        ModelLock::acquire(&m).expect("free again once the holder is gone");
     }
 }

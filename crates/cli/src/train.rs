@@ -30,7 +30,8 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::checkpoint::read_manifest;
 use crate::plot::{PlotSpec, Series, line_plot, moving_average};
-use crate::run::{ModelId, PresetName, RunDir, RunInfo, write_atomic};
+use crate::run::{ModelId, PresetName, RunDir, RunInfo};
+use edf_data::atomic::write_file;
 
 /// Arguments of `edf train`.
 #[derive(Debug, Clone, clap::Args)]
@@ -83,9 +84,7 @@ fn parse_camera(s: &str) -> Result<[usize; 2]> {
     let bad = || anyhow::anyhow!("expected WIDTHxHEIGHT in pixels, e.g. 320x240, got {s:?}");
     let (w, h) = s.split_once('x').ok_or_else(bad)?;
     let (w, h): (usize, usize) = (w.parse().map_err(|_| bad())?, h.parse().map_err(|_| bad())?);
-    if !(8..=4096).contains(&w) || !(8..=4096).contains(&h) {
-        bail!("camera resolution {w}x{h}: each side must be 8 to 4096 pixels");
-    }
+    crate::run::check_camera([w, h])?;
     Ok([w, h])
 }
 
@@ -95,9 +94,12 @@ pub struct ExportArgs {
     /// The trained run directory.
     #[arg(long)]
     pub run: PathBuf,
-    /// Where to write the parameter-only copy (for example fixtures/checkpoints/NAME).
+    /// Where to write the parameter-only copy (outside the run).
     #[arg(long)]
     pub out: PathBuf,
+    /// Allow an `--out` inside the repository's fixtures/ (replacing the shipped checkpoint).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Steps per score model when `--steps` is not given: the reference simulation schedule
@@ -186,6 +188,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             args.seed
         ))
     });
+    crate::run::refuse_protected("--out", &out)?;
+    if args.checkpoint_every == 0 {
+        bail!("--checkpoint-every 0: expected a step interval of at least 1");
+    }
     let run = RunDir::new(&out);
     let info = resolve_info(&run, args)?;
     let only: Vec<ModelId> = if args.only.is_empty() {
@@ -316,6 +322,13 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     if wanted.demos == 0 || wanted.score_steps == 0 || wanted.critic_steps == 0 {
         bail!("--demos, --steps and --critic-steps must be at least 1");
     }
+    if wanted.demos > edf_sim::spec::EVAL_SEED_OFFSET {
+        bail!(
+            "--demos {}: at most {} (the demonstration split's seeds end there)",
+            wanted.demos,
+            edf_sim::spec::EVAL_SEED_OFFSET
+        );
+    }
     if !run.info_path().exists() {
         run.write_info(&wanted)?;
         return Ok(wanted);
@@ -420,23 +433,72 @@ fn ensure_dataset(run: &RunDir, info: &RunInfo, quiet: bool) -> Result<Dataset> 
     Ok(ds)
 }
 
-fn check_dataset(ds: &Dataset, info: &RunInfo, path: &Path) -> Result<()> {
+/// The dataset key recording the camera resolution the demonstrations were rendered at.
+pub const DATASET_CAMERA: &str = "camera";
+
+/// Checks that the dataset at `path` is the one this run generates: its task, the default
+/// scenario's demo split, episodes `0..demos` each with its episode's seed, and (when recorded)
+/// the camera resolution.
+///
+/// # Errors
+/// The first difference, naming the file, the field and both values.
+pub fn check_dataset(ds: &Dataset, info: &RunInfo, path: &Path) -> Result<()> {
+    let fix = "delete the file to regenerate it";
+    for d in &ds.demos {
+        let m = &d.meta;
+        if m.task != info.task.name() {
+            bail!(
+                "{}: holds demonstrations of task {:?}, the run is {}; {fix}",
+                path.display(),
+                m.task,
+                info.task.name()
+            );
+        }
+        if m.scenario != Scenario::Default.name() || m.split != Split::Demo.name() {
+            bail!(
+                "{}: episode {} is of scenario {:?}, split {:?}; the run's demonstrations are \
+                 the default scenario's demo split; {fix}",
+                path.display(),
+                m.episode,
+                m.scenario,
+                m.split
+            );
+        }
+        let want = EpisodeId::try_new(info.task, Scenario::Default, Split::Demo, m.episode)
+            .with_context(|| format!("{}: episode {}", path.display(), m.episode))?
+            .seed();
+        if m.seed != want {
+            bail!(
+                "{}: episode {} was generated with seed {}, this version derives seed {want}; \
+                 {fix}",
+                path.display(),
+                m.episode,
+                m.seed
+            );
+        }
+    }
     let episodes: std::collections::BTreeSet<u64> =
         ds.demos.iter().map(|d| d.meta.episode).collect();
-    if let Some(d) = ds.demos.iter().find(|d| d.meta.task != info.task.name()) {
+    if episodes != (0..info.demos).collect::<std::collections::BTreeSet<u64>>() {
         bail!(
-            "{}: holds demonstrations of task {:?}, the run is {}",
-            path.display(),
-            d.meta.task,
-            info.task.name()
-        );
-    }
-    if episodes.len() as u64 != info.demos {
-        bail!(
-            "{}: holds {} episodes, the run asks for {}; delete the file to regenerate it",
+            "{}: holds {} episodes ({}), the run asks for episodes 0 to {}; {fix}",
             path.display(),
             episodes.len(),
-            info.demos
+            episodes
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            info.demos - 1
+        );
+    }
+    let camera = format!("{}x{}", info.camera[0], info.camera[1]);
+    if let Some(have) = ds.meta.extra.get(DATASET_CAMERA)
+        && *have != camera
+    {
+        bail!(
+            "{}: rendered with cameras of {have} pixels, the run's camera is {camera}; {fix}",
+            path.display()
         );
     }
     Ok(())
@@ -467,7 +529,11 @@ pub fn generate_dataset(info: &RunInfo, quiet: bool) -> Result<Dataset> {
     Ok(Dataset {
         meta: DatasetMeta {
             name: format!("{}/demo", info.task.name()),
-            extra: Default::default(),
+            extra: [(
+                DATASET_CAMERA.to_owned(),
+                format!("{}x{}", info.camera[0], info.camera[1]),
+            )]
+            .into(),
         },
         demos,
     })
@@ -508,13 +574,21 @@ struct Metric {
     steps_per_second: f64,
 }
 
+/// The `metrics.jsonl` lines of the steps before `before`. A last line without its newline
+/// (a process killed while appending it) is dropped; any other line that does not parse is an
+/// error naming the file and the line.
 fn read_metrics(path: &Path, before: u64) -> Result<Vec<Metric>> {
     if !path.exists() {
         return Ok(Vec::new());
     }
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    text.lines()
+    let complete = match text.rfind('\n') {
+        Some(i) => &text[..=i],
+        None => "",
+    };
+    complete
+        .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
@@ -525,13 +599,23 @@ fn read_metrics(path: &Path, before: u64) -> Result<Vec<Metric>> {
         .collect()
 }
 
-fn write_metrics(dir: &Path, id: ModelId, metrics: &[Metric]) -> Result<()> {
+fn metric_line(m: &Metric) -> Result<String> {
+    let mut line = serde_json::to_string(m)?;
+    line.push('\n');
+    Ok(line)
+}
+
+/// Replaces `metrics.jsonl` with `metrics`, atomically.
+fn write_metrics(path: &Path, metrics: &[Metric]) -> Result<()> {
     let mut text = String::new();
     for m in metrics {
-        text.push_str(&serde_json::to_string(m)?);
-        text.push('\n');
+        text.push_str(&metric_line(m)?);
     }
-    write_atomic(&dir.join("metrics.jsonl"), text.as_bytes())?;
+    Ok(write_file(path, text.as_bytes())?)
+}
+
+/// Draws `loss.png` from the loss history.
+fn plot_metrics(dir: &Path, id: ModelId, metrics: &[Metric]) -> Result<()> {
     if metrics.is_empty() {
         return Ok(());
     }
@@ -594,6 +678,43 @@ fn say(multi: &MultiProgress, line: String) {
     }
 }
 
+/// Unwinds out of [`Trainer::run`] when the event handler of [`train_model`] fails (the
+/// trainer's callback cannot return an error); raised with `resume_unwind`, so no panic
+/// message is printed, and caught in [`train_model`].
+struct StopTraining;
+
+/// Resumes the checkpoint in `dir` for `mcfg` / `tcfg` (the run's configurations of the
+/// model): the tensor file is checked first (every parameter and Adam tensor present, of its
+/// shape and finite; nothing else), then the checkpoint's configurations must be the run's.
+///
+/// # Errors
+/// A missing, truncated or corrupt manifest or tensor file, a missing, extra, mis-shaped or
+/// non-finite tensor (the message names the file and the tensor), or another configuration.
+pub fn resume_trainer(dir: &Path, mcfg: &ModelConfig, tcfg: &TrainConfig) -> Result<Trainer> {
+    extend_checkpoint(dir, tcfg)?;
+    let manifest = read_manifest(dir)?;
+    let same_train = TrainConfig {
+        checkpoint_every: tcfg.checkpoint_every,
+        ..manifest.train.clone()
+    } == *tcfg;
+    if manifest.model != *mcfg || !same_train {
+        bail!(
+            "{}: the checkpoint was trained with another configuration than this run's \
+             model (another version or preset); delete the directory to retrain it",
+            dir.join(MANIFEST).display()
+        );
+    }
+    crate::checkpoint::verify_tensors(dir, &manifest, crate::checkpoint::Contents::Training)
+        .context("delete the directory to retrain the model")?;
+    let tr = Trainer::resume(dir).with_context(|| {
+        format!(
+            "resuming from {} (delete the directory to retrain it)",
+            dir.display()
+        )
+    })?;
+    Ok(tr)
+}
+
 fn train_model(
     run: &RunDir,
     info: &RunInfo,
@@ -604,38 +725,47 @@ fn train_model(
 ) -> Result<()> {
     let (mcfg, tcfg) = model_configs(info, id, args.checkpoint_every);
     let dir = run.model_dir(id);
+    // Held until this function returns: no other process checkpoints or prunes this model.
+    let _lock = crate::run::ModelLock::acquire(&dir)?;
+    for p in edf_data::atomic::remove_orphaned_temp_files(&dir)? {
+        say(
+            multi,
+            format!("{id}: removed {} (an interrupted write)", p.display()),
+        );
+    }
     let mut trainer = if dir.join(MANIFEST).exists() {
-        extend_checkpoint(&dir, &tcfg)?;
-        let tr = Trainer::resume(&dir).with_context(|| {
-            format!(
-                "resuming {id} from {} (delete the directory to retrain it)",
-                dir.display()
-            )
-        })?;
-        let same_train = TrainConfig {
-            checkpoint_every: tcfg.checkpoint_every,
-            ..tr.config().clone()
-        } == tcfg;
-        if tr.model().config() != &mcfg || !same_train {
-            bail!(
-                "{}: the checkpoint was trained with another configuration than this run's \
-                 {id} model (another version or preset); delete the directory to retrain it",
-                dir.join(MANIFEST).display()
-            );
-        }
-        tr
+        resume_trainer(&dir, &mcfg, &tcfg).with_context(|| format!("resuming {id}"))?
     } else {
         Trainer::new(&mcfg, tcfg.clone())?
     };
     let done = trainer.steps_done();
     let steps = trainer.config().steps;
+    let every = trainer.config().checkpoint_every;
     if done >= steps {
         say(multi, format!("{id}: already trained ({done} steps)"));
         return Ok(());
     }
     let data = examples(ds, id, &mcfg)?;
+    // The history up to the checkpoint (lines of steps after it, written before a kill, and a
+    // torn last line are dropped); each step's line is then appended as the step finishes and
+    // synced before the checkpoint that includes it, so the history never has a gap.
     let mpath = dir.join("metrics.jsonl");
     let mut metrics = read_metrics(&mpath, done)?;
+    if metrics.len() as u64 != done {
+        say(
+            multi,
+            format!(
+                "{id}: {} holds {} of the {done} steps before the checkpoint",
+                mpath.display(),
+                metrics.len()
+            ),
+        );
+    }
+    write_metrics(&mpath, &metrics)?;
+    let mut log = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&mpath)
+        .with_context(|| format!("opening {}", mpath.display()))?;
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {
@@ -648,10 +778,7 @@ fn train_model(
     bar.set_position(done);
     let started = Instant::now();
     let mut failed: Option<anyhow::Error> = None;
-    let res = trainer.run(&data, Some(&dir), |ev| {
-        if failed.is_some() {
-            return;
-        }
+    let mut on_event = |ev: &TrainEvent| -> Result<()> {
         match ev {
             TrainEvent::Step {
                 step,
@@ -661,24 +788,30 @@ fn train_model(
                 linear,
                 steps_per_second,
             } => {
-                metrics.push(Metric {
+                let m = Metric {
                     step: *step,
                     example: *example,
                     loss: *loss,
                     angular: *angular,
                     linear: *linear,
                     steps_per_second: *steps_per_second,
-                });
-                bar.set_position(step + 1);
+                };
+                use std::io::Write;
+                log.write_all(metric_line(&m)?.as_bytes())
+                    .with_context(|| format!("appending to {}", mpath.display()))?;
+                // The trainer writes a checkpoint after this step: the line goes to disk first.
+                let n = step + 1;
+                if n == steps || n.is_multiple_of(every) {
+                    log.sync_data()
+                        .with_context(|| format!("syncing {}", mpath.display()))?;
+                }
+                metrics.push(m);
+                bar.set_position(n);
                 bar.set_message(format!("loss {loss:.4} {steps_per_second:.2} step/s"));
             }
             TrainEvent::Checkpoint { step, .. } => {
-                if let Err(e) =
-                    write_metrics(&dir, id, &metrics).and_then(|()| prune_checkpoints(&dir))
-                {
-                    failed = Some(e);
-                    return;
-                }
+                prune_checkpoints(&dir)?;
+                plot_metrics(&dir, id, &metrics)?;
                 if args.quiet {
                     let recent = &metrics[metrics.len().saturating_sub(25)..];
                     let mean =
@@ -690,12 +823,31 @@ fn train_model(
                 }
             }
         }
-    });
+        Ok(())
+    };
+    // An error of the handler (a full disk while appending the metrics, a failed prune) stops
+    // the training at once; the last checkpoint on disk stays the last good one.
+    let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        trainer.run(&data, Some(&dir), |ev| {
+            if let Err(e) = on_event(ev) {
+                failed = Some(e);
+                std::panic::resume_unwind(Box::new(StopTraining));
+            }
+        })
+    }));
     bar.finish_and_clear();
+    let res = match res {
+        Ok(r) => r,
+        Err(payload) if payload.is::<StopTraining>() => {
+            let e = failed.take().expect("set before unwinding");
+            return Err(e.context(format!(
+                "training {id} stopped (last good checkpoint in {})",
+                dir.display()
+            )));
+        }
+        Err(payload) => std::panic::resume_unwind(payload),
+    };
     res.with_context(|| format!("training {id} (last good checkpoint in {})", dir.display()))?;
-    if let Some(e) = failed {
-        return Err(e);
-    }
     let recent = &metrics[metrics.len().saturating_sub(50)..];
     let mean = recent.iter().map(|m| m.loss).sum::<f64>() / recent.len().max(1) as f64;
     say(
@@ -728,16 +880,45 @@ fn extend_checkpoint(dir: &Path, tcfg: &TrainConfig) -> Result<()> {
         return Ok(());
     }
     m.train.steps = tcfg.steps;
-    write_atomic(&dir.join(MANIFEST), &serde_json::to_vec_pretty(&m)?)
+    Ok(write_file(
+        &dir.join(MANIFEST),
+        &serde_json::to_vec_pretty(&m)?,
+    )?)
 }
 
 /// Runs `edf export`: parameter-only copies of the six models of a run, with `run.json`.
 ///
 /// # Errors
-/// A missing or corrupt run or checkpoint, or I/O failure.
+/// A missing or corrupt run or checkpoint, an `--out` inside the run or inside `fixtures/`
+/// (the shipped checkpoint is replaced by hand, see docs), or I/O failure.
 pub fn export_run(args: &ExportArgs) -> Result<()> {
     let run = RunDir::new(&args.run);
     let info = run.read_info()?;
+    let (from, to) = (
+        crate::run::resolve_path(&args.run)?,
+        crate::run::resolve_path(&args.out)?,
+    );
+    if to == from || to.starts_with(&from) {
+        bail!(
+            "--out {}: resolves to {}, inside the run being exported ({}); the export would \
+             replace the run's checkpoints (and their optimizer state) with parameter-only \
+             copies; choose a directory outside the run",
+            args.out.display(),
+            to.display(),
+            from.display()
+        );
+    }
+    if from.starts_with(&to) {
+        bail!(
+            "--out {}: contains the run being exported ({}); choose a directory outside it",
+            args.out.display(),
+            from.display()
+        );
+    }
+    if !args.force {
+        crate::run::refuse_protected("--out", &args.out)
+            .context("pass --force to replace the shipped checkpoint")?;
+    }
     let out = RunDir::new(&args.out);
     let mut bytes = 0;
     for id in ModelId::all() {

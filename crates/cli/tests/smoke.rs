@@ -65,6 +65,7 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
     export_run(&ExportArgs {
         run: out.clone(),
         out: shipped.clone(),
+        force: false,
     })
     .unwrap();
     let full = std::fs::metadata(

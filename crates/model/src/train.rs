@@ -347,23 +347,6 @@ pub struct CheckpointManifest {
 /// The manifest's file name inside a checkpoint directory.
 pub const MANIFEST: &str = "checkpoint.json";
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let res = (|| {
-        use std::io::Write;
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res
-}
-
 /// A model with its optimizer and step counter.
 pub struct Trainer {
     model: EdfModel,
@@ -613,20 +596,9 @@ impl Trainer {
         );
         let file = format!("step_{:08}.safetensors", self.step);
         let tpath = dir.join(&file);
-        let tmp = dir.join(format!(".{file}.{}.tmp", std::process::id()));
         let map: std::collections::HashMap<String, Tensor> = map.into_iter().collect();
-        let written = candle_core::safetensors::save(&map, &tmp)
-            .map_err(|e| e.to_string())
-            .and_then(|()| {
-                std::fs::File::open(&tmp)
-                    .and_then(|f| f.sync_all())
-                    .and_then(|()| std::fs::rename(&tmp, &tpath))
-                    .map_err(|e| e.to_string())
-            });
-        if let Err(e) = written {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(err(&tpath, e));
-        }
+        edf_data::atomic::write_via_path(&tpath, |tmp| candle_core::safetensors::save(&map, tmp))
+            .map_err(|e| err(&tpath, e.to_string()))?;
         let manifest = CheckpointManifest {
             step: self.step,
             tensors: file,
@@ -635,7 +607,7 @@ impl Trainer {
         };
         let mpath = dir.join(MANIFEST);
         let json = serde_json::to_vec_pretty(&manifest).map_err(|e| err(&mpath, e.to_string()))?;
-        write_atomic(&mpath, &json).map_err(|e| err(&mpath, e.to_string()))?;
+        edf_data::atomic::write_file(&mpath, &json).map_err(|e| err(&mpath, e.to_string()))?;
         Ok(mpath)
     }
 

@@ -1,7 +1,6 @@
 //! PNG output of rendered frames (for docs and debugging), written atomically.
 
 use crate::camera::Frame;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -67,21 +66,22 @@ pub fn write_png(
         path: path.to_owned(),
         message: e.to_string(),
     };
-    let tmp = path.with_extension("png.tmp");
-    {
-        let file = std::fs::File::create(&tmp).map_err(io)?;
-        let mut e = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    edf_data::atomic::write_atomically(path, |file| {
+        let mut e = png::Encoder::new(file, width as u32, height as u32);
         e.set_color(png::ColorType::Rgb);
         e.set_depth(png::BitDepth::Eight);
-        let mut w = e.write_header().map_err(enc)?;
+        let mut w = e.write_header()?;
         let bytes: Vec<u8> = rgb
             .iter()
             .flat_map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
             .collect();
-        w.write_image_data(&bytes).map_err(enc)?;
-        w.finish().map_err(enc)?;
-    }
-    std::fs::rename(&tmp, path).map_err(io)
+        w.write_image_data(&bytes)?;
+        w.finish()
+    })
+    .map_err(|e| match e {
+        edf_data::atomic::AtomicError::Io { source, .. } => io(source),
+        edf_data::atomic::AtomicError::Inner(e) => enc(e),
+    })
 }
 
 /// Writes a frame's shaded colours as a PNG (pixels without a return get [`BACKGROUND`]).

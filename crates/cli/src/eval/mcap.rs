@@ -30,7 +30,7 @@ use nalgebra::Isometry3;
 use serde_json::{Value, json};
 
 use super::policy::StageSample;
-use crate::run::write_atomic;
+use edf_data::atomic::write_file;
 
 const FRAME_TRANSFORM_SCHEMA: &str =
     include_str!("../../../data/src/schemas/foxglove.FrameTransform.json");
@@ -295,5 +295,5 @@ pub fn write_episode_log(path: &Path, scene: &Scene, steps: &[StepLog]) -> Resul
     let mut buf = Cursor::new(Vec::new());
     encode_episode_log(&mut buf, scene, steps)
         .with_context(|| format!("encoding {}", path.display()))?;
-    write_atomic(path, &buf.into_inner())
+    Ok(write_file(path, &buf.into_inner())?)
 }

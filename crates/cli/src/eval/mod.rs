@@ -123,6 +123,10 @@ pub struct EvalArgs {
     /// settings) are kept instead of run again.
     #[arg(long)]
     pub resume: bool,
+    /// Replace the report already in the output directory (without it, an existing report is
+    /// kept and the evaluation refused; see --resume).
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
     /// Write no MCAP logs.
     #[arg(long)]
     pub no_mcap: bool,
@@ -155,6 +159,7 @@ impl EvalArgs {
             record_every: 10,
             scripted_pick: false,
             resume: false,
+            force: false,
             no_mcap: false,
             no_png: false,
             quiet: false,
@@ -334,7 +339,34 @@ fn stage_models(models: &[(ModelId, LoadedModel)], stage: Stage) -> Result<Stage
     })
 }
 
-/// The ChaCha8 stream of one episode: `seed`, stream = scenario × 2³² + index.
+/// The most poses `--pick-samples` and `--place-samples` may ask for per step (the paper
+/// samples 20 and 10; each sample runs the whole Langevin cascade).
+pub const MAX_SAMPLES: usize = 1000;
+
+/// The evaluation episodes an index may name: [`episode_rng`] gives each index below 2³² its
+/// own random stream (and eval seeds `10 000 + index` stay far from the end of `u64`).
+pub const MAX_EPISODE_INDEX: u64 = (1 << 32) - 1;
+
+/// Checks `--first-episode` and `--episodes`: at least one episode, and every index
+/// `first..first + episodes` at most [`MAX_EPISODE_INDEX`].
+///
+/// # Errors
+/// An empty or out-of-range range, naming both arguments and the limit.
+pub fn check_episode_range(first: u64, episodes: u64) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    match first.checked_add(episodes - 1) {
+        Some(last) if last <= MAX_EPISODE_INDEX => Ok(()),
+        _ => bail!(
+            "--first-episode {first} --episodes {episodes}: the last episode index would pass \
+             {MAX_EPISODE_INDEX} (2^32 - 1, the indices with their own random stream)"
+        ),
+    }
+}
+
+/// The ChaCha8 stream of one episode: `seed`, stream = scenario × 2³² + index (indices up to
+/// [`MAX_EPISODE_INDEX`], see [`check_episode_range`]).
 pub fn episode_rng(seed: u64, scenario: Scenario, index: u64) -> ChaCha8Rng {
     let s = Scenario::ALL
         .iter()
@@ -395,8 +427,14 @@ fn previous_episodes(
 pub fn run(args: &EvalArgs) -> Result<()> {
     let scenarios = parse_scenarios(&args.scenario)?;
     let sampler_cfg = sampler_config(args)?;
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
+    check_episode_range(args.first_episode, args.episodes)?;
+    for (what, n) in [
+        ("--pick-samples", args.pick_samples),
+        ("--place-samples", args.place_samples),
+    ] {
+        if n > MAX_SAMPLES {
+            bail!("{what} {n}: at most {MAX_SAMPLES} samples per step");
+        }
     }
     let (run, out, shipped) = resolve_dirs(args)?;
     let info = run.read_info()?;
@@ -411,15 +449,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         );
     }
     let task = info.task;
-    if out
-        .components()
-        .any(|c| c.as_os_str() == std::ffi::OsStr::new("fixtures"))
-    {
-        bail!(
-            "--out {}: reports never go into fixtures/ (choose a directory under runs/)",
-            out.display()
-        );
-    }
+    crate::run::refuse_protected("--out", &out)?;
     let rank = RankConfig {
         drop_lowest: args.drop_lowest.unwrap_or(2),
         drop_highest: args.drop_highest.unwrap_or(match task {
@@ -491,11 +521,20 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         args.schedule,
         report_dir.display()
     );
+    if !args.resume && !args.force && report_dir.join(report::REPORT_JSON).exists() {
+        bail!(
+            "--out {}: {} already holds a report; pass --resume to continue it, --force to \
+             replace it, or choose another --out",
+            report_dir.display(),
+            report_dir.join(report::REPORT_JSON).display()
+        );
+    }
     let previous = if args.resume {
         previous_episodes(&report_dir, &settings)?
     } else {
         BTreeMap::new()
     };
+    // At most 5 scenarios × 2^32 episodes (check_episode_range): no overflow.
     let total = scenarios.len() as u64 * args.episodes;
     let bar = if args.quiet {
         ProgressBar::hidden()

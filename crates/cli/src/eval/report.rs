@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::episode::EpisodeRecord;
 use super::stats::{Rate, ScenarioSummary};
-use crate::run::write_atomic;
+use edf_data::atomic::write_file;
 
 /// File names inside the report directory.
 pub const REPORT_JSON: &str = "report.json";
@@ -274,10 +274,11 @@ impl Report {
     /// # Errors
     /// On I/O failure, naming the file.
     pub fn write(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let json = serde_json::to_vec_pretty(self).context("serializing the report")?;
-        write_atomic(&dir.join(REPORT_JSON), &json)?;
-        write_atomic(&dir.join(REPORT_CSV), self.csv().as_bytes())?;
-        write_atomic(&dir.join(REPORT_MD), self.markdown().as_bytes())?;
+        write_file(&dir.join(REPORT_JSON), &json)?;
+        write_file(&dir.join(REPORT_CSV), self.csv().as_bytes())?;
+        write_file(&dir.join(REPORT_MD), self.markdown().as_bytes())?;
         Ok(())
     }
 }

@@ -160,11 +160,6 @@ pub fn write_replay(
         path: path.display().to_string(),
         message: m,
     };
-    let tmp = path.with_extension("mcap.tmp");
-    let file = std::fs::File::create(&tmp).map_err(|e| err(e.to_string()))?;
-    let mut buf = std::io::BufWriter::new(file);
-    encode_replay(&mut buf, scene, cloud, trace).map_err(|e| err(e.to_string()))?;
-    let file = buf.into_inner().map_err(|e| err(e.to_string()))?;
-    file.sync_all().map_err(|e| err(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
+    edf_data::atomic::write_atomically(path, |w| encode_replay(w, scene, cloud, trace))
+        .map_err(|e| err(e.to_string()))
 }
