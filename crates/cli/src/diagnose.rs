@@ -121,14 +121,14 @@ pub fn run(args: &DiagnoseArgs) -> Result<()> {
             let rows = recall(a)?;
             print_recall(&rows);
             if let Some(out) = &a.out {
-                crate::run::write_atomic(out, &serde_json::to_vec_pretty(&rows)?)?;
+                edf_data::atomic::write_file(out, &serde_json::to_vec_pretty(&rows)?)?;
             }
         }
         Diagnosis::Selection(a) => {
             let rows = selection(a)?;
             print_selection(&rows);
             if let Some(out) = &a.out {
-                crate::run::write_atomic(out, &serde_json::to_vec_pretty(&rows)?)?;
+                edf_data::atomic::write_file(out, &serde_json::to_vec_pretty(&rows)?)?;
             }
         }
     }
