@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use candle_core::DType;
 use edf_lie::{Se3, So3};
+use edf_se3dif::train::{losses, prepare_example};
 use edf_se3dif::{
     LangevinConfig, LangevinSampler, Se3DifConfig, Se3DifModel, TrainConfig, Trainer,
     TrainingExample,
@@ -52,6 +53,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let (model, store) = Se3DifModel::init(&cfg, 0, DType::F32)?;
     println!("{preset}: {} parameters", store.parameter_count());
+    // Breakdown: encoder forward, encoder forward + backward, full loss forward.
+    let prepared = prepare_example(
+        &ex,
+        cfg.coord_scale,
+        tcfg.cloud_points,
+        tcfg.sdf_points_per_step,
+        None,
+        &mut rng,
+    )?;
+    let t0 = Instant::now();
+    let z = model.encode_internal(&prepared.scene, None)?;
+    let t_enc = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    z.sqr()?.sum_all()?.backward()?;
+    let t_enc_b = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let l = losses(&model, &prepared, &tcfg, &mut rng)?;
+    let t_loss = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    l.total.backward()?;
+    let t_back = t0.elapsed().as_secs_f64();
+    println!(
+        "{preset}: encoder forward {t_enc:.3} s, its backward {t_enc_b:.3} s; loss forward {t_loss:.3} s, backward {t_back:.3} s"
+    );
     let mut trainer = Trainer::new(model, store, tcfg)?;
     trainer.step(&ex, &mut rng)?; // warm-up
     let t0 = Instant::now();

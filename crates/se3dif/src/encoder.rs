@@ -120,12 +120,7 @@ impl VnPointNet {
         let n = points.len();
         let k = self.cfg.k.min(n);
         let feat = graph_features(points, k, dtype, dev)?;
-        let c = self.cfg.conv_channels;
-        let net = self
-            .conv_pos
-            .forward(&feat)?
-            .reshape((n, k, 3, c))?
-            .mean(1)?;
+        let net = self.conv_pos.forward_edges_mean(&feat, k)?;
         let mut net = self.fc_pos.forward(&net)?;
         for (i, b) in self.blocks.iter().enumerate() {
             if i > 0 {

@@ -12,7 +12,7 @@
 //!   `s V + (1 − s) · that`. Inner products and norms are rotation invariant, so the map is
 //!   equivariant.
 
-use candle_core::{D, Tensor};
+use candle_core::{CpuStorage, CustomOp3, D, Layout, Shape, Tensor, bail};
 use candle_nn::{Init, VarBuilder};
 
 /// `ε` of the direction normalization (the reference's `EPS`).
@@ -122,6 +122,187 @@ impl VnLinearLeakyRelu {
         let p = self.map_to_feat.forward(x)?;
         let d = self.map_to_dir.forward(x)?;
         vn_leaky_relu(&p, &d, self.slope)
+    }
+
+    /// The layer on constant edge features `(N·k, 3, c_in)` (edges grouped by node), averaged
+    /// over each node's `k` edges: `(N, 3, c_out)`, the same map as
+    /// `forward(x).reshape((N, k, 3, c_out)).mean(1)` in one fused CPU pass (the encoder's
+    /// first layer, whose `N·k·3·c_out` intermediate would otherwise dominate a training step).
+    /// Gradients flow to the weights only: the input is data, not a parameter.
+    pub fn forward_edges_mean(&self, edges: &Tensor, k: usize) -> candle_core::Result<Tensor> {
+        let op = EdgeMean {
+            k,
+            slope: self.slope,
+        };
+        edges.contiguous()?.apply_op3(
+            &self.map_to_feat.weight.contiguous()?,
+            &self.map_to_dir.weight.contiguous()?,
+            op,
+        )
+    }
+}
+
+/// The fused VN linear + leaky ReLU + mean over edges of [`VnLinearLeakyRelu::forward_edges_mean`].
+#[derive(Clone, Copy, Debug)]
+struct EdgeMean {
+    k: usize,
+    slope: f64,
+}
+
+/// A contiguous CPU storage as `f64`s.
+fn host_f64(s: &CpuStorage, l: &Layout) -> candle_core::Result<Vec<f64>> {
+    let Some((a, b)) = l.contiguous_offsets() else {
+        bail!("edge layer: non-contiguous input");
+    };
+    Ok(match s {
+        CpuStorage::F32(v) => v[a..b].iter().map(|&x| f64::from(x)).collect(),
+        CpuStorage::F64(v) => v[a..b].to_vec(),
+        _ => bail!("edge layer: only f32 and f64"),
+    })
+}
+
+impl EdgeMean {
+    /// `(p, d)` of edge features `f` (3 × c_in, xyz-major) for channel `ch`.
+    fn pd(f: &[f64], wf: &[f64], wd: &[f64], ch: usize, c_in: usize) -> ([f64; 3], [f64; 3]) {
+        let mut p = [0.0; 3];
+        let mut d = [0.0; 3];
+        for a in 0..3 {
+            for m in 0..c_in {
+                p[a] += wf[ch * c_in + m] * f[a * c_in + m];
+                d[a] += wd[ch * c_in + m] * f[a * c_in + m];
+            }
+        }
+        (p, d)
+    }
+
+    fn dims(&self, le: &Layout, lw: &Layout) -> candle_core::Result<(usize, usize, usize, usize)> {
+        let (e, three, c_in) = le.shape().dims3()?;
+        let (c_out, c_in2) = lw.shape().dims2()?;
+        if three != 3 || c_in != c_in2 || self.k == 0 || e % self.k != 0 {
+            bail!(
+                "edge layer: bad shapes {:?} {:?} (k = {})",
+                le.shape(),
+                lw.shape(),
+                self.k
+            );
+        }
+        Ok((e / self.k, c_in, c_out, e))
+    }
+}
+
+impl CustomOp3 for EdgeMean {
+    fn name(&self) -> &'static str {
+        "se3dif-vn-edge-mean"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (n, c_in, c_out, e) = self.dims(l1, l2)?;
+        if l3.shape() != l2.shape() {
+            bail!("edge layer: weight shapes differ");
+        }
+        let feat = host_f64(s1, l1)?;
+        let wf = host_f64(s2, l2)?;
+        let wd = host_f64(s3, l3)?;
+        let inv_k = 1.0 / self.k as f64;
+        let s = self.slope;
+        let mut out = vec![0.0f64; n * 3 * c_out];
+        for edge in 0..e {
+            let node = edge / self.k;
+            let f = &feat[edge * 3 * c_in..(edge + 1) * 3 * c_in];
+            for ch in 0..c_out {
+                let (p, d) = Self::pd(f, &wf, &wd, ch, c_in);
+                let dot = p[0] * d[0] + p[1] * d[1] + p[2] * d[2];
+                let r = if dot >= 0.0 {
+                    0.0
+                } else {
+                    dot / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + VN_EPS)
+                };
+                for a in 0..3 {
+                    let inner = p[a] - r * d[a];
+                    out[(node * 3 + a) * c_out + ch] += (s * p[a] + (1.0 - s) * inner) * inv_k;
+                }
+            }
+        }
+        let storage = match s1 {
+            CpuStorage::F32(_) => CpuStorage::F32(out.iter().map(|&v| v as f32).collect()),
+            _ => CpuStorage::F64(out),
+        };
+        Ok((storage, Shape::from((n, 3, c_out))))
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn bwd(
+        &self,
+        edges: &Tensor,
+        wf_t: &Tensor,
+        wd_t: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let flat = |t: &Tensor| -> candle_core::Result<Vec<f64>> {
+            t.to_dtype(candle_core::DType::F64)?
+                .flatten_all()?
+                .to_vec1::<f64>()
+        };
+        let (e, _, c_in) = edges.dims3()?;
+        let (c_out, _) = wf_t.dims2()?;
+        let feat = flat(edges)?;
+        let wf = flat(wf_t)?;
+        let wd = flat(wd_t)?;
+        let g_out = flat(grad)?;
+        let inv_k = 1.0 / self.k as f64;
+        let s = self.slope;
+        let mut gwf = vec![0.0f64; c_out * c_in];
+        let mut gwd = vec![0.0f64; c_out * c_in];
+        for edge in 0..e {
+            let node = edge / self.k;
+            let f = &feat[edge * 3 * c_in..(edge + 1) * 3 * c_in];
+            for ch in 0..c_out {
+                let (p, d) = Self::pd(f, &wf, &wd, ch, c_in);
+                let g: [f64; 3] =
+                    std::array::from_fn(|a| g_out[(node * 3 + a) * c_out + ch] * inv_k);
+                let dot = p[0] * d[0] + p[1] * d[1] + p[2] * d[2];
+                let (dp, dd) = if dot >= 0.0 {
+                    (g, [0.0; 3])
+                } else {
+                    // inner = p − r d, r = (p·d)/q, q = ‖d‖² + ε.
+                    let q = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + VN_EPS;
+                    let r = dot / q;
+                    let gd = g[0] * d[0] + g[1] * d[1] + g[2] * d[2];
+                    let dp_in: [f64; 3] = std::array::from_fn(|a| g[a] - d[a] * gd / q);
+                    let dd_in: [f64; 3] = std::array::from_fn(|b| {
+                        -gd * p[b] / q - r * g[b] + 2.0 * r * gd * d[b] / q
+                    });
+                    (
+                        std::array::from_fn(|a| s * g[a] + (1.0 - s) * dp_in[a]),
+                        dd_in.map(|v| (1.0 - s) * v),
+                    )
+                };
+                for m in 0..c_in {
+                    let mut a_f = 0.0;
+                    let mut a_d = 0.0;
+                    for a in 0..3 {
+                        a_f += dp[a] * f[a * c_in + m];
+                        a_d += dd[a] * f[a * c_in + m];
+                    }
+                    gwf[ch * c_in + m] += a_f;
+                    gwd[ch * c_in + m] += a_d;
+                }
+            }
+        }
+        let dt = wf_t.dtype();
+        let dev = wf_t.device();
+        let gwf = Tensor::from_vec(gwf, (c_out, c_in), dev)?.to_dtype(dt)?;
+        let gwd = Tensor::from_vec(gwd, (c_out, c_in), dev)?.to_dtype(dt)?;
+        Ok((None, Some(gwf), Some(gwd)))
     }
 }
 

@@ -228,3 +228,70 @@ fn encoder_latent_is_not_rotation_invariant() {
         .unwrap();
     assert!(d > 1e-3);
 }
+
+#[test]
+fn fused_edge_layer_equals_the_tensor_layers() {
+    // forward_edges_mean = mean over k of forward, in value and in weight gradients, for both
+    // slopes (the projected branch is exercised: random weights make ⟨p, d⟩ < 0 for about
+    // half the entries).
+    for slope in [0.0, 0.2] {
+        let store = ParamStore::new(21);
+        let layer =
+            VnLinearLeakyRelu::new(3, 5, slope, store.var_builder(DType::F64, &Device::Cpu))
+                .unwrap();
+        let (n, k) = (7, 4);
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let x: Vec<f64> = (0..n * k * 9).map(|_| standard_normal(&mut rng)).collect();
+        let x = Tensor::from_vec(x, (n * k, 3, 3), &Device::Cpu).unwrap();
+        let w = Tensor::from_vec(
+            (0..n * 15)
+                .map(|_| standard_normal(&mut rng))
+                .collect::<Vec<f64>>(),
+            (n, 3, 5),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let fused = layer.forward_edges_mean(&x, k).unwrap();
+        let plain = layer
+            .forward(&x)
+            .unwrap()
+            .reshape((n, k, 3, 5))
+            .unwrap()
+            .mean(1)
+            .unwrap();
+        let d = (&fused - &plain)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        assert!(d < 1e-12, "forward differs by {d}");
+        let gf = (&fused * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let gp = (&plain * &w)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for (name, v) in store.named_vars() {
+            let a = gf.get(v.as_tensor()).unwrap();
+            let b = gp.get(v.as_tensor()).unwrap();
+            let d = (a - b)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap();
+            assert!(d < 1e-10, "{name}: gradients differ by {d}");
+        }
+    }
+}
