@@ -16,27 +16,14 @@
 
 use anyhow::{Context, Result, bail};
 use edf_cli::checkpoint::load_model;
+use edf_cli::diagnose::encode;
 use edf_cli::eval::{EvalArgs, sampler_config};
 use edf_cli::run::{ModelId, Role, RunDir, Stage};
 use edf_data::StepKind;
 use edf_lie::Se3;
-use edf_model::{EdfModel, preprocess_grasp, preprocess_scene};
 use edf_sampler::{Sampler, ScoreField};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn encode(
-    m: &EdfModel,
-    step: &edf_data::DemoStep,
-    rng: &mut ChaCha8Rng,
-) -> Result<(edf_model::EncodedScene, edf_model::EncodedGrasp)> {
-    let p = &m.config().preprocess;
-    let s = preprocess_scene(step.scene_cloud(), p)?;
-    let g = preprocess_grasp(step.grasp_cloud(), p)?;
-    edf_equivariant::nn::no_grad(|| -> Result<_> {
-        Ok((m.encode_scene(&s, rng)?, m.encode_grasp(&g, rng)?))
-    })
-}
 
 fn errors(pose: &Se3, targets: &[nalgebra::Isometry3<f64>]) -> (f64, f64) {
     targets

@@ -135,7 +135,12 @@ pub fn run(args: &DiagnoseArgs) -> Result<()> {
     Ok(())
 }
 
-fn encode(
+/// Preprocesses and encodes a demonstration step's scene and grasp clouds for `m`, without
+/// gradients (what a sampler consumes).
+///
+/// # Errors
+/// A cloud the model's preprocessing rejects, or a failing encoder.
+pub fn encode(
     m: &EdfModel,
     step: &edf_data::DemoStep,
     rng: &mut ChaCha8Rng,
