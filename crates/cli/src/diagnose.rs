@@ -167,6 +167,14 @@ fn held_points(step: &edf_data::DemoStep) -> Vec<Point3<f64>> {
         .collect()
 }
 
+/// The smallest diffusion time a model was trained at.
+fn smallest_time(cfg: &edf_model::TrainConfig) -> f64 {
+    cfg.time_intervals
+        .iter()
+        .map(|iv| iv[1])
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// Drift of `model` started at the demonstrated pose of `step`.
 fn drift(
     model: &LoadedModel,
@@ -174,13 +182,7 @@ fn drift(
     args: &RecallArgs,
     rng: &mut ChaCha8Rng,
 ) -> Result<(f64, f64, f64)> {
-    let t_min = model
-        .manifest
-        .train
-        .time_intervals
-        .iter()
-        .map(|iv| iv[1])
-        .fold(f64::INFINITY, f64::min);
+    let t_min = smallest_time(&model.manifest.train);
     let target = step.target_poses()[0];
     let mut cfg = SamplerConfig::new(vec![StageSchedule::new(
         "recall",
@@ -211,11 +213,7 @@ fn drift(
 /// The small-time loss of `model` on `step`, averaged over 4 draws.
 fn small_t_loss(model: &LoadedModel, name: &str, step: &edf_data::DemoStep) -> Result<f64> {
     let mut cfg = model.manifest.train.clone();
-    let t_min = cfg
-        .time_intervals
-        .iter()
-        .map(|iv| iv[1])
-        .fold(f64::INFINITY, f64::min);
+    let t_min = smallest_time(&cfg);
     cfg.time_intervals = vec![[2.0 * t_min, t_min]];
     let ex = TrainingExample::from_step(name, step, model.model.config())?;
     let mut sum = 0.0;
