@@ -69,6 +69,9 @@ pub struct RecallArgs {
     /// Step scale Δτ of those steps (the simulation schedule's).
     #[arg(long, default_value_t = 0.02)]
     pub dtau: f64,
+    /// Only these score models (comma-separated, e.g. `place-high`) [default: the four].
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
     /// Write the rows as JSON here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -233,6 +236,10 @@ fn small_t_loss(model: &LoadedModel, name: &str, step: &edf_data::DemoStep) -> R
 /// A run without models or dataset, a demonstration that cannot be generated, or a failing
 /// model.
 pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
+    let wanted = crate::train::parse_models("--only", &args.only)?;
+    if let Some(critic) = wanted.iter().find(|id| id.role == Role::Critic) {
+        bail!("--only {critic}: recall measures score models (a critic has no sampler of its own)");
+    }
     let run = RunDir::new(&args.run);
     let info = run.read_info()?;
     // A shipped checkpoint has no dataset: its demonstrations are generated again, as
@@ -258,6 +265,9 @@ pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
         };
         for role in [Role::Low, Role::High] {
             let id = ModelId { stage, role };
+            if !wanted.contains(&id) {
+                continue;
+            }
             let model = load_model(&run.model_dir(id), None)
                 .with_context(|| format!("loading the {id} model"))?;
             for (set, ds) in [("train", &train), ("held-out", &held)] {

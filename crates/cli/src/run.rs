@@ -187,6 +187,15 @@ pub struct RunInfo {
     /// reference's 3e-4).
     #[serde(default = "reference_lr")]
     pub lr: f64,
+    /// Diffusion origins (noisy poses) per time interval in each score model's training step
+    /// (runs written before this field existed used the reference's 10).
+    #[serde(default = "reference_origins")]
+    pub origins: usize,
+}
+
+/// The reference's diffusion origins per time interval, 10 (docs/METHOD.md §2.4, §5).
+pub fn reference_origins() -> usize {
+    10
 }
 
 /// The reference's Adam learning rate, 3e-4 (docs/METHOD.md §5).
@@ -468,6 +477,7 @@ mod tests {
             critic_steps: 50,
             camera: [64, 48],
             lr: 1e-3,
+            origins: 40,
         };
         run.write_info(&info).unwrap();
         assert_eq!(run.read_info().unwrap(), info);

@@ -68,6 +68,10 @@ pub struct TrainArgs {
     /// Adam learning rate of every model [default: the preset's, see `default_lr`].
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Diffusion origins (noisy poses) per time interval in each score model's step [default:
+    /// the preset's, see `default_origins`].
+    #[arg(long)]
+    pub origins: Option<usize>,
     /// Write a checkpoint every this many steps (and at the end).
     #[arg(long, default_value_t = 25)]
     pub checkpoint_every: u64,
@@ -121,6 +125,17 @@ pub fn default_lr(preset: PresetName) -> f64 {
     }
 }
 
+/// The most diffusion origins per time interval `--origins` accepts.
+pub const MAX_ORIGINS: usize = 1000;
+
+/// Diffusion origins per time interval when `--origins` is not given: the reference's 10 for
+/// both presets.
+pub fn default_origins(preset: PresetName) -> usize {
+    match preset {
+        PresetName::Reference | PresetName::Cpu => 10,
+    }
+}
+
 /// Training-time dropout `(alpha_drop, proj_drop)`: the reference's 0.1 and 0.1 for the
 /// reference preset; none for the cpu preset, whose short schedule gave a 7 % higher held-out
 /// loss with dropout (docs/PERFORMANCE.md, "Dropout in the cpu preset").
@@ -155,6 +170,7 @@ pub fn model_configs(
     (t.alpha_drop, t.proj_drop) = default_dropout(info.preset);
     if id.role.resolution().is_some() {
         t.contact_radius_m = sim_contact_radius_m(info.task, id.stage);
+        t.n_origins = info.origins;
     }
     (t.lr_schedule, t.time_sampling) = default_schedule(info.preset, id.role);
     (m, t)
@@ -231,24 +247,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let run = RunDir::new(&out);
     let info = resolve_info(&run, args)?;
-    let only: Vec<ModelId> = if args.only.is_empty() {
-        ModelId::all()
-    } else {
-        args.only
-            .iter()
-            .map(|s| {
-                ModelId::all()
-                    .into_iter()
-                    .find(|id| id.name() == *s)
-                    .with_context(|| {
-                        format!(
-                            "--only: unknown model {s:?} (expected pick-low, pick-high, \
-                             pick-critic, place-low, place-high or place-critic)"
-                        )
-                    })
-            })
-            .collect::<Result<_>>()?
-    };
+    let only = parse_models("--only", &args.only)?;
     eprintln!(
         "run {}: {} {} preset, seed {}, {} demos, {} score / {} critic steps",
         out.display(),
@@ -339,6 +338,31 @@ fn train_all(
     }
 }
 
+/// The models named in `names` (`pick-low`, …; all six when empty), for the error message of
+/// argument `flag`.
+///
+/// # Errors
+/// An unknown model name.
+pub fn parse_models(flag: &str, names: &[String]) -> Result<Vec<ModelId>> {
+    if names.is_empty() {
+        return Ok(ModelId::all());
+    }
+    names
+        .iter()
+        .map(|s| {
+            ModelId::all()
+                .into_iter()
+                .find(|id| id.name() == *s)
+                .with_context(|| {
+                    format!(
+                        "{flag}: unknown model {s:?} (expected pick-low, pick-high, \
+                         pick-critic, place-low, place-high or place-critic)"
+                    )
+                })
+        })
+        .collect()
+}
+
 /// The run description: from the arguments for a new run; for an existing one, the stored
 /// description, after checking that the arguments do not ask for something else.
 fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
@@ -352,7 +376,14 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         critic_steps: args.critic_steps.unwrap_or(score_steps.div_ceil(2)),
         camera: args.camera.unwrap_or_else(crate::run::default_camera),
         lr: args.lr.unwrap_or(default_lr(args.preset)),
+        origins: args.origins.unwrap_or(default_origins(args.preset)),
     };
+    if !(1..=MAX_ORIGINS).contains(&wanted.origins) {
+        bail!(
+            "--origins {}: expected 1 to {MAX_ORIGINS} diffusion origins per time interval",
+            wanted.origins
+        );
+    }
     if !(wanted.lr.is_finite() && wanted.lr > 0.0 && wanted.lr < 1.0) {
         bail!("--lr {}: expected a learning rate in (0, 1)", wanted.lr);
     }
@@ -416,6 +447,12 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         clash.push(format!(
             "--camera {}x{} (run: {}x{})",
             wanted.camera[0], wanted.camera[1], have.camera[0], have.camera[1]
+        ));
+    }
+    if args.origins.is_some() && wanted.origins != have.origins {
+        clash.push(format!(
+            "--origins {} (run: {})",
+            wanted.origins, have.origins
         ));
     }
     if args.lr.is_some() && wanted.lr != have.lr {
@@ -1005,6 +1042,7 @@ mod tests {
             critic_steps: 250,
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
+            origins: default_origins(preset),
         };
         let radius = |task, stage, role| {
             model_configs(&info(task, PresetName::Cpu), ModelId { stage, role }, 0)

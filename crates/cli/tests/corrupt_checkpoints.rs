@@ -22,6 +22,7 @@ fn info() -> RunInfo {
         critic_steps: 1,
         camera: [64, 48],
         lr: 1e-3,
+        origins: edf_cli::run::reference_origins(),
     }
 }
 

@@ -20,6 +20,7 @@ fn tiny_run(root: &Path) -> RunDir {
         critic_steps: 1,
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
+        origins: edf_cli::run::reference_origins(),
     };
     run.write_info(&info).unwrap();
     for id in ModelId::all() {

@@ -22,6 +22,7 @@ fn info() -> RunInfo {
         critic_steps: 1,
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
+        origins: edf_cli::run::reference_origins(),
     }
 }
 
@@ -76,6 +77,7 @@ fn train_args(out: &Path) -> TrainArgs {
         only: Vec::new(),
         jobs: Some(1),
         lr: None,
+        origins: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,

@@ -22,6 +22,7 @@ fn args(out: &Path) -> TrainArgs {
         only: Vec::new(),
         jobs: None,
         lr: None,
+        origins: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,
@@ -114,11 +115,28 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
         held_out: 1,
         steps: 2,
         dtau: 0.02,
+        only: Vec::new(),
         out: None,
         seed: 0,
     })
     .expect("recall on the tiny run");
     assert_eq!(rows.len(), 8, "4 score models × (1 train + 1 held-out)");
+    let recall_only = |only: &[&str]| {
+        edf_cli::diagnose::recall(&edf_cli::diagnose::RecallArgs {
+            run: out.clone(),
+            held_out: 0,
+            steps: 1,
+            dtau: 0.02,
+            only: only.iter().map(|s| s.to_string()).collect(),
+            out: None,
+            seed: 0,
+        })
+    };
+    let place = recall_only(&["place-high"]).expect("recall of one model");
+    assert_eq!(place.len(), 1, "{place:?}");
+    assert_eq!(place[0].model, "place-high");
+    let err = recall_only(&["place-critic"]).unwrap_err().to_string();
+    assert!(err.contains("--only place-critic"), "{err}");
     assert!(rows.iter().any(|r| r.set == "held-out" && r.episode == 1));
     for r in &rows {
         assert!(

@@ -26,6 +26,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         only: vec!["pick-low".into()],
         jobs: Some(1),
         lr: None,
+        origins: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,
