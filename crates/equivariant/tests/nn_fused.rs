@@ -6,7 +6,10 @@
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use edf_equivariant::irreps::Irreps;
-use edf_equivariant::nn::{EquivariantLayerNorm, EquivariantLinear, Gate};
+use edf_equivariant::nn::{
+    EquivariantLayerNorm, EquivariantLinear, Gate, GaussianRadialBasis, RadialBasisConfig,
+    RadialMlp,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -252,6 +255,240 @@ fn fused_layer_norm_matches_composed_ops_and_central_differences() {
                     (fd - a[k]).abs() <= 1e-7 * (1.0 + fd.abs()),
                     "{what} d/d{name}[{k}]: analytic {} vs central {fd}",
                     a[k]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn fused_radial_mlp_matches_composed_ops_central_differences_and_f32() {
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    // Two hidden layers, one, none; a row count that is no multiple of the kernels' blocks.
+    for (dims, rows) in [
+        (vec![12usize, 16, 8, 30], 37usize),
+        (vec![5, 7, 3], 70),
+        (vec![4, 6], 3),
+    ] {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F64, &DEV);
+        let mlp = RadialMlp::new(&dims, vb).unwrap();
+        randomize(&vm, &mut rng);
+        let vars = sorted_vars(&vm);
+        let x = Var::from_tensor(&(randn(&mut rng, (rows, dims[0])) * 2.0).unwrap()).unwrap();
+        let r = randn(&mut rng, (rows, *dims.last().unwrap()));
+        let loss = |fused: bool| -> Tensor {
+            let y = if fused {
+                mlp.forward(x.as_tensor()).unwrap()
+            } else {
+                mlp.forward_composed(x.as_tensor()).unwrap()
+            };
+            (y * &r).unwrap().sum_all().unwrap()
+        };
+        let what = format!("RadialMlp({dims:?})");
+        let yf = mlp.forward(x.as_tensor()).unwrap();
+        let yc = mlp.forward_composed(x.as_tensor()).unwrap();
+        assert_close(
+            &to_vec(&yf),
+            &to_vec(&yc),
+            1e-12,
+            &format!("{what} forward"),
+        );
+        let gf = loss(true).backward().unwrap();
+        let gc = loss(false).backward().unwrap();
+        let all: Vec<(String, Var)> = std::iter::once(("x".to_string(), x.clone()))
+            .chain(vars.iter().cloned())
+            .collect();
+        assert_eq!(all.len(), 1 + 4 * (dims.len() - 2) + 2);
+        for (name, v) in &all {
+            let a = to_vec(gf.get(v.as_tensor()).unwrap());
+            let b = to_vec(gc.get(v.as_tensor()).unwrap());
+            assert_close(&a, &b, 1e-10, &format!("{what} d/d{name}"));
+            let base = to_vec(v.as_tensor());
+            for k in [0, base.len() / 3, base.len() / 2, base.len() - 1] {
+                let h = 1e-6;
+                let at = |delta: f64| -> f64 {
+                    let mut p = base.clone();
+                    p[k] += delta;
+                    v.set(&Tensor::from_vec(p, v.shape(), &DEV).unwrap())
+                        .unwrap();
+                    loss(true).to_scalar::<f64>().unwrap()
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                v.set(&Tensor::from_vec(base.clone(), v.shape(), &DEV).unwrap())
+                    .unwrap();
+                assert!(
+                    (fd - a[k]).abs() <= 1e-7 * (1.0 + fd.abs()),
+                    "{what} d/d{name}[{k}]: analytic {} vs central {fd}",
+                    a[k]
+                );
+            }
+        }
+        // The f32 kernel (the AVX2 build where available) against the f64 one.
+        let vm32 = VarMap::new();
+        let vb32 = VarBuilder::from_varmap(&vm32, DType::F32, &DEV);
+        let mlp32 = RadialMlp::new(&dims, vb32).unwrap();
+        {
+            let src = vm.data().lock().unwrap();
+            let dst = vm32.data().lock().unwrap();
+            for (k, v) in src.iter() {
+                dst[k]
+                    .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
+                    .unwrap();
+            }
+        }
+        let x32 = Var::from_tensor(&x.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
+        let r32 = r.to_dtype(DType::F32).unwrap();
+        let y32 = mlp32.forward(x32.as_tensor()).unwrap();
+        let up = |t: &Tensor| to_vec(&t.to_dtype(DType::F64).unwrap());
+        assert_close(
+            &up(&y32),
+            &to_vec(&yf),
+            1e-4,
+            &format!("{what} f32 forward"),
+        );
+        let g32 = (y32 * &r32).unwrap().sum_all().unwrap().backward().unwrap();
+        let vars32 = sorted_vars(&vm32);
+        let all32: Vec<(String, Var)> = std::iter::once(("x".to_string(), x32.clone()))
+            .chain(vars32.iter().cloned())
+            .collect();
+        for ((name, v32), (_, v64)) in all32.iter().zip(&all) {
+            let a = up(g32.get(v32.as_tensor()).unwrap());
+            let b = to_vec(gf.get(v64.as_tensor()).unwrap());
+            let scale = b.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                assert!(
+                    (p - q).abs() <= 1e-4 * scale,
+                    "{what} f32 d/d{name}[{i}]: {p} vs {q}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn fused_radial_basis_matches_composed_ops_central_differences_and_f32() {
+    let mut rng = ChaCha8Rng::seed_from_u64(15);
+    for (k, upper) in [(16usize, true), (5, false)] {
+        let cutoff = 3.0;
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F64, &DEV);
+        let rbf = GaussianRadialBasis::new(
+            RadialBasisConfig {
+                num_basis: k,
+                cutoff,
+                offset: None,
+                upper_cutoff: upper,
+            },
+            vb,
+        )
+        .unwrap();
+        randomize(&vm, &mut rng);
+        let vars = sorted_vars(&vm);
+        // Distances across the lower taper, the middle, the upper taper and past the cutoff
+        // (kept away from the taper's kinks, where central differences do not apply).
+        let d: Vec<f64> = (0..41)
+            .map(|i| 0.05 + 3.3 * i as f64 / 40.0 + 0.013 * rng.random::<f64>())
+            .collect();
+        let n = d.len();
+        let x = Var::from_tensor(&Tensor::from_vec(d, n, &DEV).unwrap()).unwrap();
+        let r = randn(&mut rng, (n, k));
+        let loss = |fused: bool| -> Tensor {
+            let y = if fused {
+                rbf.forward(x.as_tensor()).unwrap()
+            } else {
+                rbf.forward_composed(x.as_tensor()).unwrap()
+            };
+            (y * &r).unwrap().sum_all().unwrap()
+        };
+        let what = format!("GaussianRadialBasis(K = {k}, upper {upper})");
+        let yf = rbf.forward(x.as_tensor()).unwrap();
+        let yc = rbf.forward_composed(x.as_tensor()).unwrap();
+        assert_close(
+            &to_vec(&yf),
+            &to_vec(&yc),
+            1e-12,
+            &format!("{what} forward"),
+        );
+        let gf = loss(true).backward().unwrap();
+        let gc = loss(false).backward().unwrap();
+        let all: Vec<(String, Var)> = std::iter::once(("d".to_string(), x.clone()))
+            .chain(vars.iter().cloned())
+            .collect();
+        assert_eq!(all.len(), 4);
+        for (name, v) in &all {
+            let a = to_vec(gf.get(v.as_tensor()).unwrap());
+            let b = to_vec(gc.get(v.as_tensor()).unwrap());
+            assert_close(&a, &b, 1e-10, &format!("{what} d/d{name}"));
+            let base = to_vec(v.as_tensor());
+            for kk in 0..base.len() {
+                let h = 1e-7;
+                let at = |delta: f64| -> f64 {
+                    let mut p = base.clone();
+                    p[kk] += delta;
+                    v.set(&Tensor::from_vec(p, v.shape(), &DEV).unwrap())
+                        .unwrap();
+                    loss(true).to_scalar::<f64>().unwrap()
+                };
+                let fd = (at(h) - at(-h)) / (2.0 * h);
+                v.set(&Tensor::from_vec(base.clone(), v.shape(), &DEV).unwrap())
+                    .unwrap();
+                assert!(
+                    (fd - a[kk]).abs() <= 1e-6 * (1.0 + fd.abs()),
+                    "{what} d/d{name}[{kk}]: analytic {} vs central {fd}",
+                    a[kk]
+                );
+            }
+        }
+        // f32 against f64.
+        let vm32 = VarMap::new();
+        let vb32 = VarBuilder::from_varmap(&vm32, DType::F32, &DEV);
+        let rbf32 = GaussianRadialBasis::new(
+            RadialBasisConfig {
+                num_basis: k,
+                cutoff,
+                offset: None,
+                upper_cutoff: upper,
+            },
+            vb32,
+        )
+        .unwrap();
+        {
+            let src = vm.data().lock().unwrap();
+            let dst = vm32.data().lock().unwrap();
+            for (name, v) in src.iter() {
+                dst[name]
+                    .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
+                    .unwrap();
+            }
+        }
+        let x32 = Var::from_tensor(&x.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
+        let y32 = rbf32.forward(x32.as_tensor()).unwrap();
+        let up = |t: &Tensor| to_vec(&t.to_dtype(DType::F64).unwrap());
+        assert_close(
+            &up(&y32),
+            &to_vec(&yf),
+            1e-5,
+            &format!("{what} f32 forward"),
+        );
+        let g32 = (y32 * r.to_dtype(DType::F32).unwrap())
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let vars32 = sorted_vars(&vm32);
+        let all32: Vec<(String, Var)> = std::iter::once(("d".to_string(), x32.clone()))
+            .chain(vars32.iter().cloned())
+            .collect();
+        for ((name, v32), (_, v64)) in all32.iter().zip(&all) {
+            let a = up(g32.get(v32.as_tensor()).unwrap());
+            let b = to_vec(gf.get(v64.as_tensor()).unwrap());
+            let scale = b.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                assert!(
+                    (p - q).abs() <= 1e-4 * scale,
+                    "{what} f32 d/d{name}[{i}]: {p} vs {q}"
                 );
             }
         }

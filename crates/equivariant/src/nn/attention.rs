@@ -8,12 +8,19 @@ use rayon::prelude::*;
 use super::activation::{Gate, smooth_leaky_relu};
 use super::dropout::{alpha_dropout, proj_dropout};
 use super::inference::{fast_path, from_vec, param, to_vec};
+use super::kernels::attn::{alpha_logits, gather_add, head_aggregate, head_select, head_sums};
 use super::kernels::{EdgeIndex, Real, segment_softmax};
 use super::linear::EquivariantLinear;
 use super::norm::EquivariantLayerNorm;
 use super::radial::RadialMlp;
 use super::tp::{DepthwiseTp, TpWeights};
 use crate::irreps::{Irrep, Irreps, MulIrrep};
+use std::sync::Arc;
+
+/// Whether the fused CPU kernels apply to `x` (CPU, f32 or f64).
+fn cpu_float(x: &Tensor) -> bool {
+    x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64)
+}
 
 /// The edges a block works on, with their per-edge inputs.
 #[derive(Debug, Clone)]
@@ -116,6 +123,8 @@ pub struct GraphAttention {
     head_of_col: Tensor,
     /// The same, on the host.
     head_cols: Vec<u32>,
+    /// The same, shared with the fused aggregation.
+    head_cols_shared: Arc<Vec<u32>>,
     irreps_out: Irreps,
 }
 
@@ -191,6 +200,7 @@ impl GraphAttention {
         }
         let n = head_of_col.len();
         let head_cols = head_of_col.clone();
+        let head_cols_shared = Arc::new(head_of_col.clone());
         let head_of_col = Tensor::from_vec(head_of_col, n, vb.device())?;
         Ok(Self {
             dtp,
@@ -206,6 +216,7 @@ impl GraphAttention {
             alpha_per_head: k,
             head_of_col,
             head_cols,
+            head_cols_shared,
             irreps_out: cfg.irreps_out.clone(),
         })
     }
@@ -230,12 +241,14 @@ impl GraphAttention {
         let w = self.rad.forward(&graph.scalars)?;
         let h = self.dtp.forward(msg, &graph.attr, Some(&w), msg_index)?;
         // Logits.
-        let la = self
-            .alpha
-            .forward(&h)?
-            .reshape((e, self.num_heads, self.alpha_per_head))?;
-        let la = smooth_leaky_relu(&la, 0.2)?;
-        let mut logits = la.broadcast_mul(&param(&self.alpha_dot))?.sum(2)?; // (E, H)
+        let la = self.alpha.forward(&h)?;
+        let mut logits = if cpu_float(&la) {
+            alpha_logits(&la, &param(&self.alpha_dot), self.num_heads, 0.2)?
+        } else {
+            let la = la.reshape((e, self.num_heads, self.alpha_per_head))?;
+            let la = smooth_leaky_relu(&la, 0.2)?;
+            la.broadcast_mul(&param(&self.alpha_dot))?.sum(2)? // (E, H)
+        };
         if let Some(b) = &graph.logit_bias {
             logits = logits.broadcast_add(&b.unsqueeze(1)?)?;
         }
@@ -255,7 +268,26 @@ impl GraphAttention {
             };
             return proj_dropout(&self.proj.forward(&agg)?, &self.irreps_out);
         }
+        if cpu_float(&v) && self.value_lin.fused_applies(&v) {
+            // `value_lin` is linear, so it runs after the per-head sums (on `n_dst·H` rows
+            // instead of `E`): `Σ_e α[e,h(c)] (W u_e + b)_c = (W U_{i,h(c)})_c + b_c S_{i,h(c)}`.
+            let h = self.num_heads;
+            let u = head_sums(&v, &a, &graph.index)?;
+            let y = self.value_lin.forward_no_bias(&u)?;
+            let mut agg = head_select(&y, &self.head_cols_shared, h)?;
+            if let Some(bc) = self.value_lin.bias_columns_tensor()? {
+                let ones = Tensor::ones((e, 1), a.dtype(), a.device())?;
+                let s = head_sums(&ones, &a, &graph.index)?.reshape((n_dst, h))?;
+                let s_cols = s.index_select(&self.head_of_col, 1)?;
+                agg = (agg + s_cols.broadcast_mul(&bc)?)?;
+            }
+            return proj_dropout(&self.proj.forward(&agg)?, &self.irreps_out);
+        }
         let v = self.value_lin.forward(&v)?;
+        if cpu_float(&v) {
+            let agg = head_aggregate(&v, &a, &self.head_cols_shared, &graph.index)?;
+            return proj_dropout(&self.proj.forward(&agg)?, &self.irreps_out);
+        }
         // Weighted scatter-sum to destinations.
         let a_cols = a.index_select(&self.head_of_col, 1)?; // (E, dim_attn)
         let weighted = (v * a_cols)?;
@@ -485,6 +517,11 @@ impl EquiformerBlock {
             EdgeIndex::from_parts(graph.index.src().to_vec(), eids, graph.index.n_src(), e)
                 .map_err(|err| candle_core::Error::Msg(err.to_string()))?;
         let mut emb = match (dst, &self.lin_dst, &self.norm_dst) {
+            (Some(d), Some(lin), Some(norm)) if cpu_float(src) => {
+                let dst_emb = lin.forward(&norm.forward(d)?)?;
+                let msg = gather_add(&src_emb, &dst_emb, &graph.index)?;
+                self.ga.forward(&msg, &EdgeIndex::identity(e), graph)?
+            }
             (Some(d), Some(lin), Some(norm)) => {
                 let src_idx = Tensor::from_slice(graph.index.src(), e, src.device())?;
                 let dst_idx = Tensor::from_slice(graph.index.dst(), e, src.device())?;
@@ -564,10 +601,18 @@ impl UnetEquiformerBlock {
     pub fn forward(&self, src: &Tensor, dst: &Tensor, graph: &EdgeGraph) -> Result<Tensor> {
         let e = graph.index.n_edges();
         let dev = src.device();
-        let s = Tensor::from_slice(graph.index.src(), e, dev)?;
-        let d = Tensor::from_slice(graph.index.dst(), e, dev)?;
-        let msg = (self.lin_src.forward(src)?.index_select(&s, 0)?
-            + self.lin_dst.forward(dst)?.index_select(&d, 0)?)?;
+        let msg = if cpu_float(src) {
+            gather_add(
+                &self.lin_src.forward(src)?,
+                &self.lin_dst.forward(dst)?,
+                &graph.index,
+            )?
+        } else {
+            let s = Tensor::from_slice(graph.index.src(), e, dev)?;
+            let d = Tensor::from_slice(graph.index.dst(), e, dev)?;
+            (self.lin_src.forward(src)?.index_select(&s, 0)?
+                + self.lin_dst.forward(dst)?.index_select(&d, 0)?)?
+        };
         let out = (dst + self.ga.forward(&msg, &EdgeIndex::identity(e), graph)?)?;
         &out + self.ffn.forward(&self.norm_2.forward(&out)?)?
     }

@@ -11,10 +11,13 @@
 //! layers that use them are written against candle tensors so a GPU implementation of these three
 //! ops is all a CUDA port needs.
 
+pub mod attn;
 mod common;
 pub(crate) mod gate;
 pub(crate) mod linear;
+pub(crate) mod mlp;
 pub(crate) mod norm;
+pub(crate) mod rbf;
 mod sh;
 mod simd;
 mod softmax;

@@ -201,6 +201,32 @@ impl EquivariantLinear {
         Ok(Some(cols))
     }
 
+    /// The bias spread over the output columns as a `(1, dim_out)` tensor (zero outside the
+    /// `0e` blocks; differentiable in the bias), or `None`.
+    pub(crate) fn bias_columns_tensor(&self) -> Result<Option<Tensor>> {
+        let Some(b) = &self.bias else {
+            return Ok(None);
+        };
+        let b = param(b);
+        let mut parts = Vec::new();
+        let mut col = 0;
+        for &(off, mul, boff) in &self.plan.bias {
+            if off > col {
+                parts.push(Tensor::zeros(off - col, b.dtype(), b.device())?);
+            }
+            parts.push(b.narrow(0, boff, mul)?);
+            col = off + mul;
+        }
+        if self.plan.dim_out > col {
+            parts.push(Tensor::zeros(
+                self.plan.dim_out - col,
+                b.dtype(),
+                b.device(),
+            )?);
+        }
+        Ok(Some(Tensor::cat(&parts, 0)?.unsqueeze(0)?))
+    }
+
     /// Whether [`EquivariantLinear::forward_no_bias`] applies (a CPU input and a map with
     /// inputs and outputs).
     pub(crate) fn fused_applies(&self, x: &Tensor) -> bool {

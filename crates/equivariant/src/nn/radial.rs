@@ -8,7 +8,10 @@ use rayon::prelude::*;
 
 use super::inference::{fast_path, from_vec, param, to_vec};
 use super::kernels::Real;
+use super::kernels::mlp::{MlpSpec, fused_mlp};
+use super::kernels::rbf::{RbfSpec, fused_rbf};
 use super::linear::ScalarLinear;
+use std::sync::Arc;
 
 /// Configuration of [`GaussianRadialBasis`].
 #[derive(Debug, Clone, PartialEq)]
@@ -34,6 +37,7 @@ pub struct RadialBasisConfig {
 #[derive(Debug, Clone)]
 pub struct GaussianRadialBasis {
     cfg: RadialBasisConfig,
+    spec: Arc<RbfSpec>,
     mean: Tensor,
     std_logit: Tensor,
     weight_logit: Tensor,
@@ -72,6 +76,12 @@ impl GaussianRadialBasis {
         let weight_logit =
             vb.get_with_hints((1, k), "weight_logit", Init::Const(-(3.0f64).ln()))?;
         Ok(Self {
+            spec: Arc::new(RbfSpec {
+                k,
+                cutoff: cfg.cutoff,
+                offset: cfg.offset.unwrap_or(0.01 * cfg.cutoff),
+                upper: cfg.upper_cutoff,
+            }),
             cfg,
             mean,
             std_logit,
@@ -84,8 +94,29 @@ impl GaussianRadialBasis {
         self.cfg.num_basis
     }
 
-    /// Encodes distances `(E,)` into `(E, K)`.
+    /// Encodes distances `(E,)` into `(E, K)`: one fused custom op with a hand-written backward
+    /// on the CPU (`kernels::rbf`), composed candle ops elsewhere.
     pub fn forward(&self, dist: &Tensor) -> Result<Tensor> {
+        if dist.device().is_cpu()
+            && dist.rank() == 1
+            && matches!(dist.dtype(), DType::F32 | DType::F64)
+        {
+            let p = Tensor::cat(
+                &[
+                    param(&self.mean).flatten_all()?,
+                    param(&self.std_logit).flatten_all()?,
+                    param(&self.weight_logit).flatten_all()?,
+                ],
+                0,
+            )?;
+            return fused_rbf(&self.spec, dist, &p);
+        }
+        self.forward_composed(dist)
+    }
+
+    /// [`GaussianRadialBasis::forward`] composed from candle ops (any device; the reference for
+    /// the fused kernel's tests).
+    pub fn forward_composed(&self, dist: &Tensor) -> Result<Tensor> {
         let c = self.cfg.cutoff;
         let o = self.cfg.offset.unwrap_or(0.01 * c);
         let x = ((dist - o)? / (c - o))?.unsqueeze(1)?; // (E, 1)
@@ -163,6 +194,7 @@ pub struct RadialMlp {
     layers: Vec<(ScalarLinear, ScalarLayerNorm)>,
     last: ScalarLinear,
     offset: Tensor,
+    spec: Arc<MlpSpec>,
 }
 
 impl RadialMlp {
@@ -188,11 +220,16 @@ impl RadialMlp {
             layers,
             last,
             offset,
+            spec: Arc::new(MlpSpec {
+                dims: channels.to_vec(),
+                eps: 1e-5,
+            }),
         })
     }
 
     /// Maps `(E, in)` to `(E, out)`. In inference mode ([`crate::nn::inference::no_grad`]) on
-    /// the CPU, one forward-only loop over rows; otherwise composed candle ops.
+    /// the CPU, one forward-only loop over rows; otherwise on the CPU one fused custom op with a
+    /// hand-written backward (`kernels::mlp`), and composed candle ops on other devices.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         if fast_path(x) && x.rank() == 2 {
             return match x.dtype() {
@@ -200,6 +237,32 @@ impl RadialMlp {
                 _ => self.forward_rows::<f32>(x),
             };
         }
+        if x.device().is_cpu() && x.rank() == 2 && matches!(x.dtype(), DType::F32 | DType::F64) {
+            return fused_mlp(&self.spec, x, &self.packed_params()?);
+        }
+        self.forward_composed(x)
+    }
+
+    /// The parameters as one flat vector in the fused kernel's order (differentiable).
+    fn packed_params(&self) -> Result<Tensor> {
+        let mut parts = Vec::with_capacity(4 * self.layers.len() + 2);
+        for (lin, ln) in &self.layers {
+            parts.push(param(&lin.weight).flatten_all()?);
+            match &lin.bias {
+                Some(b) => parts.push(param(b)),
+                None => bail!("RadialMlp: hidden layers have biases"),
+            }
+            parts.push(param(&ln.weight));
+            parts.push(param(&ln.bias));
+        }
+        parts.push(param(&self.last.weight).flatten_all()?);
+        parts.push(param(&self.offset));
+        Tensor::cat(&parts, 0)
+    }
+
+    /// [`RadialMlp::forward`] composed from candle ops (any device; the reference for the fused
+    /// kernel's tests).
+    pub fn forward_composed(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (lin, ln) in &self.layers {
             h = candle_nn::ops::silu(&ln.forward(&lin.forward(&h)?)?)?;

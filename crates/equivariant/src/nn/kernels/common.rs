@@ -11,6 +11,8 @@ pub trait Real: WithDType + Send + Sync + Default {
     fn exp(self) -> Self;
     /// Square root.
     fn sqrt(self) -> Self;
+    /// Natural logarithm.
+    fn ln(self) -> Self;
     /// Larger of the two.
     fn fmax(self, o: Self) -> Self;
     /// Negative infinity.
@@ -29,6 +31,9 @@ impl Real for f32 {
     }
     fn sqrt(self) -> Self {
         f32::sqrt(self)
+    }
+    fn ln(self) -> Self {
+        f32::ln(self)
     }
     fn fmax(self, o: Self) -> Self {
         f32::max(self, o)
@@ -51,6 +56,9 @@ impl Real for f64 {
     }
     fn sqrt(self) -> Self {
         f64::sqrt(self)
+    }
+    fn ln(self) -> Self {
+        f64::ln(self)
     }
     fn fmax(self, o: Self) -> Self {
         f64::max(self, o)

@@ -134,51 +134,110 @@ impl LinearPlan {
         }
     }
 
-    /// Gathers `∂y` of path `p` of one row into `s` as `(d, mul_out)`.
-    fn gather<'a, T: Real>(p: &LinearPath, g: &'a [T], s: &'a mut [T]) -> &'a [T] {
-        let mo = p.mul_out;
-        if p.d == 1 {
-            return &g[p.out_off..p.out_off + mo];
-        }
-        let d = p.d;
-        for v in 0..mo {
-            for m in 0..d {
-                s[m * mo + v] = g[p.out_off + v * d + m];
-            }
-        }
-        &s[..d * mo]
-    }
-
     fn backward_x<T: Real>(&self, g: &[T], w: &[T]) -> Vec<T> {
         let n = g.len().checked_div(self.dim_out).unwrap_or(0);
-        let mut out = vec![T::zero(); n * self.dim_in];
         if self.dim_in == 0 || n == 0 || self.dim_out == 0 {
-            return out;
+            return vec![T::zero(); n * self.dim_in];
         }
-        let ws = self.scaled(w);
-        let sl = self.scratch_len();
-        out.par_chunks_mut(self.dim_in)
-            .zip(g.par_chunks(self.dim_out))
-            .for_each_init(
-                || vec![T::zero(); sl],
-                |s, (dx, gr)| {
-                    for p in &self.paths {
-                        let mo = p.mul_out;
-                        let gs = Self::gather(p, gr, s);
+        // `∂x[i,u,m] = s Σ_v ∂y[o,v,m] W[u,v]` is the forward map of the transposed plan
+        // (every path `o → i` with the weights `Wᵀ (mul_out, mul_in)`, no bias): the forward's
+        // register-blocked kernels, summed over `v` in order (as a plain dot product would).
+        let mut wt = vec![T::zero(); w.len()];
+        for p in &self.paths {
+            let (mi, mo) = (p.mul_in, p.mul_out);
+            for u in 0..mi {
+                for v in 0..mo {
+                    wt[p.w_off + v * mi + u] = w[p.w_off + u * mo + v];
+                }
+            }
+        }
+        self.transposed().forward(g, &wt, None)
+    }
+
+    /// The plan of `x ↦ Wᵀ x` (inputs and outputs swapped, no bias).
+    fn transposed(&self) -> LinearPlan {
+        LinearPlan {
+            dim_in: self.dim_out,
+            dim_out: self.dim_in,
+            n_weight: self.n_weight,
+            paths: self
+                .paths
+                .iter()
+                .map(|p| LinearPath {
+                    in_off: p.out_off,
+                    mul_in: p.mul_out,
+                    out_off: p.in_off,
+                    mul_out: p.mul_in,
+                    d: p.d,
+                    w_off: p.w_off,
+                    scale: p.scale,
+                })
+                .collect(),
+            bias: Vec::new(),
+            n_bias: 0,
+        }
+    }
+
+    /// Weight (and bias) gradient of rows `x`, `g` accumulated into `acc`: blocks of
+    /// [`BW_ROWS`] rows, per path the block's `∂y` gathered as `(row, m, v)` into `s`, then per
+    /// input channel `u` the `mul_out` sums kept in registers over the block's rows and `m` (the
+    /// same additions in the same order as row by row).
+    #[inline(always)]
+    fn backward_w_rows<T: Real>(&self, x: &[T], g: &[T], acc: &mut [T], s: &mut [T]) {
+        let n = x.len().checked_div(self.dim_in).unwrap_or(0);
+        let mut r0 = 0;
+        while r0 < n {
+            let rb = BW_ROWS.min(n - r0);
+            let xb = &x[r0 * self.dim_in..(r0 + rb) * self.dim_in];
+            let gb = &g[r0 * self.dim_out..(r0 + rb) * self.dim_out];
+            for p in &self.paths {
+                let (mo, d) = (p.mul_out, p.d);
+                let blk = d * mo;
+                for r in 0..rb {
+                    let gr = &gb[r * self.dim_out..(r + 1) * self.dim_out];
+                    let dst = &mut s[r * blk..(r + 1) * blk];
+                    for v in 0..mo {
+                        for m in 0..d {
+                            dst[m * mo + v] = gr[p.out_off + v * d + m];
+                        }
+                    }
+                }
+                let gs = &s[..rb * blk];
+                match mo {
+                    2 => bw_path::<T, 2>(p, self.dim_in, xb, gs, rb, acc),
+                    4 => bw_path::<T, 4>(p, self.dim_in, xb, gs, rb, acc),
+                    8 => bw_path::<T, 8>(p, self.dim_in, xb, gs, rb, acc),
+                    12 => bw_path::<T, 12>(p, self.dim_in, xb, gs, rb, acc),
+                    16 => bw_path::<T, 16>(p, self.dim_in, xb, gs, rb, acc),
+                    24 => bw_path::<T, 24>(p, self.dim_in, xb, gs, rb, acc),
+                    32 => bw_path::<T, 32>(p, self.dim_in, xb, gs, rb, acc),
+                    _ => {
                         for u in 0..p.mul_in {
-                            let wr = &ws[p.w_off + u * mo..p.w_off + (u + 1) * mo];
-                            for m in 0..p.d {
-                                let mut acc = T::zero();
-                                for (&a, &c) in gs[m * mo..(m + 1) * mo].iter().zip(wr) {
-                                    acc += a * c;
+                            let dw = &mut acc[p.w_off + u * mo..p.w_off + (u + 1) * mo];
+                            for r in 0..rb {
+                                let xr = &xb[r * self.dim_in..(r + 1) * self.dim_in];
+                                for m in 0..d {
+                                    let xv = xr[p.in_off + u * d + m];
+                                    let gm = &gs[r * blk + m * mo..r * blk + (m + 1) * mo];
+                                    for (a, &c) in dw.iter_mut().zip(gm) {
+                                        *a += xv * c;
+                                    }
                                 }
-                                dx[p.in_off + u * p.d + m] += acc;
                             }
                         }
                     }
-                },
-            );
-        out
+                }
+            }
+            for gr in gb.chunks_exact(self.dim_out) {
+                for &(off, mul, boff) in &self.bias {
+                    let db = &mut acc[self.n_weight + boff..self.n_weight + boff + mul];
+                    for (a, &c) in db.iter_mut().zip(&gr[off..off + mul]) {
+                        *a += c;
+                    }
+                }
+            }
+            r0 += rb;
+        }
     }
 
     /// `[∂W, ∂b]` concatenated (length `n_weight + n_bias`).
@@ -189,34 +248,24 @@ impl LinearPlan {
             return vec![T::zero(); len];
         }
         let per = n.div_ceil(W_CHUNKS);
-        let sl = self.scratch_len();
+        let sl = BW_ROWS * self.scratch_len();
+        let avx = has_avx2();
         let partials: Vec<Vec<T>> = (0..n.div_ceil(per))
             .into_par_iter()
             .map(|c| {
                 let mut acc = vec![T::zero(); len];
                 let mut s = vec![T::zero(); sl];
-                for r in c * per..((c + 1) * per).min(n) {
-                    let xr = &x[r * self.dim_in..(r + 1) * self.dim_in];
-                    let gr = &g[r * self.dim_out..(r + 1) * self.dim_out];
-                    for p in &self.paths {
-                        let mo = p.mul_out;
-                        let gs = Self::gather(p, gr, &mut s);
-                        for u in 0..p.mul_in {
-                            let dw = &mut acc[p.w_off + u * mo..p.w_off + (u + 1) * mo];
-                            for m in 0..p.d {
-                                let xv = xr[p.in_off + u * p.d + m];
-                                for (a, &c) in dw.iter_mut().zip(&gs[m * mo..(m + 1) * mo]) {
-                                    *a += xv * c;
-                                }
-                            }
-                        }
+                let (r0, r1) = (c * per, ((c + 1) * per).min(n));
+                let xs = &x[r0 * self.dim_in..r1 * self.dim_in];
+                let gs = &g[r0 * self.dim_out..r1 * self.dim_out];
+                if avx {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: the CPU supports AVX2 and FMA (checked at run time).
+                    unsafe {
+                        backward_w_rows_avx2(self, xs, gs, &mut acc, &mut s)
                     }
-                    for &(off, mul, boff) in &self.bias {
-                        let db = &mut acc[self.n_weight + boff..self.n_weight + boff + mul];
-                        for (a, &c) in db.iter_mut().zip(&gr[off..off + mul]) {
-                            *a += c;
-                        }
-                    }
+                } else {
+                    self.backward_w_rows(xs, gs, &mut acc, &mut s);
                 }
                 acc
             })
@@ -234,6 +283,43 @@ impl LinearPlan {
             }
         }
         out
+    }
+}
+
+/// Rows per block of the weight gradient.
+const BW_ROWS: usize = 16;
+
+/// `∂W[u, ·] += Σ_{r,m} x[r, in, u, m] ∂y[r, m, ·]` for one path with `mul_out = MO` (the
+/// gradient row in registers over the block), `gs` the block's `∂y` as `(row, m, v)`.
+#[inline(always)]
+fn bw_path<T: Real, const MO: usize>(
+    p: &LinearPath,
+    dim_in: usize,
+    xb: &[T],
+    gs: &[T],
+    rb: usize,
+    acc: &mut [T],
+) {
+    let d = p.d;
+    let blk = d * MO;
+    for u in 0..p.mul_in {
+        let dw: &mut [T; MO] = (&mut acc[p.w_off + u * MO..p.w_off + (u + 1) * MO])
+            .try_into()
+            .expect("gradient row");
+        let mut a = *dw;
+        for r in 0..rb {
+            let xr = &xb[r * dim_in..(r + 1) * dim_in];
+            for m in 0..d {
+                let xv = xr[p.in_off + u * d + m];
+                let gm: &[T; MO] = gs[r * blk + m * MO..r * blk + (m + 1) * MO]
+                    .try_into()
+                    .expect("gradient block");
+                for j in 0..MO {
+                    a[j] += xv * gm[j];
+                }
+            }
+        }
+        *dw = a;
     }
 }
 
@@ -313,6 +399,12 @@ fn forward_rows_avx2<T: Real>(
     s: &mut [T],
 ) {
     forward_rows(plan, ws, b, x, y, s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn backward_w_rows_avx2<T: Real>(plan: &LinearPlan, x: &[T], g: &[T], acc: &mut [T], s: &mut [T]) {
+    plan.backward_w_rows(x, g, acc, s)
 }
 
 /// Applies the fused linear map: `x` `(N, dim_in)`, `weight` `(n_weight,)`, optional `bias`
