@@ -64,6 +64,7 @@ pub mod demo;
 pub mod mcap_io;
 pub mod ply;
 pub mod pose;
+pub mod protect;
 
 pub use cloud::{Aabb, CloudError, Labels, PointCloud, Rgb};
 pub use demo::{Dataset, DatasetMeta, DemoError, DemoMeta, DemoStep, Demonstration, StepKind};

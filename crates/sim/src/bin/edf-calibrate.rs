@@ -154,6 +154,11 @@ fn replay(
 
 fn main() -> Result<()> {
     let a = parse()?;
+    for (flag, path) in [("--out", &a.out), ("--replay", &a.replay)] {
+        if let Some(p) = path {
+            edf_data::protect::refuse_protected(flag, p)?;
+        }
+    }
     let params = a.params.clone();
     let noise = DemoNoise::same(a.noise);
     let mut report = CalibrationReport {
@@ -213,9 +218,7 @@ fn main() -> Result<()> {
         println!("controls: {:.1} s", t.elapsed().as_secs_f64());
     }
     if let Some(out) = &a.out {
-        let tmp = out.with_extension("json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&report)?)?;
-        std::fs::rename(&tmp, out)?;
+        edf_data::atomic::write_file(out, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
     Ok(())
 }

@@ -63,14 +63,12 @@ fn parse() -> Result<Args> {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    Ok(edf_data::atomic::write_file(path, bytes)?)
 }
 
 fn main() -> Result<()> {
     let args = parse()?;
+    edf_data::protect::refuse_protected("--out", &args.out)?;
     let dir = args.out.join(args.task.name());
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let gripper = Gripper::franka();
