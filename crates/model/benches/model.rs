@@ -15,56 +15,13 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use edf_equivariant::nn::SeededVarMap;
 use edf_lie::{Se3, So3};
 use edf_model::train::{Trainer, TrainingExample};
-use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task, TrainConfig};
+use edf_model::{EdfModel, ModelConfig, Preset, Resolution, Task, TrainConfig};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-fn scene() -> Cloud {
-    let mut p = Vec::new();
-    for i in -30..30 {
-        for j in -30..30 {
-            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
-        }
-    }
-    for a in -6..6 {
-        for b in 0..12 {
-            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
-            p.push([x, -6.0, z]);
-            p.push([x, 6.0, z]);
-            p.push([-6.0, x, z]);
-            p.push([6.0, x, z]);
-        }
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let c = p
-        .iter()
-        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
-        .collect();
-    Cloud::try_new("scene cloud", p, c).unwrap()
-}
-
-/// Gripper fingers around `z ∈ [0, 10]` cm and a held 8 cm cube below `z ∈ [10, 18]`.
-fn grasp() -> Cloud {
-    let mut p = Vec::new();
-    for k in 0..10 {
-        for s in [-4.0, 4.0] {
-            p.push([s, 0.0, k as f64]);
-            p.push([s, 1.0, k as f64]);
-        }
-    }
-    for a in 0..8 {
-        for b in 0..8 {
-            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
-            p.push([x, y, 10.5]);
-            p.push([x, y, 17.5]);
-            p.push([x, -3.5, 10.5 + b as f64]);
-            p.push([x, 3.5, 10.5 + b as f64]);
-        }
-    }
-    let c = vec![[0.5; 3]; p.len()];
-    Cloud::try_new("grasp cloud", p, c).unwrap()
-}
+#[path = "../examples/common/mod.rs"]
+mod common;
 
 fn poses(n: usize) -> Vec<Se3> {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
@@ -89,8 +46,8 @@ fn presets() -> Vec<(&'static str, Preset)> {
 }
 
 fn bench(c: &mut Criterion) {
-    let scene = scene();
-    let grasp = grasp();
+    let scene = common::scene();
+    let grasp = common::grasp();
     let mut g = c.benchmark_group("model");
     g.sample_size(10);
     for (name, preset) in presets() {

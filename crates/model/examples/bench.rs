@@ -1,6 +1,6 @@
-//! The pipeline bench of issue 20: the training-step time of the six models of a task and the
+//! The pipeline bench: the training-step time of the six models of a task and the
 //! score-call time of the four score models after encoding, on the synthetic scene of
-//! `train_steps` (a 60 × 60 cm table at 1 cm spacing plus a 12 cm box, 4176 points; a two-finger
+//! `examples/common` (a 60 × 60 cm table at 1 cm spacing plus a 12 cm box, 4176 points; a two-finger
 //! grasp cloud holding an 8 cm cube, 312 points), in the `edf` binary's process setup: mimalloc
 //! with purging off and candle's barrier spin limit at 50.
 //!
@@ -25,54 +25,12 @@ use candle_core::{DType, Device};
 use edf_equivariant::nn::{SeededVarMap, no_grad};
 use edf_lie::{Se3, So3};
 use edf_model::train::{Trainer, TrainingExample};
-use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task, TrainConfig};
+use edf_model::{EdfModel, ModelConfig, Preset, Resolution, Task, TrainConfig};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-fn scene() -> Cloud {
-    let mut p = Vec::new();
-    for i in -30..30 {
-        for j in -30..30 {
-            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
-        }
-    }
-    for a in -6..6 {
-        for b in 0..12 {
-            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
-            p.extend([[x, -6.0, z], [x, 6.0, z], [-6.0, x, z], [6.0, x, z]]);
-        }
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let c = p
-        .iter()
-        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
-        .collect();
-    Cloud::try_new("scene cloud", p, c).expect("valid cloud")
-}
-
-/// Gripper fingers around `z ∈ [0, 10]` cm and a held 8 cm cube below `z ∈ [10, 18]`.
-fn grasp() -> Cloud {
-    let mut p = Vec::new();
-    for k in 0..10 {
-        for s in [-4.0, 4.0] {
-            p.extend([[s, 0.0, k as f64], [s, 1.0, k as f64]]);
-        }
-    }
-    for a in 0..8 {
-        for b in 0..8 {
-            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
-            p.extend([
-                [x, y, 10.5],
-                [x, y, 17.5],
-                [x, -3.5, 10.5 + b as f64],
-                [x, 3.5, 10.5 + b as f64],
-            ]);
-        }
-    }
-    let c = vec![[0.5; 3]; p.len()];
-    Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
-}
+mod common;
 
 /// CPU time of every thread of this process so far, in seconds.
 fn cpu_seconds() -> f64 {
@@ -130,8 +88,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .get(2)
         .map_or(20, |s| s.parse().expect("calls: a count"));
     let only = std::env::var("EDF_BENCH_ONLY").ok();
-    let scene = scene();
-    let grasp = grasp();
+    let scene = common::scene();
+    let grasp = common::grasp();
     let target = Se3::new(
         So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
         Vector3::new(0.0, 0.0, 22.0),

@@ -13,54 +13,12 @@ use std::time::Instant;
 
 use candle_core::{DType, Device};
 use edf_equivariant::nn::SeededVarMap;
-use edf_model::{Cloud, EdfModel, ModelConfig, Preset, Resolution, Task};
+use edf_model::{EdfModel, ModelConfig, Preset, Resolution, Task};
 use edf_sampler::{Sampler, SamplerConfig, SchedulePreset, ScoreField};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-fn scene() -> Cloud {
-    let mut p = Vec::new();
-    for i in -30..30 {
-        for j in -30..30 {
-            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
-        }
-    }
-    for a in -6..6 {
-        for b in 0..12 {
-            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
-            p.extend([[x, -6.0, z], [x, 6.0, z], [-6.0, x, z], [6.0, x, z]]);
-        }
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let c = p
-        .iter()
-        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
-        .collect();
-    Cloud::try_new("scene cloud", p, c).expect("valid cloud")
-}
-
-/// Gripper fingers around `z ∈ [0, 10]` cm and a held 8 cm cube below `z ∈ [10, 18]`.
-fn grasp() -> Cloud {
-    let mut p = Vec::new();
-    for k in 0..10 {
-        for s in [-4.0, 4.0] {
-            p.extend([[s, 0.0, k as f64], [s, 1.0, k as f64]]);
-        }
-    }
-    for a in 0..8 {
-        for b in 0..8 {
-            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
-            p.extend([
-                [x, y, 10.5],
-                [x, y, 17.5],
-                [x, -3.5, 10.5 + b as f64],
-                [x, 3.5, 10.5 + b as f64],
-            ]);
-        }
-    }
-    let c = vec![[0.5; 3]; p.len()];
-    Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
-}
+mod common;
 
 fn parse_preset(s: &str) -> SchedulePreset {
     match s {
@@ -83,8 +41,8 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let preset = parse_preset(args.first().map_or("real_server", String::as_str));
     let runs: usize = args.get(1).map_or(3, |s| s.parse().expect("runs: a count"));
-    let scene = scene();
-    let grasp = grasp();
+    let scene = common::scene();
+    let grasp = common::grasp();
     let sampler = Sampler::new(SamplerConfig::preset(preset)).expect("preset validates");
     println!(
         "schedule {preset:?}: {} steps; threads: RAYON_NUM_THREADS={}",

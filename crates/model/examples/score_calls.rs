@@ -17,54 +17,12 @@ use std::time::Instant;
 use candle_core::{DType, Device};
 use edf_equivariant::nn::{SeededVarMap, no_grad};
 use edf_lie::{Se3, So3};
-use edf_model::{Cloud, EdfModel, ModelConfig, Preset, QueryConfig, Resolution, Task};
+use edf_model::{EdfModel, ModelConfig, Preset, QueryConfig, Resolution, Task};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-fn scene() -> Cloud {
-    let mut p = Vec::new();
-    for i in -30..30 {
-        for j in -30..30 {
-            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
-        }
-    }
-    for a in -6..6 {
-        for b in 0..12 {
-            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
-            p.extend([[x, -6.0, z], [x, 6.0, z], [-6.0, x, z], [6.0, x, z]]);
-        }
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let c = p
-        .iter()
-        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
-        .collect();
-    Cloud::try_new("scene cloud", p, c).expect("valid cloud")
-}
-
-/// Gripper fingers around `z ∈ [0, 10]` cm and a held 8 cm cube below `z ∈ [10, 18]`.
-fn grasp() -> Cloud {
-    let mut p = Vec::new();
-    for k in 0..10 {
-        for s in [-4.0, 4.0] {
-            p.extend([[s, 0.0, k as f64], [s, 1.0, k as f64]]);
-        }
-    }
-    for a in 0..8 {
-        for b in 0..8 {
-            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
-            p.extend([
-                [x, y, 10.5],
-                [x, y, 17.5],
-                [x, -3.5, 10.5 + b as f64],
-                [x, 3.5, 10.5 + b as f64],
-            ]);
-        }
-    }
-    let c = vec![[0.5; 3]; p.len()];
-    Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
-}
+mod common;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -91,10 +49,10 @@ fn main() {
         EdfModel::new(&cfg, vars.var_builder(DType::F32, &Device::Cpu)).expect("preset builds");
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let es = model
-        .encode_scene(&scene(), &mut rng)
+        .encode_scene(&common::scene(), &mut rng)
         .expect("encode scene");
     let eg = model
-        .encode_grasp(&grasp(), &mut rng)
+        .encode_grasp(&common::grasp(), &mut rng)
         .expect("encode grasp");
     // Gripper pointing down (z flipped), queries (z ∈ [10, 18] cm in the gripper frame for
     // place, 10.5 cm for pick) 2–10 cm above the table.

@@ -10,52 +10,11 @@ use std::time::Instant;
 
 use edf_lie::{Se3, So3};
 use edf_model::train::{Trainer, TrainingExample};
-use edf_model::{Cloud, ModelConfig, Preset, Resolution, Task, TrainConfig};
+use edf_model::{ModelConfig, Preset, Resolution, Task, TrainConfig};
 use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
-fn scene() -> Cloud {
-    let mut p = Vec::new();
-    for i in -30..30 {
-        for j in -30..30 {
-            p.push([i as f64 + 0.5, j as f64 + 0.5, 0.0]);
-        }
-    }
-    for a in -6..6 {
-        for b in 0..12 {
-            let (x, z) = (a as f64 + 0.5, b as f64 + 0.5);
-            p.extend([[x, -6.0, z], [x, 6.0, z], [-6.0, x, z], [6.0, x, z]]);
-        }
-    }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-    let c = p
-        .iter()
-        .map(|_| [0; 3].map(|_| rng.random::<f64>()))
-        .collect();
-    Cloud::try_new("scene cloud", p, c).expect("valid cloud")
-}
-
-fn grasp() -> Cloud {
-    let mut p = Vec::new();
-    for k in 0..10 {
-        for s in [-4.0, 4.0] {
-            p.extend([[s, 0.0, k as f64], [s, 1.0, k as f64]]);
-        }
-    }
-    for a in 0..8 {
-        for b in 0..8 {
-            let (x, y) = (a as f64 - 3.5, b as f64 - 3.5);
-            p.extend([
-                [x, y, 10.5],
-                [x, y, 17.5],
-                [x, -3.5, 10.5 + b as f64],
-                [x, 3.5, 10.5 + b as f64],
-            ]);
-        }
-    }
-    let c = vec![[0.5; 3]; p.len()];
-    Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
-}
+mod common;
 
 fn peak_rss_mib() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -93,8 +52,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let ex = TrainingExample {
         name: "synthetic".into(),
-        scene: scene(),
-        grasp: grasp(),
+        scene: common::scene(),
+        grasp: common::grasp(),
         targets: vec![Se3::new(
             So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
             Vector3::new(0.0, 0.0, 22.0),
