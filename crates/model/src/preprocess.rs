@@ -112,15 +112,18 @@ fn to_f64(cloud: &PointCloud) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
 
 fn finish(
     what: &'static str,
+    input_len: usize,
     mut p: Vec<[f64; 3]>,
     mut c: Vec<[f64; 3]>,
     cfg: &PreprocessConfig,
 ) -> Result<Cloud, ModelError> {
     if p.is_empty() {
-        return Err(ModelError::Input {
-            what,
-            problem: "no points left after cropping".into(),
-        });
+        let problem = if input_len == 0 {
+            "the cloud has no points (an empty observation)".into()
+        } else {
+            format!("none of its {input_len} points lies inside the crop box")
+        };
+        return Err(ModelError::Input { what, problem });
     }
     if let Some(v) = cfg.voxel_size_m {
         let d = voxel_downsample(&p, &c, v)?;
@@ -140,6 +143,7 @@ fn finish(
 /// scaled to internal units.
 pub fn preprocess_scene(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
     let (mut p, mut c) = to_f64(cloud);
+    let n = p.len();
     if let Some(b) = &cfg.scene_crop_m {
         let keep: Vec<bool> = p.iter().map(|x| b.contains(x)).collect();
         let mut k = keep.iter();
@@ -147,11 +151,11 @@ pub fn preprocess_scene(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cl
         let mut k = keep.iter();
         c.retain(|_| *k.next().expect("one flag per point"));
     }
-    finish("scene cloud", p, c, cfg)
+    finish("scene cloud", n, p, c, cfg)
 }
 
 /// The grasp cloud (end-effector frame, metres) voxel-downsampled and scaled to internal units.
 pub fn preprocess_grasp(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
     let (p, c) = to_f64(cloud);
-    finish("grasp cloud", p, c, cfg)
+    finish("grasp cloud", p.len(), p, c, cfg)
 }

@@ -10,7 +10,7 @@ use edf_lie::{Se3, Twist};
 use edf_model::train::{Trainer, TrainingExample};
 use edf_model::{
     BoxBounds, Cloud, EdfModel, PreprocessConfig, Resolution, Task, TrainConfig, TrainError,
-    preprocess_scene,
+    preprocess_grasp, preprocess_scene,
 };
 use edf_sampler::{EnergyField, Piece, Sampler, SamplerConfig, ScoreField, StageSchedule};
 use nalgebra::{Point3, Vector3};
@@ -57,7 +57,18 @@ fn preprocessing_crops_voxelizes_and_scales() {
         }),
         ..cfg
     };
-    assert!(preprocess_scene(&cloud, &empty).is_err());
+    let err = preprocess_scene(&cloud, &empty).unwrap_err().to_string();
+    assert!(
+        err.contains("scene cloud") && err.contains("none of its 4 points"),
+        "{err}"
+    );
+    let err = preprocess_grasp(&PointCloud::empty(), &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("grasp cloud") && err.contains("no points"),
+        "{err}"
+    );
 }
 
 fn model() -> EdfModel {
