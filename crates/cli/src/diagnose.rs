@@ -237,7 +237,10 @@ fn small_t_loss(model: &LoadedModel, name: &str, step: &edf_data::DemoStep) -> R
 /// model.
 pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
     let wanted = crate::train::parse_models("--only", &args.only)?;
-    if let Some(critic) = wanted.iter().find(|id| id.role == Role::Critic) {
+    if let Some(critic) = wanted
+        .iter()
+        .find(|id| id.role == Role::Critic && !args.only.is_empty())
+    {
         bail!("--only {critic}: recall measures score models (a critic has no sampler of its own)");
     }
     let run = RunDir::new(&args.run);
