@@ -129,10 +129,14 @@ pub fn default_lr(preset: PresetName) -> f64 {
 pub const MAX_ORIGINS: usize = 1000;
 
 /// Diffusion origins per time interval when `--origins` is not given: the reference's 10 for
-/// both presets.
+/// the reference preset; 40 for the cpu preset, whose short schedule gets four times the noisy
+/// poses per encoded scene for about 40 % more time per place step and 10 % per pick step (the
+/// encoders' passes are most of a step; docs/PERFORMANCE.md, "Training recipe of the cpu
+/// preset").
 pub fn default_origins(preset: PresetName) -> usize {
     match preset {
-        PresetName::Reference | PresetName::Cpu => 10,
+        PresetName::Reference => 10,
+        PresetName::Cpu => 40,
     }
 }
 
@@ -1089,6 +1093,12 @@ mod tests {
         assert_eq!(
             (reference.lr_schedule, reference.time_sampling),
             (LrSchedule::Constant, TimeSampling::Uniform)
+        );
+        // The score models take the run's origins; the critics keep the critic preset's.
+        assert_eq!((hi.n_origins, reference.n_origins), (40, 10));
+        assert_eq!(
+            cfg(PresetName::Cpu, Role::Critic).n_origins,
+            TrainConfig::critic(1, 0).n_origins
         );
     }
 }
