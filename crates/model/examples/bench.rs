@@ -27,7 +27,7 @@ use edf_lie::{Se3, So3};
 use edf_model::train::{Trainer, TrainingExample};
 use edf_model::{EdfModel, ModelConfig, Preset, Resolution, Task, TrainConfig};
 use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 mod common;
@@ -180,22 +180,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let es = no_grad(|| model.encode_scene(&scene, &mut rng))?;
             let eg = no_grad(|| model.encode_grasp(&grasp, &mut rng))?;
             let enc = cpu_seconds() - c0;
-            let down = So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0));
-            let poses: Vec<Se3> = (0..n)
-                .map(|_| {
-                    let tilt = So3::exp(&Vector3::new(
-                        rng.random_range(-0.3..0.3),
-                        rng.random_range(-0.3..0.3),
-                        rng.random_range(-3.0..3.0),
-                    ));
-                    let t = Vector3::new(
-                        rng.random_range(-10.0..10.0),
-                        rng.random_range(-10.0..10.0),
-                        20.0,
-                    );
-                    Se3::new(down * tilt, t)
-                })
-                .collect();
+            let poses = common::poses_above_table(n, &mut rng);
             let mut times = Vec::with_capacity(calls);
             let mut checksum = 0.0;
             for k in 0..calls {

@@ -16,10 +16,8 @@ use std::time::Instant;
 
 use candle_core::{DType, Device};
 use edf_equivariant::nn::{SeededVarMap, no_grad};
-use edf_lie::{Se3, So3};
 use edf_model::{EdfModel, ModelConfig, Preset, QueryConfig, Resolution, Task};
-use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 mod common;
@@ -54,24 +52,7 @@ fn main() {
     let eg = model
         .encode_grasp(&common::grasp(), &mut rng)
         .expect("encode grasp");
-    // Gripper pointing down (z flipped), queries (z ∈ [10, 18] cm in the gripper frame for
-    // place, 10.5 cm for pick) 2–10 cm above the table.
-    let down = So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0));
-    let poses: Vec<Se3> = (0..n)
-        .map(|_| {
-            let tilt = So3::exp(&Vector3::new(
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-3.0..3.0),
-            ));
-            let t = Vector3::new(
-                rng.random_range(-10.0..10.0),
-                rng.random_range(-10.0..10.0),
-                20.0,
-            );
-            Se3::new(down * tilt, t)
-        })
-        .collect();
+    let poses = common::poses_above_table(n, &mut rng);
     let mut times = Vec::with_capacity(calls);
     let mut checksum = 0.0;
     for k in 0..calls {

@@ -2,7 +2,12 @@
 //! spacing plus a 12 cm box (4176 points, seeded random colours), and a two-finger grasp cloud
 //! holding an 8 cm cube (312 points), in the model's internal unit (cm).
 
+// Each example compiles this module on its own and uses what it needs of it.
+#![allow(dead_code)]
+
+use edf_lie::{Se3, So3};
 use edf_model::Cloud;
+use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -49,4 +54,26 @@ pub fn grasp() -> Cloud {
     }
     let c = vec![[0.5; 3]; p.len()];
     Cloud::try_new("grasp cloud", p, c).expect("valid cloud")
+}
+
+/// `n` gripper poses pointing down (z flipped) with a random tilt and yaw, 20 cm above the
+/// table at random x, y within ±10 cm: the queries (z ∈ [10, 18] cm in the gripper frame for
+/// place, 10.5 cm for pick) sit 2–10 cm above the table.
+pub fn poses_above_table(n: usize, rng: &mut impl Rng) -> Vec<Se3> {
+    let down = So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0));
+    (0..n)
+        .map(|_| {
+            let tilt = So3::exp(&Vector3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-3.0..3.0),
+            ));
+            let t = Vector3::new(
+                rng.random_range(-10.0..10.0),
+                rng.random_range(-10.0..10.0),
+                20.0,
+            );
+            Se3::new(down * tilt, t)
+        })
+        .collect()
 }
