@@ -130,7 +130,7 @@ pub const MAX_ORIGINS: usize = 1000;
 
 /// Diffusion origins per time interval when `--origins` is not given: the reference's 10 for
 /// the reference preset; 40 for the cpu preset, whose short schedule gets four times the noisy
-/// poses per encoded scene for about 40 % more time per place step and 10 % per pick step (the
+/// poses per encoded scene for about 40 % more time per place step and less per pick step (the
 /// encoders' passes are most of a step; docs/PERFORMANCE.md, "Training recipe of the cpu
 /// preset").
 pub fn default_origins(preset: PresetName) -> usize {
