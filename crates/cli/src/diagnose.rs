@@ -237,9 +237,9 @@ fn small_t_loss(model: &LoadedModel, name: &str, step: &edf_data::DemoStep) -> R
 /// model.
 pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
     let wanted = crate::train::parse_models("--only", &args.only)?;
-    if let Some(critic) = wanted
-        .iter()
-        .find(|id| id.role == Role::Critic && !args.only.is_empty())
+    // Without --only, the critics in the list are skipped by the loop over the score roles.
+    if !args.only.is_empty()
+        && let Some(critic) = wanted.iter().find(|id| id.role == Role::Critic)
     {
         bail!("--only {critic}: recall measures score models (a critic has no sampler of its own)");
     }

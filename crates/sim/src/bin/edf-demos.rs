@@ -62,10 +62,6 @@ fn parse() -> Result<Args> {
     })
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    Ok(edf_data::atomic::write_file(path, bytes)?)
-}
-
 fn main() -> Result<()> {
     let args = parse()?;
     edf_data::protect::refuse_protected("--out", &args.out)?;
@@ -87,7 +83,7 @@ fn main() -> Result<()> {
         let id = EpisodeId::try_new(args.task, Scenario::Default, Split::Demo, i)?;
         let spec = EpisodeSpec::generate(id)?;
         let d = episode_demos(&spec, &gripper, &cfg)?;
-        write_atomic(
+        edf_data::atomic::write_file(
             &dir.join(format!("episode_{i:04}.json")),
             serde_json::to_string_pretty(&spec)?.as_bytes(),
         )?;
