@@ -165,7 +165,7 @@ fn held_points(step: &edf_data::DemoStep) -> Vec<Point3<f64>> {
     c.points()
         .iter()
         .enumerate()
-        .filter(|(i, _)| labels.get(*i) == Some(edf_sim::demo::GRIPPER_LABEL as u32 + 1))
+        .filter(|(i, _)| labels.get(*i) == Some(edf_sim::observe::GRIPPER_LABEL as u32 + 1))
         .map(|(_, p)| p.cast::<f64>())
         .collect()
 }

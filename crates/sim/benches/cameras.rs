@@ -5,8 +5,9 @@
 
 use criterion::{Criterion, criterion_main};
 use edf_sim::camera::{CameraRig, RayScene, RenderConfig};
-use edf_sim::demo::{DemoConfig, grasp_cloud};
+use edf_sim::demo::DemoConfig;
 use edf_sim::gripper::Gripper;
+use edf_sim::observe::grasp_cloud;
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
 use std::hint::black_box;

@@ -11,8 +11,9 @@
 //! models learn: a demonstration that passes the 5 mm gate by a millimetre teaches a mode a
 //! millimetre from failing.
 
+use edf_sim::calibrate::filter_scripted_step;
 use edf_sim::demo::{DemoNoise, PoseNoise};
-use edf_sim::eval::{EvalParams, Evaluator, filter_scripted_step};
+use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
 use rayon::prelude::*;

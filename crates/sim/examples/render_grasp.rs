@@ -7,8 +7,9 @@
 
 use anyhow::{Context, Result};
 use edf_sim::camera::{CameraRig, RayScene, RenderConfig};
-use edf_sim::demo::{DemoNoise, GRIPPER_LABEL, script_step};
+use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::gripper::Gripper;
+use edf_sim::observe::GRIPPER_LABEL;
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split};
 use std::path::PathBuf;

@@ -208,6 +208,38 @@ impl CameraRig {
     }
 }
 
+/// One RGB-D frame of `parts` seen from `eye` looking at `target` (world z up), with the
+/// rig's field of view ([`FOV_Y`]), perfect depth and no crop: a snapshot for figures.
+///
+/// # Errors
+/// [`CameraError`] if a shape cannot be built.
+pub fn snapshot(
+    parts: &[(usize, RenderPart)],
+    eye: Point3<f64>,
+    target: Point3<f64>,
+    width: usize,
+    height: usize,
+) -> Result<Frame, CameraError> {
+    let rs = RayScene::new(parts)?;
+    let cam = Camera::look_at(
+        eye,
+        target,
+        Vector3::z(),
+        Intrinsics::from_fov(width, height, FOV_Y),
+    );
+    let cfg = RenderConfig {
+        width,
+        height,
+        noise_seed: None,
+        crop: None,
+        ..RenderConfig::default()
+    };
+    Ok(CameraRig { cameras: vec![cam] }
+        .render(&rs, &cfg)
+        .pop()
+        .expect("one camera, one frame"))
+}
+
 /// An axis-aligned crop box (metres).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CropBox {

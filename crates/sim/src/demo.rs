@@ -37,18 +37,18 @@
 //! place pose, are free of interference with the scene ([`crate::collide`]). Executing each
 //! demonstration in the rapier evaluator and keeping only successes comes with issue 6.
 
-use crate::camera::{CameraError, CameraRig, CropBox, RayScene, RenderConfig};
+use crate::camera::{CameraError, RenderConfig};
 use crate::collide::StaticWorld;
 use crate::convert::ConvertError;
-use crate::geometry::{Part, RenderPart, pose, z_to};
+use crate::eval::{Decision, EpisodeOutcome, Evaluator, Policy, PolicyError, RunOptions, Trace};
+use crate::geometry::{Part, pose, z_to};
 use crate::gripper::Gripper;
 use crate::objects::Semantics;
+use crate::observe::{Grasp, Observation, Observer, grasp_render_config};
 use crate::scene::Scene;
 use crate::spec::{EpisodeSpec, ObjectKind, SpecError, Task, TaskStep};
-use edf_data::{DemoError, DemoMeta, DemoStep, Demonstration, PointCloud};
-use nalgebra::{
-    Isometry3, Matrix3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3,
-};
+use edf_data::{DemoError, DemoMeta, DemoStep, Demonstration};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use std::collections::BTreeMap;
@@ -140,6 +140,161 @@ pub enum DemoGenError {
         /// Target name.
         target: String,
     },
+}
+
+impl DemoGenError {
+    /// The evaluator's error, unwrapped when it carries the scripted oracle's own error.
+    pub fn from_eval(e: crate::eval::EvalError) -> Self {
+        use crate::eval::{EvalError, PolicyError};
+        match e {
+            EvalError::Policy(PolicyError::NoPose(b) | PolicyError::Failed(b)) => {
+                match b.downcast::<DemoGenError>() {
+                    Ok(d) => *d,
+                    Err(b) => Self::Eval(Box::new(EvalError::Policy(PolicyError::Failed(b)))),
+                }
+            }
+            e => Self::Eval(Box::new(e)),
+        }
+    }
+}
+
+impl From<crate::eval::EvalError> for DemoGenError {
+    fn from(e: crate::eval::EvalError) -> Self {
+        Self::from_eval(e)
+    }
+}
+
+/// The scripted oracle as a [`Policy`]: at the pick it plans the step ([`script_step`], with
+/// `noise`, drawing from `rng`) and returns its pick pose; at the place it puts the object
+/// where the plan did from the in-hand transform the evaluator measured,
+/// `T_tcp = T_obj_place · T_tcp→obj⁻¹` (docs/BENCHMARK_DESIGN.md §3.5), as EDF's oracles did.
+/// It reads the ground truth of the observation (the scene and the measured grasp), never a
+/// cloud.
+///
+/// Its record is the [`ScriptedStep`]: as planned at the pick; at the place with `tcp_obj`
+/// the measured in-hand transform and `place_tcp` the pose derived from it (`placed_obj`
+/// unchanged). A step with no interference-free pose is [`PolicyError::NoPose`] (carrying the
+/// [`DemoGenError::NoFeasiblePose`]).
+#[derive(Debug)]
+pub struct ScriptedOracle<R> {
+    noise: DemoNoise,
+    rng: R,
+    planned: Option<ScriptedStep>,
+}
+
+impl<R: Rng> ScriptedOracle<R> {
+    /// The oracle with pose noise `noise`, drawing from `rng`.
+    pub fn new(noise: DemoNoise, rng: R) -> Self {
+        Self {
+            noise,
+            rng,
+            planned: None,
+        }
+    }
+}
+
+impl ScriptedOracle<rand_chacha::ChaCha12Rng> {
+    /// The oracle of episode `spec`: its stream is the episode's pose stream past the draws
+    /// that laid out the scene (word position 2⁴⁰), as the demonstrations and the calibration
+    /// draw it.
+    pub fn for_episode(spec: &EpisodeSpec, noise: DemoNoise) -> Self {
+        let mut rng = spec.id.pose_rng();
+        rng.set_word_pos(1 << 40);
+        Self::new(noise, rng)
+    }
+}
+
+impl<R: Rng> Policy for ScriptedOracle<R> {
+    type Record = ScriptedStep;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<ScriptedStep>, PolicyError> {
+        let s = script_step(
+            obs.spec(),
+            obs.scene(),
+            obs.step(),
+            obs.gripper(),
+            &self.noise,
+            &mut self.rng,
+        )
+        .map_err(|e| match e {
+            DemoGenError::NoFeasiblePose { .. } => PolicyError::NoPose(Box::new(e)),
+            e => PolicyError::failed(e),
+        })?;
+        self.planned = Some(s.clone());
+        Ok(Decision {
+            tcp: s.pick_tcp,
+            record: s,
+        })
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<ScriptedStep>, PolicyError> {
+        let (Some(mut s), Some(g)) = (self.planned.take(), obs.grasp()) else {
+            return Err(PolicyError::failed(
+                "the scripted oracle was asked for a place before its pick",
+            ));
+        };
+        s.tcp_obj = g.tcp_obj;
+        s.place_tcp = s.placed_obj * g.tcp_obj.inverse();
+        Ok(Decision {
+            tcp: s.place_tcp,
+            record: s,
+        })
+    }
+}
+
+impl Evaluator {
+    /// The scripted oracle ([`ScriptedOracle::for_episode`], noise `noise`) on every step of
+    /// `spec` ([`Evaluator::run_episode`]).
+    ///
+    /// # Errors
+    /// [`EvalError`](crate::eval::EvalError) for invalid input; an oracle that finds no
+    /// interference-free pose is an outcome (`oracle_no_pose`).
+    pub fn oracle_episode(
+        &self,
+        spec: &EpisodeSpec,
+        noise: &DemoNoise,
+    ) -> Result<EpisodeOutcome, crate::eval::EvalError> {
+        let mut oracle = ScriptedOracle::for_episode(spec, *noise);
+        let observer = Observer::demonstrations(self.task());
+        Ok(self
+            .run_episode(spec, &observer, &mut oracle, &RunOptions::default())?
+            .outcome())
+    }
+
+    /// [`Evaluator::oracle_episode`], also recording every step into `trace` (for a replay
+    /// of the whole episode): each step's frames follow the previous step's, their times
+    /// shifted so that the episode's clock runs on.
+    ///
+    /// # Errors
+    /// As [`Evaluator::oracle_episode`].
+    pub fn oracle_episode_traced(
+        &self,
+        spec: &EpisodeSpec,
+        noise: &DemoNoise,
+        trace: &mut Trace,
+    ) -> Result<EpisodeOutcome, crate::eval::EvalError> {
+        let mut oracle = ScriptedOracle::for_episode(spec, *noise);
+        let observer = Observer::demonstrations(self.task());
+        let opts = RunOptions {
+            trace: true,
+            keep_observations: false,
+        };
+        let run = self.run_episode(spec, &observer, &mut oracle, &opts)?;
+        for s in &run.steps {
+            let Some(step_trace) = &s.trace else { continue };
+            let start = trace
+                .frames
+                .last()
+                .map_or(0.0, |f| f.time + self.params().dt);
+            trace
+                .frames
+                .extend(step_trace.frames.iter().cloned().map(|mut f| {
+                    f.time += start;
+                    f
+                }));
+        }
+        Ok(run.outcome())
+    }
 }
 
 /// Pose-noise magnitudes.
@@ -467,47 +622,6 @@ pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> O
     })
 }
 
-/// The pose of mug `m` hung by its handle on the peg from `a` (root) to `b` (tip) of radius
-/// `peg_radius`, all in one frame: the peg axis through the handle loop at `insertion` of the
-/// peg's length, the loop plane perpendicular to the peg with its face `flip` = ±1 toward the
-/// post, the centre of mass below the loop centre turned by `swing` (rad) about the peg, and the
-/// mug lifted along the peg normal by up to 1 cm while the peg stays 2 mm clear of the loop's
-/// inner boundary (docs/BENCHMARK_DESIGN.md §3.5, "Mug place").
-pub fn hang_pose(
-    m: &crate::objects::mug::MugParams,
-    a: &Point3<f64>,
-    b: &Point3<f64>,
-    peg_radius: f64,
-    insertion: f64,
-    flip: f64,
-    swing: f64,
-) -> Isometry3<f64> {
-    let d = (b - a).normalize();
-    let p = a + (b - a) * insertion;
-    // The loop plane is perpendicular to the peg (so the peg stays clear of the body on both
-    // sides of the loop), either face of the loop toward the post.
-    let y_w = d * flip;
-    // Hanging: the centre of mass below the loop centre (gravity projected onto the loop
-    // plane), ± the swing about the peg.
-    let lc = m.loop_center();
-    let com = Point3::new(0.0, 0.0, 0.5 * m.height);
-    let v = (com - lc).normalize(); // in the mug's x–z plane
-    let down = (-Vector3::z() + d * d.z).normalize();
-    let t = UnitQuaternion::from_axis_angle(&Unit::new_normalize(y_w), swing) * down;
-    let src = Matrix3::from_columns(&[v, Vector3::y(), v.cross(&Vector3::y())]);
-    let dst = Matrix3::from_columns(&[t, y_w, t.cross(&y_w)]);
-    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-        dst * src.transpose(),
-    ));
-    // Hanging, the loop's vertical extent is the handle clearance (the wall below, the handle
-    // tube above the peg).
-    let up = -down;
-    let inner_half = 0.5 * m.handle_clearance;
-    let lift = (inner_half - peg_radius - 0.002).clamp(0.0, 0.01);
-    let origin = p + up * lift - r * lc.coords;
-    pose(r, origin.coords)
-}
-
 /// Plans where the object goes (its world pose) given the target and the in-hand transform
 /// `obj_tcp` (TCP in the object frame). Returns `(mode, object pose)`.
 pub fn plan_place(
@@ -526,7 +640,7 @@ pub fn plan_place(
             let swing = rng.random_range(-20f64..=20.0).to_radians();
             Some((
                 format!("peg_{k}"),
-                hang_pose(
+                crate::objects::mug::hang_pose(
                     m,
                     &(tp * s.a),
                     &(tp * s.b),
@@ -722,7 +836,7 @@ pub enum DemoFilter {
     /// Only the static interference check of [`script_step`] (no physics).
     Geometric,
     /// The interference check, then the rapier evaluator's pick and place tests
-    /// ([`crate::eval::filter_scripted_step`]): candidates are resampled until one passes.
+    /// ([`crate::calibrate::filter_scripted_step`]): candidates are resampled until one passes.
     Physics {
         /// Evaluator parameters (the frozen benchmark values by default).
         params: Box<crate::eval::EvalParams>,
@@ -755,152 +869,11 @@ impl Default for DemoConfig {
     fn default() -> Self {
         Self {
             scene: RenderConfig::default(),
-            grasp: RenderConfig {
-                crop: Some(CropBox::cube(0.2)),
-                ..RenderConfig::default()
-            },
+            grasp: grasp_render_config(),
             noise: DemoNoise::default(),
             filter: DemoFilter::physics(),
         }
     }
-}
-
-/// The scene workspace crop of a task (z up to 0.6 m; 0.8 m for the shelf, whose top board
-/// can stand higher).
-pub fn workspace(task: Task) -> CropBox {
-    match task {
-        Task::BottlesOnShelf => CropBox::workspace(0.8),
-        _ => CropBox::workspace(0.6),
-    }
-}
-
-/// Label of gripper points in grasp clouds; held-object points carry label 1.
-pub const GRIPPER_LABEL: usize = 0;
-
-/// The grasp cloud (TCP frame): the gripper at `opening`, plus the held object at `tcp_obj`.
-///
-/// # Errors
-/// [`CameraError`] if a shape cannot be built.
-pub fn grasp_cloud(
-    gripper: &Gripper,
-    opening: f64,
-    held: Option<(&crate::scene::SceneObject, &Isometry3<f64>)>,
-    cfg: &RenderConfig,
-) -> Result<PointCloud, CameraError> {
-    let mut parts: Vec<(usize, RenderPart)> = gripper
-        .render_parts(opening)
-        .into_iter()
-        .map(|r| (GRIPPER_LABEL, r))
-        .collect();
-    if let Some((o, tcp_obj)) = held {
-        for r in &o.geometry.render {
-            let mut r = r.clone();
-            r.part.pose = tcp_obj * r.part.pose;
-            parts.push((1, r));
-        }
-    }
-    let rs = RayScene::new(&parts)?;
-    let rig = CameraRig::grasp(cfg.width, cfg.height);
-    crate::camera::fuse(&rig.render(&rs, cfg), cfg.crop.as_ref())
-}
-
-/// The finger opening when closed on the held object at `tcp_obj` (object pose in the TCP
-/// frame): rays from both finger pads at full opening toward each other, over a 7 × 7 grid of
-/// the pad area,
-/// give how far each finger travels before it touches the object; the fingers stop there.
-/// Falls back to the fully closed opening when the object is not between the pads.
-///
-/// The evaluator does not expose the fingers' joint values after the pick, so the opening is
-/// recomputed from the geometry, identically for demonstrations and evaluation
-/// ([`place_observation`]); for a centred grasp it reproduces the planned contact width.
-///
-/// # Errors
-/// [`CameraError`] if the object's shapes cannot be built.
-pub fn closed_opening(
-    gripper: &Gripper,
-    object: &crate::scene::SceneObject,
-    tcp_obj: &Isometry3<f64>,
-) -> Result<f64, CameraError> {
-    // The collision shapes: what the evaluator's fingers close on.
-    let parts: Vec<_> = object
-        .geometry
-        .collision
-        .iter()
-        .map(|p| {
-            let part = Part {
-                shape: p.shape.clone(),
-                pose: tcp_obj * p.pose,
-            };
-            (
-                1,
-                RenderPart {
-                    part,
-                    color: [0.5; 3],
-                },
-            )
-        })
-        .collect();
-    let rs = RayScene::new(&parts)?;
-    let max = gripper.max_opening();
-    let min = gripper.left.limits.0 + gripper.right.limits.0;
-    let [l, r] = gripper.pad_centers(max);
-    let gap = (r - l).norm();
-    if gap <= 0.0 {
-        return Ok(min);
-    }
-    let dir = (r - l) / gap;
-    // The pad area: the finger's extent across (x) and along (z) the TCP frame, whose axes the
-    // finger frames share.
-    let (mut lo, mut hi) = (
-        Vector3::repeat(f64::INFINITY),
-        Vector3::repeat(f64::NEG_INFINITY),
-    );
-    for (a, b) in gripper.left.collision.iter().filter_map(|p| p.bounds()) {
-        lo = lo.inf(&a.coords);
-        hi = hi.sup(&b.coords);
-    }
-    if !(lo.x < hi.x && lo.z < hi.z) {
-        lo = Vector3::zeros();
-        hi = Vector3::zeros();
-    }
-    let (mut dl, mut dr) = (gap, gap);
-    const N: usize = 7;
-    for i in 0..N {
-        for j in 0..N {
-            let s = |k: usize| 0.05 + 0.9 * k as f64 / (N - 1) as f64;
-            let dx = lo.x + (hi.x - lo.x) * s(i) - 0.5 * (lo.x + hi.x);
-            let dz = lo.z + (hi.z - lo.z) * s(j) - 0.5 * (lo.z + hi.z);
-            let off = Vector3::new(dx, 0.0, dz);
-            if let Some(h) = rs.cast(&(l + off), &dir, gap) {
-                dl = dl.min(h.t);
-            }
-            if let Some(h) = rs.cast(&(r + off), &-dir, gap) {
-                dr = dr.min(h.t);
-            }
-        }
-    }
-    if dl + dr >= gap {
-        return Ok(min);
-    }
-    Ok((max - dl - dr).clamp(min, max))
-}
-
-/// The place stage's grasp observation, built the same way for demonstrations and for
-/// evaluation: the object held at `tcp_obj` (object pose in the TCP frame, as the evaluator
-/// measured it after the pick), the fingers closed on it ([`closed_opening`]), rendered by the
-/// grasp cameras. Returns the cloud and the opening.
-///
-/// # Errors
-/// [`CameraError`] if a shape cannot be built.
-pub fn place_observation(
-    gripper: &Gripper,
-    object: &crate::scene::SceneObject,
-    tcp_obj: &Isometry3<f64>,
-    cfg: &RenderConfig,
-) -> Result<(PointCloud, f64), CameraError> {
-    let opening = closed_opening(gripper, object, tcp_obj)?;
-    let cloud = grasp_cloud(gripper, opening, Some((object, tcp_obj)), cfg)?;
-    Ok((cloud, opening))
 }
 
 /// All demonstrations of one episode: one per task step (three for bowls-on-dishes, in colour
@@ -918,26 +891,20 @@ pub fn episode_demos(
     // Skip the draws that laid out the scene: a separate, fixed stream offset keeps the
     // oracle's choices independent of the layout sampler.
     rng.set_word_pos(1 << 40);
-    let rig = CameraRig::ceiling(cfg.scene.width, cfg.scene.height);
-    let scene_cfg = RenderConfig {
-        crop: Some(workspace(spec.id.task)),
-        ..cfg.scene.clone()
-    };
+    let observer = Observer::new(spec.id.task, &cfg.scene, &cfg.grasp);
     let evaluator = match &cfg.filter {
         DemoFilter::Geometric => None,
-        DemoFilter::Physics { params, max_tries } => Some((
-            crate::eval::Evaluator::new(spec.id.task, (**params).clone()),
-            *max_tries,
-        )),
+        DemoFilter::Physics { params, max_tries } => {
+            Some((Evaluator::new(spec.id.task, (**params).clone()), *max_tries))
+        }
     };
     let mut out = Vec::with_capacity(spec.steps.len());
     for k in 0..spec.steps.len() {
         let s = match &evaluator {
             None => script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?,
-            Some((ev, max_tries)) => crate::eval::filter_scripted_step(
+            Some((ev, max_tries)) => crate::calibrate::filter_scripted_step(
                 ev, spec, &scene, k, &cfg.noise, &mut rng, *max_tries,
-            )
-            .map_err(Box::new)?
+            )?
             .map(|(s, _, _)| s)
             .ok_or(DemoGenError::NoPassingDemo {
                 task: spec.id.task,
@@ -947,25 +914,25 @@ pub fn episode_demos(
             })?,
         };
         let obj = s.step.object;
-        // Every render of the episode draws its own depth-noise streams (when noise is on).
-        let salt = |c: &RenderConfig, j: u64| RenderConfig {
-            noise_seed: c.noise_seed.map(|n| {
-                n ^ spec.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                    ^ (4 * k as u64 + j).wrapping_mul(0xD1B5_4A32_D192_ED03)
-            }),
-            ..c.clone()
-        };
-        let pick_scene = rig.scene_cloud(&scene, &salt(&scene_cfg, 0), &[])?;
-        let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &salt(&cfg.grasp, 1))?;
-        let place_scene = rig.scene_cloud(&scene, &salt(&scene_cfg, 2), &[obj])?;
-        // The place observation at the in-hand transform the physics filter measured (the
-        // planned one without physics), built as the evaluation builds it.
-        let (place_grasp, _) = place_observation(
-            gripper,
-            &scene.objects[obj],
-            &s.tcp_obj,
-            &salt(&cfg.grasp, 3),
-        )?;
+        // The observations the evaluator gives a policy: the place one at the in-hand
+        // transform the physics filter measured (the planned one without physics).
+        let pick_obs = observer
+            .observe(gripper, spec, &scene, k, None)
+            .into_clouds()?;
+        let place_obs = observer
+            .observe(
+                gripper,
+                spec,
+                &scene,
+                k,
+                Some(Grasp {
+                    tcp_obj: s.tcp_obj,
+                    finger_opening: None,
+                }),
+            )
+            .into_clouds()?;
+        let (pick_scene, pick_grasp) = (pick_obs.scene, pick_obs.grasp);
+        let (place_scene, place_grasp) = (place_obs.scene, place_obs.grasp);
         let pick = DemoStep::try_new(pick_scene, pick_grasp, vec![s.pick_tcp])?
             .with_modes(vec![s.pick_mode.clone()])?;
         let place = DemoStep::try_new(place_scene, place_grasp, vec![s.place_tcp])?

@@ -37,25 +37,25 @@
 //! # let _ = Scene::build(&spec);
 //! ```
 
-pub mod calibrate;
 mod checks;
 mod dispatch;
 mod episode;
+mod outcome;
+mod policy;
 pub mod replay;
 mod world;
 
-pub use calibrate::{
-    CalibrationReport, ControlKind, ControlResult, ScenarioStats, calibrate_scenario,
-    filter_scripted_step, negative_controls,
-};
 pub use episode::{
-    EpisodeOutcome, Evaluator, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,
-    ZDropOutcome, validate_pose, zdrop,
+    EpisodeRun, Evaluator, PickRun, PlaceRun, RunOptions, StepObservations, StepRun, validate_pose,
+    zdrop,
 };
+pub use outcome::{
+    EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome, ZDropOutcome,
+};
+pub use policy::{Decision, Policy, PolicyError};
 pub use world::{EvalParams, Frame, Trace};
 
 use crate::ConvertError;
-use crate::demo::DemoGenError;
 use crate::spec::Task;
 use thiserror::Error;
 
@@ -116,9 +116,12 @@ pub enum EvalError {
     /// A shape could not be converted.
     #[error(transparent)]
     Convert(#[from] ConvertError),
-    /// The scripted oracle failed.
+    /// The policy gave no pose ([`PolicyError`]).
     #[error(transparent)]
-    Oracle(#[from] DemoGenError),
+    Policy(#[from] PolicyError),
+    /// An observation could not be rendered.
+    #[error(transparent)]
+    Camera(#[from] crate::camera::CameraError),
     /// The replay file could not be written.
     #[error("replay {path}: {message}")]
     Replay {

@@ -35,6 +35,7 @@
 //! assert!(cloud.len() > 100);
 //! ```
 
+pub mod calibrate;
 pub mod camera;
 pub mod collide;
 pub(crate) mod convert;
@@ -44,6 +45,7 @@ pub mod geometry;
 pub mod gripper;
 pub mod image;
 pub mod objects;
+pub mod observe;
 pub mod scene;
 pub mod spec;
 

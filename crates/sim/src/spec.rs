@@ -999,7 +999,7 @@ pub const HANG_TABLE_CLEARANCE: f64 = 0.03;
 
 /// Whether mug `m` can hang from hanger `h` (both in the hanger's frame, the table top at
 /// z = 0): some peg, insertion (40, 55 or 70 % of its length), loop face and swing (0, ±20°)
-/// of the oracle's hang poses ([`crate::demo::hang_pose`]) leaves the mug clear of the hanger
+/// of the oracle's hang poses ([`mug::hang_pose`]) leaves the mug clear of the hanger
 /// and at least [`HANG_TABLE_CLEARANCE`] above the table.
 pub fn mug_can_hang(m: &MugParams, h: &HangerParams) -> bool {
     let hanger = h.geometry(hanger::COLOR);
@@ -1015,7 +1015,7 @@ pub fn mug_can_hang(m: &MugParams, h: &HangerParams) -> bool {
         [0.55, 0.4, 0.7].iter().any(|&ins| {
             [1.0, -1.0].iter().any(|&flip| {
                 swings.iter().any(|&swing| {
-                    let at = crate::demo::hang_pose(m, &s.a, &s.b, s.radius, ins, flip, swing);
+                    let at = mug::hang_pose(m, &s.a, &s.b, s.radius, ins, flip, swing);
                     min_z(&mug, &at) >= HANG_TABLE_CLEARANCE
                         && world
                             .first_hit(&crate::geometry::placed(&mug, &at))

@@ -214,7 +214,7 @@ fn physics_filtered_demos_pass_the_evaluator() {
 
 #[test]
 fn closed_opening_is_the_contact_width_across_the_pads() {
-    use edf_sim::demo::closed_opening;
+    use edf_sim::observe::closed_opening;
     use nalgebra::Isometry3;
     let gripper = Gripper::franka();
     let mut checked = 0;
@@ -258,8 +258,8 @@ fn closed_opening_is_the_contact_width_across_the_pads() {
 /// pick, and a place target that puts the object where the plan did from that transform.
 #[test]
 fn a_demonstration_sees_the_place_observation_of_the_evaluator() {
-    use edf_sim::demo::place_observation;
     use edf_sim::eval::{EvalParams, Evaluator};
+    use edf_sim::observe::place_observation;
     use std::cell::Cell;
     let task = Task::MugOnHanger;
     let cfg = DemoConfig {

@@ -169,7 +169,8 @@ fn phantom_contacts_do_not_rock_a_placed_bowl() {
 /// down into the hanger (the `mug_into_hanger` control), and an error for a bad object index.
 #[test]
 fn static_place_penetration_separates_the_oracle_from_the_control() {
-    use edf_sim::demo::{DemoNoise, PoseNoise, closed_opening, script_step};
+    use edf_sim::demo::{DemoNoise, PoseNoise, script_step};
+    use edf_sim::observe::closed_opening;
     let task = Task::MugOnHanger;
     let ev = Evaluator::new(task, EvalParams::default());
     let mut checked = 0;

@@ -1,7 +1,8 @@
 //! The small, default-suite version of the calibration: a few oracle episodes per task and
 //! every negative control (the full run is `edf-calibrate`, docs/BENCHMARK.md).
 
-use edf_sim::eval::{ControlKind, EvalParams, Evaluator, calibrate_scenario, negative_controls};
+use edf_sim::calibrate::{ControlKind, calibrate_scenario, negative_controls};
+use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::spec::{Scenario, Task};
 
 #[test]
@@ -88,7 +89,7 @@ fn the_demo_filter_returns_an_accepted_step() {
     let ev = Evaluator::new(task, EvalParams::default());
     let mut rng = spec.id.pose_rng();
     rng.set_word_pos(1 << 40);
-    let (step, outcome, tries) = edf_sim::eval::filter_scripted_step(
+    let (step, outcome, tries) = edf_sim::calibrate::filter_scripted_step(
         &ev,
         &spec,
         &scene,

@@ -90,7 +90,7 @@ fn grasp_cloud_lies_on_the_gripper_boxes_in_the_tcp_frame() {
         ..RenderConfig::default()
     };
     for opening in [0.08, 0.02] {
-        let cloud = edf_sim::demo::grasp_cloud(&g, opening, None, &cfg).unwrap();
+        let cloud = edf_sim::observe::grasp_cloud(&g, opening, None, &cfg).unwrap();
         assert!(cloud.len() > 500, "{} points", cloud.len());
         let boxes: Vec<_> = g
             .render_parts(opening)

@@ -2,40 +2,34 @@
 //! execute it in the rapier evaluator, and — from the measured in-hand pose — render the grasp
 //! cloud, sample a place pose and execute it; every step of the task in turn.
 
-use std::cell::RefCell;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use edf_data::PointCloud;
-use edf_model::{preprocess_grasp, preprocess_scene};
-use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::{DemoNoise, grasp_cloud, place_observation, script_step};
-use edf_sim::eval::{EpisodeOutcome, Evaluator, StepOutcome, Trace};
+use edf_model::{PreprocessConfig, preprocess_grasp, preprocess_scene};
+use edf_sim::eval::{
+    EvalError, Evaluator, Policy as SimPolicy, PolicyError, RunOptions, StepOutcome,
+};
+use edf_sim::observe::Observer;
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeSpec, pose7};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::mcap::{LogCloud, StepLog, write_episode_log};
-use super::policy::{Policy, StageSample};
+use super::policies::Decided;
+use super::policy::StageSample;
 use super::render::{Overlay, render_overlay};
 use super::stats::EpisodeResult;
-use crate::run::Stage;
 
 /// How episodes are observed and what is written per episode.
 pub struct EpisodeContext<'a> {
-    /// The trained policy.
-    pub policy: &'a Policy<'a>,
     /// The physics evaluator of the task.
     pub evaluator: &'a Evaluator,
-    /// The ceiling cameras.
-    pub rig: CameraRig,
-    /// Scene rendering (the task's workspace crop), as the demonstrations.
-    pub scene_cfg: RenderConfig,
-    /// Grasp-camera rendering, as the demonstrations.
-    pub grasp_cfg: RenderConfig,
+    /// How observations are rendered (as the run's demonstrations).
+    pub observer: Observer,
+    /// The preprocessing the MCAP logs show the clouds after (the pick low model's).
+    pub log_preprocess: PreprocessConfig,
     /// Where the per-episode PNGs and MCAP logs go (`None`: nowhere).
     pub out_dir: Option<PathBuf>,
     /// Write PNG renders of the sampled poses.
@@ -44,9 +38,6 @@ pub struct EpisodeContext<'a> {
     pub mcap: bool,
     /// Size of each of the two panels of a PNG render.
     pub png_size: (usize, usize),
-    /// Execute the scripted oracle's pick (with its pose noise) instead of sampling one, which
-    /// isolates the place models.
-    pub scripted_pick: bool,
 }
 
 /// One stage's samples as the report keeps them.
@@ -184,26 +175,16 @@ pub struct EpisodeRecord {
     pub steps: Vec<StepRecord>,
 }
 
-/// A pose the evaluator rejects as invalid input (non-finite), returned by the place
-/// callback when the place could not be sampled, so the error surfaces instead of a bogus
-/// placement.
-fn invalid_pose() -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(f64::NAN, f64::NAN, f64::NAN),
-        UnitQuaternion::identity(),
-    )
+/// The evaluator's error as the CLI reports it: a policy's own failure (a model, the
+/// sampler) with its whole message chain, anything else as the evaluator's.
+fn policy_error(e: EvalError) -> anyhow::Error {
+    match e {
+        EvalError::Policy(PolicyError::Failed(b)) => anyhow::Error::from_boxed(b),
+        e => anyhow::Error::new(e).context("evaluator"),
+    }
 }
 
-/// The place stage's result, handed out of the evaluator's callback.
-struct PlaceResult {
-    sample: StageSample,
-    grasp: PointCloud,
-    tcp_obj: Isometry3<f64>,
-    opening: f64,
-    observe: Duration,
-}
-
-/// Runs every step of one episode.
+/// Runs every step of one episode with `policy` ([`Evaluator::run_episode`]).
 ///
 /// # Errors
 /// Observation, model, sampler or evaluator failures, and file writes; a failed pick or
@@ -211,100 +192,39 @@ struct PlaceResult {
 pub fn run_episode(
     ctx: &EpisodeContext<'_>,
     spec: &EpisodeSpec,
-    rng: &mut ChaCha8Rng,
+    policy: &mut dyn SimPolicy<Record = Decided>,
 ) -> Result<EpisodeRecord> {
     let start = Instant::now();
     let ep = spec.id.index;
     let gripper = ctx.evaluator.gripper();
+    let opts = RunOptions {
+        trace: ctx.mcap,
+        keep_observations: ctx.mcap,
+    };
+    let run = ctx
+        .evaluator
+        .run_episode(spec, &ctx.observer, policy, &opts)
+        .map_err(policy_error)
+        .with_context(|| format!("episode {ep}"))?;
+    let total = start.elapsed();
+    let outcome = run.outcome();
     let mut scene = Scene::build(spec);
     let mut steps = Vec::new();
-    let mut outcomes = Vec::new();
     let mut logs = Vec::new();
-    let (mut sampling, mut simulation) = (Duration::ZERO, Duration::ZERO);
-    // The oracle's stream, as `Evaluator::oracle_episode` draws it.
-    let mut oracle_rng = spec.id.pose_rng();
-    oracle_rng.set_word_pos(1 << 40);
-    for (k, ts) in spec.steps.iter().enumerate() {
+    let (mut sampling, mut policy_time) = (Duration::ZERO, Duration::ZERO);
+    for (k, step) in run.steps.into_iter().enumerate() {
+        let ts = spec.steps[k];
         let obj = ts.object;
-        let pick_scene = ctx
-            .rig
-            .scene_cloud(&scene, &ctx.scene_cfg, &[])
-            .with_context(|| format!("episode {ep} step {k}: rendering the scene"))?;
-        let pick_grasp = grasp_cloud(gripper, gripper.max_opening(), None, &ctx.grasp_cfg)
-            .with_context(|| format!("episode {ep} step {k}: rendering the open gripper"))?;
-        let place_scene = ctx
-            .rig
-            .scene_cloud(&scene, &ctx.scene_cfg, &[obj])
-            .with_context(|| format!("episode {ep} step {k}: rendering the scene"))?;
-        let pick = if ctx.scripted_pick {
-            let s = script_step(
-                spec,
-                &scene,
-                k,
-                gripper,
-                &DemoNoise::default(),
-                &mut oracle_rng,
-            )
-            .with_context(|| format!("episode {ep} step {k}: the scripted pick"))?;
-            StageSample::scripted(s.pick_tcp)
-        } else {
-            ctx.policy
-                .sample(Stage::Pick, &pick_scene, &pick_grasp, rng)
-                .with_context(|| format!("episode {ep} step {k}"))?
-        };
-        sampling += pick.total_time();
-
-        let placed: RefCell<Option<Result<PlaceResult>>> = RefCell::new(None);
-        let rng_cell = RefCell::new(&mut *rng);
+        let pick = &step.pick.record;
+        sampling += pick.sample.total_time();
+        policy_time += pick.sample.total_time() + pick.observe_time;
+        if let Some(p) = &step.place {
+            sampling += p.record.sample.total_time();
+            policy_time += p.record.sample.total_time() + p.record.observe_time;
+        }
         let object = &scene.objects[obj];
-        let place_of = |tcp_obj: &Isometry3<f64>| -> Isometry3<f64> {
-            let t = Instant::now();
-            let res = (|| -> Result<PlaceResult> {
-                let (grasp, opening) = place_observation(gripper, object, tcp_obj, &ctx.grasp_cfg)
-                    .context("rendering the grasp cloud of the held object")?;
-                let observe = t.elapsed();
-                let mut r = rng_cell.borrow_mut();
-                let sample = ctx
-                    .policy
-                    .sample(Stage::Place, &place_scene, &grasp, &mut **r)?;
-                Ok(PlaceResult {
-                    sample,
-                    grasp,
-                    tcp_obj: *tcp_obj,
-                    opening,
-                    observe,
-                })
-            })();
-            let pose = res
-                .as_ref()
-                .map_or_else(|_| invalid_pose(), |p| p.sample.best);
-            *placed.borrow_mut() = Some(res);
-            pose
-        };
-        let mut trace = Trace::default();
-        let t = Instant::now();
-        let outcome = ctx.evaluator.evaluate_step_with(
-            spec,
-            &scene,
-            k,
-            &pick.best,
-            &place_of,
-            Some(&mut trace),
-        );
-        let elapsed = t.elapsed();
-        let place = placed
-            .into_inner()
-            .transpose()
-            .with_context(|| format!("episode {ep} step {k}: place"))?;
-        let (outcome, poses_after) =
-            outcome.with_context(|| format!("episode {ep} step {k}: evaluator"))?;
-        let place_time = place
-            .as_ref()
-            .map_or(Duration::ZERO, |p| p.sample.total_time() + p.observe);
-        sampling += place
-            .as_ref()
-            .map_or(Duration::ZERO, |p| p.sample.total_time());
-        simulation += elapsed.saturating_sub(place_time);
+        // The opening the place grasp cloud was rendered with (when the policy looked at it).
+        let place_opening = step.place.as_ref().and_then(|p| p.grasp_opening);
 
         if let (Some(dir), true) = (&ctx.out_dir, ctx.png) {
             let base = dir.join(format!("episode_{ep:04}_step_{k}"));
@@ -313,16 +233,17 @@ pub fn run_episode(
                 &scene,
                 &[],
                 gripper,
-                &Overlay::new(&pick, gripper.max_opening(), None),
+                &Overlay::new(&pick.sample, gripper.max_opening(), None),
                 ctx.png_size,
             )?;
-            if let Some(p) = &place {
+            if let Some(p) = &step.place {
+                let opening = place_opening.unwrap_or(gripper.max_opening());
                 render_overlay(
                     &base.with_file_name(format!("episode_{ep:04}_step_{k}_place.png")),
                     &scene,
                     &[obj],
                     gripper,
-                    &Overlay::new(&p.sample, p.opening, Some((object, p.tcp_obj))),
+                    &Overlay::new(&p.record.sample, opening, Some((object, p.grasp.tcp_obj))),
                     ctx.png_size,
                 )?;
             }
@@ -332,16 +253,24 @@ pub fn run_episode(
             step: k,
             object: object.name.clone(),
             target: scene.objects[ts.target].name.clone(),
-            pick: StageRecord::new(&pick),
-            place: place.as_ref().map(|p| StageRecord::new(&p.sample)),
-            in_hand: place.as_ref().map(|p| pose7::to_vec7(&p.tcp_obj)),
-            grasp_opening: place.as_ref().map(|p| p.opening),
-            outcome: StepVerdict::new(&outcome),
+            pick: StageRecord::new(&pick.sample),
+            place: step
+                .place
+                .as_ref()
+                .map(|p| StageRecord::new(&p.record.sample)),
+            in_hand: step
+                .place
+                .as_ref()
+                .map(|p| pose7::to_vec7(&p.grasp.tcp_obj)),
+            grasp_opening: place_opening,
+            outcome: StepVerdict::new(&step.outcome),
         });
-        let ok = outcome.success();
-        outcomes.push(outcome);
         if ctx.mcap {
-            let pre = &ctx.policy.pick.low.config().preprocess;
+            let observed = step
+                .observed
+                .as_ref()
+                .context("the runner keeps the observations for the log")?;
+            let pre = &ctx.log_preprocess;
             let u = pre.unit_per_metre;
             let scene_log = |c: &PointCloud| -> Result<LogCloud> {
                 Ok(LogCloud::from_model(&preprocess_scene(c, pre)?, u))
@@ -351,35 +280,28 @@ pub fn run_episode(
             };
             logs.push(StepLog {
                 step: k,
-                pick_scene: scene_log(&pick_scene)?,
-                pick_grasp: grasp_log(&pick_grasp)?,
-                place_scene: scene_log(&place_scene)?,
-                pick,
-                place: match place {
-                    Some(p) => Some((p.sample, grasp_log(&p.grasp)?)),
-                    None => None,
+                pick_scene: scene_log(&observed.pick.scene)?,
+                pick_grasp: grasp_log(&observed.pick.grasp)?,
+                place_scene: scene_log(&observed.place_scene)?,
+                pick: step.pick.record.sample.clone(),
+                place: match (&step.place, &observed.place) {
+                    (Some(p), Some(o)) => Some((p.record.sample.clone(), grasp_log(&o.grasp)?)),
+                    _ => None,
                 },
-                trace,
+                trace: step.trace.clone().unwrap_or_default(),
             });
         }
-        if !ok {
+        if !step.outcome.success() {
             break;
         }
-        // Later steps see every object where the physics left it (the placed one and any the
-        // step nudged).
-        for (o, p) in scene.objects.iter_mut().zip(poses_after) {
-            o.pose = p;
+        // Later steps see every object where the physics left it, as the runner did.
+        for (o, p) in scene.objects.iter_mut().zip(&step.poses) {
+            o.pose = *p;
         }
     }
     if let (Some(dir), true) = (&ctx.out_dir, ctx.mcap) {
         write_episode_log(&dir.join(format!("episode_{ep:04}.mcap")), &scene, &logs)?;
     }
-    let outcome = EpisodeOutcome {
-        index: ep,
-        steps: outcomes,
-        n_steps: spec.steps.len(),
-        oracle_infeasible: false,
-    };
     Ok(EpisodeRecord {
         result: EpisodeResult {
             index: ep,
@@ -388,7 +310,7 @@ pub fn run_episode(
             zdrop_success: outcome.zdrop_success(),
             failure: outcome.failure_label().map(str::to_owned),
             sampling_s: sampling.as_secs_f64(),
-            simulation_s: simulation.as_secs_f64(),
+            simulation_s: total.saturating_sub(policy_time).as_secs_f64(),
             total_s: start.elapsed().as_secs_f64(),
         },
         seed: spec.seed,

@@ -29,6 +29,7 @@
 
 pub mod episode;
 pub mod mcap;
+pub mod policies;
 pub mod policy;
 pub mod render;
 pub mod report;
@@ -40,9 +41,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use edf_sampler::{InitialPoses, Piece, RankConfig, Sampler, SamplerConfig, SchedulePreset};
-use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::workspace;
 use edf_sim::eval::{EvalParams, Evaluator};
+use edf_sim::observe::Observer;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
@@ -51,6 +51,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::checkpoint::{LoadedModel, load_model};
 use crate::run::{ModelId, Role, RunDir, RunInfo, Stage};
 use episode::{EpisodeContext, run_episode};
+use policies::{Decided, Oracle, PolicyKind, ScriptedPick, Trained};
 use policy::{Policy, StageModels};
 use report::{EvalSettings, Report};
 
@@ -128,6 +129,11 @@ pub struct EvalArgs {
     /// alone; the report marks the pick poses `scripted`).
     #[arg(long)]
     pub scripted_pick: bool,
+    /// The policy to evaluate: `trained` (the models of --run) or `oracle` (the scripted
+    /// oracle, which reads the scene's ground truth; --run still gives the task and the
+    /// cameras).
+    #[arg(long, value_enum, default_value_t = PolicyKind::Trained, conflicts_with = "scripted_pick")]
+    pub policy: PolicyKind,
     /// Continue the report already in the output directory: its episodes (made with the same
     /// settings) are kept instead of run again.
     #[arg(long)]
@@ -168,6 +174,7 @@ impl EvalArgs {
             drop_highest: None,
             record_every: 10,
             scripted_pick: false,
+            policy: PolicyKind::Trained,
             resume: false,
             force: false,
             no_mcap: false,
@@ -500,10 +507,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let evaluator = Evaluator::new(task, EvalParams::default());
     // Observed exactly as the run's demonstrations (camera resolution included).
     let demo = info.demo_config();
-    let scene_cfg = RenderConfig {
-        crop: Some(workspace(task)),
-        ..demo.scene.clone()
-    };
+    let observer = Observer::new(task, &demo.scene, &demo.grasp);
     let settings = EvalSettings {
         task: task.name().into(),
         run: run.root().display().to_string(),
@@ -522,6 +526,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         episodes: args.episodes,
         threads: rayon::current_num_threads(),
         scripted_pick: args.scripted_pick,
+        policy: args.policy.name().into(),
         camera: info.camera,
         hardware: report::hardware(),
     };
@@ -568,16 +573,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let dir = report_dir.join(scenario.name());
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let ctx = EpisodeContext {
-            policy: &policy,
             evaluator: &evaluator,
-            rig: CameraRig::ceiling(scene_cfg.width, scene_cfg.height),
-            scene_cfg: scene_cfg.clone(),
-            grasp_cfg: demo.grasp.clone(),
+            observer: observer.clone(),
+            log_preprocess: policy.pick.low.config().preprocess.clone(),
             out_dir: Some(dir),
             png: !args.no_png,
             mcap: !args.no_mcap,
             png_size: (480, 360),
-            scripted_pick: args.scripted_pick,
         };
         per_scenario.push((scenario.name().to_owned(), Vec::new()));
         for index in args.first_episode..args.first_episode + args.episodes {
@@ -596,8 +598,20 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             let id = EpisodeId::try_new(task, scenario, Split::Eval, index)?;
             let spec = EpisodeSpec::generate(id)
                 .with_context(|| format!("{task} {scenario} episode {index}: the scene spec"))?;
-            let mut rng = episode_rng(args.seed, scenario, index);
-            let rec = run_episode(&ctx, &spec, &mut rng)
+            let trained = || Trained {
+                policy: &policy,
+                rng: episode_rng(args.seed, scenario, index),
+            };
+            let mut episode_policy: Box<dyn edf_sim::eval::Policy<Record = Decided>> =
+                match (args.policy, args.scripted_pick) {
+                    (PolicyKind::Oracle, _) => Box::new(Oracle::for_episode(&spec)),
+                    (PolicyKind::Trained, true) => Box::new(ScriptedPick {
+                        oracle: Oracle::for_episode(&spec),
+                        trained: trained(),
+                    }),
+                    (PolicyKind::Trained, false) => Box::new(trained()),
+                };
+            let rec = run_episode(&ctx, &spec, episode_policy.as_mut())
                 .with_context(|| format!("{task} {scenario} episode {index}"))?;
             let r = &rec.result;
             let line = format!(

@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use edf_sim::camera::{Camera, CameraRig, FOV_Y, Intrinsics, RayScene, RenderConfig};
+use edf_sim::camera::snapshot;
 use edf_sim::geometry::RenderPart;
 use edf_sim::gripper::Gripper;
 use edf_sim::image::{BACKGROUND, write_png};
@@ -123,39 +123,18 @@ pub fn render_overlay(
     for g in &overlay.kept {
         parts.extend(gripper_parts(gripper, g, overlay.opening, KEPT, label));
     }
-    let scene_of = |p: &[(usize, RenderPart)]| {
-        RayScene::new(p).with_context(|| format!("{}: building the scene", path.display()))
-    };
-    let k = Intrinsics::from_fov(w, h, FOV_Y);
     let focus = Point3::from(overlay.chosen.translation.vector);
-    let overview = Camera::look_at(
-        Point3::new(0.55, -1.0, 0.95),
-        Point3::new(0.0, 0.0, 0.15),
-        Vector3::z(),
-        k,
-    );
-    let close = Camera::look_at(
-        focus + Vector3::new(0.4, -0.55, 0.4),
-        focus,
-        Vector3::z(),
-        k,
-    );
-    let cfg = RenderConfig {
-        width: w,
-        height: h,
-        noise_seed: None,
-        crop: None,
-        ..RenderConfig::default()
-    };
-    let render = |cam: Camera, rs: &RayScene| {
-        CameraRig { cameras: vec![cam] }
-            .render(rs, &cfg)
-            .pop()
-            .expect("one camera, one frame")
+    let view = |p: &[(usize, RenderPart)], eye: Point3<f64>, target: Point3<f64>| {
+        snapshot(p, eye, target, w, h)
+            .with_context(|| format!("{}: building the scene", path.display()))
     };
     let frames = [
-        render(overview, &scene_of(&parts)?),
-        render(close, &scene_of(&close_parts)?),
+        view(
+            &parts,
+            Point3::new(0.55, -1.0, 0.95),
+            Point3::new(0.0, 0.0, 0.15),
+        )?,
+        view(&close_parts, focus + Vector3::new(0.4, -0.55, 0.4), focus)?,
     ];
     let mut rgb = vec![BACKGROUND; 2 * w * h];
     for (panel, f) in frames.iter().enumerate() {

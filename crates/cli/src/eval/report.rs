@@ -28,6 +28,14 @@ fn legacy_initial_height() -> f64 {
     0.8
 }
 
+fn trained() -> String {
+    "trained".to_owned()
+}
+
+fn is_trained(p: &str) -> bool {
+    p == "trained"
+}
+
 /// How the poses were sampled and ranked (recorded with the results).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalSettings {
@@ -67,6 +75,10 @@ pub struct EvalSettings {
     pub threads: usize,
     /// The picks were the scripted oracle's, not sampled (`--scripted-pick`).
     pub scripted_pick: bool,
+    /// The policy that ran (`--policy`; absent in reports of the trained policy, the
+    /// default).
+    #[serde(default = "trained", skip_serializing_if = "is_trained")]
+    pub policy: String,
     /// Camera resolution of the observations (the run's).
     pub camera: [usize; 2],
     /// The machine: CPU model and logical cores (Linux `/proc/cpuinfo`; `unknown` elsewhere).
@@ -201,6 +213,17 @@ impl Report {
             st.threads,
             st.hardware,
         );
+        if st.policy != "trained" {
+            s.push_str(&format!(
+                "**The policy is the {} (`--policy {}`)**, not the trained models.\n\n",
+                if st.policy == "oracle" {
+                    "scripted oracle"
+                } else {
+                    st.policy.as_str()
+                },
+                st.policy
+            ));
+        }
         if st.scripted_pick {
             s.push_str(
                 "**The picks are the scripted oracle's** (`--scripted-pick`): this evaluates \
@@ -307,6 +330,7 @@ mod tests {
             episodes: 2,
             threads: 2,
             scripted_pick: false,
+            policy: "trained".into(),
             camera: [320, 240],
             hardware: "test machine".into(),
         }

@@ -20,13 +20,12 @@
 //! millimetres, RMS rotation in degrees; default 3,5) for the noise sweep of docs/BENCHMARK_DESIGN.md §3.7.
 
 use anyhow::{Context, Result, bail};
+use edf_sim::calibrate::{CalibrationReport, ControlKind, calibrate_scenario, negative_controls};
 use edf_sim::camera::{CameraRig, RenderConfig};
-use edf_sim::demo::{DemoNoise, PoseNoise, workspace};
+use edf_sim::demo::{DemoNoise, PoseNoise};
 use edf_sim::eval::replay::write_replay;
-use edf_sim::eval::{
-    CalibrationReport, ControlKind, EvalParams, Evaluator, Trace, calibrate_scenario,
-    negative_controls,
-};
+use edf_sim::eval::{EvalParams, Evaluator, Trace};
+use edf_sim::observe::workspace;
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
 use std::path::PathBuf;

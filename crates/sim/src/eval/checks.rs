@@ -1,6 +1,6 @@
 //! Task relations of the place test (docs/BENCHMARK_DESIGN.md §3.6, step 6), from the semantic geometry.
 
-use super::episode::PlaceFailure;
+use super::outcome::PlaceFailure;
 use super::world::{EvalParams, Owner, SimWorld};
 use crate::objects::Semantics;
 use crate::scene::Scene;

@@ -2,235 +2,21 @@
 
 use super::EvalError;
 use super::checks;
+use super::outcome::{
+    EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome, ZDropOutcome,
+};
+use super::policy::{Given, Policy, PolicyError};
 use super::world::{
     EvalParams, Include, Owner, SceneShapes, SimWorld, Trace, held_parts, interp, shift,
 };
 use crate::convert;
-use crate::demo::{DemoGenError, DemoNoise, ScriptedStep, script_step};
 use crate::gripper::Gripper;
+use crate::observe::{Grasp, ObservedClouds, Observer};
 use crate::scene::Scene;
 use crate::spec::{EpisodeSpec, Role, Task};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use parry3d::query::{self, ShapeCastOptions};
-use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
-
-/// Why a pick failed (docs/BENCHMARK_DESIGN.md §3.6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PickFailure {
-    /// A gripper collider penetrates the scene by more than 2 mm at the pre-grasp pose.
-    PregraspCollision,
-    /// The gripper penetrates the fixed environment by more than 5 mm on the approach.
-    ApproachCollision,
-    /// Not both fingers on the target after closing.
-    NoGrasp,
-    /// Both fingers on another object.
-    WrongObject,
-    /// Lost during the lift.
-    DroppedLift,
-    /// Lost during the shake.
-    DroppedShake,
-    /// Held, but moved in the hand beyond the slip thresholds.
-    Slipped,
-}
-
-impl PickFailure {
-    /// The snake-case label.
-    pub fn label(self) -> &'static str {
-        match self {
-            PickFailure::PregraspCollision => "pregrasp_collision",
-            PickFailure::ApproachCollision => "approach_collision",
-            PickFailure::NoGrasp => "no_grasp",
-            PickFailure::WrongObject => "wrong_object",
-            PickFailure::DroppedLift => "dropped_lift",
-            PickFailure::DroppedShake => "dropped_shake",
-            PickFailure::Slipped => "slipped",
-        }
-    }
-}
-
-/// Why a place failed (docs/BENCHMARK_DESIGN.md §3.6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlaceFailure {
-    /// Object or gripper more than 5 mm inside the environment at the place pose.
-    PlacePenetration,
-    /// The object left with the retreating gripper.
-    StuckInGripper,
-    /// Still moving or creeping at the end of the settle.
-    Unstable,
-    /// Touches the table, the floor or a pedestal.
-    Fell,
-    /// Rests on a distractor, another object or another target.
-    WrongSupport,
-    /// Mug: not touching a peg, or the peg does not pass through the handle loop.
-    NotByHandle,
-    /// Bowl: tilted against the dish normal or upside down.
-    Orientation,
-    /// Bowl: centre farther than half the dish radius from the dish centre.
-    OffCenter,
-    /// Bowl: less than 80 % of the bowl–dish normal impulse is vertical.
-    Leaning,
-    /// Bowl or bottle: not touching its target.
-    NotOnTarget,
-    /// Bottle: more than 15° from upright, or upside down.
-    Tilt,
-    /// Bottle: base centre not inside a board with a 1 cm margin.
-    OffBoard,
-    /// Bottle: touches a second board.
-    WrongLevel,
-}
-
-impl PlaceFailure {
-    /// The snake-case label.
-    pub fn label(self) -> &'static str {
-        match self {
-            PlaceFailure::PlacePenetration => "place_penetration",
-            PlaceFailure::StuckInGripper => "stuck_in_gripper",
-            PlaceFailure::Unstable => "unstable",
-            PlaceFailure::Fell => "fell",
-            PlaceFailure::WrongSupport => "wrong_support",
-            PlaceFailure::NotByHandle => "not_by_handle",
-            PlaceFailure::Orientation => "orientation",
-            PlaceFailure::OffCenter => "off_center",
-            PlaceFailure::Leaning => "leaning",
-            PlaceFailure::NotOnTarget => "not_on_target",
-            PlaceFailure::Tilt => "tilt",
-            PlaceFailure::OffBoard => "off_board",
-            PlaceFailure::WrongLevel => "wrong_level",
-        }
-    }
-}
-
-/// Result of the pick test.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PickOutcome {
-    /// `None` on success.
-    pub failure: Option<PickFailure>,
-    /// Deepest gripper penetration at the pre-grasp pose (m).
-    pub pregrasp_penetration: f64,
-    /// Deepest gripper–environment penetration on the approach (m).
-    pub approach_penetration: f64,
-    /// In-hand slip between the end of the lift and the end of the shake (m; NaN when the
-    /// test stopped earlier).
-    pub slip_translation: f64,
-    /// In-hand slip (rad; NaN when the test stopped earlier).
-    pub slip_rotation: f64,
-}
-
-impl PickOutcome {
-    /// Whether the pick succeeded.
-    pub fn success(&self) -> bool {
-        self.failure.is_none()
-    }
-}
-
-/// Result of the legacy z-drop test.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ZDropOutcome {
-    /// The object stayed above the table top with table, floor, pedestals and gripper gone.
-    pub success: bool,
-    /// Height of the object origin after 2 s (m).
-    pub final_z: f64,
-}
-
-/// Result of the place test.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PlaceOutcome {
-    /// `None` on success.
-    pub failure: Option<PlaceFailure>,
-    /// No collision-free pre-place sweep was found; the gripper was teleported to the place
-    /// pose (not a failure by itself).
-    pub no_free_approach: bool,
-    /// Deepest object/gripper–environment penetration at the place pose (m).
-    pub penetration: f64,
-    /// The object's final pose, `(qw, qx, qy, qz, x, y, z)`.
-    pub final_pose: [f64; 7],
-    /// The task relation (step 6 of the place test) judged on the final state even when an
-    /// earlier check (`unstable`, `fell`, `wrong_support`) failed first: `None` when it holds or
-    /// was never judged (`place_penetration`, `stuck_in_gripper`). Diagnostic only; `failure`
-    /// is the verdict.
-    #[serde(default)]
-    pub relation_failure: Option<PlaceFailure>,
-    /// Legacy z-drop on the snapshot at the place pose.
-    pub zdrop: ZDropOutcome,
-}
-
-impl PlaceOutcome {
-    /// Whether the place succeeded.
-    pub fn success(&self) -> bool {
-        self.failure.is_none()
-    }
-}
-
-/// One pick-and-place step.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct StepOutcome {
-    /// The pick.
-    pub pick: PickOutcome,
-    /// The place (only when the pick succeeded).
-    pub place: Option<PlaceOutcome>,
-}
-
-impl StepOutcome {
-    /// Pick and place both succeeded.
-    pub fn success(&self) -> bool {
-        self.pick.success() && self.place.as_ref().is_some_and(PlaceOutcome::success)
-    }
-
-    /// The step's failure label (the pick's, else the place's), if any.
-    pub fn failure_label(&self) -> Option<&'static str> {
-        self.pick.failure.map(|f| f.label()).or_else(|| {
-            self.place
-                .as_ref()
-                .and_then(|p| p.failure.map(|f| f.label()))
-        })
-    }
-}
-
-/// Every step of an episode (steps after a failed one are not run).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeOutcome {
-    /// Episode index.
-    pub index: u64,
-    /// Steps in order.
-    pub steps: Vec<StepOutcome>,
-    /// Number of steps the task has.
-    pub n_steps: usize,
-    /// The scripted oracle found no interference-free pose for a step (labelled
-    /// `oracle_no_pose`; an oracle failure, not an evaluator one).
-    pub oracle_infeasible: bool,
-}
-
-impl EpisodeOutcome {
-    /// Every step's pick succeeded.
-    pub fn pick_success(&self) -> bool {
-        self.steps.len() == self.n_steps && self.steps.iter().all(|s| s.pick.success())
-    }
-
-    /// Every step succeeded.
-    pub fn place_success(&self) -> bool {
-        self.steps.len() == self.n_steps && self.steps.iter().all(StepOutcome::success)
-    }
-
-    /// Every step's z-drop succeeded (the legacy metric).
-    pub fn zdrop_success(&self) -> bool {
-        self.steps.len() == self.n_steps
-            && self
-                .steps
-                .iter()
-                .all(|s| s.place.as_ref().is_some_and(|p| p.zdrop.success))
-    }
-
-    /// The first failure label, if any.
-    pub fn failure_label(&self) -> Option<&'static str> {
-        if self.oracle_infeasible && self.steps.iter().all(StepOutcome::success) {
-            return Some("oracle_no_pose");
-        }
-        self.steps.iter().find_map(StepOutcome::failure_label)
-    }
-}
 
 /// Checks that a pose is finite with a unit quaternion (`what` names it in the error).
 ///
@@ -261,6 +47,95 @@ pub struct Evaluator {
 /// The pick's state handed to the place.
 pub(crate) struct Held {
     pub tcp_obj: Isometry3<f64>,
+}
+
+/// What the runner keeps of a step besides its outcome.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunOptions {
+    /// Record the bodies' poses at 30 Hz (every 16 steps at the frozen 1/480 s) into
+    /// [`StepRun::trace`].
+    pub trace: bool,
+    /// Render every cloud of the step's observations (those the policy did not ask for too)
+    /// and keep them in [`StepRun::observed`].
+    pub keep_observations: bool,
+}
+
+/// The executed pick of a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PickRun<R> {
+    /// The executed TCP pose.
+    pub tcp: Isometry3<f64>,
+    /// The policy's record.
+    pub record: R,
+}
+
+/// The executed place of a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaceRun<R> {
+    /// The grasp the evaluator measured after the pick (what the place was decided from).
+    pub grasp: Grasp,
+    /// The finger opening the place grasp cloud was rendered with, if the policy (or
+    /// [`RunOptions::keep_observations`]) rendered it (m).
+    pub grasp_opening: Option<f64>,
+    /// The executed TCP pose.
+    pub tcp: Isometry3<f64>,
+    /// The policy's record.
+    pub record: R,
+}
+
+/// Every cloud of a step's observations ([`RunOptions::keep_observations`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepObservations {
+    /// The pick observation.
+    pub pick: ObservedClouds,
+    /// The place scene cloud (the scene without the step's object; rendered also when the
+    /// pick failed).
+    pub place_scene: edf_data::PointCloud,
+    /// The place observation (only when the pick held the object).
+    pub place: Option<ObservedClouds>,
+}
+
+/// One step as [`Evaluator::run_step`] ran it.
+#[derive(Debug, Clone)]
+pub struct StepRun<R> {
+    /// The evaluator's verdict.
+    pub outcome: StepOutcome,
+    /// The pick.
+    pub pick: PickRun<R>,
+    /// The place (only when the pick held the object).
+    pub place: Option<PlaceRun<R>>,
+    /// Every object's pose at the end of the step (objects the step nudged included).
+    pub poses: Vec<Isometry3<f64>>,
+    /// The recorded bodies ([`RunOptions::trace`]).
+    pub trace: Option<Trace>,
+    /// The observations' clouds ([`RunOptions::keep_observations`]).
+    pub observed: Option<StepObservations>,
+}
+
+/// One episode as [`Evaluator::run_episode`] ran it.
+#[derive(Debug, Clone)]
+pub struct EpisodeRun<R> {
+    /// Episode index.
+    pub index: u64,
+    /// Number of steps the task has.
+    pub n_steps: usize,
+    /// The policy had no pose for the step after the last one run
+    /// ([`PolicyError::NoPose`]).
+    pub no_pose: bool,
+    /// The steps that ran (a failed step ends the episode).
+    pub steps: Vec<StepRun<R>>,
+}
+
+impl<R> EpisodeRun<R> {
+    /// The evaluator's verdict on the episode.
+    pub fn outcome(&self) -> EpisodeOutcome {
+        EpisodeOutcome {
+            index: self.index,
+            steps: self.steps.iter().map(|s| s.outcome.clone()).collect(),
+            n_steps: self.n_steps,
+            oracle_infeasible: self.no_pose,
+        }
+    }
 }
 
 impl Evaluator {
@@ -392,7 +267,7 @@ impl Evaluator {
     /// oracles did: `place_of(tcp_obj)`. With `trace`, poses are recorded as in
     /// [`Evaluator::evaluate_step`]. Returns the outcome and, like [`Evaluator::evaluate_step`],
     /// every object's pose at the end of the step (objects the step nudged included), for the
-    /// next step's scene.
+    /// next step's scene. A policy of two given poses on [`Evaluator::run_step`].
     ///
     /// # Errors
     /// As [`Evaluator::evaluate_step`].
@@ -405,31 +280,69 @@ impl Evaluator {
         place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
         trace: Option<&mut Trace>,
     ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
-        self.run_step(
+        let observer = Observer::demonstrations(self.task);
+        let mut policy = Given {
+            pick: *pick_tcp,
+            place_of,
+        };
+        let opts = RunOptions {
+            trace: trace.is_some(),
+            keep_observations: false,
+        };
+        let run = self.run_step(&observer, spec, scene, step, &mut policy, &opts)?;
+        if let (Some(t), Some(rec)) = (trace, run.trace) {
+            *t = rec;
+        }
+        Ok((run.outcome, run.poses))
+    }
+
+    /// Runs step `step` of `spec` with `policy` in `scene` (the spec's scene, possibly with
+    /// earlier steps' objects moved): the pick decided from the pick observation and executed;
+    /// if the object is held, the place decided from the place observation (the object where
+    /// the evaluator measured it in the hand) and executed. Observations are built by
+    /// `observer`, the only place they are built, for demonstrations and evaluation alike.
+    ///
+    /// # Errors
+    /// [`EvalError`] for invalid input or poses, a scene that does not match the spec, and the
+    /// policy's own [`PolicyError`] as [`EvalError::Policy`] (also
+    /// [`PolicyError::NoPose`], which [`Evaluator::run_episode`] turns into an outcome).
+    pub fn run_step<P: Policy + ?Sized>(
+        &self,
+        observer: &Observer,
+        spec: &EpisodeSpec,
+        scene: &Scene,
+        step: usize,
+        policy: &mut P,
+        opts: &RunOptions,
+    ) -> Result<StepRun<P::Record>, EvalError> {
+        self.run_step_with(
+            observer,
             spec,
             scene,
             &SceneShapes::new(scene)?,
             step,
-            pick_tcp,
-            place_of,
-            trace,
+            policy,
+            opts,
         )
     }
 
     #[allow(clippy::too_many_arguments)] // The public entry points wrap it.
-    fn run_step(
+    fn run_step_with<P: Policy + ?Sized>(
         &self,
+        observer: &Observer,
         spec: &EpisodeSpec,
         scene: &Scene,
         shapes: &SceneShapes,
         step: usize,
-        pick_tcp: &Isometry3<f64>,
-        place_of: &dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
-        trace: Option<&mut Trace>,
-    ) -> Result<(StepOutcome, Vec<Isometry3<f64>>), EvalError> {
-        validate_pose("pick_tcp", pick_tcp)?;
+        policy: &mut P,
+        opts: &RunOptions,
+    ) -> Result<StepRun<P::Record>, EvalError> {
         let obj = self.check_inputs(spec, scene, step)?;
         let target = spec.steps[step].target;
+        let pick_obs = observer.observe(&self.gripper, spec, scene, step, None);
+        let pick_decision = policy.pick(&pick_obs)?;
+        let pick_tcp = pick_decision.tcp;
+        validate_pose("pick_tcp", &pick_tcp)?;
         let mut sim = SimWorld::new(
             scene,
             shapes,
@@ -441,25 +354,62 @@ impl Evaluator {
                 skip_environment: false,
             },
         )?;
-        if trace.is_some() {
+        if opts.trace {
             sim.record(((1.0 / (30.0 * self.params.dt)).round() as usize).max(1));
         }
-        let (pick, held) = self.pick(&mut sim, obj, pick_tcp);
+        let (pick, held) = self.pick(&mut sim, obj, &pick_tcp);
+        let mut place_run = None;
+        let mut place_obs = None;
         let place = match held {
             Some(h) => {
-                let place_tcp = place_of(&h.tcp_obj);
-                validate_pose("place_tcp", &place_tcp)?;
-                Some(self.place(&mut sim, scene, shapes, obj, target, &place_tcp, &h)?)
+                let q = sim.finger_q();
+                let grasp = Grasp {
+                    tcp_obj: h.tcp_obj,
+                    finger_opening: Some(q[0] + q[1]),
+                };
+                let obs = observer.observe(&self.gripper, spec, scene, step, Some(grasp));
+                let d = policy.place(&obs)?;
+                validate_pose("place_tcp", &d.tcp)?;
+                let out = self.place(&mut sim, scene, shapes, obj, target, &d.tcp, &h)?;
+                place_run = Some(PlaceRun {
+                    grasp,
+                    grasp_opening: obs.rendered_opening(),
+                    tcp: d.tcp,
+                    record: d.record,
+                });
+                place_obs = Some(obs);
+                Some(out)
             }
             None => None,
         };
-        let poses = (0..scene.objects.len())
-            .map(|i| sim.object_pose(i).unwrap_or(scene.objects[i].pose))
-            .collect();
-        if let (Some(t), Some(rec)) = (trace, sim.trace.take()) {
-            *t = rec;
+        let poses = snapshot(&sim, scene);
+        let observed = if opts.keep_observations {
+            let place_scene = match &place_obs {
+                Some(o) => o.scene_cloud()?.clone(),
+                None => observer.place_scene_cloud(spec, scene, step)?,
+            };
+            Some(StepObservations {
+                pick: pick_obs.into_clouds()?,
+                place_scene,
+                place: place_obs.map(|o| o.into_clouds()).transpose()?,
+            })
+        } else {
+            None
+        };
+        if let (Some(p), Some(o)) = (&mut place_run, &observed) {
+            p.grasp_opening = o.place.as_ref().map(|c| c.opening);
         }
-        Ok((StepOutcome { pick, place }, poses))
+        Ok(StepRun {
+            outcome: StepOutcome { pick, place },
+            pick: PickRun {
+                tcp: pick_tcp,
+                record: pick_decision.record,
+            },
+            place: place_run,
+            poses,
+            trace: sim.trace.take(),
+            observed,
+        })
     }
 
     /// The place check without a gripper (the "teleport" mode of docs/BENCHMARK_DESIGN.md §3.8): the
@@ -517,40 +467,20 @@ impl Evaluator {
         })
     }
 
-    /// The scripted oracle on every step of `spec` (noise `noise`), each step executed in
-    /// physics from the scene the earlier steps left behind.
+    /// Runs every step of `spec` with `policy`, each step from the scene the earlier steps
+    /// left behind (every object where the physics left it); a failed step ends the episode,
+    /// and so does a policy that has no pose ([`PolicyError::NoPose`]: the episode's
+    /// `oracle_infeasible`). With `opts.trace`, each step's bodies are recorded.
     ///
     /// # Errors
-    /// [`EvalError`] (invalid input, or the oracle found no interference-free pose).
-    pub fn oracle_episode(
+    /// As [`Evaluator::run_step`], except [`PolicyError::NoPose`].
+    pub fn run_episode<P: Policy + ?Sized>(
         &self,
         spec: &EpisodeSpec,
-        noise: &DemoNoise,
-    ) -> Result<EpisodeOutcome, EvalError> {
-        self.oracle_episode_with(spec, noise, None)
-    }
-
-    /// [`Evaluator::oracle_episode`], also recording every step into `trace` (for a replay
-    /// of the whole episode): each step's frames follow the previous step's, their times
-    /// shifted so that the episode's clock runs on.
-    ///
-    /// # Errors
-    /// As [`Evaluator::oracle_episode`].
-    pub fn oracle_episode_traced(
-        &self,
-        spec: &EpisodeSpec,
-        noise: &DemoNoise,
-        trace: &mut Trace,
-    ) -> Result<EpisodeOutcome, EvalError> {
-        self.oracle_episode_with(spec, noise, Some(trace))
-    }
-
-    fn oracle_episode_with(
-        &self,
-        spec: &EpisodeSpec,
-        noise: &DemoNoise,
-        mut trace: Option<&mut Trace>,
-    ) -> Result<EpisodeOutcome, EvalError> {
+        observer: &Observer,
+        policy: &mut P,
+        opts: &RunOptions,
+    ) -> Result<EpisodeRun<P::Record>, EvalError> {
         if spec.id.task != self.task {
             return Err(EvalError::WrongTask {
                 expected: self.task,
@@ -560,53 +490,34 @@ impl Evaluator {
         let mut scene = Scene::build(spec);
         // Later steps only move objects: the shapes stay valid for the whole episode.
         let shapes = SceneShapes::new(&scene)?;
-        let mut rng = spec.id.pose_rng();
-        rng.set_word_pos(1 << 40);
         let mut steps = Vec::new();
-        let mut oracle_infeasible = false;
+        let mut no_pose = false;
         for k in 0..spec.steps.len() {
-            let s: ScriptedStep = match script_step(spec, &scene, k, &self.gripper, noise, &mut rng)
-            {
-                Ok(s) => s,
-                Err(DemoGenError::NoFeasiblePose { .. }) => {
-                    oracle_infeasible = true;
+            let run = match self.run_step_with(observer, spec, &scene, &shapes, k, policy, opts) {
+                Err(EvalError::Policy(PolicyError::NoPose(_))) => {
+                    no_pose = true;
                     break;
                 }
-                Err(e) => return Err(e.into()),
+                r => r?,
             };
-            // The oracle places from the measured in-hand transform (docs/BENCHMARK_DESIGN.md §3.5:
-            // `T_tcp = T_obj_place · T_obj→tcp`), as EDF's oracles did.
-            let placed = s.placed_obj;
-            let mut step_trace = Trace::default();
-            let (out, poses) = self.run_step(
-                spec,
-                &scene,
-                &shapes,
-                k,
-                &s.pick_tcp,
-                &|tcp_obj| placed * tcp_obj.inverse(),
-                trace.as_ref().map(|_| &mut step_trace),
-            )?;
-            if let Some(t) = trace.as_deref_mut() {
-                let start = t.frames.last().map_or(0.0, |f| f.time + self.params.dt);
-                t.frames.extend(step_trace.frames.into_iter().map(|mut f| {
-                    f.time += start;
-                    f
-                }));
+            let ok = run.outcome.success();
+            if ok {
+                // Later steps see every object where the physics left it (the placed one and
+                // any the step nudged).
+                for (o, p) in scene.objects.iter_mut().zip(&run.poses) {
+                    o.pose = *p;
+                }
             }
-            let ok = out.success();
-            steps.push(out);
+            steps.push(run);
             if !ok {
                 break;
             }
-            let obj = s.step.object;
-            scene.objects[obj].pose = poses[obj];
         }
-        Ok(EpisodeOutcome {
+        Ok(EpisodeRun {
             index: spec.id.index,
-            steps,
             n_steps: spec.steps.len(),
-            oracle_infeasible,
+            no_pose,
+            steps,
         })
     }
 

@@ -7,7 +7,7 @@
 
 use super::{InstanceBox, Interval, MAX_REJECTIONS, ObjectGeometry, Semantics};
 use crate::geometry::{Part, RenderPart, Shape, polyline_capsules, revolve, revolved_staves};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Unit, UnitQuaternion, Vector3};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -279,4 +279,45 @@ impl MugParams {
             },
         }
     }
+}
+
+/// The pose of mug `m` hung by its handle on the peg from `a` (root) to `b` (tip) of radius
+/// `peg_radius`, all in one frame: the peg axis through the handle loop at `insertion` of the
+/// peg's length, the loop plane perpendicular to the peg with its face `flip` = ±1 toward the
+/// post, the centre of mass below the loop centre turned by `swing` (rad) about the peg, and the
+/// mug lifted along the peg normal by up to 1 cm while the peg stays 2 mm clear of the loop's
+/// inner boundary (docs/BENCHMARK_DESIGN.md §3.5, "Mug place").
+pub fn hang_pose(
+    m: &MugParams,
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    peg_radius: f64,
+    insertion: f64,
+    flip: f64,
+    swing: f64,
+) -> Isometry3<f64> {
+    let d = (b - a).normalize();
+    let p = a + (b - a) * insertion;
+    // The loop plane is perpendicular to the peg (so the peg stays clear of the body on both
+    // sides of the loop), either face of the loop toward the post.
+    let y_w = d * flip;
+    // Hanging: the centre of mass below the loop centre (gravity projected onto the loop
+    // plane), ± the swing about the peg.
+    let lc = m.loop_center();
+    let com = Point3::new(0.0, 0.0, 0.5 * m.height);
+    let v = (com - lc).normalize(); // in the mug's x–z plane
+    let down = (-Vector3::z() + d * d.z).normalize();
+    let t = UnitQuaternion::from_axis_angle(&Unit::new_normalize(y_w), swing) * down;
+    let src = Matrix3::from_columns(&[v, Vector3::y(), v.cross(&Vector3::y())]);
+    let dst = Matrix3::from_columns(&[t, y_w, t.cross(&y_w)]);
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+        dst * src.transpose(),
+    ));
+    // Hanging, the loop's vertical extent is the handle clearance (the wall below, the handle
+    // tube above the peg).
+    let up = -down;
+    let inner_half = 0.5 * m.handle_clearance;
+    let lift = (inner_half - peg_radius - 0.002).clamp(0.0, 0.01);
+    let origin = p + up * lift - r * lc.coords;
+    crate::geometry::pose(r, origin.coords)
 }

@@ -1,12 +1,12 @@
 //! Oracle calibration, negative controls, and the filter that keeps only scripted
 //! demonstrations the evaluator accepts (docs/BENCHMARK_DESIGN.md §3.5, §3.7).
 
-use super::EvalError;
-use super::episode::{EpisodeOutcome, Evaluator, StepOutcome};
 use crate::collide::StaticWorld;
-use crate::demo::{DemoNoise, ScriptedStep, script_step};
+use crate::demo::{DemoGenError, DemoNoise, ScriptedOracle, ScriptedStep, script_step};
+use crate::eval::{EpisodeOutcome, EvalParams, Evaluator, RunOptions, StepOutcome};
 use crate::geometry::{Part, min_z, pose};
 use crate::objects::Semantics;
+use crate::observe::Observer;
 use crate::scene::Scene;
 use crate::spec::{EpisodeId, EpisodeSpec, ObjectKind, Scenario, Split, Task};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
@@ -74,7 +74,7 @@ impl ScenarioStats {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationReport {
     /// The evaluator's parameters.
-    pub params: super::EvalParams,
+    pub params: EvalParams,
     /// Oracle pose noise (m, rad).
     pub noise: [f64; 2],
     /// One entry per task × scenario.
@@ -87,21 +87,20 @@ pub struct CalibrationReport {
 /// parallel over episodes (rayon; each episode is single-threaded and deterministic).
 ///
 /// # Errors
-/// The first [`EvalError`] of any episode.
+/// The first [`DemoGenError`] of any episode.
 pub fn calibrate_scenario(
     ev: &Evaluator,
     scenario: Scenario,
     first: u64,
     n: u64,
     noise: &DemoNoise,
-) -> Result<(ScenarioStats, Vec<EpisodeOutcome>), EvalError> {
+) -> Result<(ScenarioStats, Vec<EpisodeOutcome>), DemoGenError> {
     let outcomes: Vec<EpisodeOutcome> = (first..first + n)
         .into_par_iter()
-        .map(|i| {
-            let id = EpisodeId::try_new(ev.task(), scenario, Split::Eval, i)
-                .map_err(crate::demo::DemoGenError::from)?;
-            let spec = EpisodeSpec::generate(id).map_err(crate::demo::DemoGenError::from)?;
-            ev.oracle_episode(&spec, noise)
+        .map(|i| -> Result<_, DemoGenError> {
+            let id = EpisodeId::try_new(ev.task(), scenario, Split::Eval, i)?;
+            let spec = EpisodeSpec::generate(id)?;
+            Ok(ev.oracle_episode(&spec, noise)?)
         })
         .collect::<Result<_, _>>()?;
     let mut labels = BTreeMap::new();
@@ -154,7 +153,7 @@ pub fn calibrate_scenario(
 /// the action the evaluator will see.
 ///
 /// # Errors
-/// [`EvalError`] for invalid input or an oracle failure.
+/// [`DemoGenError`] for invalid input or an oracle failure.
 pub fn filter_scripted_step(
     ev: &Evaluator,
     spec: &EpisodeSpec,
@@ -163,28 +162,25 @@ pub fn filter_scripted_step(
     noise: &DemoNoise,
     rng: &mut impl Rng,
     max_tries: usize,
-) -> Result<Option<(ScriptedStep, StepOutcome, usize)>, EvalError> {
+) -> Result<Option<(ScriptedStep, StepOutcome, usize)>, DemoGenError> {
+    // The oracle renders nothing: any observer will do.
+    let observer = Observer::demonstrations(ev.task());
+    let mut oracle = ScriptedOracle::new(*noise, rng);
     for k in 1..=max_tries {
-        let mut s = script_step(spec, scene, step, ev.gripper(), noise, rng)?;
-        let placed = s.placed_obj;
-        let measured = std::cell::Cell::new(None);
-        let (out, _) = ev.evaluate_step_with(
-            spec,
-            scene,
-            step,
-            &s.pick_tcp,
-            &|tcp_obj| {
-                measured.set(Some(*tcp_obj));
-                placed * tcp_obj.inverse()
-            },
-            None,
-        )?;
-        if out.success()
-            && let Some(tcp_obj) = measured.get()
+        let run = ev
+            .run_step(
+                &observer,
+                spec,
+                scene,
+                step,
+                &mut oracle,
+                &RunOptions::default(),
+            )
+            .map_err(DemoGenError::from_eval)?;
+        if run.outcome.success()
+            && let Some(place) = run.place
         {
-            s.tcp_obj = tcp_obj;
-            s.place_tcp = placed * tcp_obj.inverse();
-            return Ok(Some((s, out, k)));
+            return Ok(Some((place.record, run.outcome, k)));
         }
     }
     Ok(None)
@@ -282,13 +278,13 @@ pub struct ControlResult {
 /// `4 · trials` episodes are looked at). Parallel over trials.
 ///
 /// # Errors
-/// The first [`EvalError`].
+/// The first [`DemoGenError`].
 pub fn negative_controls(
-    params: &super::EvalParams,
+    params: &EvalParams,
     kinds: &[ControlKind],
     trials: usize,
     noise: &DemoNoise,
-) -> Result<Vec<ControlResult>, EvalError> {
+) -> Result<Vec<ControlResult>, DemoGenError> {
     kinds
         .iter()
         .map(|&kind| {
@@ -348,10 +344,9 @@ fn control_trial(
     kind: ControlKind,
     i: u64,
     noise: &DemoNoise,
-) -> Result<Option<Trial>, EvalError> {
-    let id = EpisodeId::try_new(kind.task(), Scenario::Default, Split::Eval, i)
-        .map_err(crate::demo::DemoGenError::from)?;
-    let spec = EpisodeSpec::generate(id).map_err(crate::demo::DemoGenError::from)?;
+) -> Result<Option<Trial>, DemoGenError> {
+    let id = EpisodeId::try_new(kind.task(), Scenario::Default, Split::Eval, i)?;
+    let spec = EpisodeSpec::generate(id)?;
     let scene = Scene::build(&spec);
     let step = spec.steps[0];
     let (obj, target) = (step.object, step.target);

@@ -1,0 +1,144 @@
+//! The policies `edf eval` can run (`--policy`), each an [`edf_sim::eval::Policy`] whose
+//! record is a [`Decided`] stage: the trained EDF policy ([`Trained`], wrapping
+//! [`Policy::sample`]), the scripted oracle ([`Oracle`]), and the trained place after the
+//! oracle's pick ([`ScriptedPick`], `--scripted-pick`). A new baseline is one more
+//! implementation here and one more [`PolicyKind`]; the runner does not change.
+
+use std::time::{Duration, Instant};
+
+use edf_sim::demo::{DemoNoise, ScriptedOracle};
+use edf_sim::eval::{Decision, Policy as SimPolicy, PolicyError};
+use edf_sim::observe::Observation;
+use edf_sim::spec::EpisodeSpec;
+use rand_chacha::{ChaCha8Rng, ChaCha12Rng};
+
+use super::policy::{Policy, StageSample};
+use crate::run::Stage;
+
+/// Which policy `edf eval` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum PolicyKind {
+    /// The trained models of `--run` (sampled, ranked by the critic).
+    #[default]
+    Trained,
+    /// The scripted oracle with its default pose noise (privileged: it reads the scene's
+    /// ground truth, not the clouds).
+    Oracle,
+}
+
+impl PolicyKind {
+    /// The name on the command line and in the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::Trained => "trained",
+            PolicyKind::Oracle => "oracle",
+        }
+    }
+}
+
+/// One decided stage: the samples and timings, and the time spent rendering the observation.
+#[derive(Debug, Clone)]
+pub struct Decided {
+    /// The stage's samples and the chosen pose (a scripted pose has no samples).
+    pub sample: StageSample,
+    /// Rendering the clouds the decision read.
+    pub observe_time: Duration,
+}
+
+/// The trained policy of one episode, drawing from the episode's stream.
+pub struct Trained<'p, 'a> {
+    /// The models, the cascade and the ranking.
+    pub policy: &'p Policy<'a>,
+    /// The episode's stream (pick, then place, of every step in turn).
+    pub rng: ChaCha8Rng,
+}
+
+impl Trained<'_, '_> {
+    fn decide(
+        &mut self,
+        stage: Stage,
+        obs: &Observation<'_>,
+    ) -> Result<Decision<Decided>, PolicyError> {
+        let t = Instant::now();
+        let scene = obs.scene_cloud().map_err(PolicyError::failed)?;
+        let grasp = obs.grasp_cloud().map_err(PolicyError::failed)?;
+        let observe_time = t.elapsed();
+        let sample = self
+            .policy
+            .sample(stage, scene, grasp, &mut self.rng)
+            .map_err(PolicyError::failed)?;
+        Ok(Decision {
+            tcp: sample.best,
+            record: Decided {
+                sample,
+                observe_time,
+            },
+        })
+    }
+}
+
+impl SimPolicy for Trained<'_, '_> {
+    type Record = Decided;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.decide(Stage::Pick, obs)
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.decide(Stage::Place, obs)
+    }
+}
+
+/// The scripted oracle of one episode ([`ScriptedOracle::for_episode`], default noise), its
+/// poses recorded as scripted stages.
+pub struct Oracle(pub ScriptedOracle<ChaCha12Rng>);
+
+impl Oracle {
+    /// The oracle of `spec`.
+    pub fn for_episode(spec: &EpisodeSpec) -> Self {
+        Self(ScriptedOracle::for_episode(spec, DemoNoise::default()))
+    }
+}
+
+fn scripted<R>(d: Decision<R>) -> Decision<Decided> {
+    Decision {
+        tcp: d.tcp,
+        record: Decided {
+            sample: StageSample::scripted(d.tcp),
+            observe_time: Duration::ZERO,
+        },
+    }
+}
+
+impl SimPolicy for Oracle {
+    type Record = Decided;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.0.pick(obs).map(scripted)
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.0.place(obs).map(scripted)
+    }
+}
+
+/// The oracle's pick (with its pose noise), then the trained place: evaluates the place
+/// models alone (`--scripted-pick`).
+pub struct ScriptedPick<'p, 'a> {
+    /// The oracle whose picks run.
+    pub oracle: Oracle,
+    /// The policy whose places run.
+    pub trained: Trained<'p, 'a>,
+}
+
+impl SimPolicy for ScriptedPick<'_, '_> {
+    type Record = Decided;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.oracle.pick(obs)
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.trained.place(obs)
+    }
+}

@@ -1,0 +1,116 @@
+//! The seam between a policy and the physics: a [`Policy`] decides a pick TCP pose and then,
+//! from the grasp the evaluator measured, a place TCP pose, each from an
+//! [`Observation`](crate::observe::Observation); [`Evaluator::run_step`] and
+//! [`Evaluator::run_episode`](super::Evaluator::run_episode) execute the decisions.
+//!
+//! [`Evaluator::run_step`]: super::Evaluator::run_step
+
+use crate::observe::Observation;
+use nalgebra::Isometry3;
+use thiserror::Error;
+
+/// Why a policy gave no pose.
+#[derive(Debug, Error)]
+pub enum PolicyError {
+    /// The policy has no pose to offer for this observation (the scripted oracle found no
+    /// interference-free one). An outcome, not an error: the episode ends there and is labelled
+    /// `oracle_no_pose`.
+    #[error(transparent)]
+    NoPose(Box<dyn std::error::Error + Send + Sync>),
+    /// The policy failed (a model, a sampler, a render): the episode is not judged.
+    #[error(transparent)]
+    Failed(Box<dyn std::error::Error + Send + Sync>),
+}
+
+impl PolicyError {
+    /// A failure with the error `e`.
+    pub fn failed(e: impl Into<Box<dyn std::error::Error + Send + Sync>>) -> Self {
+        Self::Failed(e.into())
+    }
+}
+
+/// One decision: the TCP pose to execute and what the policy wants the caller to keep of it
+/// (its samples, energies, timings; whatever [`Policy::Record`] is).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision<R> {
+    /// The TCP pose to execute (world frame).
+    pub tcp: Isometry3<f64>,
+    /// The policy's record of the decision.
+    pub record: R,
+}
+
+/// A pick-and-place policy: the scripted oracle (`edf_sim::demo::ScriptedOracle`), the learned
+/// EDF policy of `edf-cli`, any baseline.
+///
+/// The runner asks for the pick from the step's pick observation, executes it and, when the
+/// object is held, asks for the place from the place observation (the grasp cloud rendered at
+/// the measured in-hand pose). A policy may keep state between the two calls of one step (the
+/// oracle plans both poses at the pick).
+pub trait Policy {
+    /// What the caller keeps of each decision (one per stage).
+    type Record;
+
+    /// The pick TCP pose for `obs`.
+    ///
+    /// # Errors
+    /// [`PolicyError::NoPose`] when the policy has no pose, [`PolicyError::Failed`] otherwise.
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Self::Record>, PolicyError>;
+
+    /// The place TCP pose for `obs` (whose [`Observation::grasp`] is set).
+    ///
+    /// # Errors
+    /// As [`Policy::pick`].
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Self::Record>, PolicyError>;
+}
+
+impl<P: Policy + ?Sized> Policy for &mut P {
+    type Record = P::Record;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Self::Record>, PolicyError> {
+        (**self).pick(obs)
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Self::Record>, PolicyError> {
+        (**self).place(obs)
+    }
+}
+
+impl<P: Policy + ?Sized> Policy for Box<P> {
+    type Record = P::Record;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Self::Record>, PolicyError> {
+        (**self).pick(obs)
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Self::Record>, PolicyError> {
+        (**self).place(obs)
+    }
+}
+
+/// A policy of given poses: `pick` and, from the measured in-hand transform (object pose in
+/// the TCP frame), `place_of(tcp_obj)` ([`Evaluator::evaluate_step_with`]).
+///
+/// [`Evaluator::evaluate_step_with`]: super::Evaluator::evaluate_step_with
+pub(crate) struct Given<'f> {
+    pub pick: Isometry3<f64>,
+    pub place_of: &'f dyn Fn(&Isometry3<f64>) -> Isometry3<f64>,
+}
+
+impl Policy for Given<'_> {
+    type Record = ();
+
+    fn pick(&mut self, _: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        Ok(Decision {
+            tcp: self.pick,
+            record: (),
+        })
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        let g = obs.grasp().expect("the runner sets the grasp at the place");
+        Ok(Decision {
+            tcp: (self.place_of)(&g.tcp_obj),
+            record: (),
+        })
+    }
+}
