@@ -11,7 +11,7 @@
 //! models learn: a demonstration that passes the 5 mm gate by a millimetre teaches a mode a
 //! millimetre from failing.
 
-use edf_sim::calibrate::filter_scripted_step;
+use edf_sim::demo::filter_scripted_step;
 use edf_sim::demo::{DemoNoise, PoseNoise};
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::scene::Scene;

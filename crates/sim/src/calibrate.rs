@@ -1,12 +1,12 @@
-//! Oracle calibration, negative controls, and the filter that keeps only scripted
-//! demonstrations the evaluator accepts (docs/BENCHMARK_DESIGN.md §3.5, §3.7).
+//! Oracle calibration and negative controls (docs/BENCHMARK_DESIGN.md §3.7): the scripted
+//! oracle through the evaluator's runner on evaluation episodes, and poses the evaluator must
+//! reject.
 
 use crate::collide::StaticWorld;
-use crate::demo::{DemoGenError, DemoNoise, ScriptedOracle, ScriptedStep, script_step};
-use crate::eval::{EpisodeOutcome, EvalParams, Evaluator, RunOptions, StepOutcome};
+use crate::demo::{DemoGenError, DemoNoise, script_step};
+use crate::eval::{EpisodeOutcome, EvalParams, Evaluator, StepOutcome};
 use crate::geometry::{Part, min_z, pose};
 use crate::objects::Semantics;
-use crate::observe::Observer;
 use crate::scene::Scene;
 use crate::spec::{EpisodeId, EpisodeSpec, ObjectKind, Scenario, Split, Task};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
@@ -138,52 +138,6 @@ pub fn calibrate_scenario(
             .count(),
     };
     Ok((stats, outcomes))
-}
-
-/// Resamples scripted demonstrations of step `step` until one passes the evaluator (pick and
-/// place), up to `max_tries` candidates. Returns the accepted step, its outcome and the number
-/// of candidates tried, or `None` when none passed. The demo writer can call this in place of
-/// [`script_step`].
-///
-/// Each candidate places as the oracle of the calibration does: from the in-hand transform the
-/// evaluator measured after the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, so the object goes
-/// where the noisy plan put it whatever it turned in the hand. The accepted step carries what
-/// was executed: `tcp_obj` is the measured in-hand transform and `place_tcp` the place pose
-/// derived from it (`placed_obj` is unchanged), so a demonstration records the observation and
-/// the action the evaluator will see.
-///
-/// # Errors
-/// [`DemoGenError`] for invalid input or an oracle failure.
-pub fn filter_scripted_step(
-    ev: &Evaluator,
-    spec: &EpisodeSpec,
-    scene: &Scene,
-    step: usize,
-    noise: &DemoNoise,
-    rng: &mut impl Rng,
-    max_tries: usize,
-) -> Result<Option<(ScriptedStep, StepOutcome, usize)>, DemoGenError> {
-    // The oracle renders nothing: any observer will do.
-    let observer = Observer::demonstrations(ev.task());
-    let mut oracle = ScriptedOracle::new(*noise, rng);
-    for k in 1..=max_tries {
-        let run = ev
-            .run_step(
-                &observer,
-                spec,
-                scene,
-                step,
-                &mut oracle,
-                &RunOptions::default(),
-            )
-            .map_err(DemoGenError::from_eval)?;
-        if run.outcome.success()
-            && let Some(place) = run.place
-        {
-            return Ok(Some((place.record, run.outcome, k)));
-        }
-    }
-    Ok(None)
 }
 
 /// A negative control of docs/BENCHMARK_DESIGN.md §3.7.

@@ -40,7 +40,9 @@
 use crate::camera::{CameraError, RenderConfig};
 use crate::collide::StaticWorld;
 use crate::convert::ConvertError;
-use crate::eval::{Decision, EpisodeOutcome, Evaluator, Policy, PolicyError, RunOptions, Trace};
+use crate::eval::{
+    Decision, EpisodeOutcome, Evaluator, Policy, PolicyError, RunOptions, StepOutcome, Trace,
+};
 use crate::geometry::{Part, pose, z_to};
 use crate::gripper::Gripper;
 use crate::objects::Semantics;
@@ -817,6 +819,52 @@ pub fn script_step(
     Err(infeasible(if any_pick { "place" } else { "pick" }))
 }
 
+/// Resamples scripted demonstrations of step `step` until one passes the evaluator (pick and
+/// place), up to `max_tries` candidates. Returns the accepted step, its outcome and the number
+/// of candidates tried, or `None` when none passed. The demo writer can call this in place of
+/// [`script_step`].
+///
+/// Each candidate places as the oracle of the calibration does: from the in-hand transform the
+/// evaluator measured after the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, so the object goes
+/// where the noisy plan put it whatever it turned in the hand. The accepted step carries what
+/// was executed: `tcp_obj` is the measured in-hand transform and `place_tcp` the place pose
+/// derived from it (`placed_obj` is unchanged), so a demonstration records the observation and
+/// the action the evaluator will see.
+///
+/// # Errors
+/// [`DemoGenError`] for invalid input or an oracle failure.
+pub fn filter_scripted_step(
+    ev: &Evaluator,
+    spec: &EpisodeSpec,
+    scene: &Scene,
+    step: usize,
+    noise: &DemoNoise,
+    rng: &mut impl Rng,
+    max_tries: usize,
+) -> Result<Option<(ScriptedStep, StepOutcome, usize)>, DemoGenError> {
+    // The oracle renders nothing: any observer will do.
+    let observer = Observer::demonstrations(ev.task());
+    let mut oracle = ScriptedOracle::new(*noise, rng);
+    for k in 1..=max_tries {
+        let run = ev
+            .run_step(
+                &observer,
+                spec,
+                scene,
+                step,
+                &mut oracle,
+                &RunOptions::default(),
+            )
+            .map_err(DemoGenError::from_eval)?;
+        if run.outcome.success()
+            && let Some(place) = run.place
+        {
+            return Ok(Some((place.record, run.outcome, k)));
+        }
+    }
+    Ok(None)
+}
+
 /// Demonstration rendering options.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DemoConfig {
@@ -836,7 +884,7 @@ pub enum DemoFilter {
     /// Only the static interference check of [`script_step`] (no physics).
     Geometric,
     /// The interference check, then the rapier evaluator's pick and place tests
-    /// ([`crate::calibrate::filter_scripted_step`]): candidates are resampled until one passes.
+    /// ([`filter_scripted_step`]): candidates are resampled until one passes.
     Physics {
         /// Evaluator parameters (the frozen benchmark values by default).
         params: Box<crate::eval::EvalParams>,
@@ -902,16 +950,16 @@ pub fn episode_demos(
     for k in 0..spec.steps.len() {
         let s = match &evaluator {
             None => script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?,
-            Some((ev, max_tries)) => crate::calibrate::filter_scripted_step(
-                ev, spec, &scene, k, &cfg.noise, &mut rng, *max_tries,
-            )?
-            .map(|(s, _, _)| s)
-            .ok_or(DemoGenError::NoPassingDemo {
-                task: spec.id.task,
-                index: spec.id.index,
-                step: k,
-                tries: *max_tries,
-            })?,
+            Some((ev, max_tries)) => {
+                filter_scripted_step(ev, spec, &scene, k, &cfg.noise, &mut rng, *max_tries)?
+                    .map(|(s, _, _)| s)
+                    .ok_or(DemoGenError::NoPassingDemo {
+                        task: spec.id.task,
+                        index: spec.id.index,
+                        step: k,
+                        tries: *max_tries,
+                    })?
+            }
         };
         let obj = s.step.object;
         // The observations the evaluator gives a policy: the place one at the in-hand

@@ -89,7 +89,7 @@ fn the_demo_filter_returns_an_accepted_step() {
     let ev = Evaluator::new(task, EvalParams::default());
     let mut rng = spec.id.pose_rng();
     rng.set_word_pos(1 << 40);
-    let (step, outcome, tries) = edf_sim::calibrate::filter_scripted_step(
+    let (step, outcome, tries) = edf_sim::demo::filter_scripted_step(
         &ev,
         &spec,
         &scene,
