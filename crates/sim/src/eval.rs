@@ -1,6 +1,12 @@
 //! The rapier floating-gripper evaluator (docs/BENCHMARK_DESIGN.md §3.1, §3.6–3.8): executes a pick and a
 //! place in physics, with the environment's collisions on throughout, and labels every failure.
 //!
+//! **The seam to policies.** A [`Policy`] decides the pick from the step's
+//! [`Observation`](crate::observe::Observation) and the place from the observation of the
+//! grasp the evaluator measured; [`Evaluator::run_step`] and [`Evaluator::run_episode`] are the
+//! one runner, for the scripted oracle, the demonstrations' physics filter and learned
+//! policies alike.
+//!
 //! **What it replaces.** The original benchmark switched the environment's collisions off and
 //! checked whether the object fell ("z-drop"). That test accepts interpenetrating, wedged or
 //! wrongly related placements and never checks the approach. Here the policy's TCP poses are

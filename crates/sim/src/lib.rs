@@ -4,9 +4,13 @@
 //! **Owns:** the object families and their train/unseen parameter boxes ([`objects`]), episode
 //! specifications derived from `(task, scenario, split, index)` by seeded ChaCha streams
 //! ([`spec`]), built scenes ([`scene`]), the ray-cast depth/RGB cameras and point-cloud fusion
-//! ([`camera`]), the URDF gripper ([`gripper`]) and the scripted demonstration oracle ([`demo`]).
-//! The rapier floating-gripper evaluator ([`eval`]) executes pick and place poses in physics,
-//! reports labelled failures beside the legacy z-drop test, and filters the demonstrations.
+//! ([`camera`]), the URDF gripper ([`gripper`]) and what a policy observes ([`observe`]): the
+//! world layer. The rapier floating-gripper evaluator ([`eval`]) runs any [`eval::Policy`]
+//! through one episode runner, executes its pick and place poses in physics and reports
+//! labelled failures beside the legacy z-drop test. The scripted demonstration oracle
+//! ([`demo`]) is such a policy; it writes the demonstrations (filtered through the same
+//! runner) and is calibrated by [`calibrate`]. Each layer uses only the ones before it
+//! (docs/ARCHITECTURE.md).
 //!
 //! **Not for:** storing datasets (that is `edf-data`, whose [`edf_data::PointCloud`] and
 //! [`edf_data::Demonstration`] this crate produces), learning, or sampling poses.

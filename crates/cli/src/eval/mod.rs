@@ -2,15 +2,16 @@
 //! evaluator, and write a report.
 //!
 //! Per episode of the eval split ([`episode`]): the scene is built from its spec and observed
-//! as the demonstrations are (`edf_sim::demo::episode_demos`: the nine ceiling cameras cropped
+//! as the demonstrations are (`edf_sim::observe::Observer`: the nine ceiling cameras cropped
 //! to the task's workspace; the grasp cameras around the open gripper for the pick, around the
 //! closed gripper with the held object at its *measured* in-hand pose for the place; the place
 //! scene cloud without the held object). Each stage ([`policy`]) preprocesses and encodes the
 //! clouds with its low-resolution, high-resolution and critic models, runs the annealed
 //! Langevin cascade of `edf-sampler` (low model, then high model), ranks the final samples
-//! with the critic and executes the lowest-energy kept pose with
-//! `edf_sim::eval::Evaluator::evaluate_step_with`. Bowls-on-dishes runs its three steps in
-//! turn, each later step seeing every object where the physics left it.
+//! with the critic and returns the lowest-energy kept pose; `edf_sim::eval::Evaluator::run_episode`
+//! builds the observations and executes the poses ([`policies`] has the policies `--policy`
+//! selects). Bowls-on-dishes runs its three steps in turn, each later step seeing every object
+//! where the physics left it.
 //!
 //! The report ([`report`]): `report.{md,csv,json}` with pick success, place success given
 //! pick, total, each with a 95 % Wilson interval ([`stats`]), per scenario; the failure labels
