@@ -20,9 +20,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use edf_data::{Dataset, StepKind};
+use edf_model::feasibility::{first_feasible, observed_collisions};
 use edf_model::train::evaluate_loss;
 use edf_model::{EdfModel, TrainingExample, preprocess_grasp, preprocess_scene};
 use edf_sampler::{InitialPoses, Piece, Sampler, SamplerConfig, ScoreField, StageSchedule};
+use edf_sim::camera::{CameraRig, RenderConfig};
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, pose7};
@@ -92,6 +94,10 @@ pub struct SelectionArgs {
     /// Seed of the random choice.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Radii (mm, comma-separated) of the observed point-cloud collision check
+    /// (`edf_model::feasibility`) to compare with the static gate.
+    #[arg(long, value_delimiter = ',', default_values_t = [1.5, 3.0, 5.0])]
+    pub radius_mm: Vec<f64>,
 }
 
 /// One model on one demonstration, started at its demonstrated pose.
@@ -354,6 +360,17 @@ pub struct SelectionRow {
     /// Of the medoid of the largest mode (mm): the sample with most others within 1 cm and
     /// 15°, ties broken by the smallest summed distance to them.
     pub medoid_mm: f64,
+    /// The radii of the observed collision check (mm), as `--radius-mm`.
+    pub radius_mm: Vec<f64>,
+    /// Per radius, per sample: grasp points of the re-rendered place observation within the
+    /// radius of the scene cloud at the sample's pose.
+    pub collisions: Vec<Vec<usize>>,
+    /// Per radius: static penetration (mm) of the first collision-free kept sample in critic
+    /// order (else the kept sample with the fewest collisions).
+    pub feasible_kept_mm: Vec<f64>,
+    /// Per radius: the same over every sample (the kept ones in critic order, then the dropped
+    /// ones in sample order).
+    pub feasible_all_mm: Vec<f64>,
 }
 
 /// Distance used to group samples into modes: metres plus radians scaled by 1 cm / 15°.
@@ -395,6 +412,20 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
     })?;
     let ev = Evaluator::new(task, EvalParams::default());
     let gate = EvalParams::default().max_penetration;
+    for r in &args.radius_mm {
+        if !(r.is_finite() && *r > 0.0) {
+            bail!("--radius-mm {r}: each radius must be a positive number of millimetres");
+        }
+    }
+    // The place observation as `edf eval` renders it (noise-free cameras: reproducible).
+    let mut demo = edf_sim::demo::DemoConfig::default();
+    [demo.scene.width, demo.scene.height] = report.settings.camera;
+    [demo.grasp.width, demo.grasp.height] = report.settings.camera;
+    let scene_cfg = RenderConfig {
+        crop: Some(edf_sim::demo::workspace(task)),
+        ..demo.scene.clone()
+    };
+    let rig = CameraRig::ceiling(scene_cfg.width, scene_cfg.height);
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut rows = Vec::new();
     for (sc, episodes) in report.scenarios.iter().zip(&report.episodes) {
@@ -433,6 +464,30 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 .collect();
             let critic_mm = mm[poses.len()];
             let sample_mm = mm[..poses.len()].to_vec();
+            let obj = spec.steps[0].object;
+            let place_scene = rig
+                .scene_cloud(&scene, &scene_cfg, &[obj])
+                .with_context(|| format!("episode {}: rendering the scene", ep.result.index))?;
+            let grasp = edf_sim::demo::grasp_cloud(
+                ev.gripper(),
+                opening,
+                Some((&scene.objects[obj], &pose7::from_vec7(&in_hand))),
+                &demo.grasp,
+            )
+            .with_context(|| format!("episode {}: rendering the grasp", ep.result.index))?;
+            let kept: Vec<usize> = place.kept.iter().map(|k| k.0).collect();
+            let mut all_order = kept.clone();
+            all_order.extend((0..poses.len()).filter(|i| !kept.contains(i)));
+            let mut collisions = Vec::new();
+            let (mut feasible_kept_mm, mut feasible_all_mm) = (Vec::new(), Vec::new());
+            for r in &args.radius_mm {
+                let c = observed_collisions(&place_scene, &grasp, &poses, r * 1e-3)?;
+                let pick =
+                    |order: &[usize]| first_feasible(order, &c).map_or(f64::NAN, |i| sample_mm[i]);
+                feasible_kept_mm.push(pick(&kept));
+                feasible_all_mm.push(pick(&all_order));
+                collisions.push(c);
+            }
             rows.push(SelectionRow {
                 scenario: sc.scenario.clone(),
                 episode: ep.result.index,
@@ -442,6 +497,10 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 random_mm: sample_mm[rng.random_range(0..sample_mm.len())],
                 medoid_mm: sample_mm[medoid_of_largest_mode(&poses)],
                 sample_mm,
+                radius_mm: args.radius_mm.clone(),
+                collisions,
+                feasible_kept_mm,
+                feasible_all_mm,
             });
         }
     }
@@ -477,6 +536,39 @@ fn print_selection(rows: &[SelectionRow]) {
             pass(|r| r.random_mm, set),
             pass(|r| r.medoid_mm, set),
         );
+    }
+    if let Some(first) = rows.first() {
+        println!();
+        println!("observed collision check (first collision-free sample, else fewest collisions):");
+        println!(
+            "| radius mm | set | kept in critic order passes | all samples passes | colliding samples | of them passing |"
+        );
+        println!("|---:|---|---:|---:|---:|---:|");
+        for (k, r) in first.radius_mm.iter().enumerate() {
+            for (name, set) in [("all", &all), ("failed", &failed)] {
+                let colliding: Vec<(usize, f64)> = set
+                    .iter()
+                    .flat_map(|row| {
+                        row.collisions[k]
+                            .iter()
+                            .zip(&row.sample_mm)
+                            .map(|(c, mm)| (*c, *mm))
+                    })
+                    .filter(|(c, _)| *c > 0)
+                    .collect();
+                println!(
+                    "| {r} | {name} | {} | {} | {} | {} |",
+                    set.iter()
+                        .filter(|row| row.feasible_kept_mm[k] <= gate)
+                        .count(),
+                    set.iter()
+                        .filter(|row| row.feasible_all_mm[k] <= gate)
+                        .count(),
+                    colliding.len(),
+                    colliding.iter().filter(|(_, mm)| *mm <= gate).count(),
+                );
+            }
+        }
     }
     println!(
         "median static penetration of all samples: {:.1} mm",

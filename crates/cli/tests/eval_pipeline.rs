@@ -216,6 +216,7 @@ fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     let mut a = quick(run_dir, out);
     a.scripted_pick = true;
     a.no_png = true;
+    a.place_samples = 5;
     run(&a).unwrap();
     let report: Report =
         serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
@@ -227,8 +228,20 @@ fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     // measured in-hand pose and executed.
     assert!(step.outcome.pick_success, "{:?}", step.outcome);
     let place = step.place.as_ref().expect("a place stage");
-    assert_eq!((place.source.as_str(), place.samples.len()), ("policy", 3));
-    assert_eq!(place.chosen, place.samples[place.kept[0].0]);
+    assert_eq!((place.source.as_str(), place.samples.len()), ("policy", 5));
+    // The observed collision check (on by default) counted every sample, and the executed
+    // one is the first kept sample with the fewest collisions.
+    assert_eq!(report.settings.collision_radius_mm, 1.5);
+    assert_eq!(place.collisions.len(), 5);
+    let order: Vec<usize> = place.kept.iter().map(|k| k.0).collect();
+    let expect = edf_model::feasibility::first_feasible(&order, &place.collisions).unwrap();
+    assert_eq!(place.chosen, place.samples[expect]);
+    let chosen_energy = place.kept.iter().find(|k| k.0 == expect).unwrap().1;
+    assert_eq!(place.energy, Some(chosen_energy));
+    assert!(
+        step.pick.collisions.is_empty(),
+        "the pick runs no collision check"
+    );
     assert!(step.in_hand.is_some() && step.grasp_opening.unwrap() > 0.0);
     assert!(step.outcome.place_success.is_some() && step.outcome.final_pose.is_some());
     let bytes = std::fs::read(out.join("default/episode_0000.mcap")).unwrap();
@@ -247,4 +260,22 @@ fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     }
     let md = std::fs::read_to_string(out.join(REPORT_MD)).unwrap();
     assert!(md.contains("scripted oracle"), "{md}");
+    assert!(md.contains("keeps 1.5 mm from"), "{md}");
+
+    // Without the check, the critic's first choice is executed and nothing is counted.
+    let mut off = a.clone();
+    off.collision_radius_mm = 0.0;
+    off.out = Some(out.with_extension("nocheck"));
+    run(&off).unwrap();
+    let report: Report = serde_json::from_slice(
+        &std::fs::read(out.with_extension("nocheck").join(REPORT_JSON)).unwrap(),
+    )
+    .unwrap();
+    let place = report.episodes[0][0].steps[0].place.clone().unwrap();
+    assert!(place.collisions.is_empty());
+    assert_eq!(place.chosen, place.samples[place.kept[0].0]);
+    let mut bad = a;
+    bad.collision_radius_mm = -1.0;
+    let e = run(&bad).unwrap_err().to_string();
+    assert!(e.contains("--collision-radius-mm -1"), "{e}");
 }

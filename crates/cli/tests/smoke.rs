@@ -162,14 +162,28 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
     })
     .expect("one evaluation episode with the oracle's pick");
     let sel = edf_cli::diagnose::selection(&edf_cli::diagnose::SelectionArgs {
-        eval: scripted,
+        eval: scripted.clone(),
         out: None,
         seed: 0,
+        radius_mm: vec![1.5, 5.0],
     })
     .expect("selection on the scripted-pick episode");
     assert_eq!(sel.len(), 1);
     assert_eq!(sel[0].sample_mm.len(), 3);
     assert!(sel[0].passing <= 3 && sel[0].critic_mm >= 0.0);
+    // The re-rendered place observation is the one the evaluation saw: the same collision
+    // counts at the evaluation's radius, and a larger radius never counts fewer.
+    let report: edf_cli::eval::report::Report =
+        serde_json::from_slice(&std::fs::read(scripted.join("report.json")).unwrap()).unwrap();
+    let place = report.episodes[0][0].steps[0].place.clone().unwrap();
+    assert_eq!(sel[0].collisions[0], place.collisions);
+    assert!(
+        sel[0].collisions[0]
+            .iter()
+            .zip(&sel[0].collisions[1])
+            .all(|(a, b)| a <= b)
+    );
+    assert_eq!(sel[0].feasible_kept_mm.len(), 2);
 
     // Training longer continues the run; step counts never shrink.
     let mut longer = args(&out);

@@ -60,6 +60,7 @@
 pub mod config;
 pub mod encoder;
 mod error;
+pub mod feasibility;
 pub mod field;
 mod model;
 pub mod preprocess;

@@ -58,6 +58,10 @@ pub struct StageRecord {
     pub chosen: [f64; 7],
     /// Its critic energy (`None` for a scripted pose).
     pub energy: Option<f64>,
+    /// Per sample (as `samples`): grasp points within the collision radius of the observed
+    /// scene (empty when the stage ran no collision check, and in older reports).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub collisions: Vec<usize>,
     /// Every final sample, in sample order.
     pub samples: Vec<[f64; 7]>,
     /// Indices of the kept samples by ascending energy, with their energies.
@@ -80,7 +84,8 @@ impl StageRecord {
             }
             .to_owned(),
             chosen: pose7::to_vec7(&s.best),
-            energy: s.kept.first().map(|k| k.energy),
+            energy: s.kept.get(s.chosen).map(|k| k.energy),
+            collisions: s.collisions.clone(),
             samples: s
                 .poses
                 .iter()

@@ -63,6 +63,13 @@ pub const DEFAULT_INITIAL_HEIGHT_M: f64 = 0.3;
 /// Default of `--refine-steps` (docs/BENCHMARK.md, "Learned policy").
 pub const DEFAULT_REFINE_STEPS: usize = 0;
 
+/// Default of `--collision-radius-mm`: the place radius of the EDF authors' real-robot
+/// feasibility check (docs/METHOD.md §6).
+pub const DEFAULT_COLLISION_RADIUS_MM: f64 = 1.5;
+
+/// The largest `--collision-radius-mm`.
+pub const MAX_COLLISION_RADIUS_MM: f64 = 50.0;
+
 /// Arguments of `edf eval`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
@@ -121,6 +128,12 @@ pub struct EvalArgs {
     /// Highest-energy samples the critic ranking drops [default: 3; 2 for bottles].
     #[arg(long)]
     pub drop_highest: Option<usize>,
+    /// Radius (mm) of the observed collision check of the place samples: the first kept
+    /// sample, in critic order, whose grasp cloud keeps this far from every point of the
+    /// observed scene cloud is executed (else the one with the fewest points closer). 0
+    /// executes the critic's first choice (docs/BENCHMARK.md, "Learned policy").
+    #[arg(long, default_value_t = DEFAULT_COLLISION_RADIUS_MM)]
+    pub collision_radius_mm: f64,
     /// Record the denoising trajectory every this many Langevin steps (for the MCAP logs).
     #[arg(long, default_value_t = 10)]
     pub record_every: usize,
@@ -166,6 +179,7 @@ impl EvalArgs {
             place_samples: 10,
             drop_lowest: None,
             drop_highest: None,
+            collision_radius_mm: DEFAULT_COLLISION_RADIUS_MM,
             record_every: 10,
             scripted_pick: false,
             resume: false,
@@ -422,7 +436,8 @@ fn previous_episodes(
     if comparable(&prev.settings) != comparable(settings) {
         bail!(
             "--resume: {} was made with other settings (run, schedule, start height, samples, \
-             ranking, seed or cameras differ); choose another --out or run without --resume",
+             ranking, collision check, seed or cameras differ); choose another --out or run \
+             without --resume",
             p.display()
         );
     }
@@ -451,6 +466,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         if n > MAX_SAMPLES {
             bail!("{what} {n}: at most {MAX_SAMPLES} samples per step");
         }
+    }
+    let r = args.collision_radius_mm;
+    if !(r.is_finite() && (0.0..=MAX_COLLISION_RADIUS_MM).contains(&r)) {
+        bail!(
+            "--collision-radius-mm {r}: expected 0 (no check) to {MAX_COLLISION_RADIUS_MM} \
+             millimetres"
+        );
     }
     let (run, out, shipped) = resolve_dirs(args)?;
     let info = run.read_info()?;
@@ -496,6 +518,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         pick_samples: args.pick_samples,
         place_samples: args.place_samples,
         rank,
+        place_collision_radius: (r > 0.0).then_some(r * 1e-3),
     };
     let evaluator = Evaluator::new(task, EvalParams::default());
     // Observed exactly as the run's demonstrations (camera resolution included).
@@ -517,6 +540,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         place_samples: args.place_samples,
         drop_lowest: rank.drop_lowest,
         drop_highest: rank.drop_highest,
+        collision_radius_mm: r,
         seed: args.seed,
         first_episode: args.first_episode,
         episodes: args.episodes,

@@ -1,11 +1,14 @@
 //! The trained policy: preprocess and encode the observation with each model of a stage, run
-//! the low → high-resolution Langevin cascade, and rank the final samples with the critic.
+//! the low → high-resolution Langevin cascade, rank the final samples with the critic, and (for
+//! the place) execute the first ranked sample whose grasp cloud does not collide with the
+//! observed scene cloud (`edf_model::feasibility`).
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use edf_data::PointCloud;
 use edf_lie::Se3;
+use edf_model::feasibility::{first_feasible, observed_collisions};
 use edf_model::{EdfModel, EncodedGrasp, EncodedScene, preprocess_grasp, preprocess_scene};
 use edf_sampler::{RankConfig, RankedPose, Sampler, ScoreField, Trajectory, rank_by_energy};
 use nalgebra::Isometry3;
@@ -39,6 +42,9 @@ pub struct Policy<'a> {
     pub place_samples: usize,
     /// Critic ranking.
     pub rank: RankConfig,
+    /// Radius (metres) of the observed point-cloud collision check of the place samples
+    /// (`None`: execute the critic's first choice).
+    pub place_collision_radius: Option<f64>,
 }
 
 /// The samples of one stage and the chosen pose.
@@ -48,7 +54,13 @@ pub struct StageSample {
     pub poses: Vec<Se3>,
     /// The kept samples by ascending critic energy.
     pub kept: Vec<RankedPose>,
-    /// The chosen TCP pose (lowest kept energy).
+    /// Per sample (as `poses`): grasp points within the collision radius of the observed
+    /// scene; empty when the stage runs no collision check.
+    pub collisions: Vec<usize>,
+    /// Position in `kept` of the executed sample (the first one free of observed collisions,
+    /// else the one with the fewest; the lowest energy without the check).
+    pub chosen: usize,
+    /// The chosen TCP pose.
     pub best: Isometry3<f64>,
     /// The recorded denoising trajectory, if asked for.
     pub trajectory: Option<Trajectory>,
@@ -66,6 +78,8 @@ impl StageSample {
         Self {
             poses: Vec::new(),
             kept: Vec::new(),
+            collisions: Vec::new(),
+            chosen: 0,
             best: pose,
             trajectory: None,
             encode_time: Duration::ZERO,
@@ -121,14 +135,32 @@ impl Policy<'_> {
         let mut critic = models.critic.energy_field(es_c, eg_c, models.critic_t);
         let kept = rank_by_energy(&out.poses, &mut critic, &self.rank)
             .with_context(|| format!("{what}: ranking {n} samples with the critic"))?;
+        if kept.is_empty() {
+            bail!("{what}: the ranking kept no sample");
+        }
+        let (collisions, chosen) = match (stage, self.place_collision_radius) {
+            (Stage::Place, Some(radius)) => {
+                let poses: Vec<Isometry3<f64>> = out.poses.iter().map(Se3::to_isometry).collect();
+                let c = observed_collisions(scene, grasp, &poses, radius).with_context(|| {
+                    format!("{what}: the observed collision check of {n} samples")
+                })?;
+                let order: Vec<usize> = kept.iter().map(|k| k.index).collect();
+                let best = first_feasible(&order, &c).expect("kept is not empty");
+                let chosen = kept
+                    .iter()
+                    .position(|k| k.index == best)
+                    .expect("chosen among the kept");
+                (c, chosen)
+            }
+            _ => (Vec::new(), 0),
+        };
         let rank_time = t3.elapsed();
-        let best = kept
-            .first()
-            .map(|r| r.pose.to_isometry())
-            .with_context(|| format!("{what}: the ranking kept no sample"))?;
+        let best = kept[chosen].pose.to_isometry();
         Ok(StageSample {
             poses: out.poses,
             kept,
+            collisions,
+            chosen,
             best,
             trajectory: out.trajectory,
             encode_time,

@@ -57,6 +57,10 @@ pub struct EvalSettings {
     pub drop_lowest: usize,
     /// Highest-energy samples dropped by the critic ranking.
     pub drop_highest: usize,
+    /// Radius (mm) of the observed collision check of the place samples; 0: none (reports
+    /// written before the check existed).
+    #[serde(default)]
+    pub collision_radius_mm: f64,
     /// Seed of the sampler streams.
     pub seed: u64,
     /// First evaluated episode index.
@@ -201,6 +205,17 @@ impl Report {
             st.threads,
             st.hardware,
         );
+        if st.collision_radius_mm > 0.0 {
+            let _ = writeln!(
+                s,
+                "Place: the first kept sample in critic order whose grasp cloud keeps {} mm from \
+                 the observed scene cloud is executed (else the one with the fewest points \
+                 closer).\n",
+                st.collision_radius_mm
+            );
+        } else {
+            s.push_str("Place: the critic's first choice is executed (no collision check).\n\n");
+        }
         if st.scripted_pick {
             s.push_str(
                 "**The picks are the scripted oracle's** (`--scripted-pick`): this evaluates \
@@ -302,6 +317,7 @@ mod tests {
             place_samples: 10,
             drop_lowest: 2,
             drop_highest: 3,
+            collision_radius_mm: 1.5,
             seed: 0,
             first_episode: 0,
             episodes: 2,
