@@ -55,6 +55,7 @@ fn eval_writes_a_report_that_parses_runs_both_stages_and_refuses_bad_inputs() {
     let run_dir = tmp.path().join("run");
     tiny_run(&run_dir);
     scripted_pick_runs_the_place_stage(&run_dir, &tmp.path().join("scripted"));
+    oracle_policy_is_the_scripted_oracle(&run_dir, &tmp.path().join("oracle"));
     let out = tmp.path().join("report");
     run(&quick(&run_dir, &out)).unwrap();
 
@@ -212,6 +213,42 @@ fn walk(dir: &Path) -> Vec<String> {
 }
 
 /// `--scripted-pick`: the place stage runs from the measured in-hand pose.
+/// `--policy oracle` runs the scripted oracle through the same runner: its verdict is the
+/// oracle episode's, its stages are scripted, and the report says which policy ran.
+fn oracle_policy_is_the_scripted_oracle(run_dir: &Path, out: &Path) {
+    use edf_sim::eval::{EvalParams, Evaluator};
+    use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split};
+    let mut a = quick(run_dir, out);
+    a.policy = edf_cli::eval::policies::PolicyKind::Oracle;
+    run(&a).unwrap();
+    let report: Report =
+        serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap();
+    assert_eq!(report.settings.policy, "oracle");
+    let ep = &report.episodes[0][0];
+    let spec = EpisodeSpec::generate(
+        EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Eval, 0).unwrap(),
+    )
+    .unwrap();
+    let expected = Evaluator::new(Task::MugOnHanger, EvalParams::default())
+        .oracle_episode(&spec, &Default::default())
+        .unwrap();
+    assert_eq!(ep.result.success, expected.place_success());
+    assert_eq!(ep.result.failure.as_deref(), expected.failure_label());
+    let step = &ep.steps[0];
+    assert_eq!(step.pick.source, "scripted");
+    let place = step
+        .place
+        .as_ref()
+        .expect("the oracle's pick holds the mug");
+    assert_eq!(place.source, "scripted");
+    assert_eq!(
+        step.outcome.final_pose,
+        expected.steps[0].place.as_ref().map(|p| p.final_pose)
+    );
+    assert!(out.join("default/episode_0000.mcap").exists());
+    assert!(out.join("default/episode_0000_step_0_place.png").exists());
+}
+
 fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     let mut a = quick(run_dir, out);
     a.scripted_pick = true;
