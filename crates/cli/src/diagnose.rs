@@ -20,7 +20,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use edf_data::{Dataset, StepKind};
-use edf_model::feasibility::{first_feasible, observed_collisions};
+use edf_model::feasibility::{first_feasible, observed_collisions, push_out};
 use edf_model::train::evaluate_loss;
 use edf_model::{EdfModel, TrainingExample, preprocess_grasp, preprocess_scene};
 use edf_sampler::{InitialPoses, Piece, Sampler, SamplerConfig, ScoreField, StageSchedule};
@@ -98,6 +98,10 @@ pub struct SelectionArgs {
     /// (`edf_model::feasibility`) to compare with the static gate.
     #[arg(long, value_delimiter = ',', default_values_t = [1.5, 3.0, 5.0])]
     pub radius_mm: Vec<f64>,
+    /// Also push the first radius' choice out of the observed scene, at most this far (mm;
+    /// `edf eval --push-out-mm`), and gate it; 0: no push-out.
+    #[arg(long, default_value_t = 0.0)]
+    pub push_out_mm: f64,
 }
 
 /// One model on one demonstration, started at its demonstrated pose.
@@ -371,6 +375,11 @@ pub struct SelectionRow {
     /// Per radius: the same over every sample (the kept ones in critic order, then the dropped
     /// ones in sample order).
     pub feasible_all_mm: Vec<f64>,
+    /// With `--push-out-mm`: static penetration (mm) of the first radius' choice after the
+    /// push-out.
+    pub pushed_mm: Option<f64>,
+    /// With `--push-out-mm`: how far the push-out moved it (mm).
+    pub push_shift_mm: Option<f64>,
 }
 
 /// Distance used to group samples into modes: metres plus radians scaled by 1 cm / 15°.
@@ -416,6 +425,13 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
         if !(r.is_finite() && *r > 0.0) {
             bail!("--radius-mm {r}: each radius must be a positive number of millimetres");
         }
+    }
+    let push = args.push_out_mm;
+    if !(push.is_finite() && (0.0..=crate::eval::MAX_PUSH_OUT_MM).contains(&push)) {
+        bail!(
+            "--push-out-mm {push}: expected 0 (none) to {} millimetres",
+            crate::eval::MAX_PUSH_OUT_MM
+        );
     }
     // The place observation as `edf eval` renders it (noise-free cameras: reproducible).
     let mut demo = edf_sim::demo::DemoConfig::default();
@@ -488,6 +504,29 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 feasible_all_mm.push(pick(&all_order));
                 collisions.push(c);
             }
+            // The evaluation's choice (the check at its first radius), pushed out.
+            let pushed = if args.push_out_mm > 0.0 {
+                let c = &collisions[0];
+                let ch = first_feasible(&kept, c).expect("kept samples");
+                let (moved, shift) = push_out(
+                    &place_scene,
+                    &grasp,
+                    &poses[ch],
+                    crate::eval::policy::PUSH_OUT_RADIUS,
+                    crate::eval::policy::PUSH_OUT_STEP,
+                    args.push_out_mm * 1e-3,
+                )?;
+                let mm = ev.static_place_penetration(
+                    &scene,
+                    obj,
+                    &pose7::from_vec7(&in_hand),
+                    opening,
+                    &[moved],
+                )?[0];
+                Some((mm * 1e3, shift * 1e3))
+            } else {
+                None
+            };
             rows.push(SelectionRow {
                 scenario: sc.scenario.clone(),
                 episode: ep.result.index,
@@ -501,6 +540,8 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 collisions,
                 feasible_kept_mm,
                 feasible_all_mm,
+                pushed_mm: pushed.map(|p| p.0),
+                push_shift_mm: pushed.map(|p| p.1),
             });
         }
     }
@@ -568,6 +609,18 @@ fn print_selection(rows: &[SelectionRow]) {
                     colliding.iter().filter(|(_, mm)| *mm <= gate).count(),
                 );
             }
+        }
+    }
+    if rows.iter().all(|r| r.pushed_mm.is_some()) {
+        for (name, set) in [("all", &all), ("failed", &failed)] {
+            println!(
+                "pushed out ({name}): {} of {} pass, median shift {:.1} mm",
+                set.iter()
+                    .filter(|r| r.pushed_mm.unwrap_or(f64::NAN) <= gate)
+                    .count(),
+                set.len(),
+                median(set.iter().filter_map(|r| r.push_shift_mm).collect())
+            );
         }
     }
     println!(

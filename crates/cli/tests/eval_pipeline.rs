@@ -235,7 +235,13 @@ fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     assert_eq!(place.collisions.len(), 5);
     let order: Vec<usize> = place.kept.iter().map(|k| k.0).collect();
     let expect = edf_model::feasibility::first_feasible(&order, &place.collisions).unwrap();
-    assert_eq!(place.chosen, place.samples[expect]);
+    // ... then pushed out of the observed scene by translation alone (15 mm at most).
+    let pushed = place.pushed_m.expect("the push-out is on by default");
+    assert!((0.0..=0.015).contains(&pushed), "{pushed}");
+    let (c, e) = (place.chosen, place.samples[expect]);
+    assert_eq!(c[..4], e[..4], "the push-out keeps the rotation");
+    let d = ((c[4] - e[4]).powi(2) + (c[5] - e[5]).powi(2) + (c[6] - e[6]).powi(2)).sqrt();
+    assert!((d - pushed).abs() < 1e-9, "moved {d}, recorded {pushed}");
     let chosen_energy = place.kept.iter().find(|k| k.0 == expect).unwrap().1;
     assert_eq!(place.energy, Some(chosen_energy));
     assert!(
@@ -265,6 +271,7 @@ fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     // Without the check, the critic's first choice is executed and nothing is counted.
     let mut off = a.clone();
     off.collision_radius_mm = 0.0;
+    off.push_out_mm = 0.0;
     off.out = Some(out.with_extension("nocheck"));
     run(&off).unwrap();
     let report: Report = serde_json::from_slice(
@@ -272,10 +279,14 @@ fn scripted_pick_runs_the_place_stage(run_dir: &Path, out: &Path) {
     )
     .unwrap();
     let place = report.episodes[0][0].steps[0].place.clone().unwrap();
-    assert!(place.collisions.is_empty());
+    assert!(place.collisions.is_empty() && place.pushed_m.is_none());
     assert_eq!(place.chosen, place.samples[place.kept[0].0]);
     let mut bad = a;
     bad.collision_radius_mm = -1.0;
     let e = run(&bad).unwrap_err().to_string();
     assert!(e.contains("--collision-radius-mm -1"), "{e}");
+    bad.collision_radius_mm = 1.5;
+    bad.push_out_mm = 51.0;
+    let e = run(&bad).unwrap_err().to_string();
+    assert!(e.contains("--push-out-mm 51"), "{e}");
 }

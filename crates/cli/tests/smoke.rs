@@ -166,6 +166,7 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
         out: None,
         seed: 0,
         radius_mm: vec![1.5, 5.0],
+        push_out_mm: 10.0,
     })
     .expect("selection on the scripted-pick episode");
     assert_eq!(sel.len(), 1);
@@ -184,6 +185,7 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
             .all(|(a, b)| a <= b)
     );
     assert_eq!(sel[0].feasible_kept_mm.len(), 2);
+    assert!(sel[0].push_shift_mm.unwrap() <= 10.0 && sel[0].pushed_mm.unwrap() >= 0.0);
 
     // Training longer continues the run; step counts never shrink.
     let mut longer = args(&out);

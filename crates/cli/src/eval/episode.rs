@@ -62,6 +62,9 @@ pub struct StageRecord {
     /// scene (empty when the stage ran no collision check, and in older reports).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub collisions: Vec<usize>,
+    /// How far the push-out moved the chosen sample to `chosen` (m; absent without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pushed_m: Option<f64>,
     /// Every final sample, in sample order.
     pub samples: Vec<[f64; 7]>,
     /// Indices of the kept samples by ascending energy, with their energies.
@@ -86,6 +89,7 @@ impl StageRecord {
             chosen: pose7::to_vec7(&s.best),
             energy: s.kept.get(s.chosen).map(|k| k.energy),
             collisions: s.collisions.clone(),
+            pushed_m: s.pushed,
             samples: s
                 .poses
                 .iter()

@@ -67,6 +67,12 @@ pub const DEFAULT_REFINE_STEPS: usize = 0;
 /// feasibility check (docs/METHOD.md §6).
 pub const DEFAULT_COLLISION_RADIUS_MM: f64 = 1.5;
 
+/// Default of `--push-out-mm`.
+pub const DEFAULT_PUSH_OUT_MM: f64 = 15.0;
+
+/// The largest `--push-out-mm`.
+pub const MAX_PUSH_OUT_MM: f64 = 50.0;
+
 /// The largest `--collision-radius-mm`.
 pub const MAX_COLLISION_RADIUS_MM: f64 = 50.0;
 
@@ -134,6 +140,11 @@ pub struct EvalArgs {
     /// executes the critic's first choice (docs/BENCHMARK.md, "Learned policy").
     #[arg(long, default_value_t = DEFAULT_COLLISION_RADIUS_MM)]
     pub collision_radius_mm: f64,
+    /// Push the chosen place pose out of the observed scene cloud by translation, at most
+    /// this far (mm): while grasp points come within 3 mm of scene points, step 0.5 mm along
+    /// their summed repulsion. 0: no push-out.
+    #[arg(long, default_value_t = DEFAULT_PUSH_OUT_MM)]
+    pub push_out_mm: f64,
     /// Record the denoising trajectory every this many Langevin steps (for the MCAP logs).
     #[arg(long, default_value_t = 10)]
     pub record_every: usize,
@@ -180,6 +191,7 @@ impl EvalArgs {
             drop_lowest: None,
             drop_highest: None,
             collision_radius_mm: DEFAULT_COLLISION_RADIUS_MM,
+            push_out_mm: DEFAULT_PUSH_OUT_MM,
             record_every: 10,
             scripted_pick: false,
             resume: false,
@@ -474,6 +486,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
              millimetres"
         );
     }
+    let push = args.push_out_mm;
+    if !(push.is_finite() && (0.0..=MAX_PUSH_OUT_MM).contains(&push)) {
+        bail!("--push-out-mm {push}: expected 0 (no push-out) to {MAX_PUSH_OUT_MM} millimetres");
+    }
     let (run, out, shipped) = resolve_dirs(args)?;
     let info = run.read_info()?;
     if let Some(t) = args.task
@@ -519,6 +535,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         place_samples: args.place_samples,
         rank,
         place_collision_radius: (r > 0.0).then_some(r * 1e-3),
+        place_push_out: (push > 0.0).then_some(push * 1e-3),
     };
     let evaluator = Evaluator::new(task, EvalParams::default());
     // Observed exactly as the run's demonstrations (camera resolution included).
@@ -541,6 +558,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         drop_lowest: rank.drop_lowest,
         drop_highest: rank.drop_highest,
         collision_radius_mm: r,
+        push_out_mm: push,
         seed: args.seed,
         first_episode: args.first_episode,
         episodes: args.episodes,

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use edf_data::PointCloud;
 use edf_lie::Se3;
-use edf_model::feasibility::{first_feasible, observed_collisions};
+use edf_model::feasibility::{first_feasible, observed_collisions, push_out};
 use edf_model::{EdfModel, EncodedGrasp, EncodedScene, preprocess_grasp, preprocess_scene};
 use edf_sampler::{RankConfig, RankedPose, Sampler, ScoreField, Trajectory, rank_by_energy};
 use nalgebra::Isometry3;
@@ -45,7 +45,16 @@ pub struct Policy<'a> {
     /// Radius (metres) of the observed point-cloud collision check of the place samples
     /// (`None`: execute the critic's first choice).
     pub place_collision_radius: Option<f64>,
+    /// Push the chosen place pose out of the observed scene by translation
+    /// (`edf_model::feasibility::push_out`), at most this far (metres); `None`: no push.
+    pub place_push_out: Option<f64>,
 }
+
+/// Repulsion radius of the place push-out: grasp points closer than this to the observed
+/// scene push (metres).
+pub const PUSH_OUT_RADIUS: f64 = 3e-3;
+/// Step of the place push-out (metres).
+pub const PUSH_OUT_STEP: f64 = 0.5e-3;
 
 /// The samples of one stage and the chosen pose.
 #[derive(Debug, Clone)]
@@ -60,8 +69,10 @@ pub struct StageSample {
     /// Position in `kept` of the executed sample (the first one free of observed collisions,
     /// else the one with the fewest; the lowest energy without the check).
     pub chosen: usize,
-    /// The chosen TCP pose.
+    /// The chosen TCP pose (after the push-out, if any).
     pub best: Isometry3<f64>,
+    /// How far the push-out moved the chosen sample (metres; `None`: no push-out).
+    pub pushed: Option<f64>,
     /// The recorded denoising trajectory, if asked for.
     pub trajectory: Option<Trajectory>,
     /// Preprocessing and encoding time.
@@ -81,6 +92,7 @@ impl StageSample {
             collisions: Vec::new(),
             chosen: 0,
             best: pose,
+            pushed: None,
             trajectory: None,
             encode_time: Duration::ZERO,
             sample_time: Duration::ZERO,
@@ -154,13 +166,28 @@ impl Policy<'_> {
             }
             _ => (Vec::new(), 0),
         };
+        let mut best = kept[chosen].pose.to_isometry();
+        let mut pushed = None;
+        if let (Stage::Place, Some(max_shift)) = (stage, self.place_push_out) {
+            let (moved, shift) = push_out(
+                scene,
+                grasp,
+                &best,
+                PUSH_OUT_RADIUS,
+                PUSH_OUT_STEP,
+                max_shift,
+            )
+            .with_context(|| format!("{what}: pushing the chosen sample out of the scene"))?;
+            best = moved;
+            pushed = Some(shift);
+        }
         let rank_time = t3.elapsed();
-        let best = kept[chosen].pose.to_isometry();
         Ok(StageSample {
             poses: out.poses,
             kept,
             collisions,
             chosen,
+            pushed,
             best,
             trajectory: out.trajectory,
             encode_time,

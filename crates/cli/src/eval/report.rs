@@ -61,6 +61,9 @@ pub struct EvalSettings {
     /// written before the check existed).
     #[serde(default)]
     pub collision_radius_mm: f64,
+    /// The largest push-out of the chosen place pose (mm); 0: none.
+    #[serde(default)]
+    pub push_out_mm: f64,
     /// Seed of the sampler streams.
     pub seed: u64,
     /// First evaluated episode index.
@@ -216,6 +219,14 @@ impl Report {
         } else {
             s.push_str("Place: the critic's first choice is executed (no collision check).\n\n");
         }
+        if st.push_out_mm > 0.0 {
+            let _ = writeln!(
+                s,
+                "The chosen place pose is then pushed out of the observed scene cloud by \
+                 translation, at most {} mm.\n",
+                st.push_out_mm
+            );
+        }
         if st.scripted_pick {
             s.push_str(
                 "**The picks are the scripted oracle's** (`--scripted-pick`): this evaluates \
@@ -318,6 +329,7 @@ mod tests {
             drop_lowest: 2,
             drop_highest: 3,
             collision_radius_mm: 1.5,
+            push_out_mm: 0.0,
             seed: 0,
             first_episode: 0,
             episodes: 2,
