@@ -1,5 +1,7 @@
-//! Overfit check (long; `EDF_LONG_TESTS=1`): after training on one demonstration, the predicted
-//! score at poses perturbed from the demonstrated pose points back towards it.
+//! Overfit check (long, ignored by default: `cargo test -p edf-model --test overfit -- --ignored`;
+//! `EDF_OVERFIT_STEPS` sets the training steps, default 600): after training on one
+//! demonstration, the predicted score at poses perturbed from the demonstrated pose points back
+//! towards it.
 
 mod common;
 
@@ -11,11 +13,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 #[test]
+#[ignore = "long: run with cargo test -- --ignored (600 training steps of a score model)"]
 fn overfit_score_points_back_to_the_demonstration() {
-    if std::env::var("EDF_LONG_TESTS").map_or(true, |v| v != "1") {
-        eprintln!("skipped: set EDF_LONG_TESTS=1");
-        return;
-    }
     let scene = common::random_cloud(160, 10.0, 1);
     let g = common::random_cloud(40, 2.0, 2);
     let grasp = Cloud::try_new(

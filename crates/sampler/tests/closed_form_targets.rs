@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{kernel_m, long_tests, mean_errors, pose, run_single, translation_moments};
+use common::{kernel_m, mean_errors, pose, run_single, translation_moments};
 use edf_lie::Se3;
 use edf_sampler::closed_form::{Component, DiffusedMixture};
 use edf_sampler::{InitialPoses, Piece, SamplerConfig, StageSchedule, TranslationPrior};
@@ -75,10 +75,8 @@ fn two_mode_mixture_recovers_weights_and_means() {
 }
 
 #[test]
+#[ignore = "long: run with cargo test -- --ignored (three seeds of 4000 samples)"]
 fn two_mode_mixture_recovers_weights_and_means_long() {
-    if !long_tests() {
-        return;
-    }
     for seed in [1, 2, 3] {
         check_two_modes(4000, 300, 900, seed);
     }

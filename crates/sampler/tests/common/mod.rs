@@ -18,11 +18,6 @@ pub fn pose(axis: [f64; 3], angle: f64, p: [f64; 3]) -> Se3 {
     )
 }
 
-/// Whether the long versions of the statistical tests run (`EDF_LONG_TESTS=1`).
-pub fn long_tests() -> bool {
-    std::env::var("EDF_LONG_TESTS").is_ok_and(|v| v == "1")
-}
-
 /// Errors of the sample mean about a reference pose `mu`: the norm of the mean translation
 /// offset (m) and the norm of the mean rotation offset `mean_i log(μ_Rᵀ R_i)` (rad).
 pub fn mean_errors(samples: &[Se3], mu: &Se3) -> (f64, f64) {
