@@ -31,6 +31,9 @@ pub const TABLE_SIZE: [f64; 3] = [1.2, 0.8, 0.05];
 pub const FLOOR_Z: f64 = -0.75;
 /// First evaluation seed; demonstration seeds are below it.
 pub const EVAL_SEED_OFFSET: u64 = 10_000;
+/// The largest evaluation index: its seed `EVAL_SEED_OFFSET + index` is `u64::MAX` (a larger
+/// index would wrap around into the demonstration seeds).
+pub const MAX_EVAL_INDEX: u64 = u64::MAX - EVAL_SEED_OFFSET;
 /// Table colour (wood brown).
 pub const TABLE_COLOR: [f32; 3] = [0.55, 0.4, 0.25];
 /// Pedestal colour.
@@ -57,6 +60,9 @@ pub enum SpecError {
     /// A demonstration index that would reach into the evaluation seeds.
     #[error("demonstration index {0} is out of range (expected < {EVAL_SEED_OFFSET})")]
     DemoIndexOutOfRange(u64),
+    /// An evaluation index whose seed would wrap around into the demonstration seeds.
+    #[error("evaluation index {0} is out of range (expected at most {MAX_EVAL_INDEX})")]
+    EvalIndexOutOfRange(u64),
     /// The placement sampler found no collision-free layout.
     #[error("no collision-free layout for {0} after {1} attempts")]
     NoLayout(String, usize),
@@ -221,8 +227,9 @@ impl FromStr for Split {
     }
 }
 
-/// The identity of an episode.
+/// The identity of an episode. Built by [`EpisodeId::try_new`], also when deserialized.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "EpisodeIdFields")]
 pub struct EpisodeId {
     /// Task.
     pub task: Task,
@@ -234,11 +241,34 @@ pub struct EpisodeId {
     pub index: u64,
 }
 
+fn eval_seed(index: u64) -> u64 {
+    EVAL_SEED_OFFSET
+        .checked_add(index)
+        .expect("an evaluation index at most MAX_EVAL_INDEX (EpisodeId::try_new)")
+}
+
+/// The serialized form of an [`EpisodeId`], checked by [`EpisodeId::try_new`] when read.
+#[derive(Deserialize)]
+struct EpisodeIdFields {
+    task: Task,
+    scenario: Scenario,
+    split: Split,
+    index: u64,
+}
+
+impl TryFrom<EpisodeIdFields> for EpisodeId {
+    type Error = SpecError;
+    fn try_from(f: EpisodeIdFields) -> Result<Self, SpecError> {
+        EpisodeId::try_new(f.task, f.scenario, f.split, f.index)
+    }
+}
+
 impl EpisodeId {
     /// A validated episode id.
     ///
     /// # Errors
-    /// [`SpecError::DemoIndexOutOfRange`] for a demonstration index ≥ 10 000.
+    /// [`SpecError::DemoIndexOutOfRange`] for a demonstration index ≥ 10 000,
+    /// [`SpecError::EvalIndexOutOfRange`] for an evaluation index above [`MAX_EVAL_INDEX`].
     pub fn try_new(
         task: Task,
         scenario: Scenario,
@@ -247,6 +277,9 @@ impl EpisodeId {
     ) -> Result<Self, SpecError> {
         if split == Split::Demo && index >= EVAL_SEED_OFFSET {
             return Err(SpecError::DemoIndexOutOfRange(index));
+        }
+        if split == Split::Eval && index > MAX_EVAL_INDEX {
+            return Err(SpecError::EvalIndexOutOfRange(index));
         }
         Ok(Self {
             task,
@@ -257,10 +290,14 @@ impl EpisodeId {
     }
 
     /// The ChaCha seed of this episode (demo: `index`, eval: `10 000 + index`).
+    ///
+    /// # Panics
+    /// For an id built by hand with an evaluation index above [`MAX_EVAL_INDEX`] (never one of
+    /// [`EpisodeId::try_new`]), rather than wrap into the demonstration seeds.
     pub fn seed(&self) -> u64 {
         match self.split {
             Split::Demo => self.index,
-            Split::Eval => EVAL_SEED_OFFSET + self.index,
+            Split::Eval => eval_seed(self.index),
         }
     }
 
@@ -276,7 +313,7 @@ impl EpisodeId {
     fn instance_seed(&self) -> u64 {
         match self.split {
             Split::Demo => self.instance(),
-            Split::Eval => EVAL_SEED_OFFSET + self.instance(),
+            Split::Eval => eval_seed(self.instance()),
         }
     }
 

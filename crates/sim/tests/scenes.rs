@@ -10,7 +10,9 @@ use edf_sim::objects::hanger::HangerParams;
 use edf_sim::objects::mug::MugParams;
 use edf_sim::objects::shelf::ShelfParams;
 use edf_sim::scene::Scene;
-use edf_sim::spec::{BodyKind, EpisodeId, EpisodeSpec, ObjectKind, Role, Scenario, Split, Task};
+use edf_sim::spec::{
+    BodyKind, EpisodeId, EpisodeSpec, MAX_EVAL_INDEX, ObjectKind, Role, Scenario, Split, Task,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -76,6 +78,39 @@ fn different_indices_differ_and_demo_pairs_share_instances() {
 #[test]
 fn demo_and_eval_seeds_never_overlap() {
     assert!(EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Demo, 10_000).is_err());
+    // The last evaluation index has seed u64::MAX; the next would wrap into the demo seeds.
+    let last = EpisodeId::try_new(
+        Task::MugOnHanger,
+        Scenario::Default,
+        Split::Eval,
+        MAX_EVAL_INDEX,
+    )
+    .unwrap();
+    assert_eq!(last.seed(), u64::MAX);
+    for index in [MAX_EVAL_INDEX + 1, u64::MAX] {
+        let e = EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Eval, index)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&index.to_string()) && e.contains("out of range"),
+            "{e}"
+        );
+    }
+    // A serialized id is checked the same way when it is read.
+    for (split, index) in [("demo", 10_000u64), ("eval", u64::MAX)] {
+        let json = format!(
+            r#"{{"task":"mug-on-hanger","scenario":"default","split":"{split}","index":{index}}}"#
+        );
+        let e = serde_json::from_str::<EpisodeId>(&json)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("out of range"), "{split} {index}: {e}");
+    }
+    let ok = r#"{"task":"mug-on-hanger","scenario":"default","split":"eval","index":3}"#;
+    assert_eq!(
+        serde_json::from_str::<EpisodeId>(ok).unwrap(),
+        EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Eval, 3).unwrap()
+    );
     let demo: Vec<u64> = (0..10_000)
         .step_by(97)
         .map(|i| {
