@@ -45,8 +45,9 @@ pub mod replay;
 mod world;
 
 pub use calibrate::{
-    CalibrationReport, ControlKind, ControlResult, ScenarioStats, calibrate_scenario,
-    filter_scripted_step, negative_controls,
+    CalibrationReport, CalibrationSettings, ControlKind, ControlResult, EpisodeSummary,
+    PartialCell, ScenarioStats, calibrate_episodes, calibrate_scenario, filter_scripted_step,
+    negative_controls,
 };
 pub use episode::{
     EpisodeOutcome, Evaluator, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,

@@ -1,5 +1,9 @@
 //! Oracle calibration, negative controls, and the filter that keeps only scripted
 //! demonstrations the evaluator accepts (docs/BENCHMARK_DESIGN.md §3.5, §3.7).
+//!
+//! A [`CalibrationReport`] can be built incrementally and resumed: it records the run's
+//! [`CalibrationSettings`], the finished cells (task × scenario), the [`EpisodeSummary`] of
+//! every finished episode of the cell in progress, and the finished negative controls.
 
 use super::EvalError;
 use super::episode::{EpisodeOutcome, Evaluator, StepOutcome};
@@ -8,7 +12,9 @@ use crate::demo::{DemoNoise, ScriptedStep, script_step};
 use crate::geometry::{Part, min_z, pose};
 use crate::objects::Semantics;
 use crate::scene::Scene;
-use crate::spec::{EpisodeId, EpisodeSpec, ObjectKind, Scenario, Split, Task};
+use crate::spec::{
+    EpisodeId, EpisodeSpec, MAX_EVAL_INDEX, ObjectKind, Scenario, SpecError, Split, Task,
+};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha12Rng;
@@ -34,7 +40,8 @@ pub struct ScenarioStats {
     pub zdrop: usize,
     /// First failure label → count.
     pub labels: BTreeMap<String, usize>,
-    /// Median in-hand slip over successful picks (m).
+    /// Median in-hand slip over successful picks (m); NaN without one (`null` in JSON).
+    #[serde(deserialize_with = "nan_if_null")]
     pub median_slip: f64,
     /// Steps whose pick was attempted (over all episodes; a failed step ends its episode).
     #[serde(default)]
@@ -45,6 +52,14 @@ pub struct ScenarioStats {
     /// Steps whose pick and place succeeded.
     #[serde(default)]
     pub step_places: usize,
+    /// The failed episodes: index and first failure label, by index.
+    #[serde(default)]
+    pub failed: Vec<(u64, String)>,
+}
+
+/// `null` (how JSON writes NaN) as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 impl ScenarioStats {
@@ -68,34 +83,325 @@ impl ScenarioStats {
     pub fn step_place_rate(&self) -> f64 {
         self.step_places as f64 / self.step_picks.max(1) as f64
     }
+
+    /// The counts of one cell from its episodes' summaries (in index order).
+    pub fn from_summaries(task: Task, scenario: Scenario, episodes: &[EpisodeSummary]) -> Self {
+        let mut labels = BTreeMap::new();
+        let mut failed = Vec::new();
+        for e in episodes {
+            if let Some(l) = &e.failure {
+                *labels.entry(l.clone()).or_insert(0) += 1;
+                failed.push((e.index, l.clone()));
+            }
+        }
+        let mut slips: Vec<f64> = episodes.iter().flat_map(|e| e.slips.clone()).collect();
+        slips.sort_by(f64::total_cmp);
+        let count = |f: fn(&EpisodeSummary) -> bool| episodes.iter().filter(|e| f(e)).count();
+        Self {
+            task,
+            scenario,
+            episodes: episodes.len(),
+            picks: count(|e| e.pick),
+            places: count(|e| e.place),
+            zdrop: count(|e| e.zdrop),
+            labels,
+            median_slip: slips.get(slips.len() / 2).copied().unwrap_or(f64::NAN),
+            step_attempts: episodes.iter().map(|e| e.steps).sum(),
+            step_picks: episodes.iter().map(|e| e.step_picks).sum(),
+            step_places: episodes.iter().map(|e| e.step_places).sum(),
+            failed,
+        }
+    }
 }
 
-/// The calibration of several task × scenario pairs.
+/// What one oracle episode contributes to its cell's [`ScenarioStats`]; a partial report keeps
+/// these for the episodes of the cell in progress, so a resumed run counts exactly what an
+/// uninterrupted one does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeSummary {
+    /// Evaluation episode index.
+    pub index: u64,
+    /// Every pick succeeded.
+    pub pick: bool,
+    /// Every step succeeded.
+    pub place: bool,
+    /// The legacy z-drop test accepts every step.
+    pub zdrop: bool,
+    /// The first failure label, if any.
+    pub failure: Option<String>,
+    /// Steps attempted.
+    pub steps: usize,
+    /// Steps whose pick succeeded.
+    pub step_picks: usize,
+    /// Steps whose pick and place succeeded.
+    pub step_places: usize,
+    /// In-hand slip (m) of each successful pick.
+    pub slips: Vec<f64>,
+}
+
+impl EpisodeSummary {
+    /// The summary of an oracle episode.
+    pub fn of(o: &EpisodeOutcome) -> Self {
+        Self {
+            index: o.index,
+            pick: o.pick_success(),
+            place: o.place_success(),
+            zdrop: o.zdrop_success(),
+            failure: o.failure_label().map(str::to_owned),
+            steps: o.steps.len(),
+            step_picks: o.steps.iter().filter(|s| s.pick.success()).count(),
+            step_places: o.steps.iter().filter(|s| s.success()).count(),
+            slips: o
+                .steps
+                .iter()
+                .filter(|s| s.pick.success())
+                .map(|s| s.pick.slip_translation)
+                .collect(),
+        }
+    }
+}
+
+/// What a calibration run was asked for; a run resumes a report only with the same settings
+/// (and the same evaluator parameters and oracle noise).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationSettings {
+    /// First evaluation episode of every cell.
+    pub first: u64,
+    /// Episodes per cell.
+    pub episodes: u64,
+    /// Trials per negative control (0: none).
+    pub controls: usize,
+    /// Tasks, in run order.
+    pub tasks: Vec<Task>,
+    /// Scenarios of each task, in run order.
+    pub scenarios: Vec<Scenario>,
+}
+
+impl CalibrationSettings {
+    /// The cells (task × scenario) in run order: tasks outer, scenarios inner.
+    pub fn cells(&self) -> Vec<(Task, Scenario)> {
+        self.tasks
+            .iter()
+            .flat_map(|&t| self.scenarios.iter().map(move |&s| (t, s)))
+            .collect()
+    }
+}
+
+/// The finished episodes of the cell in progress.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartialCell {
+    /// Task.
+    pub task: Task,
+    /// Scenario.
+    pub scenario: Scenario,
+    /// One summary per finished episode, from the run's first episode on, in index order.
+    pub episodes: Vec<EpisodeSummary>,
+}
+
+/// The calibration of several task × scenario pairs, complete or in progress.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationReport {
     /// The evaluator's parameters.
     pub params: super::EvalParams,
     /// Oracle pose noise (m, rad).
     pub noise: [f64; 2],
-    /// One entry per task × scenario.
+    /// What the run was asked for (absent in reports written before runs could resume).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settings: Option<CalibrationSettings>,
+    /// One entry per finished task × scenario, in run order.
     pub scenarios: Vec<ScenarioStats>,
-    /// Negative controls.
+    /// The cell in progress, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub partial: Option<PartialCell>,
+    /// Finished negative controls, in [`ControlKind::ALL`] order.
     pub controls: Vec<ControlResult>,
+    /// Every cell and control of the settings is in the report.
+    #[serde(default = "finished")]
+    pub complete: bool,
+}
+
+/// Reports from before resumable runs were written only once finished.
+fn finished() -> bool {
+    true
+}
+
+impl CalibrationReport {
+    /// The empty report of a run asked for with `settings`, `params` and `noise` (m, rad).
+    pub fn new(settings: CalibrationSettings, params: super::EvalParams, noise: [f64; 2]) -> Self {
+        Self {
+            params,
+            noise,
+            settings: Some(settings),
+            scenarios: Vec::new(),
+            partial: None,
+            controls: Vec::new(),
+            complete: false,
+        }
+    }
+
+    /// Checks that `self`, a report read back from disk, can be continued by the run whose
+    /// empty report is `asked` ([`CalibrationReport::new`]).
+    ///
+    /// # Errors
+    /// A message naming the first command-line setting that differs (`--episodes`, `--first`,
+    /// `--controls`, `--tasks`, `--scenarios`, `--param NAME`, `--noise`) with both values, or
+    /// what is inconsistent in the report.
+    pub fn check_resumable(&self, asked: &CalibrationReport) -> Result<(), String> {
+        let (Some(have), Some(want)) = (&self.settings, &asked.settings) else {
+            return Err(
+                "the report records no run settings (written before runs could \
+                        resume), so it cannot be continued"
+                    .into(),
+            );
+        };
+        let names = |v: &[Task]| v.iter().map(|t| t.name()).collect::<Vec<_>>().join(",");
+        let scen = |v: &[Scenario]| v.iter().map(|s| s.name()).collect::<Vec<_>>().join(",");
+        let differ = |flag: &str, was: String, now: String| {
+            Err(format!(
+                "the report was made with {flag}{was}, this run asks for {flag}{now}"
+            ))
+        };
+        if have.episodes != want.episodes {
+            return differ(
+                "--episodes ",
+                have.episodes.to_string(),
+                want.episodes.to_string(),
+            );
+        }
+        if have.first != want.first {
+            return differ("--first ", have.first.to_string(), want.first.to_string());
+        }
+        if have.controls != want.controls {
+            return differ(
+                "--controls ",
+                have.controls.to_string(),
+                want.controls.to_string(),
+            );
+        }
+        if have.tasks != want.tasks {
+            return differ("--tasks ", names(&have.tasks), names(&want.tasks));
+        }
+        if have.scenarios != want.scenarios {
+            return differ("--scenarios ", scen(&have.scenarios), scen(&want.scenarios));
+        }
+        let to_map = |p: &super::EvalParams| match serde_json::to_value(p) {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => serde_json::Map::new(),
+        };
+        let (hp, wp) = (to_map(&self.params), to_map(&asked.params));
+        for (k, v) in &wp {
+            let was = hp
+                .get(k)
+                .map_or_else(|| "(absent)".to_owned(), ToString::to_string);
+            if hp.get(k) != Some(v) {
+                return differ(&format!("--param {k}="), was, v.to_string());
+            }
+        }
+        if let Some(k) = hp.keys().find(|k| !wp.contains_key(*k)) {
+            return Err(format!(
+                "the report has an evaluator parameter {k} this build does not know"
+            ));
+        }
+        if self.noise != asked.noise {
+            // As `--noise MM,DEG` takes it, rounded to a micrometre and a millidegree.
+            let short = |v: f64| {
+                let t = format!("{v:.3}");
+                t.trim_end_matches('0').trim_end_matches('.').to_owned()
+            };
+            let mm_deg =
+                |n: [f64; 2]| format!("{},{}", short(1e3 * n[0]), short(n[1].to_degrees()));
+            return differ("--noise ", mm_deg(self.noise), mm_deg(asked.noise));
+        }
+        // The finished cells are the first cells of the run, in order; the partial one is next.
+        let cells = want.cells();
+        if self.scenarios.len() > cells.len() {
+            return Err(format!(
+                "the report holds {} cells, the run has {}",
+                self.scenarios.len(),
+                cells.len()
+            ));
+        }
+        for (s, &(t, c)) in self.scenarios.iter().zip(&cells) {
+            if (s.task, s.scenario) != (t, c) || s.episodes as u64 != want.episodes {
+                return Err(format!(
+                    "its cell {} {} ({} episodes) is not the run's cell {t} {c} ({} episodes)",
+                    s.task, s.scenario, s.episodes, want.episodes
+                ));
+            }
+        }
+        if let Some(p) = &self.partial {
+            match cells.get(self.scenarios.len()) {
+                Some(&(t, c)) if (p.task, p.scenario) == (t, c) => {}
+                _ => {
+                    return Err(format!(
+                        "its cell in progress {} {} is not the run's next cell",
+                        p.task, p.scenario
+                    ));
+                }
+            }
+            let indices_ok = p.episodes.len() as u64 <= want.episodes
+                && p.episodes
+                    .iter()
+                    .zip(want.first..)
+                    .all(|(e, i)| e.index == i);
+            if !indices_ok {
+                return Err(format!(
+                    "its cell in progress {} {} does not hold episodes {}, {}, … in order",
+                    p.task,
+                    p.scenario,
+                    want.first,
+                    want.first + 1
+                ));
+            }
+        }
+        let n_controls = if want.controls > 0 {
+            ControlKind::ALL.len()
+        } else {
+            0
+        };
+        let controls_ok = self.controls.len() <= n_controls
+            && self
+                .controls
+                .iter()
+                .zip(ControlKind::ALL)
+                .all(|(c, k)| c.kind == k);
+        if !controls_ok || (!self.controls.is_empty() && self.scenarios.len() < cells.len()) {
+            return Err("its negative controls are not the run's first ones in order".into());
+        }
+        Ok(())
+    }
+}
+
+/// `first..first + n` when its last index is a valid evaluation index.
+fn eval_range(first: u64, n: u64) -> Result<std::ops::Range<u64>, EvalError> {
+    if n == 0 {
+        return Ok(first..first);
+    }
+    match first.checked_add(n - 1) {
+        Some(last) if last <= MAX_EVAL_INDEX => Ok(first..last + 1),
+        _ => Err(
+            crate::demo::DemoGenError::from(SpecError::EvalIndexOutOfRange(
+                first.saturating_add(n - 1),
+            ))
+            .into(),
+        ),
+    }
 }
 
 /// Runs the scripted oracle on evaluation episodes `first..first + n` of one scenario, in
-/// parallel over episodes (rayon; each episode is single-threaded and deterministic).
+/// parallel over episodes (rayon; each episode is single-threaded and deterministic), and
+/// returns their outcomes in index order.
 ///
 /// # Errors
-/// The first [`EvalError`] of any episode.
-pub fn calibrate_scenario(
+/// An out-of-range episode index, or the first [`EvalError`] of any episode.
+pub fn calibrate_episodes(
     ev: &Evaluator,
     scenario: Scenario,
     first: u64,
     n: u64,
     noise: &DemoNoise,
-) -> Result<(ScenarioStats, Vec<EpisodeOutcome>), EvalError> {
-    let outcomes: Vec<EpisodeOutcome> = (first..first + n)
+) -> Result<Vec<EpisodeOutcome>, EvalError> {
+    eval_range(first, n)?
         .into_par_iter()
         .map(|i| {
             let id = EpisodeId::try_new(ev.task(), scenario, Split::Eval, i)
@@ -103,41 +409,24 @@ pub fn calibrate_scenario(
             let spec = EpisodeSpec::generate(id).map_err(crate::demo::DemoGenError::from)?;
             ev.oracle_episode(&spec, noise)
         })
-        .collect::<Result<_, _>>()?;
-    let mut labels = BTreeMap::new();
-    let mut slips = Vec::new();
-    for o in &outcomes {
-        if let Some(l) = o.failure_label() {
-            *labels.entry(l.to_owned()).or_insert(0) += 1;
-        }
-        for s in &o.steps {
-            if s.pick.success() {
-                slips.push(s.pick.slip_translation);
-            }
-        }
-    }
-    slips.sort_by(f64::total_cmp);
-    let stats = ScenarioStats {
-        task: ev.task(),
-        scenario,
-        episodes: outcomes.len(),
-        picks: outcomes.iter().filter(|o| o.pick_success()).count(),
-        places: outcomes.iter().filter(|o| o.place_success()).count(),
-        zdrop: outcomes.iter().filter(|o| o.zdrop_success()).count(),
-        labels,
-        median_slip: slips.get(slips.len() / 2).copied().unwrap_or(f64::NAN),
-        step_attempts: outcomes.iter().map(|o| o.steps.len()).sum(),
-        step_picks: outcomes
-            .iter()
-            .flat_map(|o| &o.steps)
-            .filter(|s| s.pick.success())
-            .count(),
-        step_places: outcomes
-            .iter()
-            .flat_map(|o| &o.steps)
-            .filter(|s| s.success())
-            .count(),
-    };
+        .collect()
+}
+
+/// Runs the scripted oracle on evaluation episodes `first..first + n` of one scenario
+/// ([`calibrate_episodes`]) and counts them ([`ScenarioStats::from_summaries`]).
+///
+/// # Errors
+/// An out-of-range episode index, or the first [`EvalError`] of any episode.
+pub fn calibrate_scenario(
+    ev: &Evaluator,
+    scenario: Scenario,
+    first: u64,
+    n: u64,
+    noise: &DemoNoise,
+) -> Result<(ScenarioStats, Vec<EpisodeOutcome>), EvalError> {
+    let outcomes = calibrate_episodes(ev, scenario, first, n, noise)?;
+    let summaries: Vec<EpisodeSummary> = outcomes.iter().map(EpisodeSummary::of).collect();
+    let stats = ScenarioStats::from_summaries(ev.task(), scenario, &summaries);
     Ok((stats, outcomes))
 }
 
@@ -295,9 +584,11 @@ pub fn negative_controls(
             let ev = Evaluator::new(kind.task(), params.clone());
             // Chunks of `trials` episodes until enough fit the control (or 4 chunks).
             let mut runs: Vec<Trial> = Vec::new();
+            let per = trials as u64;
+            eval_range(0, per.saturating_mul(4))?;
             for chunk in 0..4u64 {
-                let lo = chunk * trials as u64;
-                let got: Vec<Option<Trial>> = (lo..lo + trials as u64)
+                let lo = chunk * per;
+                let got: Vec<Option<Trial>> = (lo..lo + per)
                     .into_par_iter()
                     .map(|i| control_trial(&ev, kind, i, noise))
                     .collect::<Result<_, _>>()?;
