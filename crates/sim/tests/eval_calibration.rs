@@ -1,5 +1,6 @@
 //! The small, default-suite version of the calibration: a few oracle episodes per task and
-//! every negative control (the full run is `edf-calibrate`, docs/BENCHMARK.md).
+//! every negative control (the full run is `edf-calibrate`, docs/BENCHMARK.md); and, ignored
+//! by default, the oracle's calibration targets on 100 episodes per task × scenario.
 
 use edf_sim::eval::{ControlKind, EvalParams, Evaluator, calibrate_scenario, negative_controls};
 use edf_sim::spec::{Scenario, Task};
@@ -106,4 +107,46 @@ fn the_demo_filter_returns_an_accepted_step() {
         .evaluate_step(&spec, &scene, 0, &step.pick_tcp, &step.place_tcp, None)
         .unwrap();
     assert_eq!(again, outcome);
+}
+
+/// The oracle's calibration targets (docs/BENCHMARK.md, "Calibration"; BENCHMARK_DESIGN.md
+/// §3.7): in every task × scenario, at least 97 % of the episodes pick and at least 95 % of the
+/// picked ones place, over evaluation episodes 0–99 with the frozen parameters and the default
+/// oracle noise. `EDF_CALIBRATION_EPISODES=N` runs N episodes per cell instead (a quick check of
+/// the test itself; the targets are only meaningful at 100).
+#[test]
+#[ignore = "long: run with cargo test --release -- --ignored (1500 oracle episodes)"]
+fn the_oracle_meets_its_calibration_targets() {
+    let n: u64 = std::env::var("EDF_CALIBRATION_EPISODES").map_or(100, |s| {
+        s.parse()
+            .expect("EDF_CALIBRATION_EPISODES: a number of episodes")
+    });
+    assert!(n > 0, "EDF_CALIBRATION_EPISODES=0 checks nothing");
+    let mut below = Vec::new();
+    for task in Task::ALL {
+        let ev = Evaluator::new(task, EvalParams::default());
+        for scenario in Scenario::ALL {
+            let (s, _) = calibrate_scenario(&ev, scenario, 0, n, &Default::default()).unwrap();
+            let line = format!(
+                "{task} {scenario}: pick {}/{} ({:.1} %), place | pick {}/{} ({:.1} %), failed {:?}",
+                s.picks,
+                s.episodes,
+                100.0 * s.pick_rate(),
+                s.places,
+                s.picks,
+                100.0 * s.place_rate(),
+                s.failed
+            );
+            eprintln!("{line}");
+            // In integers: picks / episodes >= 97 %, places / picks >= 95 %.
+            if 100 * s.picks < 97 * s.episodes || 100 * s.places < 95 * s.picks {
+                below.push(line);
+            }
+        }
+    }
+    assert!(
+        below.is_empty(),
+        "below the targets (pick >= 97 %, place | pick >= 95 %):\n{}",
+        below.join("\n")
+    );
 }
