@@ -33,12 +33,13 @@ impl Cloud {
                 positions.len()
             )));
         }
-        if let Some(i) = positions
-            .iter()
-            .chain(colors.iter())
-            .position(|p| p.iter().any(|c| !c.is_finite()))
-        {
-            return Err(input(format!("entry {i} is not finite")));
+        for (name, rows) in [("position", &positions), ("colour", &colors)] {
+            if let Some(i) = rows.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+                return Err(input(format!(
+                    "{name} of point {i} is not finite ({:?})",
+                    rows[i]
+                )));
+            }
         }
         Ok(Self { positions, colors })
     }

@@ -71,6 +71,51 @@ fn preprocessing_crops_voxelizes_and_scales() {
     );
 }
 
+#[test]
+fn the_model_cloud_refuses_empty_mismatched_and_non_finite_input() {
+    let err = |p: Vec<[f64; 3]>, c: Vec<[f64; 3]>| {
+        Cloud::try_new("scene cloud", p, c).unwrap_err().to_string()
+    };
+    let e = err(Vec::new(), Vec::new());
+    assert!(e.contains("scene cloud") && e.contains("no points"), "{e}");
+    let e = err(vec![[0.0; 3]; 2], vec![[0.5; 3]]);
+    assert!(e.contains("1 colours for 2 points"), "{e}");
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let e = err(vec![[0.0; 3], [0.0, bad, 1.0]], vec![[0.5; 3]; 2]);
+        assert!(
+            e.contains("scene cloud") && e.contains("position of point 1 is not finite"),
+            "{e}"
+        );
+        let e = err(vec![[0.0; 3]; 3], vec![[0.5; 3], [0.5; 3], [bad, 0.5, 0.5]]);
+        assert!(e.contains("colour of point 2 is not finite"), "{e}");
+    }
+    // A filter that keeps nothing is refused the same way, naming the new cloud.
+    let c = Cloud::try_new("scene cloud", vec![[0.0; 3]], vec![[0.5; 3]]).unwrap();
+    let e = c
+        .filtered("cropped cloud", |_| false)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cropped cloud") && e.contains("no points"),
+        "{e}"
+    );
+    // A scale that overflows f64 is caught when the scaled cloud is built.
+    let cloud =
+        PointCloud::try_new(vec![Point3::new(1.0f32, 0.0, 0.0)], vec![[0.5; 3]], None).unwrap();
+    let cfg = PreprocessConfig {
+        scene_crop_m: None,
+        voxel_size_m: None,
+        unit_per_metre: f64::MAX,
+    };
+    preprocess_scene(&cloud, &cfg).unwrap();
+    let cfg = PreprocessConfig {
+        unit_per_metre: f64::INFINITY,
+        ..cfg
+    };
+    let e = preprocess_scene(&cloud, &cfg).unwrap_err().to_string();
+    assert!(e.contains("position of point 0 is not finite"), "{e}");
+}
+
 fn model() -> EdfModel {
     let vars = SeededVarMap::new(2);
     EdfModel::new(
