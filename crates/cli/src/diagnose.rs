@@ -119,6 +119,13 @@ pub struct RecallRow {
 /// # Errors
 /// As the diagnosis run.
 pub fn run(args: &DiagnoseArgs) -> Result<()> {
+    let out = match &args.what {
+        Diagnosis::Recall(a) => &a.out,
+        Diagnosis::Selection(a) => &a.out,
+    };
+    if let Some(out) = out {
+        crate::run::refuse_protected("--out", out)?;
+    }
     match &args.what {
         Diagnosis::Recall(a) => {
             let rows = recall(a)?;
@@ -245,6 +252,20 @@ pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
     }
     let run = RunDir::new(&args.run);
     let info = run.read_info()?;
+    let limit = edf_sim::spec::EVAL_SEED_OFFSET;
+    let Some(held_end) = info
+        .demos
+        .checked_add(args.held_out)
+        .filter(|&end| end <= limit)
+    else {
+        bail!(
+            "--held-out {}: the run has {} demonstrations and demonstration indices end below \
+             {limit}, so at most {}",
+            args.held_out,
+            info.demos,
+            limit.saturating_sub(info.demos)
+        );
+    };
     // A shipped checkpoint has no dataset: its demonstrations are generated again, as
     // `edf train` generated them (the same seeds; identical while the oracle is unchanged).
     let train = if run.dataset_path().exists() {
@@ -258,7 +279,7 @@ pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
         );
         crate::train::generate_dataset(&info, true)?
     };
-    let held: Dataset = generate_episodes(&info, info.demos..info.demos + args.held_out, true)
+    let held: Dataset = generate_episodes(&info, info.demos..held_end, true)
         .context("generating the held-out demonstrations")?;
     let mut rows = Vec::new();
     for stage in Stage::ALL {

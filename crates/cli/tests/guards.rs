@@ -234,6 +234,49 @@ fn train_and_eval_refuse_fixtures_and_out_of_range_arguments() {
 }
 
 #[test]
+fn diagnose_refuses_fixtures_and_too_many_held_out_demonstrations() {
+    use edf_cli::diagnose::{DiagnoseArgs, Diagnosis, RecallArgs, SelectionArgs, run};
+    let tmp = tempfile::tempdir().unwrap();
+    let (fixtures, link) = fixtures_link(tmp.path());
+    let run_dir = tmp.path().join("run");
+    finished_run(&run_dir);
+    let recall = |out: Option<PathBuf>, held_out: u64| DiagnoseArgs {
+        what: Diagnosis::Recall(RecallArgs {
+            run: run_dir.clone(),
+            held_out,
+            steps: 1,
+            dtau: 0.02,
+            only: vec!["pick-low".into()],
+            out,
+            seed: 0,
+        }),
+    };
+    let e = format!(
+        "{:#}",
+        run(&recall(Some(link.join("recall.json")), 0)).unwrap_err()
+    );
+    assert!(e.contains("--out") && e.contains("fixtures"), "{e}");
+    let selection = DiagnoseArgs {
+        what: Diagnosis::Selection(SelectionArgs {
+            eval: tmp.path().join("no-report"),
+            out: Some(link.join("selection.json")),
+            seed: 0,
+        }),
+    };
+    let e = format!("{:#}", run(&selection).unwrap_err());
+    assert!(e.contains("--out") && e.contains("fixtures"), "{e}");
+    assert_eq!(std::fs::read_dir(&fixtures).unwrap().count(), 0);
+    // The run has 1 demonstration: demonstration indices 1..=9999 are left for held-out ones.
+    for held_out in [10_000, u64::MAX] {
+        let e = format!("{:#}", run(&recall(None, held_out)).unwrap_err());
+        assert!(
+            e.contains(&format!("--held-out {held_out}")) && e.contains("at most 9999"),
+            "{e}"
+        );
+    }
+}
+
+#[test]
 fn eval_keeps_an_existing_report_unless_forced() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join("run");
