@@ -194,14 +194,19 @@ fn train_and_eval_refuse_fixtures_and_out_of_range_arguments() {
     assert!(e.contains("--out") && e.contains("fixtures"), "{e}");
     assert_eq!(std::fs::read_dir(&fixtures).unwrap().count(), 0);
     let out = tmp.path().join("report");
+    // The last index past u64, past 2^32 - 1 (the 32-bit stream of episode_rng), and an
+    // episode count whose product with the 5 scenarios of `all` passes u64.
     for (first, n) in [
         (u64::MAX, 2),
         (u64::MAX - 5, 10),
         ((1 << 32) - 1, 2),
         (1 << 32, 1),
+        (0, u64::MAX),
+        (0, u64::MAX / 4),
     ] {
         let mut a = quick(&run_dir, &out);
         (a.first_episode, a.episodes) = (first, n);
+        a.scenario = "all".into();
         let e = format!("{:#}", eval(&a).unwrap_err());
         assert!(
             e.contains(&format!("--first-episode {first} --episodes {n}")) && e.contains("2^32"),
