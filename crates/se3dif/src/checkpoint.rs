@@ -1,5 +1,7 @@
 //! Checkpoints: a directory with `config.json` (the [`Se3DifConfig`]) and `model.safetensors`
-//! (every parameter by its path), both written atomically (temporary file + rename).
+//! (every parameter by its path), both written atomically and durably (temporary file, fsync,
+//! rename, fsync of the directory; this crate does not depend on `edf-data`, whose `atomic`
+//! writer the rest of the workspace uses).
 
 use std::path::{Path, PathBuf};
 
@@ -28,13 +30,35 @@ fn tmp_name(path: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
+/// Syncs the temporary file `tmp` and renames it onto `path`.
+fn commit(tmp: &Path, path: &Path) -> Result<()> {
+    std::fs::File::open(tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(io(tmp))?;
+    std::fs::rename(tmp, path).map_err(io(path))
+}
+
+/// Makes the renames in `dir` durable (file systems that cannot sync a directory are accepted:
+/// the files themselves are synced).
+fn sync_dir(dir: &Path) -> Result<()> {
+    match std::fs::File::open(dir).and_then(|d| d.sync_all()) {
+        Err(e)
+            if e.kind() != std::io::ErrorKind::InvalidInput
+                && e.kind() != std::io::ErrorKind::Unsupported =>
+        {
+            Err(io(dir)(e))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Writes `cfg` and the parameters of `store` to `dir` (created if missing).
 pub fn save(dir: &Path, cfg: &Se3DifConfig, store: &ParamStore) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let tpath = dir.join(TENSORS_FILE);
     let ttmp = tmp_name(&tpath);
     candle_core::safetensors::save(&store.tensors(), &ttmp)?;
-    std::fs::rename(&ttmp, &tpath).map_err(io(&tpath))?;
+    commit(&ttmp, &tpath)?;
     let cpath = dir.join(CONFIG_FILE);
     let ctmp = tmp_name(&cpath);
     let json = serde_json::to_string_pretty(cfg).map_err(|source| Se3DifError::Json {
@@ -42,8 +66,8 @@ pub fn save(dir: &Path, cfg: &Se3DifConfig, store: &ParamStore) -> Result<()> {
         source,
     })?;
     std::fs::write(&ctmp, json).map_err(io(&ctmp))?;
-    std::fs::rename(&ctmp, &cpath).map_err(io(&cpath))?;
-    Ok(())
+    commit(&ctmp, &cpath)?;
+    sync_dir(dir)
 }
 
 /// Reads a checkpoint written by [`save`], building the model in `dtype`.
