@@ -194,14 +194,19 @@ fn train_and_eval_refuse_fixtures_and_out_of_range_arguments() {
     assert!(e.contains("--out") && e.contains("fixtures"), "{e}");
     assert_eq!(std::fs::read_dir(&fixtures).unwrap().count(), 0);
     let out = tmp.path().join("report");
+    // The last index past u64, past 2^32 - 1 (the 32-bit stream of episode_rng), and an
+    // episode count whose product with the 5 scenarios of `all` passes u64.
     for (first, n) in [
         (u64::MAX, 2),
         (u64::MAX - 5, 10),
         ((1 << 32) - 1, 2),
         (1 << 32, 1),
+        (0, u64::MAX),
+        (0, u64::MAX / 4),
     ] {
         let mut a = quick(&run_dir, &out);
         (a.first_episode, a.episodes) = (first, n);
+        a.scenario = "all".into();
         let e = format!("{:#}", eval(&a).unwrap_err());
         assert!(
             e.contains(&format!("--first-episode {first} --episodes {n}")) && e.contains("2^32"),
@@ -231,6 +236,49 @@ fn train_and_eval_refuse_fixtures_and_out_of_range_arguments() {
     std::fs::write(big.join("run.json"), j.to_string()).unwrap();
     let e = format!("{:#}", eval(&quick(&big, &out)).unwrap_err());
     assert!(e.contains("run.json") && e.contains("camera"), "{e}");
+}
+
+#[test]
+fn diagnose_refuses_fixtures_and_too_many_held_out_demonstrations() {
+    use edf_cli::diagnose::{DiagnoseArgs, Diagnosis, RecallArgs, SelectionArgs, run};
+    let tmp = tempfile::tempdir().unwrap();
+    let (fixtures, link) = fixtures_link(tmp.path());
+    let run_dir = tmp.path().join("run");
+    finished_run(&run_dir);
+    let recall = |out: Option<PathBuf>, held_out: u64| DiagnoseArgs {
+        what: Diagnosis::Recall(RecallArgs {
+            run: run_dir.clone(),
+            held_out,
+            steps: 1,
+            dtau: 0.02,
+            only: vec!["pick-low".into()],
+            out,
+            seed: 0,
+        }),
+    };
+    let e = format!(
+        "{:#}",
+        run(&recall(Some(link.join("recall.json")), 0)).unwrap_err()
+    );
+    assert!(e.contains("--out") && e.contains("fixtures"), "{e}");
+    let selection = DiagnoseArgs {
+        what: Diagnosis::Selection(SelectionArgs {
+            eval: tmp.path().join("no-report"),
+            out: Some(link.join("selection.json")),
+            seed: 0,
+        }),
+    };
+    let e = format!("{:#}", run(&selection).unwrap_err());
+    assert!(e.contains("--out") && e.contains("fixtures"), "{e}");
+    assert_eq!(std::fs::read_dir(&fixtures).unwrap().count(), 0);
+    // The run has 1 demonstration: demonstration indices 1..=9999 are left for held-out ones.
+    for held_out in [10_000, u64::MAX] {
+        let e = format!("{:#}", run(&recall(None, held_out)).unwrap_err());
+        assert!(
+            e.contains(&format!("--held-out {held_out}")) && e.contains("at most 9999"),
+            "{e}"
+        );
+    }
 }
 
 #[test]
