@@ -266,6 +266,8 @@ fn diagnose_refuses_fixtures_and_too_many_held_out_demonstrations() {
             eval: tmp.path().join("no-report"),
             out: Some(link.join("selection.json")),
             seed: 0,
+            radius_mm: vec![1.5],
+            push_out_mm: 0.0,
         }),
     };
     let e = format!("{:#}", run(&selection).unwrap_err());
