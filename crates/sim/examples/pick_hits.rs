@@ -9,7 +9,6 @@
 
 mod common;
 
-use edf_sim::collide::StaticWorld;
 use edf_sim::demo::{APPROACH, PLACE_TRIES, PoseNoise, plan_grasp, plan_place};
 use edf_sim::geometry::Part;
 use edf_sim::gripper::Gripper;
@@ -29,7 +28,7 @@ fn main() {
     let g = Gripper::franka();
     let step = spec.steps[0];
     let obj = &scene.objects[step.object];
-    let world = StaticWorld::new(&scene, &[]).expect("world");
+    let world = scene.static_world(&[]).expect("world");
     let mut rng = spec.id.pose_rng();
     rng.set_word_pos(1 << 40);
     let up = obj.pose.rotation.inverse() * Vector3::z();
@@ -72,7 +71,7 @@ fn main() {
         free += 1;
         let tcp_obj = tcp.inverse() * obj.pose;
         let obj_tcp = tcp_obj.inverse();
-        let others = StaticWorld::new(&scene, &[step.object]).expect("world");
+        let others = scene.static_world(&[step.object]).expect("world");
         for _ in 0..PLACE_TRIES {
             let (_, placed) =
                 plan_place(&obj.kind, &scene.objects[step.target], &obj_tcp, &mut rng)

@@ -9,7 +9,6 @@
 
 mod common;
 
-use edf_sim::collide::StaticWorld;
 use edf_sim::demo::{DemoNoise, script_step};
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::geometry::Part;
@@ -65,7 +64,7 @@ fn main() {
         );
         if k == want {
             let obj = s.step.object;
-            let others = StaticWorld::new(&scene, &[obj]).expect("world");
+            let others = scene.static_world(&[obj]).expect("world");
             let name = |i: Option<usize>| {
                 i.map_or("nothing".to_owned(), |i| scene.objects[i].name.clone())
             };
@@ -119,7 +118,7 @@ fn main() {
                 for (o, p) in sc.objects.iter_mut().zip(&f.objects) {
                     o.pose = *p;
                 }
-                let world = StaticWorld::new(&sc, &[]).expect("world");
+                let world = sc.static_world(&[]).expect("world");
                 let hits = |fi: &edf_sim::gripper::Finger, pose: &Isometry3<f64>| {
                     name(
                         world

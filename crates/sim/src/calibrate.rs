@@ -6,7 +6,6 @@
 //! [`CalibrationSettings`], the finished cells (task × scenario), the [`EpisodeSummary`] of
 //! every finished episode of the cell in progress, and the finished negative controls.
 
-use crate::collide::StaticWorld;
 use crate::demo::{DemoGenError, DemoNoise, script_step};
 use crate::eval::{EpisodeOutcome, EvalParams, Evaluator, StepOutcome};
 use crate::geometry::{Part, min_z, pose};
@@ -735,7 +734,7 @@ fn object_control_pose(
         }
         _ => return None,
     };
-    let world = StaticWorld::new(scene, &[obj]).ok()?;
+    let world = scene.static_world(&[obj]).ok()?;
     for k in 0..7 {
         let lift = pose(
             UnitQuaternion::identity(),

@@ -1,14 +1,22 @@
 //! Static interference tests (parry `intersection_test`) between a set of parts and the
 //! scene: used by the scripted oracle to discard poses where the gripper or the held object
-//! would sit inside something. This is a geometric pre-filter, not the physics evaluator.
+//! would sit inside something. This is a geometric pre-filter, not the physics evaluator. It
+//! knows parts only, not scenes, so the world description (`spec`, which tests hangers with it)
+//! stays below the built scene.
 
 use crate::convert::{self, ConvertError};
 use crate::geometry::Part;
-use crate::scene::Scene;
 use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::Pose;
 use parry3d::query;
 use parry3d::shape::SharedShape;
+
+/// One part of a [`StaticWorld`]: its object index, parry pose and shape, and world AABB.
+fn entry(i: usize, p: &Part) -> Result<(usize, Pose, SharedShape, Aabb), ConvertError> {
+    let (pose, shape) = convert::part(p)?;
+    let aabb = shape.compute_aabb(&pose);
+    Ok((i, pose, shape, aabb))
+}
 
 /// Collision parts of a scene in world coordinates, as parry shapes with their AABBs.
 pub struct StaticWorld {
@@ -16,26 +24,19 @@ pub struct StaticWorld {
 }
 
 impl StaticWorld {
-    /// Collision parts of every object except `exclude` and visual-only ones.
+    /// Parts (world frame), each reported by [`Self::first_hit`] as the object index it comes
+    /// with ([`Scene::static_world`](crate::scene::Scene::static_world) builds one from a
+    /// scene).
     ///
     /// # Errors
     /// [`ConvertError`] for a part parry cannot represent.
-    pub fn new(scene: &Scene, exclude: &[usize]) -> Result<Self, ConvertError> {
-        let mut shapes = Vec::new();
-        for (i, o) in scene.objects.iter().enumerate() {
-            if exclude.contains(&i) || o.visual_only {
-                continue;
-            }
-            for p in &o.geometry.collision {
-                let world = Part {
-                    shape: p.shape.clone(),
-                    pose: o.pose * p.pose,
-                };
-                let (pose, shape) = convert::part(&world)?;
-                let aabb = shape.compute_aabb(&pose);
-                shapes.push((i, pose, shape, aabb));
-            }
-        }
+    pub fn from_indexed_parts(
+        parts: impl IntoIterator<Item = (usize, Part)>,
+    ) -> Result<Self, ConvertError> {
+        let shapes = parts
+            .into_iter()
+            .map(|(i, p)| entry(i, &p))
+            .collect::<Result<_, ConvertError>>()?;
         Ok(Self { shapes })
     }
 
@@ -46,11 +47,7 @@ impl StaticWorld {
     pub fn from_parts(parts: &[Part]) -> Result<Self, ConvertError> {
         let shapes = parts
             .iter()
-            .map(|p| {
-                let (pose, shape) = convert::part(p)?;
-                let aabb = shape.compute_aabb(&pose);
-                Ok((0, pose, shape, aabb))
-            })
+            .map(|p| entry(0, p))
             .collect::<Result<_, ConvertError>>()?;
         Ok(Self { shapes })
     }

@@ -38,7 +38,6 @@
 //! demonstration in the rapier evaluator and keeping only successes comes with issue 6.
 
 use crate::camera::{CameraError, RenderConfig};
-use crate::collide::StaticWorld;
 use crate::convert::ConvertError;
 use crate::eval::{
     Decision, EpisodeOutcome, Evaluator, Policy, PolicyError, RunOptions, StepOutcome, Trace,
@@ -761,8 +760,8 @@ pub fn script_step(
         step: step_index,
         what,
     };
-    let everything = StaticWorld::new(scene, &[])?;
-    let others = StaticWorld::new(scene, &[step.object])?;
+    let everything = scene.static_world(&[])?;
+    let others = scene.static_world(&[step.object])?;
     let open = gripper.max_opening();
     let back = Isometry3::from_parts(
         Translation3::new(0.0, 0.0, -APPROACH),

@@ -4,7 +4,9 @@
 //! per object, the body type, the collision parts (object frame), the render parts and the
 //! semantic geometry.
 
-use crate::geometry::RenderPart;
+use crate::collide::StaticWorld;
+use crate::convert::ConvertError;
+use crate::geometry::{Part, RenderPart};
 use crate::objects::{ObjectGeometry, Semantics};
 use crate::spec::{BodyKind, EpisodeSpec, ObjectKind, Role};
 use nalgebra::Isometry3;
@@ -43,6 +45,31 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// The collision parts of every object except `exclude` and the visual-only ones, in world
+    /// coordinates, for the oracle's static interference tests.
+    ///
+    /// # Errors
+    /// [`ConvertError`] for a part parry cannot represent.
+    pub fn static_world(&self, exclude: &[usize]) -> Result<StaticWorld, ConvertError> {
+        StaticWorld::from_indexed_parts(
+            self.objects
+                .iter()
+                .enumerate()
+                .filter(|(i, o)| !exclude.contains(i) && !o.visual_only)
+                .flat_map(|(i, o)| {
+                    o.geometry.collision.iter().map(move |p| {
+                        (
+                            i,
+                            Part {
+                                shape: p.shape.clone(),
+                                pose: o.pose * p.pose,
+                            },
+                        )
+                    })
+                }),
+        )
+    }
+
     /// Builds the geometry of every object of `spec`.
     pub fn build(spec: &EpisodeSpec) -> Self {
         let objects = spec

@@ -229,7 +229,7 @@ fn dynamic_objects_are_convex_compounds_resting_on_the_table() {
                 }
             }
             // Every collision part converts to a parry shape (what the evaluator builds).
-            edf_sim::collide::StaticWorld::new(&scene, &[]).unwrap();
+            scene.static_world(&[]).unwrap();
         }
     }
 }
