@@ -46,8 +46,7 @@ fn main() {
             let id = EpisodeId::try_new(task, Scenario::Default, Split::Demo, i).expect("id");
             let spec = EpisodeSpec::generate(id).expect("spec");
             let scene = Scene::build(&spec);
-            let mut rng = spec.id.pose_rng();
-            rng.set_word_pos(1 << 40);
+            let mut rng = spec.id.oracle_rng();
             let r = filter_scripted_step(&ev, &spec, &scene, 0, &noise, &mut rng, 100)
                 .expect("evaluator");
             (i, r)

@@ -30,8 +30,7 @@ fn main() {
         let spec = EpisodeSpec::generate(EpisodeId::try_new(task, sc, Split::Eval, i).expect("id"))
             .expect("spec");
         let scene = Scene::build(&spec);
-        let mut rng = spec.id.pose_rng();
-        rng.set_word_pos(1 << 40);
+        let mut rng = spec.id.oracle_rng();
         let s = match script_step(
             &spec,
             &scene,

@@ -30,8 +30,7 @@ fn main() {
     let step = spec.steps[0];
     let obj = &scene.objects[step.object];
     let world = StaticWorld::new(&scene, &[]).expect("world");
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let up = obj.pose.rotation.inverse() * Vector3::z();
     println!(
         "object {} up (object frame) ({:.2},{:.2},{:.2}), origin z {:.1} mm, {:?}",

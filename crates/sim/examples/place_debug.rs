@@ -27,8 +27,7 @@ fn main() {
     let spec = EpisodeSpec::generate(EpisodeId::try_new(task, sc, Split::Eval, ep).expect("id"))
         .expect("spec");
     let mut scene = Scene::build(&spec);
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let g = ev.gripper();
     for k in 0..=want.min(spec.steps.len() - 1) {
         let s = match script_step(&spec, &scene, k, g, &DemoNoise::default(), &mut rng) {

@@ -31,8 +31,7 @@ fn main() -> Result<()> {
     let spec = EpisodeSpec::generate(id)?;
     let scene = Scene::build(&spec);
     let gripper = Gripper::franka();
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let step = script_step(&spec, &scene, 0, &gripper, &DemoNoise::default(), &mut rng)?;
     let mut parts: Vec<_> = gripper
         .render_parts(step.closed_opening)

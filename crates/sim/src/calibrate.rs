@@ -594,8 +594,7 @@ fn control_trial(
     let (obj, target) = (step.object, step.target);
     let o = &scene.objects[obj];
     let t = &scene.objects[target];
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let step_outcome = |out: StepOutcome| {
         let label = out.pick.failure.map(|f| f.label()).or_else(|| {
             out.place

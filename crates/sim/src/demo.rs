@@ -196,13 +196,11 @@ impl<R: Rng> ScriptedOracle<R> {
 }
 
 impl ScriptedOracle<rand_chacha::ChaCha12Rng> {
-    /// The oracle of episode `spec`: its stream is the episode's pose stream past the draws
-    /// that laid out the scene (word position 2⁴⁰), as the demonstrations and the calibration
-    /// draw it.
+    /// The oracle of episode `spec`: its stream is the episode's oracle stream
+    /// ([`EpisodeId::oracle_rng`](crate::spec::EpisodeId::oracle_rng)), as the demonstrations
+    /// and the calibration draw it.
     pub fn for_episode(spec: &EpisodeSpec, noise: DemoNoise) -> Self {
-        let mut rng = spec.id.pose_rng();
-        rng.set_word_pos(1 << 40);
-        Self::new(noise, rng)
+        Self::new(noise, spec.id.oracle_rng())
     }
 }
 
@@ -935,10 +933,7 @@ pub fn episode_demos(
     cfg: &DemoConfig,
 ) -> Result<Vec<Demonstration>, DemoGenError> {
     let mut scene = Scene::build(spec);
-    let mut rng = spec.id.pose_rng();
-    // Skip the draws that laid out the scene: a separate, fixed stream offset keeps the
-    // oracle's choices independent of the layout sampler.
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let observer = Observer::new(spec.id.task, &cfg.scene, &cfg.grasp);
     let evaluator = match &cfg.filter {
         DemoFilter::Geometric => None,

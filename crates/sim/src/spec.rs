@@ -334,7 +334,24 @@ impl EpisodeId {
         rng.set_stream(10 * self.task.id() + self.scenario.id());
         rng
     }
+
+    /// The scripted oracle's random stream: [`Self::pose_rng`] moved to word position
+    /// [`ORACLE_WORD_POS`].
+    ///
+    /// The scene layout draws from the start of the pose stream; starting the oracle's
+    /// choices (grasp and placement modes, demonstration noise) at a fixed, far offset keeps
+    /// them independent of how many draws the layout sampler made, so the demonstrations, the
+    /// calibration and the evaluator's oracle policy all see the same oracle for an episode.
+    pub fn oracle_rng(&self) -> ChaCha12Rng {
+        let mut rng = self.pose_rng();
+        rng.set_word_pos(ORACLE_WORD_POS);
+        rng
+    }
 }
+
+/// Word position of the oracle's draws in an episode's pose stream ([`EpisodeId::oracle_rng`]):
+/// 2⁴⁰ 32-bit words, far past anything the scene layout draws.
+pub const ORACLE_WORD_POS: u128 = 1 << 40;
 
 /// Serde helpers: poses as `(qw, qx, qy, qz, x, y, z)` with `qw ≥ 0`.
 pub mod pose7 {

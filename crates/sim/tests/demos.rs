@@ -228,8 +228,7 @@ fn closed_opening_is_the_contact_width_across_the_pads() {
     ] {
         let spec = spec(task, Scenario::Default, Split::Demo, index);
         let scene = Scene::build(&spec);
-        let mut rng = spec.id.pose_rng();
-        rng.set_word_pos(1 << 40);
+        let mut rng = spec.id.oracle_rng();
         let s = script_step(&spec, &scene, 0, &gripper, &DemoNoise::default(), &mut rng).unwrap();
         let o = closed_opening(&gripper, &scene.objects[s.step.object], &s.tcp_obj).unwrap();
         // Flat 21 × 54 mm pads close to the widest cut of the collision hull across the

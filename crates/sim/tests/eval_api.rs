@@ -177,8 +177,7 @@ fn static_place_penetration_separates_the_oracle_from_the_control() {
     for index in 0..3 {
         let s = spec(task, index);
         let scene = Scene::build(&s);
-        let mut rng = s.id.pose_rng();
-        rng.set_word_pos(1 << 40);
+        let mut rng = s.id.oracle_rng();
         let exact = DemoNoise::same(PoseNoise {
             translation: 0.0,
             rotation: 0.0,

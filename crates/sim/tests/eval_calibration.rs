@@ -88,8 +88,7 @@ fn the_demo_filter_returns_an_accepted_step() {
             .unwrap();
     let scene = Scene::build(&spec);
     let ev = Evaluator::new(task, EvalParams::default());
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let (step, outcome, tries) = edf_sim::demo::filter_scripted_step(
         &ev,
         &spec,

@@ -16,8 +16,7 @@ fn replay_holds_every_recorded_pose_and_the_cloud() {
             .unwrap();
     let scene = Scene::build(&spec);
     let ev = Evaluator::new(task, EvalParams::default());
-    let mut rng = spec.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = spec.id.oracle_rng();
     let s = script_step(
         &spec,
         &scene,

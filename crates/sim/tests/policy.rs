@@ -114,8 +114,7 @@ fn a_policy_error_is_an_error_and_no_pose_an_outcome() {
     let ev = Evaluator::new(task, EvalParams::default());
     let observer = Observer::demonstrations(task);
     // The oracle's pick holds the mug, so the place is asked for and fails.
-    let mut rng = s.id.pose_rng();
-    rng.set_word_pos(1 << 40);
+    let mut rng = s.id.oracle_rng();
     let planned =
         edf_sim::demo::script_step(&s, &scene, 0, ev.gripper(), &DemoNoise::default(), &mut rng)
             .unwrap();
