@@ -19,7 +19,6 @@ use edf_cli::checkpoint::load_model;
 use edf_cli::diagnose::encode;
 use edf_cli::eval::{EvalArgs, sampler_config};
 use edf_cli::run::{ModelId, Role, RunDir, Stage};
-use edf_data::StepKind;
 use edf_lie::Se3;
 use edf_sampler::{Sampler, ScoreField};
 use rand::SeedableRng;
@@ -64,10 +63,7 @@ fn main() -> Result<()> {
     };
     let ds = edf_data::read_dataset(&run.dataset_path())
         .with_context(|| format!("reading {}", run.dataset_path().display()))?;
-    let kind = match stage {
-        Stage::Pick => StepKind::Pick,
-        Stage::Place => StepKind::Place,
-    };
+    let kind = stage;
     // Exactly `edf eval`'s default schedule and start pose, without trajectory recording.
     let mut cfg = sampler_config(&EvalArgs::defaults())?;
     cfg.record_every = None;

@@ -19,7 +19,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use edf_data::{Dataset, StepKind};
+use edf_data::Dataset;
 use edf_model::feasibility::{first_feasible, observed_collisions, push_out};
 use edf_model::train::evaluate_loss;
 use edf_model::{EdfModel, TrainingExample, preprocess_grasp, preprocess_scene};
@@ -293,10 +293,7 @@ pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
         .context("generating the held-out demonstrations")?;
     let mut rows = Vec::new();
     for stage in Stage::ALL {
-        let kind = match stage {
-            Stage::Pick => StepKind::Pick,
-            Stage::Place => StepKind::Place,
-        };
+        let kind = stage;
         for role in [Role::Low, Role::High] {
             let id = ModelId { stage, role };
             if !wanted.contains(&id) {

@@ -29,36 +29,10 @@ use serde::{Deserialize, Serialize};
 /// The file name of the run's description.
 pub const RUN_INFO: &str = "run.json";
 
-/// Pick or place: which step of a task a model serves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Stage {
-    /// Grasping the object.
-    Pick,
-    /// Placing the held object.
-    Place,
-}
-
-impl Stage {
-    /// Both stages, in execution order.
-    pub const ALL: [Stage; 2] = [Stage::Pick, Stage::Place];
-
-    /// `pick` or `place`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Stage::Pick => "pick",
-            Stage::Place => "place",
-        }
-    }
-
-    /// The model crate's task.
-    pub fn model_task(self) -> edf_model::Task {
-        match self {
-            Stage::Pick => edf_model::Task::Pick,
-            Stage::Place => edf_model::Task::Place,
-        }
-    }
-}
+/// Pick or place: which step of a task a model serves. The workspace's one pick/place kind,
+/// `edf-data`'s [`StepKind`](edf_data::StepKind) (also `edf_model::Task`), serialized `"pick"` /
+/// `"place"`; [`StepKind::ALL`](edf_data::StepKind::ALL) lists both in execution order.
+pub use edf_data::StepKind as Stage;
 
 /// Which of the three models of a stage (docs/METHOD.md §2.8–2.9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

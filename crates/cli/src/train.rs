@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use edf_data::{Dataset, DatasetMeta, StepKind};
+use edf_data::{Dataset, DatasetMeta};
 use edf_model::train::{MANIFEST, TrainEvent};
 use edf_model::{LrSchedule, ModelConfig, TimeSampling, TrainConfig, Trainer, TrainingExample};
 use edf_sim::demo::episode_demos;
@@ -156,7 +156,7 @@ pub fn model_configs(
     id: ModelId,
     checkpoint_every: u64,
 ) -> (ModelConfig, TrainConfig) {
-    let task = id.stage.model_task();
+    let task = id.stage;
     let preset = info.preset.preset();
     let seed = model_seed(info.seed, id);
     let (m, mut t) = match id.role.resolution() {
@@ -629,10 +629,7 @@ pub fn generate_episodes(
 
 /// The training examples of one stage, preprocessed for `cfg`.
 pub fn examples(ds: &Dataset, id: ModelId, cfg: &ModelConfig) -> Result<Vec<TrainingExample>> {
-    let kind = match id.stage {
-        Stage::Pick => StepKind::Pick,
-        Stage::Place => StepKind::Place,
-    };
+    let kind = id.stage;
     ds.demos
         .iter()
         .enumerate()

@@ -9,15 +9,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
 
-/// Which policy a model serves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Task {
-    /// Picking: the grasp side is a few learned static query points (docs/METHOD.md §3.5).
-    Pick,
-    /// Placing: the grasp side is encoded from the grasp cloud (gripper plus held object).
-    Place,
-}
+/// Which policy a model serves: the workspace's one pick/place kind, `edf-data`'s
+/// [`StepKind`](edf_data::StepKind) (serialized `"pick"` / `"place"`). Picking: the grasp side
+/// is a few learned static query points (docs/METHOD.md §3.5); placing: the grasp side is
+/// encoded from the grasp cloud (gripper plus held object).
+pub use edf_data::StepKind as Task;
 
 /// Which stage of the low→high-resolution cascade a model serves (docs/METHOD.md §2.8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
