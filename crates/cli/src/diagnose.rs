@@ -19,7 +19,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use edf_data::Dataset;
+use edf_data::{Dataset, pose};
 use edf_model::feasibility::{first_feasible, observed_collisions, push_out};
 use edf_model::train::evaluate_loss;
 use edf_model::{EdfModel, TrainingExample, preprocess_grasp, preprocess_scene};
@@ -27,7 +27,7 @@ use edf_sampler::{InitialPoses, Piece, Sampler, SamplerConfig, ScoreField, Stage
 use edf_sim::eval::{EvalParams, Evaluator};
 use edf_sim::observe::{Grasp, Observer};
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, pose7};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split};
 use nalgebra::{Isometry3, Point3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -209,7 +209,7 @@ fn drift(
         vec![Piece::refinement(t_min, args.steps, args.dtau)],
     )]);
     cfg.initial = InitialPoses::Fixed {
-        pose: pose7::to_vec7(&target),
+        pose: pose::to_vec7(&target),
     };
     cfg.record_every = None;
     let sampler = Sampler::new(cfg).map_err(|e| anyhow::anyhow!("sampler: {e}"))?;
@@ -478,14 +478,29 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
             let id = EpisodeId::try_new(task, scenario, Split::Eval, ep.result.index)?;
             let spec = EpisodeSpec::generate(id)?;
             let scene = Scene::build(&spec);
-            let poses: Vec<Isometry3<f64>> = place.samples.iter().map(pose7::from_vec7).collect();
+            let decode = |what: &str, v: [f64; 7]| {
+                pose::try_from_vec7(v).with_context(|| {
+                    format!(
+                        "{}: episode {}: {what}",
+                        path.display(),
+                        ep.result.index
+                    )
+                })
+            };
+            let poses = place
+                .samples
+                .iter()
+                .enumerate()
+                .map(|(i, v)| decode(&format!("place.samples[{i}]"), *v))
+                .collect::<Result<Vec<Isometry3<f64>>>>()?;
+            let in_hand = decode("in_hand", in_hand)?;
             let mut all = poses.clone();
-            all.push(pose7::from_vec7(&place.chosen));
+            all.push(decode("place.chosen", place.chosen)?);
             let mm: Vec<f64> = ev
                 .static_place_penetration(
                     &scene,
                     spec.steps[0].object,
-                    &pose7::from_vec7(&in_hand),
+                    &in_hand,
                     opening,
                     &all,
                 )?
@@ -501,7 +516,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 &scene,
                 0,
                 Some(Grasp {
-                    tcp_obj: pose7::from_vec7(&in_hand),
+                    tcp_obj: in_hand,
                     finger_opening: None,
                 }),
             );
@@ -539,7 +554,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 let mm = ev.static_place_penetration(
                     &scene,
                     spec.steps[0].object,
-                    &pose7::from_vec7(&in_hand),
+                    &in_hand,
                     opening,
                     &[moved],
                 )?[0];

@@ -353,39 +353,6 @@ impl EpisodeId {
 /// 2⁴⁰ 32-bit words, far past anything the scene layout draws.
 pub const ORACLE_WORD_POS: u128 = 1 << 40;
 
-/// Serde helpers: poses as `(qw, qx, qy, qz, x, y, z)` with `qw ≥ 0`.
-pub mod pose7 {
-    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-    use serde::{Deserialize, Deserializer, Serialize, Serializer};
-
-    /// The pose vector `(qw, qx, qy, qz, x, y, z)`, `qw ≥ 0`.
-    pub fn to_vec7(p: &Isometry3<f64>) -> [f64; 7] {
-        let q = p.rotation.quaternion();
-        let s = if q.w < 0.0 { -1.0 } else { 1.0 };
-        let t = p.translation.vector;
-        [s * q.w, s * q.i, s * q.j, s * q.k, t.x, t.y, t.z]
-    }
-
-    /// The pose of a vector `(qw, qx, qy, qz, x, y, z)` (the quaternion is normalized).
-    pub fn from_vec7(v: &[f64; 7]) -> Isometry3<f64> {
-        Isometry3::from_parts(
-            Translation3::new(v[4], v[5], v[6]),
-            UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3])),
-        )
-    }
-
-    /// Serializes a pose as a 7-vector.
-    pub fn serialize<S: Serializer>(p: &Isometry3<f64>, s: S) -> Result<S::Ok, S::Error> {
-        to_vec7(p).serialize(s)
-    }
-
-    /// Deserializes a pose from a 7-vector.
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Isometry3<f64>, D::Error> {
-        let v = <[f64; 7]>::deserialize(d)?;
-        Ok(from_vec7(&v))
-    }
-}
-
 /// The three bowl / dish colours, in task order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -506,7 +473,7 @@ pub struct ObjectSpec {
     /// Base colour.
     pub color: [f32; 3],
     /// Pose of the object frame in the world, `(qw, qx, qy, qz, x, y, z)`.
-    #[serde(with = "pose7")]
+    #[serde(with = "edf_data::pose::serde_vec7")]
     pub pose: Isometry3<f64>,
     /// How the pose was chosen (`"upright"`, `"lying"`, `"raised"`, `"tilted"`).
     pub pose_mode: String,

@@ -120,7 +120,7 @@ fn lying_objects_are_at_rest() {
                 Some("fell"),
                 "{task} episode {i}"
             );
-            let end = edf_sim::spec::pose7::from_vec7(&out.final_pose);
+            let end = edf_data::pose::try_from_vec7(out.final_pose).expect("final pose");
             let moved = (end.translation.vector - start.translation.vector).norm();
             assert!(moved < 0.01, "{task} episode {i}: moved {moved} m");
         }

@@ -13,7 +13,8 @@ use edf_sim::eval::{
 };
 use edf_sim::observe::Observer;
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeSpec, pose7};
+use edf_data::pose;
+use edf_sim::spec::EpisodeSpec;
 use serde::{Deserialize, Serialize};
 
 use super::mcap::{LogCloud, StepLog, write_episode_log};
@@ -77,14 +78,14 @@ impl StageRecord {
                 "policy"
             }
             .to_owned(),
-            chosen: pose7::to_vec7(&s.best),
+            chosen: pose::to_vec7(&s.best),
             energy: s.kept.get(s.chosen).map(|k| k.energy),
             collisions: s.collisions.clone(),
             pushed_m: s.pushed,
             samples: s
                 .poses
                 .iter()
-                .map(|g| pose7::to_vec7(&g.to_isometry()))
+                .map(|g| pose::to_vec7(&g.to_isometry()))
                 .collect(),
             kept: s.kept.iter().map(|k| (k.index, k.energy)).collect(),
             encode_s: s.encode_time.as_secs_f64(),
@@ -270,7 +271,7 @@ pub fn run_episode(
             in_hand: step
                 .place
                 .as_ref()
-                .map(|p| pose7::to_vec7(&p.grasp.tcp_obj)),
+                .map(|p| pose::to_vec7(&p.grasp.tcp_obj)),
             grasp_opening: place_opening,
             outcome: StepVerdict::new(&step.outcome),
         });

@@ -451,7 +451,7 @@ impl Evaluator {
                 failure: Some(PlaceFailure::PlacePenetration),
                 no_free_approach: false,
                 penetration: pen,
-                final_pose: crate::spec::pose7::to_vec7(object_pose),
+                final_pose: edf_data::pose::to_vec7(object_pose),
                 zdrop: zd,
                 relation_failure: None,
             });
@@ -461,7 +461,7 @@ impl Evaluator {
             failure,
             no_free_approach: false,
             penetration: pen,
-            final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
+            final_pose: edf_data::pose::to_vec7(&sim.object_pose(obj).expect("object")),
             zdrop: zd,
             relation_failure,
         })
@@ -713,7 +713,7 @@ impl Evaluator {
                 failure: Some(PlaceFailure::PlacePenetration),
                 no_free_approach,
                 penetration: pen,
-                final_pose: crate::spec::pose7::to_vec7(&final_now),
+                final_pose: edf_data::pose::to_vec7(&final_now),
                 zdrop: zd,
                 relation_failure: None,
             });
@@ -744,7 +744,7 @@ impl Evaluator {
                 failure: Some(PlaceFailure::StuckInGripper),
                 no_free_approach,
                 penetration: pen,
-                final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
+                final_pose: edf_data::pose::to_vec7(&sim.object_pose(obj).expect("object")),
                 zdrop: zd,
                 relation_failure: None,
             });
@@ -754,7 +754,7 @@ impl Evaluator {
             failure,
             no_free_approach,
             penetration: pen,
-            final_pose: crate::spec::pose7::to_vec7(&sim.object_pose(obj).expect("object")),
+            final_pose: edf_data::pose::to_vec7(&sim.object_pose(obj).expect("object")),
             zdrop: zd,
             relation_failure,
         })
