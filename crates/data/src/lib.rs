@@ -5,8 +5,11 @@
 //! labels), pose validation for nalgebra [`Isometry3<f64>`](nalgebra::Isometry3) poses, the
 //! demonstration record of docs/METHOD.md §7 ([`Demonstration`]: a pick [`DemoStep`] and a place
 //! [`DemoStep`], each with a world-frame scene cloud, an end-effector-frame grasp cloud and one or
-//! more target poses), [`Dataset`] files ([`write_dataset`], [`read_dataset`]) and PLY export
-//! ([`write_ply`]).
+//! more target poses), [`Dataset`] files ([`write_dataset`], [`read_dataset`]), the workspace's
+//! one Foxglove MCAP writer ([`foxglove`]: the bundled schemas and the channel and message
+//! plumbing that datasets, evaluation replays and episode logs share), the one pose 7-vector
+//! codec ([`pose::to_vec7`], [`pose::try_from_vec7`]), the one pick/place kind ([`StepKind`])
+//! and PLY export ([`write_ply`]).
 //!
 //! **Not for:** producing the data (that is `edf-sim`), preprocessing for the network
 //! (voxelization and rescaling live with the model), physics or tensors.
@@ -21,7 +24,7 @@
 //!
 //! **Conventions:** metres; poses `T_ab` map frame `b` to frame `a` (`p_a = R p_b + t`); target
 //! poses are `T_world_tcp`; quaternions are stored with `qw ≥ 0` and never renormalized; pose
-//! vectors are `(qw, qx, qy, qz, x, y, z)` ([`pose::to_vec7`]). Files are written atomically
+//! vectors are `(qw, qx, qy, qz, x, y, z)` ([`pose::to_vec7`], [`pose::try_from_vec7`]). Files are written atomically
 //! (temporary file in the same directory, fsync, rename), and the bytes of a dataset file depend
 //! only on its content and the [`WriteOptions`].
 //!
@@ -61,6 +64,7 @@
 pub mod atomic;
 pub mod cloud;
 pub mod demo;
+pub mod foxglove;
 pub mod mcap_io;
 pub mod ply;
 pub mod pose;

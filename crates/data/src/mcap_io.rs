@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use mcap::McapError;
-use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::records::{Metadata, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use nalgebra::{Isometry3, Point3};
 use serde::{Deserialize, Serialize};
@@ -35,6 +35,7 @@ use thiserror::Error;
 use crate::atomic::{AtomicError, write_atomically};
 use crate::cloud::{CloudError, Labels, PointCloud, Rgb};
 use crate::demo::{Dataset, DatasetMeta, DemoError, DemoMeta, DemoStep, Demonstration, StepKind};
+use crate::foxglove::{FoxgloveWriter, MESSAGE_ENCODING, SCHEMA_ENCODING, Schema};
 use crate::pose::{self, PoseError};
 
 /// Value of the `format` key of the `edf-data.dataset` metadata record.
@@ -59,11 +60,9 @@ pub const TOPICS: [&str; 7] = [
     "/tf",
 ];
 
-const SCHEMA_POINT_CLOUD: &str = "foxglove.PointCloud";
-const SCHEMA_POSES: &str = "foxglove.PosesInFrame";
-const SCHEMA_TRANSFORM: &str = "foxglove.FrameTransform";
-const SCHEMA_ENCODING: &str = "jsonschema";
-const MESSAGE_ENCODING: &str = "json";
+const SCHEMA_POINT_CLOUD: &str = Schema::PointCloud.name();
+const SCHEMA_POSES: &str = Schema::PosesInFrame.name();
+const SCHEMA_TRANSFORM: &str = Schema::FrameTransform.name();
 
 /// Foxglove `NumericType` values used here.
 const UINT16: u8 = 3;
@@ -595,65 +594,36 @@ pub fn encode_dataset<W: Write + Seek>(
         .compression_level(0)
         .profile("")
         .library(concat!("edf-data ", env!("CARGO_PKG_VERSION")));
-    let mut writer = mcap_options.create(w)?;
+    let mut writer = FoxgloveWriter::with_options(w, mcap_options)?;
 
-    writer.write_metadata(&Metadata {
-        name: DATASET_METADATA.to_string(),
-        metadata: dataset_metadata(&dataset.meta, demos),
-    })?;
+    writer.metadata(DATASET_METADATA, dataset_metadata(&dataset.meta, demos))?;
 
-    let cloud_schema = writer.add_schema(
-        SCHEMA_POINT_CLOUD,
-        SCHEMA_ENCODING,
-        include_bytes!("schemas/foxglove.PointCloud.json"),
-    )?;
-    let poses_schema = writer.add_schema(
-        SCHEMA_POSES,
-        SCHEMA_ENCODING,
-        include_bytes!("schemas/foxglove.PosesInFrame.json"),
-    )?;
-    let tf_schema = writer.add_schema(
-        SCHEMA_TRANSFORM,
-        SCHEMA_ENCODING,
-        include_bytes!("schemas/foxglove.FrameTransform.json"),
-    )?;
-    let no_meta = BTreeMap::new();
+    for schema in [Schema::PointCloud, Schema::PosesInFrame, Schema::FrameTransform] {
+        writer.add_schema(schema)?;
+    }
     let mut channels = [0u16; 7];
     for (i, topic) in TOPICS.iter().enumerate() {
-        let schema = match Slot::of_topic(topic).expect("TOPICS are slots") {
-            Slot::Scene(_) | Slot::Grasp(_) => cloud_schema,
-            Slot::Poses(_) => poses_schema,
-            Slot::Tf(_) => tf_schema,
-        };
-        channels[i] = writer.add_channel(schema, topic, MESSAGE_ENCODING, &no_meta)?;
+        let schema = Slot::of_topic(topic).expect("TOPICS are slots").schema();
+        channels[i] = writer.add_channel(topic, Schema::of_name(schema))?;
     }
 
     for (k, demo) in dataset.demos.iter().enumerate() {
         let k = k as u32;
-        writer.write_metadata(&Metadata {
-            name: DEMO_METADATA.to_string(),
-            metadata: demo_metadata(demo, k),
-        })?;
+        writer.metadata(DEMO_METADATA, demo_metadata(demo, k))?;
         let time_ns = u64::from(k) * 1_000_000_000;
-        let header = |channel_id| MessageHeader {
-            channel_id,
-            sequence: k,
-            log_time: time_ns,
-            publish_time: time_ns,
-        };
         let stamp = || TimeJ { sec: k, nsec: 0 };
         for (s, kind) in StepKind::ALL.into_iter().enumerate() {
             let step = demo.step(kind);
             let scene = cloud_json(step.scene_cloud(), WORLD_FRAME, stamp());
-            writer.write_to_known_channel(&header(channels[3 * s]), &to_json(&scene))?;
+            writer.write(channels[3 * s], k, time_ns, &to_json(&scene))?;
             let grasp = cloud_json(step.grasp_cloud(), tcp_frame(kind), stamp());
-            writer.write_to_known_channel(&header(channels[3 * s + 1]), &to_json(&grasp))?;
+            writer.write(channels[3 * s + 1], k, time_ns, &to_json(&grasp))?;
             let poses = PosesInFrameJ {
                 timestamp: stamp(),
                 frame_id: Cow::Borrowed(WORLD_FRAME),
                 poses: step.target_poses().iter().map(pose_to_json).collect(),
             };
-            writer.write_to_known_channel(&header(channels[3 * s + 2]), &to_json(&poses))?;
+            writer.write(channels[3 * s + 2], k, time_ns, &to_json(&poses))?;
             let first = pose_to_json(&step.target_poses()[0]);
             let tf = FrameTransformJ {
                 timestamp: stamp(),
@@ -662,7 +632,7 @@ pub fn encode_dataset<W: Write + Seek>(
                 translation: first.position,
                 rotation: first.orientation,
             };
-            writer.write_to_known_channel(&header(channels[6]), &to_json(&tf))?;
+            writer.write(channels[6], k, time_ns, &to_json(&tf))?;
         }
     }
     writer.finish()?;
@@ -969,8 +939,7 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                 }
             }
             Record::Schema { header, .. } => {
-                let known = [SCHEMA_POINT_CLOUD, SCHEMA_POSES, SCHEMA_TRANSFORM];
-                if !known.contains(&header.name.as_str()) || header.encoding != SCHEMA_ENCODING {
+                if Schema::of_name(&header.name).is_none() || header.encoding != SCHEMA_ENCODING {
                     return Err(err(
                         at(),
                         ReadProblem::ForeignSchema {

@@ -1,7 +1,8 @@
 //! The MCAP log of one episode for Foxglove: observations (the clouds as the models see them:
 //! cropped and voxel-downsampled, in metres), sampled poses, denoising
-//! trajectories and the physics replay, with Foxglove's well-known schemas in JSON encoding
-//! (the schema texts `edf-data` bundles, as `edf_sim::eval::replay` uses them).
+//! trajectories and the physics replay, with Foxglove's well-known schemas in JSON encoding,
+//! written with `edf-data`'s Foxglove writer ([`edf_data::foxglove`], as
+//! `edf_sim::eval::replay` is).
 //!
 //! Timeline, per task step `k` starting at `T_k` (log times in nanoseconds):
 //!
@@ -16,26 +17,19 @@
 //! | `/tf` | `foxglove.FrameTransform`: `world → pick_tcp / place_tcp` (chosen poses), then every object and `palm`, `left_finger`, `right_finger` over the physics replay | from `T_k + 2 s` |
 //! | `/phase` | JSON `{phase}` | at each phase change of the replay |
 
-use std::collections::BTreeMap;
 use std::io::{Cursor, Seek, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use base64::Engine as _;
+use edf_data::foxglove::{FoxgloveWriter, Schema, json};
 use edf_lie::Se3;
 use edf_sim::eval::Trace;
 use edf_sim::scene::Scene;
-use mcap::records::MessageHeader;
 use nalgebra::Isometry3;
 use serde_json::{Value, json};
 
 use super::policy::StageSample;
 use edf_data::atomic::write_file;
-
-const FRAME_TRANSFORM_SCHEMA: &str =
-    include_str!("../../../data/src/schemas/foxglove.FrameTransform.json");
-const POINT_CLOUD_SCHEMA: &str = include_str!("../../../data/src/schemas/foxglove.PointCloud.json");
-const POSES_SCHEMA: &str = include_str!("../../../data/src/schemas/foxglove.PosesInFrame.json");
 
 /// Time given to each stage's denoising trajectory in the log (s).
 pub const SAMPLING_SPAN: f64 = 1.0;
@@ -82,64 +76,19 @@ pub struct StepLog {
     pub trace: Trace,
 }
 
-fn ns(t: f64) -> u64 {
-    (t.max(0.0) * 1e9).round() as u64
-}
-
-fn stamp(t: f64) -> Value {
-    let n = ns(t);
-    json!({ "sec": n / 1_000_000_000, "nsec": n % 1_000_000_000 })
-}
-
-fn pose_json(p: &Isometry3<f64>) -> Value {
-    let q = p.rotation.quaternion();
-    let v = p.translation.vector;
-    json!({
-        "position": { "x": v.x, "y": v.y, "z": v.z },
-        "orientation": { "x": q.i, "y": q.j, "z": q.k, "w": q.w },
-    })
+fn poses(t: f64, ps: &[Isometry3<f64>]) -> Value {
+    json::poses_in_frame(t, ps)
 }
 
 fn transform(t: f64, child: &str, p: &Isometry3<f64>) -> Value {
-    let q = p.rotation.quaternion();
-    let v = p.translation.vector;
-    json!({
-        "timestamp": stamp(t),
-        "parent_frame_id": "world",
-        "child_frame_id": child,
-        "translation": { "x": v.x, "y": v.y, "z": v.z },
-        "rotation": { "x": q.i, "y": q.j, "z": q.k, "w": q.w },
-    })
-}
-
-fn poses(t: f64, ps: &[Isometry3<f64>]) -> Value {
-    json!({
-        "timestamp": stamp(t),
-        "frame_id": "world",
-        "poses": ps.iter().map(pose_json).collect::<Vec<_>>(),
-    })
+    json::frame_transform(t, child, p)
 }
 
 fn cloud(t: f64, frame: &str, c: &LogCloud) -> Value {
-    let mut data = Vec::with_capacity(c.points.len() * 28);
-    for (p, rgb) in c.points.iter().zip(&c.colors) {
-        for v in [p[0], p[1], p[2], rgb[0], rgb[1], rgb[2], 1.0] {
-            data.extend_from_slice(&(v as f32).to_le_bytes());
-        }
-    }
-    let fields: Vec<Value> = ["x", "y", "z", "red", "green", "blue", "alpha"]
-        .iter()
-        .enumerate()
-        .map(|(k, n)| json!({ "name": n, "offset": 4 * k, "type": 7 }))
-        .collect();
-    json!({
-        "timestamp": stamp(t),
-        "frame_id": frame,
-        "pose": pose_json(&Isometry3::identity()),
-        "point_stride": 28,
-        "fields": fields,
-        "data": base64::engine::general_purpose::STANDARD.encode(&data),
-    })
+    let points = c.points.iter().zip(&c.colors).map(|(p, rgb)| {
+        [p[0], p[1], p[2], rgb[0], rgb[1], rgb[2]].map(|v| v as f32)
+    });
+    json::point_cloud(t, frame, points)
 }
 
 fn isos(ps: &[Se3]) -> Vec<Isometry3<f64>> {
@@ -147,24 +96,12 @@ fn isos(ps: &[Se3]) -> Vec<Isometry3<f64>> {
 }
 
 struct Log<W: Write + Seek> {
-    m: mcap::Writer<W>,
-    channels: BTreeMap<&'static str, u16>,
-    seq: u32,
+    m: FoxgloveWriter<W>,
 }
 
 impl<W: Write + Seek> Log<W> {
     fn write(&mut self, topic: &'static str, t: f64, v: &Value) -> Result<()> {
-        let ch = self.channels[topic];
-        self.seq += 1;
-        self.m.write_to_known_channel(
-            &MessageHeader {
-                channel_id: ch,
-                sequence: self.seq,
-                log_time: ns(t),
-                publish_time: ns(t),
-            },
-            v.to_string().as_bytes(),
-        )?;
+        self.m.log(topic, t, v.to_string().as_bytes())?;
         Ok(())
     }
 
@@ -209,27 +146,22 @@ impl<W: Write + Seek> Log<W> {
 /// # Errors
 /// When the MCAP writer fails.
 pub fn encode_episode_log<W: Write + Seek>(w: W, scene: &Scene, steps: &[StepLog]) -> Result<()> {
-    let mut m = mcap::Writer::new(w)?;
-    let tf = m.add_schema(
-        "foxglove.FrameTransform",
-        "jsonschema",
-        FRAME_TRANSFORM_SCHEMA.as_bytes(),
-    )?;
-    let pc = m.add_schema(
-        "foxglove.PointCloud",
-        "jsonschema",
-        POINT_CLOUD_SCHEMA.as_bytes(),
-    )?;
-    let ps = m.add_schema(
-        "foxglove.PosesInFrame",
-        "jsonschema",
-        POSES_SCHEMA.as_bytes(),
-    )?;
-    let none = BTreeMap::new();
-    let mut channels = BTreeMap::new();
+    let mut m = FoxgloveWriter::new(w)?;
+    for schema in [
+        Schema::FrameTransform,
+        Schema::PointCloud,
+        Schema::PosesInFrame,
+    ] {
+        m.add_schema(schema)?;
+    }
+    let (tf, pc, ps) = (
+        Some(Schema::FrameTransform),
+        Some(Schema::PointCloud),
+        Some(Schema::PosesInFrame),
+    );
     for (topic, schema) in [
-        ("/step", 0),
-        ("/phase", 0),
+        ("/step", None),
+        ("/phase", None),
         ("/tf", tf),
         ("/pick/scene_cloud", pc),
         ("/place/scene_cloud", pc),
@@ -242,13 +174,9 @@ pub fn encode_episode_log<W: Write + Seek>(w: W, scene: &Scene, steps: &[StepLog
         ("/pick/chosen", ps),
         ("/place/chosen", ps),
     ] {
-        channels.insert(topic, m.add_channel(schema, topic, "json", &none)?);
+        m.add_channel(topic, schema)?;
     }
-    let mut log = Log {
-        m,
-        channels,
-        seq: 0,
-    };
+    let mut log = Log { m };
     let mut t0 = 0.0;
     for s in steps {
         log.write("/step", t0, &json!({ "step": s.step, "phase": "sampling" }))?;
