@@ -480,11 +480,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
             let scene = Scene::build(&spec);
             let decode = |what: &str, v: [f64; 7]| {
                 pose::try_from_vec7(v).with_context(|| {
-                    format!(
-                        "{}: episode {}: {what}",
-                        path.display(),
-                        ep.result.index
-                    )
+                    format!("{}: episode {}: {what}", path.display(), ep.result.index)
                 })
             };
             let poses = place
@@ -497,13 +493,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
             let mut all = poses.clone();
             all.push(decode("place.chosen", place.chosen)?);
             let mm: Vec<f64> = ev
-                .static_place_penetration(
-                    &scene,
-                    spec.steps[0].object,
-                    &in_hand,
-                    opening,
-                    &all,
-                )?
+                .static_place_penetration(&scene, spec.steps[0].object, &in_hand, opening, &all)?
                 .into_iter()
                 .map(|d| d * 1e3)
                 .collect();

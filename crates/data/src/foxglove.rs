@@ -256,7 +256,11 @@ pub mod json {
     /// A `foxglove.PointCloud` in `frame` at `t` seconds, points stored in the frame itself:
     /// fields `x, y, z, red, green, blue, alpha` as `FLOAT32` (alpha 1), from `(x, y, z, r, g,
     /// b)` points.
-    pub fn point_cloud(t: f64, frame: &str, points: impl ExactSizeIterator<Item = [f32; 6]>) -> Value {
+    pub fn point_cloud(
+        t: f64,
+        frame: &str,
+        points: impl ExactSizeIterator<Item = [f32; 6]>,
+    ) -> Value {
         let mut data = Vec::with_capacity(points.len() * 28);
         for p in points {
             for v in [p[0], p[1], p[2], p[3], p[4], p[5], 1.0] {

@@ -598,7 +598,11 @@ pub fn encode_dataset<W: Write + Seek>(
 
     writer.metadata(DATASET_METADATA, dataset_metadata(&dataset.meta, demos))?;
 
-    for schema in [Schema::PointCloud, Schema::PosesInFrame, Schema::FrameTransform] {
+    for schema in [
+        Schema::PointCloud,
+        Schema::PosesInFrame,
+        Schema::FrameTransform,
+    ] {
         writer.add_schema(schema)?;
     }
     let mut channels = [0u16; 7];

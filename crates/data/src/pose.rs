@@ -194,7 +194,10 @@ mod tests {
         let pose = Isometry3::from_parts(Translation3::new(0.5, -0.25, 1.0), flipped);
         let v = to_vec7(&pose);
         assert!(v[0] >= 0.0);
-        assert_eq!(v.map(f64::to_bits), to_vec7(&canonicalize(&pose)).map(f64::to_bits));
+        assert_eq!(
+            v.map(f64::to_bits),
+            to_vec7(&canonicalize(&pose)).map(f64::to_bits)
+        );
         let back = try_from_vec7(v).unwrap();
         assert_eq!(to_vec7(&back).map(f64::to_bits), v.map(f64::to_bits));
     }

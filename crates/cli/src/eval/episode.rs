@@ -7,13 +7,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use edf_data::PointCloud;
+use edf_data::pose;
 use edf_model::{PreprocessConfig, preprocess_grasp, preprocess_scene};
 use edf_sim::eval::{
     EvalError, Evaluator, Policy as SimPolicy, PolicyError, RunOptions, StepOutcome,
 };
 use edf_sim::observe::Observer;
 use edf_sim::scene::Scene;
-use edf_data::pose;
 use edf_sim::spec::EpisodeSpec;
 use serde::{Deserialize, Serialize};
 
@@ -268,10 +268,7 @@ pub fn run_episode(
                 .place
                 .as_ref()
                 .map(|p| StageRecord::new(&p.record.sample)),
-            in_hand: step
-                .place
-                .as_ref()
-                .map(|p| pose::to_vec7(&p.grasp.tcp_obj)),
+            in_hand: step.place.as_ref().map(|p| pose::to_vec7(&p.grasp.tcp_obj)),
             grasp_opening: place_opening,
             outcome: StepVerdict::new(&step.outcome),
         });

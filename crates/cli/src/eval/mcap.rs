@@ -85,9 +85,11 @@ fn transform(t: f64, child: &str, p: &Isometry3<f64>) -> Value {
 }
 
 fn cloud(t: f64, frame: &str, c: &LogCloud) -> Value {
-    let points = c.points.iter().zip(&c.colors).map(|(p, rgb)| {
-        [p[0], p[1], p[2], rgb[0], rgb[1], rgb[2]].map(|v| v as f32)
-    });
+    let points = c
+        .points
+        .iter()
+        .zip(&c.colors)
+        .map(|(p, rgb)| [p[0], p[1], p[2], rgb[0], rgb[1], rgb[2]].map(|v| v as f32));
     json::point_cloud(t, frame, points)
 }
 

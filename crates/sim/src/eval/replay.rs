@@ -40,16 +40,21 @@ pub fn encode_replay<W: Write + Seek>(
     m.add_channel("/scene_cloud", Some(Schema::PointCloud))
         .map_err(err)?;
     m.add_channel("/phase", None).map_err(err)?;
-    let write =
-        |m: &mut FoxgloveWriter<W>, topic: &str, t: f64, v: &serde_json::Value| {
-            m.log(topic, t, v.to_string().as_bytes())
-        };
+    let write = |m: &mut FoxgloveWriter<W>, topic: &str, t: f64, v: &serde_json::Value| {
+        m.log(topic, t, v.to_string().as_bytes())
+    };
     let points = cloud
         .points()
         .iter()
         .zip(cloud.colors())
         .map(|(p, c)| [p.x, p.y, p.z, c[0], c[1], c[2]]);
-    write(&mut m, "/scene_cloud", 0.0, &json::point_cloud(0.0, "world", points)).map_err(err)?;
+    write(
+        &mut m,
+        "/scene_cloud",
+        0.0,
+        &json::point_cloud(0.0, "world", points),
+    )
+    .map_err(err)?;
     let mut last_phase = "";
     for f in &trace.frames {
         if f.phase != last_phase {
@@ -63,12 +68,23 @@ pub fn encode_replay<W: Write + Seek>(
             last_phase = f.phase;
         }
         for (o, p) in scene.objects.iter().zip(&f.objects) {
-            write(&mut m, "/tf", f.time, &json::frame_transform(f.time, &o.name, p)).map_err(err)?;
+            write(
+                &mut m,
+                "/tf",
+                f.time,
+                &json::frame_transform(f.time, &o.name, p),
+            )
+            .map_err(err)?;
         }
         if let Some(g) = &f.gripper {
             for (name, p) in ["palm", "left_finger", "right_finger"].iter().zip(g) {
-                write(&mut m, "/tf", f.time, &json::frame_transform(f.time, name, p))
-                    .map_err(err)?;
+                write(
+                    &mut m,
+                    "/tf",
+                    f.time,
+                    &json::frame_transform(f.time, name, p),
+                )
+                .map_err(err)?;
             }
         }
     }
