@@ -120,7 +120,7 @@ fn lying_objects_are_at_rest() {
                 Some("fell"),
                 "{task} episode {i}"
             );
-            let end = edf_sim::spec::pose7::from_vec7(&out.final_pose);
+            let end = edf_data::pose::try_from_vec7(out.final_pose).expect("final pose");
             let moved = (end.translation.vector - start.translation.vector).norm();
             assert!(moved < 0.01, "{task} episode {i}: moved {moved} m");
         }
@@ -177,8 +177,7 @@ fn static_place_penetration_separates_the_oracle_from_the_control() {
     for index in 0..3 {
         let s = spec(task, index);
         let scene = Scene::build(&s);
-        let mut rng = s.id.pose_rng();
-        rng.set_word_pos(1 << 40);
+        let mut rng = s.id.oracle_rng();
         let exact = DemoNoise::same(PoseNoise {
             translation: 0.0,
             rotation: 0.0,
