@@ -5,8 +5,9 @@
 //! builds of the CLI crate with `cargo run --release`.
 //!
 //! Commands:
-//! - `cargo xtask ci`: what CI runs (`.ci/run`): rustfmt check, clippy with
-//!   `-D warnings` over every target, and `cargo test --workspace`.
+//! - `cargo xtask ci`: what CI runs (`.ci/run`): rustfmt check, no module cycle in any crate,
+//!   clippy with `-D warnings` over every target, and `cargo test --workspace`.
+//! - `cargo xtask modules`: the module cycles of every crate (none is allowed; [`modules`]).
 //! - `cargo xtask train [ARGS]`: `edf train` (dataset + the six models of a task), release build.
 //! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
 //!   build; with no arguments it evaluates the checkpoint shipped in `fixtures/`.
@@ -14,12 +15,16 @@
 //!
 //! `cargo xtask train --help` (and so on) prints the CLI's options.
 
+mod modules;
+
+use std::path::Path;
 use std::process::{Command, ExitCode};
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
         Some("ci") => ci(),
+        Some("modules") => check_modules(),
         Some(cmd @ ("train" | "eval" | "export")) => edf(cmd, &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print_help();
@@ -42,7 +47,8 @@ fn print_help() {
     println!(
         "cargo xtask <command>\n\n\
          commands:\n  \
-         ci      rustfmt check, clippy -D warnings on all targets, cargo test --workspace\n  \
+         ci      rustfmt check, module cycles, clippy -D warnings, cargo test --workspace\n  \
+         modules the module cycles of every crate (none is allowed)\n  \
          train   generate demonstrations and train the six models of a task (edf train)\n  \
          eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
          export  copy a run's models without optimizer state (edf export)\n\n\
@@ -53,6 +59,7 @@ fn print_help() {
 /// Runs the checks CI runs, in order, stopping at the first failure.
 fn ci() -> Result<(), String> {
     cargo(&["fmt", "--all", "--", "--check"])?;
+    check_modules()?;
     cargo(&[
         "clippy",
         "--workspace",
@@ -123,4 +130,29 @@ mod tests {
         }
         assert!(crates >= 1, "no crates found under crates/");
     }
+}
+
+/// Fails when a crate of the workspace has a module cycle, naming the modules of each.
+fn check_modules() -> Result<(), String> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .ok_or("xtask has no parent directory")?;
+    let found = modules::workspace_cycles(root)
+        .map_err(|e| format!("reading the crates under {}: {e}", root.display()))?;
+    if found.is_empty() {
+        println!("modules: no cycle in any crate");
+        return Ok(());
+    }
+    let lines: Vec<String> = found
+        .iter()
+        .flat_map(|(krate, cycles)| {
+            cycles
+                .iter()
+                .map(move |c| format!("  crates/{krate}: {}", c.join(" <-> ")))
+        })
+        .collect();
+    Err(format!(
+        "module cycles (each set of modules reaches itself through `crate::`/`super::` paths):\n{}",
+        lines.join("\n")
+    ))
 }
