@@ -420,30 +420,6 @@ impl Irreps {
     pub fn block_ls(&self) -> Vec<u32> {
         self.blocks.iter().map(|b| b.ir.l).collect()
     }
-
-    /// The block-diagonal real representation matrix of these irreps for an orthogonal matrix
-    /// `R` (dimension `dim × dim`, e3nn's `Irreps.D_from_matrix`): `D_l(R)` per copy for a
-    /// proper rotation, and `p · D_l(−R)` when `det R < 0` (the inversion acts by the parity).
-    /// See [`crate::wigner`].
-    pub fn wigner_d(&self, r: &nalgebra::Matrix3<f64>) -> nalgebra::DMatrix<f64> {
-        let improper = r.determinant() < 0.0;
-        let proper = if improper { -r } else { *r };
-        let n = self.dim();
-        let mut d = nalgebra::DMatrix::zeros(n, n);
-        let mut off = 0;
-        for b in &self.blocks {
-            let mut dl = crate::wigner::wigner_d(b.ir.l, &proper);
-            if improper {
-                dl *= f64::from(b.ir.p);
-            }
-            let k = b.ir.dim();
-            for _ in 0..b.mul {
-                d.view_mut((off, off), (k, k)).copy_from(&dl);
-                off += k;
-            }
-        }
-        d
-    }
 }
 
 impl<'a> IntoIterator for &'a Irreps {
@@ -597,31 +573,6 @@ mod tests {
             .unwrap()
             .sort_even_first();
         assert_eq!(even.irreps.to_string(), "2x0e+3x0o+4x1e+1x1o");
-    }
-
-    #[test]
-    fn representation_matrix_handles_the_inversion() {
-        let ir: Irreps = "1x0e+1x0o+1x1o+1x1e+0x2e".parse().unwrap();
-        assert_eq!(
-            ir.remove_zero_multiplicities().to_string(),
-            "1x0e+1x0o+1x1o+1x1e"
-        );
-        assert_eq!(ir.block_ls(), vec![0, 0, 1, 1, 2]);
-        let r = nalgebra::Rotation3::new(nalgebra::Vector3::new(0.3, -0.5, 0.8)).into_inner();
-        let d = ir.wigner_d(&r);
-        let di = ir.wigner_d(&(-r));
-        for i in 0..8 {
-            for j in 0..8 {
-                let p = [1.0, -1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0][i];
-                assert!((di[(i, j)] - p * d[(i, j)]).abs() < 1e-15);
-            }
-        }
-        // The 1o block of an improper matrix is the matrix itself.
-        for i in 0..3 {
-            for j in 0..3 {
-                assert!((di[(2 + i, 2 + j)] + r[(i, j)]).abs() < 1e-15);
-            }
-        }
     }
 
     #[test]

@@ -30,6 +30,7 @@ use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, Matrix3};
 
+use crate::irreps::Irreps;
 use crate::sh::{MAX_LMAX, ShNormalization, SphericalHarmonics};
 
 struct Basis {
@@ -152,4 +153,61 @@ pub fn so3_generators(l: u32) -> [DMatrix<f64>; 3] {
         }
         m * &b.pinv
     })
+}
+
+impl Irreps {
+    /// The block-diagonal real representation matrix of these irreps for an orthogonal matrix
+    /// `R` (dimension `dim × dim`, e3nn's `Irreps.D_from_matrix`): `D_l(R)` per copy for a
+    /// proper rotation, and `p · D_l(−R)` when `det R < 0` (the inversion acts by the parity).
+    /// Defined here rather than in [`crate::irreps`] so that `irreps` depends on neither `sh` nor
+    /// `wigner` (the module graph is `irreps` ← `sh` ← `wigner`).
+    pub fn wigner_d(&self, r: &Matrix3<f64>) -> DMatrix<f64> {
+        let improper = r.determinant() < 0.0;
+        let proper = if improper { -r } else { *r };
+        let n = self.dim();
+        let mut d = DMatrix::zeros(n, n);
+        let mut off = 0;
+        for b in self {
+            let mut dl = wigner_d(b.ir.l(), &proper);
+            if improper {
+                dl *= f64::from(b.ir.p());
+            }
+            let k = b.ir.dim();
+            for _ in 0..b.mul {
+                d.view_mut((off, off), (k, k)).copy_from(&dl);
+                off += k;
+            }
+        }
+        d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn representation_matrix_handles_the_inversion() {
+        let ir: Irreps = "1x0e+1x0o+1x1o+1x1e+0x2e".parse().unwrap();
+        assert_eq!(
+            ir.remove_zero_multiplicities().to_string(),
+            "1x0e+1x0o+1x1o+1x1e"
+        );
+        assert_eq!(ir.block_ls(), vec![0, 0, 1, 1, 2]);
+        let r = nalgebra::Rotation3::new(nalgebra::Vector3::new(0.3, -0.5, 0.8)).into_inner();
+        let d = ir.wigner_d(&r);
+        let di = ir.wigner_d(&(-r));
+        for i in 0..8 {
+            for j in 0..8 {
+                let p = [1.0, -1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0][i];
+                assert!((di[(i, j)] - p * d[(i, j)]).abs() < 1e-15);
+            }
+        }
+        // The 1o block of an improper matrix is the matrix itself.
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((di[(2 + i, 2 + j)] + r[(i, j)]).abs() < 1e-15);
+            }
+        }
+    }
 }
