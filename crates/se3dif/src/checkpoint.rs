@@ -1,9 +1,8 @@
 //! Checkpoints: a directory with `config.json` (the [`Se3DifConfig`]) and `model.safetensors`
-//! (every parameter by its path), both written atomically and durably (temporary file, fsync,
-//! rename, fsync of the directory; this crate does not depend on `edf-data`, whose `atomic`
-//! writer the rest of the workspace uses).
+//! (every parameter by its path), both written atomically and durably by the workspace's one
+//! writer, [`edf_data::atomic`] (temporary file, fsync, rename, fsync of the directory).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{DType, Device};
 
@@ -24,31 +23,14 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Se3DifError + '_ {
     }
 }
 
-fn tmp_name(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_owned();
-    s.push(".tmp");
-    PathBuf::from(s)
-}
-
-/// Syncs the temporary file `tmp` and renames it onto `path`.
-fn commit(tmp: &Path, path: &Path) -> Result<()> {
-    std::fs::File::open(tmp)
-        .and_then(|f| f.sync_all())
-        .map_err(io(tmp))?;
-    std::fs::rename(tmp, path).map_err(io(path))
-}
-
-/// Makes the renames in `dir` durable (file systems that cannot sync a directory are accepted:
-/// the files themselves are synced).
-fn sync_dir(dir: &Path) -> Result<()> {
-    match std::fs::File::open(dir).and_then(|d| d.sync_all()) {
-        Err(e)
-            if e.kind() != std::io::ErrorKind::InvalidInput
-                && e.kind() != std::io::ErrorKind::Unsupported =>
-        {
-            Err(io(dir)(e))
-        }
-        _ => Ok(()),
+/// The error of the atomic writer: the failed I/O step's file, or the writer's own error.
+fn write_err<E>(
+    e: edf_data::atomic::AtomicError<E>,
+    inner: impl FnOnce(E) -> Se3DifError,
+) -> Se3DifError {
+    match e {
+        edf_data::atomic::AtomicError::Io { path, source, .. } => Se3DifError::Io { path, source },
+        edf_data::atomic::AtomicError::Inner(e) => inner(e),
     }
 }
 
@@ -56,18 +38,19 @@ fn sync_dir(dir: &Path) -> Result<()> {
 pub fn save(dir: &Path, cfg: &Se3DifConfig, store: &ParamStore) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let tpath = dir.join(TENSORS_FILE);
-    let ttmp = tmp_name(&tpath);
-    candle_core::safetensors::save(&store.tensors(), &ttmp)?;
-    commit(&ttmp, &tpath)?;
+    edf_data::atomic::write_via_path(&tpath, |tmp| {
+        candle_core::safetensors::save(&store.tensors(), tmp)
+    })
+    .map_err(|e| write_err(e, Se3DifError::from))?;
     let cpath = dir.join(CONFIG_FILE);
-    let ctmp = tmp_name(&cpath);
     let json = serde_json::to_string_pretty(cfg).map_err(|source| Se3DifError::Json {
         path: cpath.clone(),
         source,
     })?;
-    std::fs::write(&ctmp, json).map_err(io(&ctmp))?;
-    commit(&ctmp, &cpath)?;
-    sync_dir(dir)
+    edf_data::atomic::write_file(&cpath, json.as_bytes()).map_err(|e| Se3DifError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 /// Reads a checkpoint written by [`save`], building the model in `dtype`.
