@@ -11,32 +11,16 @@
 //! Parallel over nodes (destination rows are disjoint) or over a fixed number of edge chunks
 //! (for parameter gradients, summed in a fixed order so results are bitwise reproducible).
 
-use candle_core::backend::BackendStorage;
+use candle_core::bail;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
-use candle_core::{DType, bail};
 use rayon::prelude::*;
 use std::sync::Arc;
 
 use super::SyncPtr;
-use super::common::{EdgeIndex, Real, cpu_slice, float_dtype};
+use super::common::{EdgeIndex, Real, cpu_slice, dims2, dispatch, float_dtype_of, split_grads};
 
 /// Number of edge chunks of a parameter gradient (fixed, so the summation order is too).
 const P_CHUNKS: usize = 16;
-
-fn dims2(op: &str, arg: &str, l: &Layout) -> Result<(usize, usize)> {
-    match l.dims() {
-        [a, b] => Ok((*a, *b)),
-        d => bail!("{op}: `{arg}` must be 2-d, got {d:?}"),
-    }
-}
-
-fn same_dtype(op: &str, a: &CpuStorage, b: &CpuStorage) -> Result<DType> {
-    float_dtype("fused attention op", a.dtype())?;
-    if a.dtype() != b.dtype() {
-        bail!("{op}: mixed dtypes {:?} and {:?}", a.dtype(), b.dtype());
-    }
-    Ok(a.dtype())
-}
 
 #[inline(always)]
 fn zero<T: Real>() -> T {
@@ -46,22 +30,6 @@ fn zero<T: Real>() -> T {
 #[inline(always)]
 fn from_f64<T: Real>(x: f64) -> T {
     T::from_f64(x)
-}
-
-/// Runs `$body` with `$T` bound to the storage's float type.
-macro_rules! dispatch {
-    ($dt:expr, $T:ident, $body:expr) => {
-        match $dt {
-            DType::F32 => {
-                type $T = f32;
-                CpuStorage::F32($body)
-            }
-            _ => {
-                type $T = f64;
-                CpuStorage::F64($body)
-            }
-        }
-    };
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -105,7 +73,7 @@ impl CustomOp2 for GatherAdd {
             );
         }
         let e = self.index.n_edges();
-        let dt = same_dtype(name, sa, sb)?;
+        let dt = float_dtype_of(name, &[sa, sb])?;
         let out = dispatch!(dt, T, {
             let a = cpu_slice::<T>(name, "a", sa, la)?;
             let b = cpu_slice::<T>(name, "b", sb, lb)?;
@@ -167,14 +135,14 @@ impl CustomOp1 for SegmentSum {
         if e != self.index.n_edges() {
             bail!("{name}: {e} rows for {} edges", self.index.n_edges());
         }
-        float_dtype(name, s.dtype())?;
+        let dt = float_dtype_of(name, &[s])?;
         let inner = &self.index.inner;
         let (csr, n) = if self.by_src {
             (&inner.by_src, inner.n_src)
         } else {
             (&inner.by_dst, inner.n_dst)
         };
-        let out = dispatch!(s.dtype(), T, {
+        let out = dispatch!(dt, T, {
             let g = cpu_slice::<T>(name, "grad", s, l)?;
             let mut out = vec![zero::<T>(); n * d];
             if d > 0 {
@@ -239,7 +207,7 @@ impl CustomOp2 for AlphaLogits {
         if h == 0 || c % h != 0 || lw.dims() != [c] {
             bail!("{name}: x has {c} columns, w {:?}, {h} heads", lw.dims());
         }
-        let dt = same_dtype(name, sx, sw)?;
+        let dt = float_dtype_of(name, &[sx, sw])?;
         let k = c / h;
         let out = dispatch!(dt, T, {
             let x = cpu_slice::<T>(name, "x", sx, lx)?;
@@ -282,9 +250,7 @@ impl CustomOp2 for AlphaLogits {
                 alpha: self.alpha,
             },
         )?;
-        let (e, c) = x.dims2()?;
-        let dx = both.narrow(0, 0, e * c)?.reshape((e, c))?;
-        let dw = both.narrow(0, e * c, c)?;
+        let [dx, dw] = split_grads(&both, [x.shape(), w.shape()])?;
         Ok((Some(dx), Some(dw)))
     }
 }
@@ -319,8 +285,7 @@ impl CustomOp3 for AlphaLogitsBackward {
                 lg.dims()
             );
         }
-        let dt = same_dtype(name, sx, sw)?;
-        same_dtype(name, sx, sg)?;
+        let dt = float_dtype_of(name, &[sx, sw, sg])?;
         let k = c / h;
         let out = dispatch!(dt, T, {
             let x = cpu_slice::<T>(name, "x", sx, lx)?;
@@ -422,7 +387,7 @@ impl CustomOp2 for HeadAggregate {
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
         let (d, h) = check_agg(name, self, lv, la)?;
-        let dt = same_dtype(name, sv, sa)?;
+        let dt = float_dtype_of(name, &[sv, sa])?;
         let n = self.index.n_dst();
         let csr = &self.index.inner.by_dst;
         let hc = &self.heads;
@@ -465,10 +430,7 @@ impl CustomOp2 for HeadAggregate {
                 },
             },
         )?;
-        let (e, d) = v.dims2()?;
-        let h = a.dim(1)?;
-        let dv = both.narrow(0, 0, e * d)?.reshape((e, d))?;
-        let da = both.narrow(0, e * d, e * h)?.reshape((e, h))?;
+        let [dv, da] = split_grads(&both, [v.shape(), a.shape()])?;
         Ok((Some(dv), Some(da)))
     }
 }
@@ -501,8 +463,7 @@ impl CustomOp3 for HeadAggregateBackward {
         if lg.dims() != [n, d] {
             bail!("{name}: gradient {:?}, expected [{n}, {d}]", lg.dims());
         }
-        let dt = same_dtype(name, sv, sa)?;
-        same_dtype(name, sv, sg)?;
+        let dt = float_dtype_of(name, &[sv, sa, sg])?;
         let e = op.index.n_edges();
         let csr = &op.index.inner.by_dst;
         let hc = &op.heads;
@@ -587,7 +548,7 @@ impl CustomOp2 for HeadSums {
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
         let (d, h) = self.check(name, lu, la)?;
-        let dt = same_dtype(name, su, sa)?;
+        let dt = float_dtype_of(name, &[su, sa])?;
         let n = self.index.n_dst();
         let csr = &self.index.inner.by_dst;
         let out = dispatch!(dt, T, {
@@ -630,10 +591,7 @@ impl CustomOp2 for HeadSums {
                 },
             },
         )?;
-        let (e, d) = u.dims2()?;
-        let h = a.dim(1)?;
-        let du = both.narrow(0, 0, e * d)?.reshape((e, d))?;
-        let da = both.narrow(0, e * d, e * h)?.reshape((e, h))?;
+        let [du, da] = split_grads(&both, [u.shape(), a.shape()])?;
         Ok((Some(du), Some(da)))
     }
 }
@@ -669,8 +627,7 @@ impl CustomOp3 for HeadSumsBackward {
                 n * h
             );
         }
-        let dt = same_dtype(name, su, sa)?;
-        same_dtype(name, su, sg)?;
+        let dt = float_dtype_of(name, &[su, sa, sg])?;
         let e = op.index.n_edges();
         let csr = &op.index.inner.by_dst;
         let out = dispatch!(dt, T, {
@@ -749,10 +706,10 @@ impl CustomOp1 for HeadSelect {
         if !self.backward && !rows.is_multiple_of(h) {
             bail!("{name}: {rows} rows are not a multiple of {h} heads");
         }
-        float_dtype(name, s.dtype())?;
+        let dt = float_dtype_of(name, &[s])?;
         let n = if self.backward { rows } else { rows / h };
         let hc = &self.heads;
-        let out = dispatch!(s.dtype(), T, {
+        let out = dispatch!(dt, T, {
             let x = cpu_slice::<T>(name, "input", s, l)?;
             if self.backward {
                 let mut out = vec![zero::<T>(); n * h * d];

@@ -1,6 +1,9 @@
 //! Shared plumbing of the fused kernels: the float trait, storage access and the edge index.
 
-use candle_core::{CpuStorage, DType, Layout, Result, WithDType, bail};
+use candle_core::backend::BackendStorage;
+use candle_core::{
+    CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType, bail,
+};
 use std::sync::Arc;
 
 use crate::pointcloud::Edges;
@@ -102,13 +105,7 @@ pub(crate) fn cpu_slice<'a, T: WithDType>(
 }
 
 /// Checks that an argument has the expected 2-d shape.
-pub(crate) fn expect_dims(
-    op: &'static str,
-    arg: &'static str,
-    l: &Layout,
-    rows: usize,
-    cols: usize,
-) -> Result<()> {
+pub(crate) fn expect_dims(op: &str, arg: &str, l: &Layout, rows: usize, cols: usize) -> Result<()> {
     if l.dims() != [rows, cols] {
         bail!(
             "{op}: argument `{arg}` has shape {:?}, expected [{rows}, {cols}]",
@@ -118,12 +115,202 @@ pub(crate) fn expect_dims(
     Ok(())
 }
 
-/// Checks that a dtype is one the kernels support.
-pub(crate) fn float_dtype(op: &'static str, dt: DType) -> Result<()> {
-    match dt {
-        DType::F32 | DType::F64 => Ok(()),
-        _ => bail!("{op}: dtype {dt:?} is not supported (f32 or f64)"),
+/// The float dtype (`f32` or `f64`) that all of `args` share, or an error naming the op.
+pub(crate) fn float_dtype_of(op: &str, args: &[&CpuStorage]) -> Result<DType> {
+    let Some(first) = args.first() else {
+        bail!("{op}: no arguments");
+    };
+    let dt = first.dtype();
+    if !matches!(dt, DType::F32 | DType::F64) {
+        bail!("{op}: dtype {dt:?} is not supported (f32 or f64)");
     }
+    if let Some(other) = args.iter().find(|s| s.dtype() != dt) {
+        bail!("{op}: mixed dtypes {dt:?} and {:?}", other.dtype());
+    }
+    Ok(dt)
+}
+
+/// Evaluates `$body` with the type `$T` bound to the float type of `$dt`: `f32` for
+/// `DType::F32`, otherwise `f64` (check `$dt` first with [`float_dtype_of`]).
+macro_rules! with_float {
+    ($dt:expr, $T:ident, $body:expr) => {
+        match $dt {
+            candle_core::DType::F32 => {
+                type $T = f32;
+                $body
+            }
+            _ => {
+                type $T = f64;
+                $body
+            }
+        }
+    };
+}
+pub(crate) use with_float;
+
+/// As [`with_float!`] for a `$body` that is a `Vec<$T>`, returned as a [`CpuStorage`].
+macro_rules! dispatch {
+    ($dt:expr, $T:ident, $body:expr) => {
+        $crate::nn::kernels::common::with_float!(
+            $dt,
+            $T,
+            <$T as candle_core::WithDType>::to_cpu_storage_owned($body)
+        )
+    };
+}
+pub(crate) use dispatch;
+
+/// The `(rows, cols)` of a 2-d argument.
+pub(crate) fn dims2(op: &str, arg: &str, l: &Layout) -> Result<(usize, usize)> {
+    match l.dims() {
+        [a, b] => Ok((*a, *b)),
+        d => bail!("{op}: `{arg}` must be 2-d, got {d:?}"),
+    }
+}
+
+/// The number of rows of a 2-d argument that must have `cols` columns.
+pub(crate) fn rows_of(op: &str, arg: &str, l: &Layout, cols: usize) -> Result<usize> {
+    match l.dims() {
+        [n, c] if *c == cols => Ok(*n),
+        d => bail!("{op}: `{arg}` has shape {d:?}, expected (N, {cols})"),
+    }
+}
+
+/// Checks that an argument is a flat vector of `len` entries.
+pub(crate) fn expect_len(op: &str, arg: &str, l: &Layout, len: usize) -> Result<()> {
+    if l.dims() != [len] {
+        bail!("{op}: `{arg}` has shape {:?}, expected [{len}]", l.dims());
+    }
+    Ok(())
+}
+
+/// Cuts the flat output of a backward op into consecutive gradients, each shaped like `like`.
+pub(crate) fn split_grads<const N: usize>(flat: &Tensor, like: [&Shape; N]) -> Result<[Tensor; N]> {
+    let mut off = 0;
+    let mut out = Vec::with_capacity(N);
+    for shape in like {
+        let n = shape.elem_count();
+        out.push(flat.narrow(0, off, n)?.reshape(shape)?);
+        off += n;
+    }
+    Ok(out.try_into().unwrap_or_else(|_| unreachable!("N pieces")))
+}
+
+/// A fused op on an input `x`, a flat `weight` and an optional flat `bias` (the equivariant
+/// linear map and layer norm). [`WeightBias`] presents it to candle as a two-argument op
+/// without the bias and a three-argument op with it; both forward to these two methods.
+pub(crate) trait WeightBiasOp: Send + Sync + 'static {
+    /// The op's name (in errors).
+    const NAME: &'static str;
+
+    /// The forward pass, `bias` absent for the two-argument op.
+    fn fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        bias: Option<(&CpuStorage, &Layout)>,
+    ) -> Result<(CpuStorage, Shape)>;
+
+    /// `(∂x, ∂weight, ∂bias)` from the output gradient `g` (the two-argument op drops `∂bias`).
+    fn grads(&self, x: &Tensor, w: &Tensor, g: &Tensor) -> Result<(Tensor, Tensor, Tensor)>;
+}
+
+/// The candle op of a [`WeightBiasOp`].
+pub(crate) struct WeightBias<K>(pub K);
+
+impl<K: WeightBiasOp> WeightBias<K> {
+    /// Applies the op to contiguous `x`, `weight` and `bias` (two arguments when `bias` is
+    /// `None`).
+    pub(crate) fn apply(
+        self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let x = x.contiguous()?;
+        let w = weight.contiguous()?;
+        match bias {
+            Some(b) => x.apply_op3(&w, &b.contiguous()?, self),
+            None => x.apply_op2(&w, self),
+        }
+    }
+}
+
+impl<K: WeightBiasOp> CustomOp2 for WeightBias<K> {
+    fn name(&self) -> &'static str {
+        K::NAME
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.0.fwd(sx, lx, sw, lw, None)
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.0.grads(x, w, g)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
+impl<K: WeightBiasOp> CustomOp3 for WeightBias<K> {
+    fn name(&self) -> &'static str {
+        K::NAME
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        sb: &CpuStorage,
+        lb: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        self.0.fwd(sx, lx, sw, lw, Some((sb, lb)))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.0.grads(x, w, g)?;
+        Ok((Some(dx), Some(dw), Some(db)))
+    }
+}
+
+/// Checks the shapes of a [`WeightBiasOp`]'s arguments: `x` `(N, dim)`, `weight` `(n_weight,)`
+/// and `bias` `(n_bias,)`; returns `N`.
+pub(crate) fn check_weight_bias(
+    op: &str,
+    lx: &Layout,
+    dim: usize,
+    lw: &Layout,
+    n_weight: usize,
+    lb: Option<(&Layout, usize)>,
+) -> Result<usize> {
+    let n = rows_of(op, "x", lx, dim)?;
+    expect_len(op, "weight", lw, n_weight)?;
+    if let Some((lb, n_bias)) = lb {
+        expect_len(op, "bias", lb, n_bias)?;
+    }
+    Ok(n)
 }
 
 /// Compressed sparse rows: for row `r`, `perm[offsets[r]..offsets[r+1]]` are the edges in it.

@@ -6,12 +6,11 @@
 //! `∂s = ∂y_s c₁ σ(s)(1 + s(1 − σ(s)))`, `∂z_k = ∂y_k c₂ σ(g_k)`,
 //! `∂g_k = c₂ σ(g_k)(1 − σ(g_k)) ⟨∂y_k, z_k⟩`. Parallel over rows.
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-use super::common::{Real, cpu_slice, float_dtype};
+use super::common::{Real, cpu_slice, dispatch, float_dtype_of, rows_of};
 
 /// The structure of a Gate.
 #[derive(Debug, Clone)]
@@ -116,33 +115,15 @@ struct FusedGate {
 
 const NAME: &str = "fused-gate";
 
-fn rows(spec: &GateSpec, what: &str, l: &Layout, cols: usize) -> Result<usize> {
-    let [n, c] = l.dims() else {
-        bail!("{NAME}: {what} must be 2-d, got {:?}", l.dims());
-    };
-    if *c != cols {
-        bail!(
-            "{NAME}: {what} has {c} columns, expected {cols} (gate input {})",
-            spec.dim_in()
-        );
-    }
-    Ok(*n)
-}
-
 impl CustomOp1 for FusedGate {
     fn name(&self) -> &'static str {
         NAME
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let n = rows(&self.spec, "input", l, self.spec.dim_in())?;
-        float_dtype(NAME, s.dtype())?;
-        let out = match s {
-            CpuStorage::F32(_) => {
-                CpuStorage::F32(self.spec.forward(cpu_slice::<f32>(NAME, "x", s, l)?))
-            }
-            _ => CpuStorage::F64(self.spec.forward(cpu_slice::<f64>(NAME, "x", s, l)?)),
-        };
+        let n = rows_of(NAME, "x", l, self.spec.dim_in())?;
+        let dt = float_dtype_of(NAME, &[s])?;
+        let out = dispatch!(dt, T, self.spec.forward(cpu_slice::<T>(NAME, "x", s, l)?));
         Ok((out, Shape::from((n, self.spec.dim_out()))))
     }
 
@@ -174,21 +155,19 @@ impl CustomOp2 for FusedGateBackward {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
-        let n = rows(&self.spec, "input", l1, self.spec.dim_in())?;
-        if rows(&self.spec, "gradient", l2, self.spec.dim_out())? != n {
+        let n = rows_of(name, "x", l1, self.spec.dim_in())?;
+        if rows_of(name, "grad", l2, self.spec.dim_out())? != n {
             bail!("{name}: input and gradient rows differ");
         }
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(self.spec.backward(
-                cpu_slice::<f32>(name, "x", s1, l1)?,
-                cpu_slice::<f32>(name, "grad", s2, l2)?,
-            )),
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(self.spec.backward(
-                cpu_slice::<f64>(name, "x", s1, l1)?,
-                cpu_slice::<f64>(name, "grad", s2, l2)?,
-            )),
-            _ => bail!("{name}: x and grad must both be f32 or both f64"),
-        };
+        let dt = float_dtype_of(name, &[s1, s2])?;
+        let out = dispatch!(
+            dt,
+            T,
+            self.spec.backward(
+                cpu_slice::<T>(name, "x", s1, l1)?,
+                cpu_slice::<T>(name, "grad", s2, l2)?,
+            )
+        );
         Ok((out, Shape::from((n, self.spec.dim_in()))))
     }
 }

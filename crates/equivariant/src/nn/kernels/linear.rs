@@ -11,12 +11,14 @@
 //! scratch buffer per worker; the weight gradient sums a fixed number of row chunks (independent
 //! of the thread count) in a fixed order, so results are bitwise reproducible.
 
-use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
+use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-use super::common::{Real, cpu_slice, float_dtype, has_avx2};
+use super::common::{
+    Real, WeightBias, WeightBiasOp, check_weight_bias, cpu_slice, dispatch, float_dtype_of,
+    has_avx2, rows_of, split_grads,
+};
 
 /// One weight path of the linear map.
 #[derive(Debug, Clone)]
@@ -415,52 +417,16 @@ pub(crate) fn fused_linear(
     weight: &Tensor,
     bias: Option<&Tensor>,
 ) -> Result<Tensor> {
-    let op = FusedLinear { plan: plan.clone() };
-    let x = x.contiguous()?;
-    let w = weight.contiguous()?;
-    match bias {
-        Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
-        None => x.apply_op2(&w, op),
-    }
+    WeightBias(FusedLinear { plan: plan.clone() }).apply(x, weight, bias)
 }
 
 struct FusedLinear {
     plan: Arc<LinearPlan>,
 }
 
-const NAME: &str = "fused-linear";
+impl WeightBiasOp for FusedLinear {
+    const NAME: &'static str = "fused-linear";
 
-fn check(plan: &LinearPlan, lx: &Layout, lw: &Layout, lb: Option<&Layout>) -> Result<usize> {
-    let [n, c] = lx.dims() else {
-        bail!(
-            "{NAME}: input must be (N, {}), got {:?}",
-            plan.dim_in,
-            lx.dims()
-        );
-    };
-    if *c != plan.dim_in {
-        bail!("{NAME}: input has {c} columns, expected {}", plan.dim_in);
-    }
-    if lw.dims() != [plan.n_weight] {
-        bail!(
-            "{NAME}: weight has shape {:?}, expected [{}]",
-            lw.dims(),
-            plan.n_weight
-        );
-    }
-    if let Some(lb) = lb
-        && lb.dims() != [plan.n_bias]
-    {
-        bail!(
-            "{NAME}: bias has shape {:?}, expected [{}]",
-            lb.dims(),
-            plan.n_bias
-        );
-    }
-    Ok(*n)
-}
-
-impl FusedLinear {
     fn fwd(
         &self,
         sx: &CpuStorage,
@@ -469,34 +435,22 @@ impl FusedLinear {
         lw: &Layout,
         b: Option<(&CpuStorage, &Layout)>,
     ) -> Result<(CpuStorage, Shape)> {
-        let n = check(&self.plan, lx, lw, b.map(|b| b.1))?;
-        float_dtype(NAME, sx.dtype())?;
-        let out = match (sx, sw) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                let bb = match b {
-                    Some((s, l)) => Some(cpu_slice::<f32>(NAME, "bias", s, l)?),
-                    None => None,
-                };
-                CpuStorage::F32(self.plan.forward(
-                    cpu_slice::<f32>(NAME, "x", sx, lx)?,
-                    cpu_slice::<f32>(NAME, "weight", sw, lw)?,
-                    bb,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                let bb = match b {
-                    Some((s, l)) => Some(cpu_slice::<f64>(NAME, "bias", s, l)?),
-                    None => None,
-                };
-                CpuStorage::F64(self.plan.forward(
-                    cpu_slice::<f64>(NAME, "x", sx, lx)?,
-                    cpu_slice::<f64>(NAME, "weight", sw, lw)?,
-                    bb,
-                ))
-            }
-            _ => bail!("{NAME}: x and weight must both be f32 or both f64"),
-        };
-        Ok((out, Shape::from((n, self.plan.dim_out))))
+        let p = &self.plan;
+        let lb = b.map(|(_, l)| (l, p.n_bias));
+        let n = check_weight_bias(Self::NAME, lx, p.dim_in, lw, p.n_weight, lb)?;
+        let dt = float_dtype_of(Self::NAME, &[sx, sw])?;
+        let out = dispatch!(dt, T, {
+            let bias = match b {
+                Some((s, l)) => Some(cpu_slice::<T>(Self::NAME, "bias", s, l)?),
+                None => None,
+            };
+            p.forward(
+                cpu_slice::<T>(Self::NAME, "x", sx, lx)?,
+                cpu_slice::<T>(Self::NAME, "weight", sw, lw)?,
+                bias,
+            )
+        });
+        Ok((out, Shape::from((n, p.dim_out))))
     }
 
     fn grads(&self, x: &Tensor, w: &Tensor, g: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
@@ -515,67 +469,14 @@ impl FusedLinear {
                 input: false,
             },
         )?;
-        let nw = self.plan.n_weight;
-        let dw = dwb.narrow(0, 0, nw)?;
-        let db = dwb.narrow(0, nw, self.plan.n_bias)?;
+        let [dw, db] = split_grads(
+            &dwb,
+            [
+                &Shape::from(self.plan.n_weight),
+                &Shape::from(self.plan.n_bias),
+            ],
+        )?;
         Ok((dx, dw, db))
-    }
-}
-
-impl CustomOp2 for FusedLinear {
-    fn name(&self) -> &'static str {
-        NAME
-    }
-
-    fn cpu_fwd(
-        &self,
-        sx: &CpuStorage,
-        lx: &Layout,
-        sw: &CpuStorage,
-        lw: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.fwd(sx, lx, sw, lw, None)
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _res: &Tensor,
-        g: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, _) = self.grads(x, w, g)?;
-        Ok((Some(dx), Some(dw)))
-    }
-}
-
-impl CustomOp3 for FusedLinear {
-    fn name(&self) -> &'static str {
-        NAME
-    }
-
-    fn cpu_fwd(
-        &self,
-        sx: &CpuStorage,
-        lx: &Layout,
-        sw: &CpuStorage,
-        lw: &Layout,
-        sb: &CpuStorage,
-        lb: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.fwd(sx, lx, sw, lw, Some((sb, lb)))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        g: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, db) = self.grads(x, w, g)?;
-        Ok((Some(dx), Some(dw), Some(db)))
     }
 }
 
@@ -600,25 +501,17 @@ impl CustomOp2 for FusedLinearBackward {
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
         let p = &self.plan;
+        let dt = float_dtype_of(name, &[s1, s2])?;
         if self.input {
-            let [n, c] = l1.dims() else {
-                bail!("{name}: gradient must be 2-d, got {:?}", l1.dims());
-            };
-            if *c != p.dim_out {
-                bail!("{name}: gradient has {c} columns, expected {}", p.dim_out);
-            }
-            let n = *n;
-            let out = match (s1, s2) {
-                (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(p.backward_x(
-                    cpu_slice::<f32>(name, "grad", s1, l1)?,
-                    cpu_slice::<f32>(name, "weight", s2, l2)?,
-                )),
-                (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(p.backward_x(
-                    cpu_slice::<f64>(name, "grad", s1, l1)?,
-                    cpu_slice::<f64>(name, "weight", s2, l2)?,
-                )),
-                _ => bail!("{name}: grad and weight must both be f32 or both f64"),
-            };
+            let n = rows_of(name, "grad", l1, p.dim_out)?;
+            let out = dispatch!(
+                dt,
+                T,
+                p.backward_x(
+                    cpu_slice::<T>(name, "grad", s1, l1)?,
+                    cpu_slice::<T>(name, "weight", s2, l2)?,
+                )
+            );
             Ok((out, Shape::from((n, p.dim_in))))
         } else {
             if l1.dims().first() != l2.dims().first() {
@@ -628,17 +521,14 @@ impl CustomOp2 for FusedLinearBackward {
                     l2.dims()
                 );
             }
-            let out = match (s1, s2) {
-                (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(p.backward_w(
-                    cpu_slice::<f32>(name, "x", s1, l1)?,
-                    cpu_slice::<f32>(name, "grad", s2, l2)?,
-                )),
-                (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(p.backward_w(
-                    cpu_slice::<f64>(name, "x", s1, l1)?,
-                    cpu_slice::<f64>(name, "grad", s2, l2)?,
-                )),
-                _ => bail!("{name}: x and grad must both be f32 or both f64"),
-            };
+            let out = dispatch!(
+                dt,
+                T,
+                p.backward_w(
+                    cpu_slice::<T>(name, "x", s1, l1)?,
+                    cpu_slice::<T>(name, "grad", s2, l2)?,
+                )
+            );
             Ok((out, Shape::from(p.n_weight + p.n_bias)))
         }
     }

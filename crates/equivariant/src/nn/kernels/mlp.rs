@@ -13,12 +13,14 @@
 //! number of row chunks (independent of the thread count) whose parameter gradients are summed
 //! in a fixed order, so results are bitwise reproducible.
 
-use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-use super::common::{Real, cpu_slice, float_dtype, has_avx2};
+use super::common::{
+    Real, cpu_slice, dispatch, expect_dims, expect_len, float_dtype_of, has_avx2, rows_of,
+    split_grads,
+};
 
 /// The widths of a fused MLP: `[in, hidden…, out]` (at least two entries).
 #[derive(Debug, Clone)]
@@ -499,24 +501,9 @@ struct FusedMlp {
 const NAME: &str = "fused-mlp";
 
 fn check(spec: &MlpSpec, lx: &Layout, lp: &Layout) -> Result<usize> {
-    let [n, c] = lx.dims() else {
-        bail!(
-            "{NAME}: input must be (N, {}), got {:?}",
-            spec.d_in(),
-            lx.dims()
-        );
-    };
-    if *c != spec.d_in() {
-        bail!("{NAME}: input has {c} columns, expected {}", spec.d_in());
-    }
-    if lp.dims() != [spec.n_params()] {
-        bail!(
-            "{NAME}: parameters have shape {:?}, expected [{}]",
-            lp.dims(),
-            spec.n_params()
-        );
-    }
-    Ok(*n)
+    let n = rows_of(NAME, "x", lx, spec.d_in())?;
+    expect_len(NAME, "params", lp, spec.n_params())?;
+    Ok(n)
 }
 
 impl CustomOp2 for FusedMlp {
@@ -532,18 +519,15 @@ impl CustomOp2 for FusedMlp {
         lp: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let n = check(&self.spec, lx, lp)?;
-        float_dtype(NAME, sx.dtype())?;
-        let out = match (sx, sp) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(self.spec.forward(
-                cpu_slice::<f32>(NAME, "x", sx, lx)?,
-                cpu_slice::<f32>(NAME, "params", sp, lp)?,
-            )),
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(self.spec.forward(
-                cpu_slice::<f64>(NAME, "x", sx, lx)?,
-                cpu_slice::<f64>(NAME, "params", sp, lp)?,
-            )),
-            _ => bail!("{NAME}: x and params must both be f32 or both f64"),
-        };
+        let dt = float_dtype_of(NAME, &[sx, sp])?;
+        let out = dispatch!(
+            dt,
+            T,
+            self.spec.forward(
+                cpu_slice::<T>(NAME, "x", sx, lx)?,
+                cpu_slice::<T>(NAME, "params", sp, lp)?,
+            )
+        );
         Ok((out, Shape::from((n, self.spec.d_out()))))
     }
 
@@ -562,9 +546,7 @@ impl CustomOp2 for FusedMlp {
                 spec: self.spec.clone(),
             },
         )?;
-        let (n, di) = x.dims2()?;
-        let dx = both.narrow(0, 0, n * di)?.reshape((n, di))?;
-        let dp = both.narrow(0, n * di, self.spec.n_params())?;
+        let [dx, dp] = split_grads(&both, [x.shape(), p.shape()])?;
         Ok((Some(dx), Some(dp)))
     }
 }
@@ -590,30 +572,17 @@ impl CustomOp3 for FusedMlpBackward {
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
         let n = check(&self.spec, lx, lp)?;
-        if lg.dims() != [n, self.spec.d_out()] {
-            bail!(
-                "{name}: gradient has shape {:?}, expected [{n}, {}]",
-                lg.dims(),
-                self.spec.d_out()
-            );
-        }
-        let out = match (sx, sp, sg) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.spec.backward(
-                    cpu_slice::<f32>(name, "x", sx, lx)?,
-                    cpu_slice::<f32>(name, "params", sp, lp)?,
-                    cpu_slice::<f32>(name, "grad", sg, lg)?,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.spec.backward(
-                    cpu_slice::<f64>(name, "x", sx, lx)?,
-                    cpu_slice::<f64>(name, "params", sp, lp)?,
-                    cpu_slice::<f64>(name, "grad", sg, lg)?,
-                ))
-            }
-            _ => bail!("{name}: x, params and grad must all be f32 or all f64"),
-        };
+        expect_dims(name, "grad", lg, n, self.spec.d_out())?;
+        let dt = float_dtype_of(name, &[sx, sp, sg])?;
+        let out = dispatch!(
+            dt,
+            T,
+            self.spec.backward(
+                cpu_slice::<T>(name, "x", sx, lx)?,
+                cpu_slice::<T>(name, "params", sp, lp)?,
+                cpu_slice::<T>(name, "grad", sg, lg)?,
+            )
+        );
         Ok((
             out,
             Shape::from(n * self.spec.d_in() + self.spec.n_params()),

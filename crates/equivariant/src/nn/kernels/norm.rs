@@ -7,12 +7,14 @@
 //! `0e`), `∂w[u] = r Σ_m ∂y[u,m] f[u,m]`, `∂b = ∂y`. Parallel over rows; the parameter
 //! gradients sum a fixed number of row chunks in a fixed order (bitwise reproducible).
 
-use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-use super::common::{Real, cpu_slice, float_dtype};
+use super::common::{
+    Real, WeightBias, WeightBiasOp, check_weight_bias, cpu_slice, dispatch, float_dtype_of,
+    split_grads,
+};
 
 /// One block of the norm.
 #[derive(Debug, Clone)]
@@ -180,52 +182,16 @@ pub(crate) fn fused_layer_norm(
     weight: &Tensor,
     bias: Option<&Tensor>,
 ) -> Result<Tensor> {
-    let op = FusedNorm { spec: spec.clone() };
-    let x = x.contiguous()?;
-    let w = weight.contiguous()?;
-    match bias {
-        Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
-        None => x.apply_op2(&w, op),
-    }
+    WeightBias(FusedNorm { spec: spec.clone() }).apply(x, weight, bias)
 }
 
 struct FusedNorm {
     spec: Arc<NormSpec>,
 }
 
-const NAME: &str = "fused-layer-norm";
+impl WeightBiasOp for FusedNorm {
+    const NAME: &'static str = "fused-layer-norm";
 
-fn check(spec: &NormSpec, lx: &Layout, lw: &Layout, lb: Option<&Layout>) -> Result<()> {
-    let [_, c] = lx.dims() else {
-        bail!(
-            "{NAME}: input must be (N, {}), got {:?}",
-            spec.dim,
-            lx.dims()
-        );
-    };
-    if *c != spec.dim {
-        bail!("{NAME}: input has {c} columns, expected {}", spec.dim);
-    }
-    if lw.dims() != [spec.n_weight] {
-        bail!(
-            "{NAME}: weight has shape {:?}, expected [{}]",
-            lw.dims(),
-            spec.n_weight
-        );
-    }
-    if let Some(lb) = lb
-        && lb.dims() != [spec.n_bias]
-    {
-        bail!(
-            "{NAME}: bias has shape {:?}, expected [{}]",
-            lb.dims(),
-            spec.n_bias
-        );
-    }
-    Ok(())
-}
-
-impl FusedNorm {
     fn fwd(
         &self,
         sx: &CpuStorage,
@@ -234,33 +200,21 @@ impl FusedNorm {
         lw: &Layout,
         b: Option<(&CpuStorage, &Layout)>,
     ) -> Result<(CpuStorage, Shape)> {
-        check(&self.spec, lx, lw, b.map(|b| b.1))?;
-        float_dtype(NAME, sx.dtype())?;
-        let out = match (sx, sw) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                let bb = match b {
-                    Some((s, l)) => Some(cpu_slice::<f32>(NAME, "bias", s, l)?),
-                    None => None,
-                };
-                CpuStorage::F32(self.spec.forward(
-                    cpu_slice::<f32>(NAME, "x", sx, lx)?,
-                    cpu_slice::<f32>(NAME, "weight", sw, lw)?,
-                    bb,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                let bb = match b {
-                    Some((s, l)) => Some(cpu_slice::<f64>(NAME, "bias", s, l)?),
-                    None => None,
-                };
-                CpuStorage::F64(self.spec.forward(
-                    cpu_slice::<f64>(NAME, "x", sx, lx)?,
-                    cpu_slice::<f64>(NAME, "weight", sw, lw)?,
-                    bb,
-                ))
-            }
-            _ => bail!("{NAME}: x and weight must both be f32 or both f64"),
-        };
+        let sp = &self.spec;
+        let lb = b.map(|(_, l)| (l, sp.n_bias));
+        check_weight_bias(Self::NAME, lx, sp.dim, lw, sp.n_weight, lb)?;
+        let dt = float_dtype_of(Self::NAME, &[sx, sw])?;
+        let out = dispatch!(dt, T, {
+            let bias = match b {
+                Some((s, l)) => Some(cpu_slice::<T>(Self::NAME, "bias", s, l)?),
+                None => None,
+            };
+            sp.forward(
+                cpu_slice::<T>(Self::NAME, "x", sx, lx)?,
+                cpu_slice::<T>(Self::NAME, "weight", sw, lw)?,
+                bias,
+            )
+        });
         Ok((out, lx.shape().clone()))
     }
 
@@ -273,68 +227,15 @@ impl FusedNorm {
                 spec: self.spec.clone(),
             },
         )?;
-        let nx = x.elem_count();
-        let dx = all.narrow(0, 0, nx)?.reshape(x.shape())?;
-        let dw = all.narrow(0, nx, self.spec.n_weight)?;
-        let db = all.narrow(0, nx + self.spec.n_weight, self.spec.n_bias)?;
+        let [dx, dw, db] = split_grads(
+            &all,
+            [
+                x.shape(),
+                &Shape::from(self.spec.n_weight),
+                &Shape::from(self.spec.n_bias),
+            ],
+        )?;
         Ok((dx, dw, db))
-    }
-}
-
-impl CustomOp2 for FusedNorm {
-    fn name(&self) -> &'static str {
-        NAME
-    }
-
-    fn cpu_fwd(
-        &self,
-        sx: &CpuStorage,
-        lx: &Layout,
-        sw: &CpuStorage,
-        lw: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.fwd(sx, lx, sw, lw, None)
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _res: &Tensor,
-        g: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, _) = self.grads(x, w, g)?;
-        Ok((Some(dx), Some(dw)))
-    }
-}
-
-impl CustomOp3 for FusedNorm {
-    fn name(&self) -> &'static str {
-        NAME
-    }
-
-    fn cpu_fwd(
-        &self,
-        sx: &CpuStorage,
-        lx: &Layout,
-        sw: &CpuStorage,
-        lw: &Layout,
-        sb: &CpuStorage,
-        lb: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        self.fwd(sx, lx, sw, lw, Some((sb, lb)))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        g: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, db) = self.grads(x, w, g)?;
-        Ok((Some(dx), Some(dw), Some(db)))
     }
 }
 
@@ -358,27 +259,21 @@ impl CustomOp3 for FusedNormBackward {
         lg: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let name = self.name();
-        check(&self.spec, lx, lw, None)?;
+        let sp = &self.spec;
+        check_weight_bias(name, lx, sp.dim, lw, sp.n_weight, None)?;
         if lg.dims() != lx.dims() {
             bail!("{name}: gradient shape {:?} != {:?}", lg.dims(), lx.dims());
         }
-        let out = match (sx, sw, sg) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.spec.backward(
-                    cpu_slice::<f32>(name, "x", sx, lx)?,
-                    cpu_slice::<f32>(name, "weight", sw, lw)?,
-                    cpu_slice::<f32>(name, "grad", sg, lg)?,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.spec.backward(
-                    cpu_slice::<f64>(name, "x", sx, lx)?,
-                    cpu_slice::<f64>(name, "weight", sw, lw)?,
-                    cpu_slice::<f64>(name, "grad", sg, lg)?,
-                ))
-            }
-            _ => bail!("{name}: x, weight and grad must all be f32 or all f64"),
-        };
+        let dt = float_dtype_of(name, &[sx, sw, sg])?;
+        let out = dispatch!(
+            dt,
+            T,
+            sp.backward(
+                cpu_slice::<T>(name, "x", sx, lx)?,
+                cpu_slice::<T>(name, "weight", sw, lw)?,
+                cpu_slice::<T>(name, "grad", sg, lg)?,
+            )
+        );
         let len = lx.shape().elem_count() + self.spec.n_weight + self.spec.n_bias;
         Ok((out, Shape::from(len)))
     }

@@ -12,12 +12,13 @@
 //! Forward parallel over blocks of edges; the parameter gradient sums a fixed number of edge
 //! chunks in a fixed order (bitwise reproducible, independent of the thread count).
 
-use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor, bail};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-use super::common::{Real, cpu_slice, float_dtype};
+use super::common::{
+    Real, cpu_slice, dispatch, expect_dims, expect_len, float_dtype_of, split_grads,
+};
 
 /// The constants of a radial basis.
 #[derive(Debug, Clone)]
@@ -172,27 +173,12 @@ struct FusedRbf {
 
 const NAME: &str = "fused-rbf";
 
-fn check(
-    spec: &RbfSpec,
-    ld: &Layout,
-    lp: &Layout,
-    s1: &CpuStorage,
-    s2: &CpuStorage,
-) -> Result<usize> {
+/// Checks the distances `(E,)` and parameters `(3K,)`; returns `E`.
+fn check(spec: &RbfSpec, ld: &Layout, lp: &Layout) -> Result<usize> {
     let [e] = ld.dims() else {
         bail!("{NAME}: distances must be 1-d, got {:?}", ld.dims());
     };
-    if lp.dims() != [3 * spec.k] {
-        bail!(
-            "{NAME}: parameters {:?}, expected [{}]",
-            lp.dims(),
-            3 * spec.k
-        );
-    }
-    float_dtype(NAME, s1.dtype())?;
-    if s1.dtype() != s2.dtype() {
-        bail!("{NAME}: mixed dtypes");
-    }
+    expect_len(NAME, "p", lp, 3 * spec.k)?;
     Ok(*e)
 }
 
@@ -208,17 +194,16 @@ impl CustomOp2 for FusedRbf {
         sp: &CpuStorage,
         lp: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let e = check(&self.spec, ld, lp, sd, sp)?;
-        let out = match sd.dtype() {
-            DType::F32 => CpuStorage::F32(self.spec.forward(
-                cpu_slice::<f32>(NAME, "d", sd, ld)?,
-                cpu_slice::<f32>(NAME, "p", sp, lp)?,
-            )),
-            _ => CpuStorage::F64(self.spec.forward(
-                cpu_slice::<f64>(NAME, "d", sd, ld)?,
-                cpu_slice::<f64>(NAME, "p", sp, lp)?,
-            )),
-        };
+        let e = check(&self.spec, ld, lp)?;
+        let dt = float_dtype_of(NAME, &[sd, sp])?;
+        let out = dispatch!(
+            dt,
+            T,
+            self.spec.forward(
+                cpu_slice::<T>(NAME, "d", sd, ld)?,
+                cpu_slice::<T>(NAME, "p", sp, lp)?,
+            )
+        );
         Ok((out, Shape::from((e, self.spec.k))))
     }
 
@@ -237,11 +222,8 @@ impl CustomOp2 for FusedRbf {
                 spec: self.spec.clone(),
             },
         )?;
-        let e = d.dim(0)?;
-        Ok((
-            Some(both.narrow(0, 0, e)?),
-            Some(both.narrow(0, e, 3 * self.spec.k)?),
-        ))
+        let [dd, dp] = split_grads(&both, [d.shape(), p.shape()])?;
+        Ok((Some(dd), Some(dp)))
     }
 }
 
@@ -263,26 +245,19 @@ impl CustomOp3 for FusedRbfBackward {
         sg: &CpuStorage,
         lg: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let e = check(&self.spec, ld, lp, sd, sp)?;
-        if lg.dims() != [e, self.spec.k] || sg.dtype() != sd.dtype() {
-            bail!(
-                "{NAME}-backward: gradient {:?}, expected [{e}, {}]",
-                lg.dims(),
-                self.spec.k
-            );
-        }
-        let out = match sd.dtype() {
-            DType::F32 => CpuStorage::F32(self.spec.backward(
-                cpu_slice::<f32>(NAME, "d", sd, ld)?,
-                cpu_slice::<f32>(NAME, "p", sp, lp)?,
-                cpu_slice::<f32>(NAME, "g", sg, lg)?,
-            )),
-            _ => CpuStorage::F64(self.spec.backward(
-                cpu_slice::<f64>(NAME, "d", sd, ld)?,
-                cpu_slice::<f64>(NAME, "p", sp, lp)?,
-                cpu_slice::<f64>(NAME, "g", sg, lg)?,
-            )),
-        };
+        let name = self.name();
+        let e = check(&self.spec, ld, lp)?;
+        expect_dims(name, "g", lg, e, self.spec.k)?;
+        let dt = float_dtype_of(name, &[sd, sp, sg])?;
+        let out = dispatch!(
+            dt,
+            T,
+            self.spec.backward(
+                cpu_slice::<T>(NAME, "d", sd, ld)?,
+                cpu_slice::<T>(NAME, "p", sp, lp)?,
+                cpu_slice::<T>(NAME, "g", sg, lg)?,
+            )
+        );
         Ok((out, Shape::from(e + 3 * self.spec.k)))
     }
 }

@@ -15,12 +15,11 @@
 //! (e3nn returns NaN there); a NaN component gives NaN harmonics above `l = 0` and a NaN
 //! gradient; `Y_0`'s gradient is 0.
 
-use candle_core::backend::BackendStorage;
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, bail};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 use std::ops::{Add, Mul, Sub};
 
-use super::common::{Real, cpu_slice, float_dtype, has_avx2};
+use super::common::{Real, cpu_slice, dispatch, expect_dims, float_dtype_of, has_avx2};
 
 /// Largest degree the fused harmonics support.
 pub const MAX_SH_L: usize = 3;
@@ -630,24 +629,23 @@ impl CustomOp1 for EdgeSh {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let n = self.name();
         check_vectors(n, l)?;
-        float_dtype(n, s.dtype())?;
-        let e = l.dims()[0];
-        let out = match s {
-            CpuStorage::F32(_) => {
-                let v = cpu_slice::<f32>(n, "vectors", s, l)?;
-                #[cfg(target_arch = "x86_64")]
-                if has_avx2() {
-                    // SAFETY: AVX2 and FMA were detected at run time.
-                    return Ok((
-                        CpuStorage::F32(unsafe { avx::forward(v, self.lmax) }),
-                        Shape::from((e, (self.lmax + 1) * (self.lmax + 1))),
-                    ));
-                }
-                CpuStorage::F32(forward(v, self.lmax))
-            }
-            _ => CpuStorage::F64(forward(cpu_slice::<f64>(n, "vectors", s, l)?, self.lmax)),
-        };
-        Ok((out, Shape::from((e, (self.lmax + 1) * (self.lmax + 1)))))
+        let dt = float_dtype_of(n, &[s])?;
+        let shape = Shape::from((l.dims()[0], (self.lmax + 1) * (self.lmax + 1)));
+        #[cfg(target_arch = "x86_64")]
+        if dt == DType::F32 && has_avx2() {
+            let v = cpu_slice::<f32>(n, "vectors", s, l)?;
+            // SAFETY: AVX2 and FMA were detected at run time.
+            return Ok((
+                CpuStorage::F32(unsafe { avx::forward(v, self.lmax) }),
+                shape,
+            ));
+        }
+        let v = dispatch!(
+            dt,
+            T,
+            forward(cpu_slice::<T>(n, "vectors", s, l)?, self.lmax)
+        );
+        Ok((v, shape))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -678,34 +676,25 @@ impl CustomOp2 for EdgeShBackward {
         let n = self.name();
         check_vectors(n, l1)?;
         let d = (self.lmax + 1) * (self.lmax + 1);
-        if l2.dims() != [l1.dims()[0], d] {
-            bail!(
-                "{n}: gradient shape {:?}, expected [{}, {d}]",
-                l2.dims(),
-                l1.dims()[0]
-            );
+        expect_dims(n, "grad", l2, l1.dims()[0], d)?;
+        let dt = float_dtype_of(n, &[s1, s2])?;
+        #[cfg(target_arch = "x86_64")]
+        if dt == DType::F32 && has_avx2() {
+            let v = cpu_slice::<f32>(n, "vectors", s1, l1)?;
+            let g = cpu_slice::<f32>(n, "grad", s2, l2)?;
+            // SAFETY: AVX2 and FMA were detected at run time.
+            let out = unsafe { avx::backward(v, g, self.lmax) };
+            return Ok((CpuStorage::F32(out), l1.shape().clone()));
         }
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                let v = cpu_slice::<f32>(n, "vectors", s1, l1)?;
-                let g = cpu_slice::<f32>(n, "grad", s2, l2)?;
-                #[cfg(target_arch = "x86_64")]
-                if has_avx2() {
-                    // SAFETY: AVX2 and FMA were detected at run time.
-                    return Ok((
-                        CpuStorage::F32(unsafe { avx::backward(v, g, self.lmax) }),
-                        l1.shape().clone(),
-                    ));
-                }
-                CpuStorage::F32(backward(v, g, self.lmax))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(backward(
-                cpu_slice::<f64>(n, "vectors", s1, l1)?,
-                cpu_slice::<f64>(n, "grad", s2, l2)?,
+        let out = dispatch!(
+            dt,
+            T,
+            backward(
+                cpu_slice::<T>(n, "vectors", s1, l1)?,
+                cpu_slice::<T>(n, "grad", s2, l2)?,
                 self.lmax,
-            )),
-            _ => bail!("{n}: vectors and grad must have the same float dtype"),
-        };
+            )
+        );
         Ok((out, l1.shape().clone()))
     }
 }

@@ -7,12 +7,11 @@
 //! A destination whose logits are all `−∞` gets `α = 0` (no NaN). Parallel over destination
 //! nodes; the edge grouping comes from the [`EdgeIndex`], so edges need not be sorted.
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 
 use super::SyncPtr;
-use super::common::{EdgeIndex, Real, cpu_slice, float_dtype};
+use super::common::{EdgeIndex, Real, cpu_slice, dispatch, float_dtype_of};
 
 /// Segment softmax over the incoming edges of each destination node. `logits` is `(E, H)` (or
 /// `(E,)`, one head); the result has the same shape. Differentiable (first order) with respect
@@ -102,20 +101,14 @@ impl CustomOp1 for SegmentSoftmax {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let name = self.name();
         let h = heads(l)?;
-        float_dtype(self.name(), s.dtype())?;
-        let out = match s {
-            CpuStorage::F32(_) => CpuStorage::F32(forward(
-                cpu_slice::<f32>(self.name(), "logits", s, l)?,
-                h,
-                &self.edges,
-            )),
-            _ => CpuStorage::F64(forward(
-                cpu_slice::<f64>(self.name(), "logits", s, l)?,
-                h,
-                &self.edges,
-            )),
-        };
+        let dt = float_dtype_of(name, &[s])?;
+        let out = dispatch!(
+            dt,
+            T,
+            forward(cpu_slice::<T>(name, "logits", s, l)?, h, &self.edges)
+        );
         Ok((out, l.shape().clone()))
     }
 
@@ -146,31 +139,22 @@ impl CustomOp2 for SegmentSoftmaxBackward {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
+        let name = self.name();
         let h = heads(l1)?;
         if l1.dims() != l2.dims() {
-            bail!(
-                "{}: gradient shape {:?} != {:?}",
-                self.name(),
-                l2.dims(),
-                l1.dims()
-            );
+            bail!("{name}: gradient shape {:?} != {:?}", l2.dims(), l1.dims());
         }
-        let n = self.name();
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(backward(
-                cpu_slice::<f32>(n, "alpha", s1, l1)?,
-                cpu_slice::<f32>(n, "grad", s2, l2)?,
+        let dt = float_dtype_of(name, &[s1, s2])?;
+        let out = dispatch!(
+            dt,
+            T,
+            backward(
+                cpu_slice::<T>(name, "alpha", s1, l1)?,
+                cpu_slice::<T>(name, "grad", s2, l2)?,
                 h,
                 &self.edges,
-            )),
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(backward(
-                cpu_slice::<f64>(n, "alpha", s1, l1)?,
-                cpu_slice::<f64>(n, "grad", s2, l2)?,
-                h,
-                &self.edges,
-            )),
-            _ => bail!("{n}: alpha and grad must both be f32 or both f64"),
-        };
+            )
+        );
         Ok((out, l1.shape().clone()))
     }
 }

@@ -19,14 +19,15 @@
 //! `[u][m]`), so they are contiguous and vectorize; on x86-64 an AVX2+FMA copy of the loops is
 //! selected at run time.
 
-use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Storage, Tensor, bail};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
 use std::sync::Arc;
 
 use super::SyncPtr;
-use super::common::{EdgeIndex, Real, cpu_slice, float_dtype, has_avx2};
+use super::common::{
+    EdgeIndex, Real, cpu_slice, dispatch, expect_dims, float_dtype_of, has_avx2, with_float,
+};
 #[cfg(target_arch = "x86_64")]
 use super::simd;
 
@@ -1441,8 +1442,8 @@ impl FusedTpOp {
         let n = "fused-tensor-product";
         let p = &self.plan;
         let e = self.edges.n_edges();
-        super::common::expect_dims(n, "x1", l1, self.edges.n_src(), p.dim1)?;
-        super::common::expect_dims(n, "x2", l2, e, p.dim2)?;
+        expect_dims(n, "x1", l1, self.edges.n_src(), p.dim1)?;
+        expect_dims(n, "x2", l2, e, p.dim2)?;
         match l3.dims() {
             [k] if *k == p.weight_numel => Ok(true),
             [a, k] if *a == e && *k == p.weight_numel => Ok(false),
@@ -1478,28 +1479,18 @@ impl CustomOp3 for FusedTpOp {
     ) -> Result<(CpuStorage, Shape)> {
         let n = self.name();
         let shared = self.check(l1, l2, l3)?;
-        float_dtype(n, s1.dtype())?;
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.plan.forward(
-                    cpu_slice::<f32>(n, "x1", s1, l1)?,
-                    cpu_slice::<f32>(n, "x2", s2, l2)?,
-                    cpu_slice::<f32>(n, "w", s3, l3)?,
-                    shared,
-                    &self.edges,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.plan.forward(
-                    cpu_slice::<f64>(n, "x1", s1, l1)?,
-                    cpu_slice::<f64>(n, "x2", s2, l2)?,
-                    cpu_slice::<f64>(n, "w", s3, l3)?,
-                    shared,
-                    &self.edges,
-                ))
-            }
-            _ => bail!("{n}: x1, x2 and w must share one float dtype"),
-        };
+        let dt = float_dtype_of(n, &[s1, s2, s3])?;
+        let out = dispatch!(
+            dt,
+            T,
+            self.plan.forward(
+                cpu_slice::<T>(n, "x1", s1, l1)?,
+                cpu_slice::<T>(n, "x2", s2, l2)?,
+                cpu_slice::<T>(n, "w", s3, l3)?,
+                shared,
+                &self.edges,
+            )
+        );
         Ok((out, Shape::from((self.edges.n_dst(), self.plan.dim_out))))
     }
 
@@ -1518,7 +1509,7 @@ impl CustomOp3 for FusedTpOp {
         let (s3, l3) = w.storage_and_layout();
         let (sg, lg) = g.storage_and_layout();
         let shared = self.check(l1, l2, l3)?;
-        super::common::expect_dims(n, "grad", lg, self.edges.n_dst(), self.plan.dim_out)?;
+        expect_dims(n, "grad", lg, self.edges.n_dst(), self.plan.dim_out)?;
         let (c1, c2, c3, cg) = (
             cpu_of(n, &s1)?,
             cpu_of(n, &s2)?,
@@ -1526,39 +1517,22 @@ impl CustomOp3 for FusedTpOp {
             cpu_of(n, &sg)?,
         );
         let dev = x1.device();
-        let (g1, g2, g3) = match (c1, c2, c3, cg) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                let (a, b, c) = self.plan.backward(
-                    cpu_slice::<f32>(n, "x1", c1, l1)?,
-                    cpu_slice::<f32>(n, "x2", c2, l2)?,
-                    cpu_slice::<f32>(n, "w", c3, l3)?,
-                    shared,
-                    cpu_slice::<f32>(n, "grad", cg, lg)?,
-                    &self.edges,
-                );
-                (
-                    Tensor::from_vec(a, l1.shape(), dev)?,
-                    Tensor::from_vec(b, l2.shape(), dev)?,
-                    Tensor::from_vec(c, l3.shape(), dev)?,
-                )
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                let (a, b, c) = self.plan.backward(
-                    cpu_slice::<f64>(n, "x1", c1, l1)?,
-                    cpu_slice::<f64>(n, "x2", c2, l2)?,
-                    cpu_slice::<f64>(n, "w", c3, l3)?,
-                    shared,
-                    cpu_slice::<f64>(n, "grad", cg, lg)?,
-                    &self.edges,
-                );
-                (
-                    Tensor::from_vec(a, l1.shape(), dev)?,
-                    Tensor::from_vec(b, l2.shape(), dev)?,
-                    Tensor::from_vec(c, l3.shape(), dev)?,
-                )
-            }
-            _ => bail!("{n}: x1, x2, w and grad must share one float dtype"),
-        };
+        let dt = float_dtype_of(n, &[c1, c2, c3, cg])?;
+        let (g1, g2, g3) = with_float!(dt, T, {
+            let (a, b, c) = self.plan.backward(
+                cpu_slice::<T>(n, "x1", c1, l1)?,
+                cpu_slice::<T>(n, "x2", c2, l2)?,
+                cpu_slice::<T>(n, "w", c3, l3)?,
+                shared,
+                cpu_slice::<T>(n, "grad", cg, lg)?,
+                &self.edges,
+            );
+            (
+                Tensor::from_vec(a, l1.shape(), dev)?,
+                Tensor::from_vec(b, l2.shape(), dev)?,
+                Tensor::from_vec(c, l3.shape(), dev)?,
+            )
+        });
         Ok((Some(g1), Some(g2), Some(g3)))
     }
 }
