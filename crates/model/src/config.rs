@@ -5,6 +5,7 @@
 //! unit, set by [`PreprocessConfig::unit_per_metre`] (100: centimetres, as the reference);
 //! [`PreprocessConfig`] and [`TrainConfig::contact_radius_m`] are in metres, like the data.
 
+use edf_sampler::times::{self, TimeRange};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
@@ -695,8 +696,10 @@ impl Default for AdamConfig {
 /// Denoising score-matching training (docs/METHOD.md §2.4–2.5, §2.8, §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
-    /// Time intervals `[t_max, t_min]`; each step draws one `t` uniformly in each.
-    pub time_intervals: Vec<[f64; 2]>,
+    /// Time intervals `[t_max, t_min]`; each step draws one `t` uniformly in each. The
+    /// reference's are defined once in [`edf_sampler::times`], beside the schedules that sample
+    /// over them.
+    pub time_intervals: Vec<TimeRange>,
     /// Diffusion origins (noisy poses) per time sample (10).
     pub n_origins: usize,
     /// Contact radius (metres) for the diffusion-origin candidates.
@@ -817,8 +820,8 @@ impl TrainConfig {
     /// `proj_drop` 0.1), `steps` steps.
     pub fn reference(resolution: Resolution, steps: u64, seed: u64) -> Self {
         let time_intervals = match resolution {
-            Resolution::Low => vec![[1.0, 0.15], [0.15, 0.01]],
-            Resolution::High => vec![[0.1, 0.03], [0.03, 0.003]],
+            Resolution::Low => times::REAL_LOW_RES.to_vec(),
+            Resolution::High => times::HIGH_RES.to_vec(),
         };
         Self {
             time_intervals,
@@ -841,7 +844,7 @@ impl TrainConfig {
     pub fn sim(resolution: Resolution, steps: u64, seed: u64) -> Self {
         let mut c = Self::reference(resolution, steps, seed);
         if resolution == Resolution::Low {
-            c.time_intervals = vec![[1.0, 0.15], [0.15, 0.05]];
+            c.time_intervals = times::SIM_LOW_RES.to_vec();
         }
         c.contact_radius_m = 0.05;
         c
@@ -850,7 +853,7 @@ impl TrainConfig {
     /// The critic's fixed time `[0.03, 0.03]` (docs/METHOD.md §2.9).
     pub fn critic(steps: u64, seed: u64) -> Self {
         Self {
-            time_intervals: vec![[0.03, 0.03]],
+            time_intervals: vec![times::CRITIC],
             ..Self::reference(Resolution::High, steps, seed)
         }
     }

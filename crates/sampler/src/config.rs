@@ -8,6 +8,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
+use crate::times::{self, TimeRange};
 
 /// Default step-size exponent `k1` (`time_exponent_alpha` of the reference).
 pub const DEFAULT_K1: f64 = 0.5;
@@ -41,6 +42,11 @@ impl Piece {
             dtau,
             temperature,
         }
+    }
+
+    /// A piece over the time range `[t_max, t_min]` (see [`crate::times`]).
+    pub fn over([t_max, t_min]: TimeRange, steps: usize, dtau: f64, temperature: f64) -> Self {
+        Self::new(t_max, t_min, steps, dtau, temperature)
     }
 
     /// A noise-free refinement piece (`T_base = 0`) at the fixed time `t`.
@@ -313,10 +319,13 @@ impl SchedulePreset {
             Self::RealMugNotebook => real_notebook(150, 150, 100, 100, 150),
             Self::RealBowlNotebook => real_notebook(200, 200, 100, 100, 150),
             Self::RealBottleNotebook => real_notebook(100, 100, 100, 100, 100),
-            Self::Simulation => (
-                vec![p(1.0, 0.15, 250, 0.02, 1.0), p(0.15, 0.05, 250, 0.02, 1.0)],
-                vec![p(0.1, 0.03, 250, 0.02, 1.0), p(0.03, 0.003, 250, 0.02, 1.0)],
-            ),
+            Self::Simulation => {
+                let over = |r: &TimeRange| Piece::over(*r, 250, 0.02, 1.0);
+                (
+                    times::SIM_LOW_RES.iter().map(over).collect(),
+                    times::HIGH_RES.iter().map(over).collect(),
+                )
+            }
         };
         vec![
             StageSchedule::new("low_res", low),

@@ -89,6 +89,7 @@ mod error;
 pub mod field;
 mod rank;
 mod sampler;
+pub mod times;
 
 pub use config::{
     DEFAULT_K1, DEFAULT_K2, InitialPoses, Piece, SamplerConfig, SchedulePreset, StageSchedule,
