@@ -104,6 +104,31 @@ fn cargo(args: &[&str]) -> Result<(), String> {
     }
 }
 
+/// Fails when a crate of the workspace has a module cycle, naming the modules of each.
+fn check_modules() -> Result<(), String> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .ok_or("xtask has no parent directory")?;
+    let found = modules::workspace_cycles(root)
+        .map_err(|e| format!("reading the crates under {}: {e}", root.display()))?;
+    if found.is_empty() {
+        println!("modules: no cycle in any crate");
+        return Ok(());
+    }
+    let lines: Vec<String> = found
+        .iter()
+        .flat_map(|(krate, cycles)| {
+            cycles
+                .iter()
+                .map(move |c| format!("  crates/{krate}: {}", c.join(" <-> ")))
+        })
+        .collect();
+    Err(format!(
+        "module cycles (each set of modules reaches itself through `crate::`/`super::` paths):\n{}",
+        lines.join("\n")
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use std::path::Path;
@@ -130,29 +155,4 @@ mod tests {
         }
         assert!(crates >= 1, "no crates found under crates/");
     }
-}
-
-/// Fails when a crate of the workspace has a module cycle, naming the modules of each.
-fn check_modules() -> Result<(), String> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .ok_or("xtask has no parent directory")?;
-    let found = modules::workspace_cycles(root)
-        .map_err(|e| format!("reading the crates under {}: {e}", root.display()))?;
-    if found.is_empty() {
-        println!("modules: no cycle in any crate");
-        return Ok(());
-    }
-    let lines: Vec<String> = found
-        .iter()
-        .flat_map(|(krate, cycles)| {
-            cycles
-                .iter()
-                .map(move |c| format!("  crates/{krate}: {}", c.join(" <-> ")))
-        })
-        .collect();
-    Err(format!(
-        "module cycles (each set of modules reaches itself through `crate::`/`super::` paths):\n{}",
-        lines.join("\n")
-    ))
 }
