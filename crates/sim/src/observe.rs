@@ -68,9 +68,10 @@ pub fn grasp_cloud(
 /// give how far each finger travels before it touches the object; the fingers stop there.
 /// Falls back to the fully closed opening when the object is not between the pads.
 ///
-/// The evaluator does not expose the fingers' joint values after the pick, so the opening is
-/// recomputed from the geometry, identically for demonstrations and evaluation
-/// ([`place_observation`]); for a centred grasp it reproduces the planned contact width.
+/// The evaluator measures the finger joints after the pick ([`Grasp::finger_opening`]), but
+/// the place observation is rendered at this opening, recomputed from the geometry,
+/// identically for demonstrations and evaluation ([`place_observation`]): the shipped
+/// checkpoints were trained on it. For a centred grasp it reproduces the planned contact width.
 ///
 /// # Errors
 /// [`CameraError`] if the object's shapes cannot be built.
