@@ -55,10 +55,9 @@ fn module_files(src: &Path) -> std::io::Result<Vec<(Vec<String>, PathBuf)>> {
     Ok(out)
 }
 
-/// The identifiers of the `::` path at the start of `text`, from byte `at`.
-fn path_segments(text: &str, at: usize) -> Vec<String> {
-    text[at..]
-        .split("::")
+/// The identifiers of the `::` path at the start of `text`.
+fn path_segments(text: &str) -> Vec<String> {
+    text.split("::")
         .map(|seg| {
             seg.chars()
                 .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
@@ -112,7 +111,7 @@ fn referenced_paths(body: &str, module: &[String]) -> Vec<Vec<String>> {
                 }
                 if depth == 0 || (depth == 1 && c == ',') {
                     let mut p = base.clone();
-                    p.extend(path_segments(item.trim(), 0));
+                    p.extend(path_segments(item.trim()));
                     out.push(p);
                     item.clear();
                     if depth == 0 {
@@ -124,7 +123,7 @@ fn referenced_paths(body: &str, module: &[String]) -> Vec<Vec<String>> {
             }
         } else {
             let mut p = base;
-            p.extend(path_segments(&body[start..], 0));
+            p.extend(path_segments(&body[start..]));
             out.push(p);
         }
     }

@@ -59,8 +59,7 @@ impl StaticWorld {
     /// [`ConvertError`] for a part parry cannot represent.
     pub fn first_hit(&self, parts: &[Part]) -> Result<Option<usize>, ConvertError> {
         for p in parts {
-            let (pose, shape) = convert::part(p)?;
-            let aabb = shape.compute_aabb(&pose);
+            let (_, pose, shape, aabb) = entry(0, p)?;
             for (obj, opose, oshape, oaabb) in &self.shapes {
                 if !aabb.intersects(oaabb) {
                     continue;
