@@ -499,7 +499,8 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 .collect();
             let critic_mm = mm[poses.len()];
             let sample_mm = mm[..poses.len()].to_vec();
-            // The place observation `edf eval` showed the policy.
+            // The place observation `edf eval` showed the policy: the recorded in-hand pose,
+            // the fingers at the recorded opening.
             let obs = observer.observe(
                 ev.gripper(),
                 &spec,
@@ -507,7 +508,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 0,
                 Some(Grasp {
                     tcp_obj: in_hand,
-                    finger_opening: None,
+                    finger_opening: Some(opening),
                 }),
             );
             let place_scene = obs

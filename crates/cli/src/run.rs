@@ -149,8 +149,13 @@ pub struct RunInfo {
     pub seed: u64,
     /// Demonstrations (episodes of the demo split) in the dataset.
     pub demos: u64,
-    /// Optimizer steps of each score model.
+    /// Optimizer steps of each pick score model (and of each place score model in runs
+    /// written before `place_steps` existed).
     pub score_steps: u64,
+    /// Optimizer steps of each place score model; absent in runs written before this field
+    /// existed, which trained them `score_steps` ([`RunInfo::steps_of`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_steps: Option<u64>,
     /// Optimizer steps of each critic.
     pub critic_steps: u64,
     /// Width and height (pixels) of every simulated camera, for the demonstrations and for
@@ -165,6 +170,17 @@ pub struct RunInfo {
     /// (runs written before this field existed used the reference's 10).
     #[serde(default = "reference_origins")]
     pub origins: usize,
+}
+
+impl RunInfo {
+    /// Optimizer steps of the score model of `stage`: `score_steps` for the pick,
+    /// `place_steps` (else `score_steps`) for the place.
+    pub fn steps_of(&self, stage: Stage) -> u64 {
+        match stage {
+            Stage::Pick => self.score_steps,
+            Stage::Place => self.place_steps.unwrap_or(self.score_steps),
+        }
+    }
 }
 
 /// The reference's diffusion origins per time interval, 10 (docs/METHOD.md §2.4, §5).
@@ -374,6 +390,7 @@ mod tests {
             seed: 3,
             demos: 10,
             score_steps: 100,
+            place_steps: Some(200),
             critic_steps: 50,
             camera: [64, 48],
             lr: 1e-3,

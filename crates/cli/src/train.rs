@@ -51,9 +51,13 @@ pub struct TrainArgs {
     /// Demonstration episodes to generate (the paper's simulation uses 10).
     #[arg(long)]
     pub demos: Option<u64>,
-    /// Optimizer steps of each score model [default: the preset's, see `default_steps`].
+    /// Optimizer steps of each pick score model [default: the preset's, see `default_steps`].
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Optimizer steps of each place score model [default: `--steps` when given, else the
+    /// preset's, see `default_place_steps`].
+    #[arg(long)]
+    pub place_steps: Option<u64>,
     /// Optimizer steps of each critic [default: half the score models' steps].
     #[arg(long)]
     pub critic_steps: Option<u64>,
@@ -116,6 +120,17 @@ pub fn default_steps(preset: PresetName) -> u64 {
     }
 }
 
+/// Steps per place score model when neither `--place-steps` nor `--steps` is given: the
+/// reference simulation schedule for the reference preset; for the cpu preset twice its pick
+/// models' steps, since the place models are the under-fit ones and the hour of the training
+/// budget has room for them (docs/PERFORMANCE.md, "Training recipe of the cpu preset").
+pub fn default_place_steps(preset: PresetName) -> u64 {
+    match preset {
+        PresetName::Reference => 2010,
+        PresetName::Cpu => 1000,
+    }
+}
+
 /// Adam learning rate when `--lr` is not given: the reference's for the reference preset; for
 /// the cpu preset the rate chosen by measurement for its shorter schedule (docs/PERFORMANCE.md).
 pub fn default_lr(preset: PresetName) -> f64 {
@@ -162,7 +177,7 @@ pub fn model_configs(
     let (m, mut t) = match id.role.resolution() {
         Some(res) => (
             ModelConfig::preset(preset, task, res),
-            TrainConfig::sim(res, info.score_steps, seed),
+            TrainConfig::sim(res, info.steps_of(task), seed),
         ),
         None => (
             ModelConfig::critic_preset(preset, task),
@@ -253,13 +268,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let info = resolve_info(&run, args)?;
     let only = parse_models("--only", &args.only)?;
     eprintln!(
-        "run {}: {} {} preset, seed {}, {} demos, {} score / {} critic steps",
+        "run {}: {} {} preset, seed {}, {} demos, {} pick / {} place score and {} critic steps",
         out.display(),
         info.task.name(),
         info.preset.name(),
         info.seed,
         info.demos,
         info.score_steps,
+        info.steps_of(Stage::Place),
         info.critic_steps
     );
     let dataset = ensure_dataset(&run, &info, args.quiet)?;
@@ -377,6 +393,11 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         seed: args.seed,
         demos: args.demos.unwrap_or(10),
         score_steps,
+        place_steps: Some(
+            args.place_steps
+                .or(args.steps)
+                .unwrap_or(default_place_steps(args.preset)),
+        ),
         critic_steps: args.critic_steps.unwrap_or(score_steps.div_ceil(2)),
         camera: args.camera.unwrap_or_else(crate::run::default_camera),
         lr: args.lr.unwrap_or(default_lr(args.preset)),
@@ -391,8 +412,12 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     if !(wanted.lr.is_finite() && wanted.lr > 0.0 && wanted.lr < 1.0) {
         bail!("--lr {}: expected a learning rate in (0, 1)", wanted.lr);
     }
-    if wanted.demos == 0 || wanted.score_steps == 0 || wanted.critic_steps == 0 {
-        bail!("--demos, --steps and --critic-steps must be at least 1");
+    if wanted.demos == 0
+        || wanted.score_steps == 0
+        || wanted.steps_of(Stage::Place) == 0
+        || wanted.critic_steps == 0
+    {
+        bail!("--demos, --steps, --place-steps and --critic-steps must be at least 1");
     }
     if wanted.demos > edf_sim::spec::EVAL_SEED_OFFSET {
         bail!(
@@ -428,7 +453,9 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         clash.push(format!("--demos {} (run: {})", wanted.demos, have.demos));
     }
     // Step counts may grow (the run continues: every step's random draws depend only on the
-    // seed and the step index, so the result equals a run started with the larger count).
+    // seed and the step index, so the result equals a run started with the larger count, as
+    // long as the learning rates of the steps already taken do not depend on the count either;
+    // `extend_checkpoint` refuses a model for which they do).
     let mut grown = have.clone();
     let grow = |given: Option<u64>, have: u64, flag: &str, clash: &mut Vec<String>| match given {
         Some(want) if want < have => {
@@ -441,6 +468,17 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         None => have,
     };
     grown.score_steps = grow(args.steps, have.score_steps, "--steps", &mut clash);
+    // A run written before `place_steps` existed trained its place models `score_steps`.
+    let have_place = have.steps_of(Stage::Place);
+    let place = grow(
+        args.place_steps.or(args.steps),
+        have_place,
+        "--place-steps",
+        &mut clash,
+    );
+    if have.place_steps.is_some() || place != have_place {
+        grown.place_steps = Some(place);
+    }
     grown.critic_steps = grow(
         args.critic_steps,
         have.critic_steps,
@@ -471,10 +509,12 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     }
     if grown != have {
         eprintln!(
-            "extending {}: score models {} → {} steps, critics {} → {} steps",
+            "extending {}: pick score models {} → {} steps, place {} → {}, critics {} → {}",
             run.root().display(),
             have.score_steps,
             grown.score_steps,
+            have_place,
+            grown.steps_of(Stage::Place),
             have.critic_steps,
             grown.critic_steps
         );
@@ -950,10 +990,26 @@ fn train_model(
 
 /// When the run's step count grew, raises the step count recorded in the checkpoint's
 /// manifest (nothing else may differ), so that the trainer resumes towards the new count.
+///
+/// # Errors
+/// The learning-rate schedule of the steps already taken depends on the step count (a
+/// warm-up and cosine decay past its warm-up): the extended model would not be the one a run
+/// started with the larger count trains, so it is refused.
 fn extend_checkpoint(dir: &Path, tcfg: &TrainConfig) -> Result<()> {
     let mut m = read_manifest(dir)?;
     if m.train.steps >= tcfg.steps {
         return Ok(());
+    }
+    let (old, new, schedule) = (m.train.steps, tcfg.steps, m.train.lr_schedule);
+    if (0..m.step).any(|k| schedule.factor(k, old) != schedule.factor(k, new)) {
+        bail!(
+            "{}: {} of its {old} steps were taken at the learning rates of a {old}-step \
+             schedule ({schedule:?}), which differ from a {new}-step one's; extending it would \
+             not give the model a {new}-step run trains. Delete the directory to retrain the \
+             model with {new} steps, or keep the run's step count",
+            dir.display(),
+            m.step
+        );
     }
     let same = TrainConfig {
         steps: tcfg.steps,
@@ -1040,6 +1096,7 @@ mod tests {
             seed: 0,
             demos: 10,
             score_steps: 500,
+            place_steps: Some(1000),
             critic_steps: 250,
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
@@ -1097,5 +1154,97 @@ mod tests {
             cfg(PresetName::Cpu, Role::Critic).n_origins,
             TrainConfig::critic(1, 0).n_origins
         );
+        // The place score models train the run's place steps, the pick ones its score steps;
+        // a run written before `place_steps` existed trained both the same.
+        assert_eq!(
+            (hi.steps, cfg(PresetName::Cpu, Role::Critic).steps),
+            (1000, 250)
+        );
+        let old = RunInfo {
+            place_steps: None,
+            ..info(SimTask::MugOnHanger, PresetName::Cpu)
+        };
+        let place_low = ModelId {
+            stage: Stage::Place,
+            role: Role::Low,
+        };
+        assert_eq!(model_configs(&old, place_low, 0).1.steps, 500);
+        assert_eq!(
+            (
+                default_steps(PresetName::Cpu),
+                default_place_steps(PresetName::Cpu)
+            ),
+            (500, 1000)
+        );
+    }
+
+    /// A checkpoint's step count grows only while the steps it took keep their learning
+    /// rates: inside the warm-up of a warm-up and cosine schedule, or under a constant rate.
+    #[test]
+    fn extending_a_checkpoint_keeps_the_learning_rates_of_the_steps_taken() {
+        let dir = tempfile::tempdir().unwrap();
+        let (model, mut train) = model_configs(
+            &RunInfo {
+                task: SimTask::MugOnHanger,
+                preset: PresetName::Cpu,
+                seed: 0,
+                demos: 1,
+                score_steps: 40,
+                place_steps: None,
+                critic_steps: 20,
+                camera: crate::run::default_camera(),
+                lr: 5e-3,
+                origins: 1,
+            },
+            ModelId::all()[0],
+            0,
+        );
+        assert!(matches!(
+            train.lr_schedule,
+            LrSchedule::WarmupCosine { warmup: 25, .. }
+        ));
+        let write = |step: u64, train: &TrainConfig| {
+            let m = edf_model::train::CheckpointManifest {
+                step,
+                tensors: "step_x.safetensors".into(),
+                model: model.clone(),
+                train: train.clone(),
+            };
+            write_file(
+                &dir.path().join(MANIFEST),
+                &serde_json::to_vec_pretty(&m).unwrap(),
+            )
+            .unwrap();
+        };
+        let longer = TrainConfig {
+            steps: 80,
+            ..train.clone()
+        };
+        // Inside the warm-up the rates do not depend on the count.
+        write(20, &train);
+        extend_checkpoint(dir.path(), &longer).unwrap();
+        assert_eq!(read_manifest(dir.path()).unwrap().train.steps, 80);
+        // Past it they do.
+        write(30, &train);
+        let err = extend_checkpoint(dir.path(), &longer)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("30 of its 40 steps") && err.contains("Delete"),
+            "{err}"
+        );
+        assert_eq!(read_manifest(dir.path()).unwrap().train.steps, 40);
+        // A constant rate extends at any step.
+        train.lr_schedule = LrSchedule::Constant;
+        write(30, &train);
+        extend_checkpoint(
+            dir.path(),
+            &TrainConfig {
+                steps: 80,
+                ..train.clone()
+            },
+        )
+        .unwrap();
+        assert_eq!(read_manifest(dir.path()).unwrap().train.steps, 80);
     }
 }

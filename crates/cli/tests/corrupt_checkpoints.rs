@@ -19,6 +19,7 @@ fn info() -> RunInfo {
         seed: 0,
         demos: 1,
         score_steps: 2,
+        place_steps: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: 1e-3,

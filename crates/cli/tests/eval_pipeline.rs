@@ -17,6 +17,7 @@ fn tiny_run(root: &Path) -> RunDir {
         seed: 0,
         demos: 1,
         score_steps: 1,
+        place_steps: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),

@@ -18,6 +18,7 @@ fn args(out: &Path) -> TrainArgs {
         seed: 7,
         demos: Some(1),
         steps: Some(1),
+        place_steps: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: None,

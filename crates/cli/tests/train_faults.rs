@@ -22,6 +22,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         seed: 4,
         demos: Some(1),
         steps: Some(steps),
+        place_steps: None,
         critic_steps: Some(1),
         only: vec!["pick-low".into()],
         jobs: Some(1),

@@ -554,6 +554,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         run: run.root().display().to_string(),
         preset: info.preset.name().into(),
         score_steps: info.score_steps,
+        place_steps: info.place_steps,
         critic_steps: info.critic_steps,
         schedule: args.schedule.clone(),
         langevin_steps,

@@ -45,9 +45,14 @@ pub struct EvalSettings {
     pub run: String,
     /// Model preset of the run.
     pub preset: String,
-    /// Optimizer steps of the score models and critics (from `run.json`).
+    /// Optimizer steps of the pick score models, and of the place ones when `place_steps` is
+    /// absent (from `run.json`).
     pub score_steps: u64,
-    /// See [`EvalSettings::score_steps`].
+    /// Optimizer steps of the place score models (from `run.json`; absent for runs that
+    /// trained them `score_steps`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_steps: Option<u64>,
+    /// Optimizer steps of the critics (from `run.json`).
     pub critic_steps: u64,
     /// Sampler schedule preset name.
     pub schedule: String,
@@ -197,13 +202,14 @@ impl Report {
         }
         let _ = writeln!(
             s,
-            "Run `{}` ({} preset, {} score-model steps, {} critic steps); sampler `{}` \
+            "Run `{}` ({} preset, {} pick / {} place score-model steps, {} critic steps); sampler `{}` \
              ({} Langevin steps per pick or place, both cascade stages, from {} m above the table), {} pick / {} place samples, critic ranking drops \
              the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
              {}×{}; {} threads on {}.\n",
             st.run,
             st.preset,
             st.score_steps,
+            st.place_steps.unwrap_or(st.score_steps),
             st.critic_steps,
             st.schedule,
             st.langevin_steps,
@@ -343,6 +349,7 @@ mod tests {
             run: "runs/x".into(),
             preset: "cpu".into(),
             score_steps: 10,
+            place_steps: Some(20),
             critic_steps: 5,
             schedule: "simulation".into(),
             langevin_steps: 1000,
