@@ -314,8 +314,11 @@ impl Adam {
         let bc2 = 1.0 - c.beta2.powi(self.t as i32);
         for (k, g) in gs.into_iter().enumerate() {
             let Some(g) = g else { continue };
-            let theta = self.vars[k].1.as_tensor();
-            let g = (g + (theta * c.weight_decay)?)?;
+            // Detached: an expression of the variable itself would record its op, so every
+            // moment would keep the previous step's moment (and its gradient) alive through
+            // the op graph, and memory would grow with every step.
+            let theta = self.vars[k].1.as_tensor().detach();
+            let g = (g.detach() + (&theta * c.weight_decay)?)?;
             self.m[k] = ((&self.m[k] * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
             self.v[k] = ((&self.v[k] * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
             let second = if c.amsgrad {
