@@ -676,3 +676,41 @@ fn dsm_loss(
     };
     Ok((total, parts))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The moments are plain tensors: were they built on the variable's op graph, each would
+    /// keep the previous step's alive and training memory would grow with every step.
+    #[test]
+    fn adam_moments_carry_no_op_graph() {
+        let w = Var::from_vec(vec![0.5f32, -1.0, 2.0], 3, &Device::Cpu).unwrap();
+        let zeros = || w.as_tensor().zeros_like().unwrap();
+        let mut adam = Adam {
+            cfg: AdamConfig {
+                weight_decay: 0.01,
+                ..AdamConfig::default()
+            },
+            vars: vec![("w".into(), w.clone())],
+            m: vec![zeros()],
+            v: vec![zeros()],
+            vmax: vec![zeros()],
+            t: 0,
+        };
+        for step in 0..3 {
+            let loss = w.as_tensor().sqr().unwrap().sum_all().unwrap();
+            let grads = loss.backward().unwrap();
+            adam.step(&grads, step, 1e-2).unwrap();
+            for t in [&adam.m[0], &adam.v[0], &adam.vmax[0]] {
+                assert!(!t.track_op(), "step {step}: a moment records an op");
+            }
+        }
+        // And the parameter moved against its gradient.
+        let after = w.as_tensor().to_vec1::<f32>().unwrap();
+        assert!(
+            after[0] < 0.5 && after[1] > -1.0 && after[2] < 2.0,
+            "{after:?}"
+        );
+    }
+}
