@@ -499,8 +499,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 .collect();
             let critic_mm = mm[poses.len()];
             let sample_mm = mm[..poses.len()].to_vec();
-            // The place observation `edf eval` showed the policy: the recorded in-hand pose,
-            // the fingers at the recorded opening.
+            // The place observation `edf eval` showed the policy.
             let obs = observer.observe(
                 ev.gripper(),
                 &spec,
@@ -508,7 +507,7 @@ pub fn selection(args: &SelectionArgs) -> Result<Vec<SelectionRow>> {
                 0,
                 Some(Grasp {
                     tcp_obj: in_hand,
-                    finger_opening: Some(opening),
+                    finger_opening: None,
                 }),
             );
             let place_scene = obs

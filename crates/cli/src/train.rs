@@ -120,15 +120,12 @@ pub fn default_steps(preset: PresetName) -> u64 {
     }
 }
 
-/// Steps per place score model when neither `--place-steps` nor `--steps` is given: the
-/// reference simulation schedule for the reference preset; for the cpu preset twice its pick
-/// models' steps, since the place models are the under-fit ones and the hour of the training
-/// budget has room for them (docs/PERFORMANCE.md, "Training recipe of the cpu preset").
+/// Steps per place score model when neither `--place-steps` nor `--steps` is given: the same
+/// as the pick models' ([`default_steps`]). A cpu-preset run with 1000 place steps was measured
+/// on the tuning episodes with another place observation only (docs/BENCHMARK.md, "Diagnosis
+/// of the place stage"), so the default stays at the pick models' count.
 pub fn default_place_steps(preset: PresetName) -> u64 {
-    match preset {
-        PresetName::Reference => 2010,
-        PresetName::Cpu => 1000,
-    }
+    default_steps(preset)
 }
 
 /// Adam learning rate when `--lr` is not given: the reference's for the reference preset; for
@@ -1174,7 +1171,7 @@ mod tests {
                 default_steps(PresetName::Cpu),
                 default_place_steps(PresetName::Cpu)
             ),
-            (500, 1000)
+            (500, 500)
         );
     }
 

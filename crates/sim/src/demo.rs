@@ -28,9 +28,8 @@
 //! until its axis is vertical), so the bottle place keeps the translation and yaw noise but not
 //! the tilt. Executed (by the calibration's oracle and by the physics filter of the
 //! demonstrations), the place starts from the in-hand transform the evaluator measured after
-//! the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, and a filtered demonstration records the
-//! grasp cloud of that transform and of the measured finger opening ([`place_observation`])
-//! and the place pose.
+//! the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, and a filtered demonstration records that
+//! transform's grasp cloud ([`place_observation`]) and place pose.
 //!
 //! **Filtering:** candidate poses are resampled (up to [`MAX_TRIES`] picks × [`PLACE_TRIES`]
 //! places) until the open
@@ -234,9 +233,6 @@ impl<R: Rng> Policy for ScriptedOracle<R> {
             ));
         };
         s.tcp_obj = g.tcp_obj;
-        if let Some(o) = g.finger_opening {
-            s.closed_opening = o;
-        }
         s.place_tcp = s.placed_obj * g.tcp_obj.inverse();
         Ok(Decision {
             tcp: s.place_tcp,
@@ -383,8 +379,7 @@ pub struct ScriptedStep {
     pub place_tcp: Isometry3<f64>,
     /// Object pose in the TCP frame while held (from the noisy pick).
     pub tcp_obj: Isometry3<f64>,
-    /// Finger opening while holding: the planned contact width; once executed (the oracle's
-    /// place, the physics filter), the opening the finger joints measured.
+    /// Finger opening while holding.
     pub closed_opening: f64,
     /// The object's pose after the place (the oracle's intended pose; the physics settle comes
     /// with the evaluator).
@@ -829,10 +824,9 @@ pub fn script_step(
 /// Each candidate places as the oracle of the calibration does: from the in-hand transform the
 /// evaluator measured after the pick, `T_tcp = T_obj_place · T_tcp→obj⁻¹`, so the object goes
 /// where the noisy plan put it whatever it turned in the hand. The accepted step carries what
-/// was executed: `tcp_obj` is the measured in-hand transform, `closed_opening` the finger
-/// joints' measured opening and `place_tcp` the place pose derived from the transform
-/// (`placed_obj` is unchanged), so a demonstration records the observation and the action the
-/// evaluator will see.
+/// was executed: `tcp_obj` is the measured in-hand transform and `place_tcp` the place pose
+/// derived from it (`placed_obj` is unchanged), so a demonstration records the observation and
+/// the action the evaluator will see.
 ///
 /// # Errors
 /// [`DemoGenError`] for invalid input or an oracle failure.
@@ -948,31 +942,22 @@ pub fn episode_demos(
     };
     let mut out = Vec::with_capacity(spec.steps.len());
     for k in 0..spec.steps.len() {
-        // The grasp's finger opening: what the physics filter measured; none for a plan that
-        // was never executed (the observation then closes the fingers by ray casts).
-        let (s, finger_opening) = match &evaluator {
-            None => (
-                script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?,
-                None,
-            ),
+        let s = match &evaluator {
+            None => script_step(spec, &scene, k, gripper, &cfg.noise, &mut rng)?,
             Some((ev, max_tries)) => {
-                let s =
-                    filter_scripted_step(ev, spec, &scene, k, &cfg.noise, &mut rng, *max_tries)?
-                        .map(|(s, _, _)| s)
-                        .ok_or(DemoGenError::NoPassingDemo {
-                            task: spec.id.task,
-                            index: spec.id.index,
-                            step: k,
-                            tries: *max_tries,
-                        })?;
-                let o = s.closed_opening;
-                (s, Some(o))
+                filter_scripted_step(ev, spec, &scene, k, &cfg.noise, &mut rng, *max_tries)?
+                    .map(|(s, _, _)| s)
+                    .ok_or(DemoGenError::NoPassingDemo {
+                        task: spec.id.task,
+                        index: spec.id.index,
+                        step: k,
+                        tries: *max_tries,
+                    })?
             }
         };
         let obj = s.step.object;
         // The observations the evaluator gives a policy: the place one at the in-hand
-        // transform and finger opening the physics filter measured (the planned ones without
-        // physics).
+        // transform the physics filter measured (the planned one without physics).
         let pick_obs = observer
             .observe(gripper, spec, &scene, k, None)
             .into_clouds()?;
@@ -984,7 +969,7 @@ pub fn episode_demos(
                 k,
                 Some(Grasp {
                     tcp_obj: s.tcp_obj,
-                    finger_opening,
+                    finger_opening: None,
                 }),
             )
             .into_clouds()?;

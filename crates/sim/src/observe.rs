@@ -68,9 +68,13 @@ pub fn grasp_cloud(
 /// give how far each finger travels before it touches the object; the fingers stop there.
 /// Falls back to the fully closed opening when the object is not between the pads.
 ///
-/// The opening of a grasp that was never executed in physics (a planned grasp,
-/// [`Grasp::opening`]). A grasp the evaluator executed carries the opening its finger joints
-/// measured ([`Grasp::finger_opening`]), and the place observation is rendered at that one.
+/// The evaluator measures the finger joints after the pick ([`Grasp::finger_opening`]), but
+/// the place observation is rendered at this opening, recomputed from the geometry,
+/// identically for demonstrations and evaluation ([`place_observation`]). For a centred grasp
+/// it reproduces the planned contact width. The measured joints read 4.3–6.7 mm less on a mug
+/// rim (the evaluator's fingers sink into the 5 mm wall), and policies trained and evaluated on
+/// grasp clouds rendered at them placed fewer unseen mugs (docs/BENCHMARK.md, "Diagnosis of
+/// the place stage"), so the observation shows the fingers where a camera would see them.
 ///
 /// # Errors
 /// [`CameraError`] if the object's shapes cannot be built.
@@ -144,20 +148,20 @@ pub fn closed_opening(
 }
 
 /// The place stage's grasp observation, built the same way for demonstrations and for
-/// evaluation: `object` held as `grasp` says (its pose in the TCP frame as the evaluator
-/// measured it after the pick), the fingers at [`Grasp::opening`], rendered by the grasp
-/// cameras. Returns the cloud and the opening.
+/// evaluation: the object held at `tcp_obj` (object pose in the TCP frame, as the evaluator
+/// measured it after the pick), the fingers closed on it ([`closed_opening`]), rendered by the
+/// grasp cameras. Returns the cloud and the opening.
 ///
 /// # Errors
 /// [`CameraError`] if a shape cannot be built.
 pub fn place_observation(
     gripper: &Gripper,
     object: &SceneObject,
-    grasp: &Grasp,
+    tcp_obj: &Isometry3<f64>,
     cfg: &RenderConfig,
 ) -> Result<(PointCloud, f64), CameraError> {
-    let opening = grasp.opening(gripper, object)?;
-    let cloud = grasp_cloud(gripper, opening, Some((object, &grasp.tcp_obj)), cfg)?;
+    let opening = closed_opening(gripper, object, tcp_obj)?;
+    let cloud = grasp_cloud(gripper, opening, Some((object, tcp_obj)), cfg)?;
     Ok((cloud, opening))
 }
 
@@ -167,23 +171,9 @@ pub struct Grasp {
     /// The object's pose in the TCP frame.
     pub tcp_obj: Isometry3<f64>,
     /// The finger opening read from the two finger joints when the grasp was executed in
-    /// physics (m; `None` for a planned grasp, which was not).
+    /// physics (m; `None` for a planned grasp). Informational: the place grasp cloud is
+    /// rendered at [`closed_opening`] (see [`Observation::grasp_opening`]).
     pub finger_opening: Option<f64>,
-}
-
-impl Grasp {
-    /// The finger opening the place grasp cloud is rendered with (m): the measured one
-    /// ([`Grasp::finger_opening`]) when the grasp was executed, else the fingers closed on
-    /// `object` by [`closed_opening`].
-    ///
-    /// # Errors
-    /// [`CameraError`] if the object's shapes cannot be built (planned grasps only).
-    pub fn opening(&self, gripper: &Gripper, object: &SceneObject) -> Result<f64, CameraError> {
-        match self.finger_opening {
-            Some(o) => Ok(o),
-            None => closed_opening(gripper, object, &self.tcp_obj),
-        }
-    }
 }
 
 /// How observations are rendered: the ceiling cameras over the task's workspace and the grasp
@@ -352,8 +342,7 @@ impl<'a> Observation<'a> {
     }
 
     /// The finger opening the grasp cloud is rendered with (m): fully open for the pick,
-    /// closed on the held object for the place ([`Grasp::opening`]: the finger joints'
-    /// measured opening for an executed grasp).
+    /// closed on the held object for the place ([`closed_opening`]).
     ///
     /// # Errors
     /// [`CameraError`] if the object's shapes cannot be built.
@@ -363,7 +352,11 @@ impl<'a> Observation<'a> {
         }
         let o = match &self.grasp {
             None => self.gripper.max_opening(),
-            Some(g) => g.opening(self.gripper, &self.scene.objects[self.task_step().object])?,
+            Some(g) => closed_opening(
+                self.gripper,
+                &self.scene.objects[self.task_step().object],
+                &g.tcp_obj,
+            )?,
         };
         Ok(*self.opening.get_or_init(|| o))
     }

@@ -253,36 +253,13 @@ fn closed_opening_is_the_contact_width_across_the_pads() {
 }
 
 /// A physics-filtered demonstration records the place observation the evaluator gives the
-/// policy: the grasp cloud at the in-hand transform and finger opening measured after
-/// executing the recorded pick, and a place target that puts the object where the plan did
-/// from that transform.
+/// policy: the grasp cloud at the in-hand transform measured after executing the recorded
+/// pick, and a place target that puts the object where the plan did from that transform.
 #[test]
 fn a_demonstration_sees_the_place_observation_of_the_evaluator() {
-    use edf_sim::eval::{Decision, EvalParams, Evaluator, Policy, PolicyError, RunOptions};
-    use edf_sim::observe::{Observation, Observer, place_observation};
-    use nalgebra::Isometry3;
-
-    /// The demonstration's recorded poses.
-    struct Replay {
-        pick: Isometry3<f64>,
-        place: Isometry3<f64>,
-    }
-    impl Policy for Replay {
-        type Record = ();
-        fn pick(&mut self, _: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
-            Ok(Decision {
-                tcp: self.pick,
-                record: (),
-            })
-        }
-        fn place(&mut self, _: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
-            Ok(Decision {
-                tcp: self.place,
-                record: (),
-            })
-        }
-    }
-
+    use edf_sim::eval::{EvalParams, Evaluator};
+    use edf_sim::observe::place_observation;
+    use std::cell::Cell;
     let task = Task::MugOnHanger;
     let cfg = DemoConfig {
         filter: DemoFilter::physics(),
@@ -295,34 +272,33 @@ fn a_demonstration_sees_the_place_observation_of_the_evaluator() {
         let d = &demos[0];
         let scene = Scene::build(&spec);
         let ev = Evaluator::new(task, EvalParams::default());
-        let observer = Observer::new(task, &cfg.scene, &cfg.grasp);
-        let mut replay = Replay {
-            pick: d.pick.target_poses()[0],
-            place: d.place.target_poses()[0],
-        };
-        let opts = RunOptions {
-            keep_observations: true,
-            ..RunOptions::default()
-        };
-        let run = ev
-            .run_step(&observer, &spec, &scene, 0, &mut replay, &opts)
+        let measured = Cell::new(None);
+        let place_tcp = d.place.target_poses()[0];
+        let (out, _) = ev
+            .evaluate_step_with(
+                &spec,
+                &scene,
+                0,
+                &d.pick.target_poses()[0],
+                &|tcp_obj| {
+                    measured.set(Some(*tcp_obj));
+                    place_tcp
+                },
+                None,
+            )
             .unwrap();
         assert!(
-            run.outcome.success(),
+            out.success(),
             "episode {index}: the recorded demo passes again"
         );
-        let grasp = run.place.expect("the pick held the mug").grasp;
-        let measured = grasp.finger_opening.expect("executed in physics");
-        let shown = run.observed.unwrap().place.expect("the place was observed");
-        assert_eq!(shown.opening, measured, "rendered at the joints' opening");
+        let tcp_obj = measured.get().expect("the pick held the mug");
+        let object = &scene.objects[spec.steps[0].object];
+        let (cloud, _) = place_observation(ev.gripper(), object, &tcp_obj, &cfg.grasp).unwrap();
         assert_eq!(
-            shown.grasp.points(),
+            cloud.points(),
             d.place.grasp_cloud().points(),
             "episode {index}: the demo's grasp cloud is the evaluator's observation"
         );
-        let object = &scene.objects[spec.steps[0].object];
-        let (cloud, opening) = place_observation(ev.gripper(), object, &grasp, &cfg.grasp).unwrap();
-        assert_eq!((cloud, opening), (shown.grasp, measured));
         checked += 1;
     }
     assert_eq!(checked, 2);

@@ -180,11 +180,10 @@ fn kept_observations_are_the_demonstrations_observations() {
     let (cloud, opening) = place_observation(
         ev.gripper(),
         &scene.objects[s.steps[0].object],
-        &place.grasp,
+        &place.grasp.tcp_obj,
         &grasp_cfg,
     )
     .unwrap();
-    assert_eq!(place.grasp.finger_opening, Some(opening), "measured");
     assert_eq!(clouds.grasp, cloud);
     assert_eq!(clouds.opening, opening);
     assert_eq!(place.grasp_opening, Some(opening));
