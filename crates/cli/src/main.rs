@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! edf train  [--task mug-on-hanger] [--preset cpu] [--out DIR] [--seed N] …
-//! edf eval   [--task …] [--scenario default|…|all] [--episodes N] [--run DIR] …
+//! edf eval   [--task …] [--scenario default|…|all] [--episodes N] [--run DIR] [--shard I/N] …
+//! edf merge-reports --out DIR SHARD_DIR…
 //! edf export --run DIR --out DIR
 //! edf diagnose recall --run DIR | edf diagnose selection --eval DIR
 //! ```
@@ -26,6 +27,9 @@ enum Command {
     Train(edf_cli::train::TrainArgs),
     /// Sample poses with trained models and execute them in the physics evaluator.
     Eval(edf_cli::eval::EvalArgs),
+    /// Join the reports of a sharded evaluation (`edf eval --shard I/N`, one folder per shard)
+    /// into the report of the whole episode range.
+    MergeReports(edf_cli::eval::merge::MergeArgs),
     /// Copy a run's models with their parameters only (no optimizer state), for shipping.
     Export(edf_cli::train::ExportArgs),
     /// Measure why a trained policy misses: recall at demonstrated poses, sample selection.
@@ -59,6 +63,7 @@ fn main() {
     let res = match cli.command {
         Command::Train(a) => edf_cli::train::run(&a),
         Command::Eval(a) => edf_cli::eval::run(&a),
+        Command::MergeReports(a) => edf_cli::eval::merge::run(&a),
         Command::Export(a) => edf_cli::train::export_run(&a),
         Command::Diagnose(a) => edf_cli::diagnose::run(&a),
     };

@@ -27,13 +27,20 @@
 //!
 //! **Determinism.** Every episode draws from its own ChaCha8 stream derived from `--seed`, the
 //! scenario and the episode index, so results do not depend on which episodes run with it.
+//!
+//! **Sharding.** `--shard I/N` runs the episodes at positions `k % N == I` of the range
+//! ([`shard`]) and records the shard in the report's settings; `edf merge-reports`
+//! ([`merge`]) checks that the shards' reports belong together and writes the report of the
+//! whole range.
 
 pub mod episode;
 pub mod mcap;
+pub mod merge;
 pub mod policies;
 pub mod policy;
 pub mod render;
 pub mod report;
+pub mod shard;
 pub mod stats;
 
 use std::collections::BTreeMap;
@@ -55,6 +62,7 @@ use episode::{EpisodeContext, run_episode};
 use policies::{Decided, Oracle, PolicyKind, ScriptedPick, Trained};
 use policy::{Policy, StageModels};
 use report::{EvalSettings, Report};
+use shard::Shard;
 
 /// Where the shipped checkpoints live (relative to the repository root).
 pub const SHIPPED_DIR: &str = "fixtures/checkpoints";
@@ -95,6 +103,12 @@ pub struct EvalArgs {
     /// Index of the first episode of the eval split.
     #[arg(long, default_value_t = 0)]
     pub first_episode: u64,
+    /// Run one shard of the episode range: `I/N` (0 <= I < N) takes the episodes at positions
+    /// I, I + N, I + 2N, … of `--first-episode F --episodes E` (position 0 is episode F), in
+    /// every scenario. `edf merge-reports` joins the N shards' reports into the report of the
+    /// whole range.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<Shard>,
     /// The trained run directory [default: the shipped checkpoint
     /// fixtures/checkpoints/TASK-cpu].
     #[arg(long)]
@@ -186,6 +200,7 @@ impl EvalArgs {
             scenario: "default".into(),
             episodes: 10,
             first_episode: 0,
+            shard: None,
             run: None,
             out: None,
             seed: 0,
@@ -431,7 +446,7 @@ pub fn episode_rng(seed: u64, scenario: Scenario, index: u64) -> ChaCha8Rng {
 ///
 /// # Errors
 /// A report that does not parse, or one made with other settings (only the episode range,
-/// the thread count and the machine may differ).
+/// the shard, the thread count and the machine may differ).
 fn previous_episodes(
     dir: &Path,
     settings: &EvalSettings,
@@ -449,6 +464,7 @@ fn previous_episodes(
     let comparable = |s: &EvalSettings| EvalSettings {
         episodes: 0,
         first_episode: 0,
+        shard: None,
         threads: 0,
         hardware: String::new(),
         ..s.clone()
@@ -568,6 +584,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         seed: args.seed,
         first_episode: args.first_episode,
         episodes: args.episodes,
+        shard: args.shard,
         threads: rayon::current_num_threads(),
         scripted_pick: args.scripted_pick,
         policy: args.policy.name().into(),
@@ -575,17 +592,36 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         hardware: report::hardware(),
     };
     let report_dir = out;
+    let held = settings.episodes_held();
     eprintln!(
-        "evaluating {} ({}{}) on {task}, {} × {} episodes, schedule {} ({langevin_steps} \
+        "evaluating {} ({}{}) on {task}, {} × {held} episodes{}, schedule {} ({langevin_steps} \
          Langevin steps per pick or place); report in {}",
         run.root().display(),
         info.preset.name(),
         if shipped { ", shipped checkpoint" } else { "" },
         scenarios.len(),
-        args.episodes,
+        match args.shard {
+            Some(sh) => format!(
+                " (shard {sh} of episodes {}..{})",
+                args.first_episode,
+                args.first_episode + args.episodes
+            ),
+            None => String::new(),
+        },
         args.schedule,
         report_dir.display()
     );
+    if let Some(sh) = args.shard
+        && held == 0
+    {
+        eprintln!(
+            "--shard {sh}: no position of the {} episodes of the range is ≡ {} mod {}, so this \
+             shard has none; its report is complete and empty",
+            args.episodes,
+            sh.index(),
+            sh.count()
+        );
+    }
     if !args.resume && !args.force && report_dir.join(report::REPORT_JSON).exists() {
         bail!(
             "--out {}: {} already holds a report; pass --resume to continue it, --force to \
@@ -600,7 +636,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         BTreeMap::new()
     };
     // At most 5 scenarios × 2^32 episodes (check_episode_range): no overflow.
-    let total = scenarios.len() as u64 * args.episodes;
+    let total = scenarios.len() as u64 * held;
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {
@@ -626,7 +662,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             png_size: (480, 360),
         };
         per_scenario.push((scenario.name().to_owned(), Vec::new()));
-        for index in args.first_episode..args.first_episode + args.episodes {
+        for index in settings.episode_indices() {
             if let Some(rec) = previous
                 .get(scenario.name())
                 .and_then(|v| v.iter().find(|r| r.result.index == index))
@@ -778,6 +814,26 @@ mod tests {
             (7, 0.0, before.t_min, before.t_min, before.dtau)
         );
         assert!(Cli::try_parse_from(["edf", "--task", "kitchen"]).is_err());
+        // `--shard I/N`: the error names the argument, the value and what was expected.
+        let a = Cli::try_parse_from(["edf", "--shard", "1/3"]).unwrap().eval;
+        assert_eq!(a.shard, Some(Shard::new(1, 3).unwrap()));
+        for (bad, why) in [
+            ("3/2", "below the count"),
+            ("2/2", "below the count"),
+            ("0/0", "at least 1"),
+            ("1", "no `/`"),
+            ("one/2", "not a non-negative integer"),
+            ("1/x", "not a non-negative integer"),
+        ] {
+            let e = Cli::try_parse_from(["edf", "--shard", bad])
+                .err()
+                .unwrap_or_else(|| panic!("--shard {bad} parsed"))
+                .to_string();
+            assert!(
+                e.contains("--shard") && e.contains(bad) && e.contains(why) && e.contains("I/N"),
+                "{bad}: {e}"
+            );
+        }
         assert!(parse_schedule("fast").is_err());
         assert_ne!(
             format!("{:?}", episode_rng(0, Scenario::Default, 1).get_stream()),

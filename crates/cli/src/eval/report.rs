@@ -12,6 +12,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::episode::EpisodeRecord;
+use super::shard::Shard;
 use super::stats::{Rate, ScenarioSummary};
 use edf_data::atomic::write_file;
 
@@ -81,9 +82,17 @@ pub struct EvalSettings {
     pub seed: u64,
     /// First evaluated episode index.
     pub first_episode: u64,
-    /// Episodes per scenario.
+    /// Episodes per scenario: the requested range `first_episode..first_episode + episodes`
+    /// (a shard runs part of it, see [`EvalSettings::shard`]).
     pub episodes: u64,
-    /// Worker threads of the score evaluation (rayon).
+    /// The shard of the range this report holds (`--shard I/N`: the episodes at positions
+    /// `k % N == I` of the range); absent for the whole range, and in reports written before
+    /// the option existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
+    /// Worker threads of the score evaluation (rayon); 0 in a merged report whose shards ran
+    /// on different machines or thread counts (then [`EvalSettings::hardware`] lists each
+    /// shard's).
     pub threads: usize,
     /// The picks were the scripted oracle's, not sampled (`--scripted-pick`).
     pub scripted_pick: bool,
@@ -95,6 +104,24 @@ pub struct EvalSettings {
     pub camera: [usize; 2],
     /// The machine: CPU model and logical cores (Linux `/proc/cpuinfo`; `unknown` elsewhere).
     pub hardware: String,
+}
+
+impl EvalSettings {
+    /// The shard this report holds ([`Shard::WHOLE`] without `--shard`).
+    pub fn shard_or_whole(&self) -> Shard {
+        self.shard.unwrap_or(Shard::WHOLE)
+    }
+
+    /// The episode indices this report holds per scenario, in order.
+    pub fn episode_indices(&self) -> impl Iterator<Item = u64> + use<> {
+        self.shard_or_whole()
+            .indices(self.first_episode, self.episodes)
+    }
+
+    /// How many episodes this report holds per scenario when complete.
+    pub fn episodes_held(&self) -> u64 {
+        self.shard_or_whole().len(self.episodes)
+    }
 }
 
 /// The CPU model and the number of logical cores, for the report.
@@ -121,8 +148,8 @@ pub struct Report {
     pub scenarios: Vec<ScenarioSummary>,
     /// Every episode, per scenario (same order as `scenarios`).
     pub episodes: Vec<Vec<EpisodeRecord>>,
-    /// Every requested episode is in the report (`false` while the evaluation runs: the
-    /// report is rewritten after each episode).
+    /// Every requested episode (of the shard, for a shard's report) is in the report
+    /// (`false` while the evaluation runs: the report is rewritten after each episode).
     pub complete: bool,
 }
 
@@ -136,7 +163,7 @@ impl Report {
             scenarios.push(ScenarioSummary::from_episodes(&name, &results));
             episodes.push(eps);
         }
-        let requested = settings.episodes;
+        let requested = settings.episodes_held();
         let complete = !episodes.is_empty()
             && episodes
                 .iter()
@@ -205,7 +232,7 @@ impl Report {
             "Run `{}` ({} preset, {} pick / {} place score-model steps, {} critic steps); sampler `{}` \
              ({} Langevin steps per pick or place, both cascade stages, from {} m above the table), {} pick / {} place samples, critic ranking drops \
              the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
-             {}×{}; {} threads on {}.\n",
+             {}×{}; {}.\n",
             st.run,
             st.preset,
             st.score_steps,
@@ -223,9 +250,23 @@ impl Report {
             st.first_episode + st.episodes,
             st.camera[0],
             st.camera[1],
-            st.threads,
-            st.hardware,
+            if st.threads > 0 {
+                format!("{} threads on {}", st.threads, st.hardware)
+            } else {
+                st.hardware.clone()
+            },
         );
+        if let Some(sh) = st.shard {
+            let _ = writeln!(
+                s,
+                "**Shard {sh}** (`--shard {sh}`): the episodes at positions {i}, {i} + {n}, \
+                 {i} + 2·{n}, … of the range, {} per scenario; `edf merge-reports` joins the \
+                 shards into the report of the whole range.\n",
+                self.settings.episodes_held(),
+                i = sh.index(),
+                n = sh.count(),
+            );
+        }
         if st.policy != "trained" {
             s.push_str(&format!(
                 "**The policy is the {} (`--policy {}`)**, not the trained models.\n\n",
@@ -363,6 +404,7 @@ mod tests {
             seed: 0,
             first_episode: 0,
             episodes: 2,
+            shard: None,
             threads: 2,
             scripted_pick: false,
             policy: "trained".into(),
@@ -429,5 +471,35 @@ mod tests {
             .map(|e| e.unwrap().file_name().into_string().unwrap())
             .collect();
         assert_eq!(names.len(), 3, "{names:?}");
+    }
+
+    #[test]
+    fn a_shard_is_complete_with_its_own_episodes() {
+        let mut st = settings();
+        st.first_episode = 4;
+        st.episodes = 5;
+        st.shard = Some("1/2".parse().unwrap());
+        assert_eq!(st.episode_indices().collect::<Vec<_>>(), vec![5, 7]);
+        let r = Report::new(
+            st.clone(),
+            vec![("default".into(), vec![record(5, true), record(7, false)])],
+        );
+        assert!(r.complete);
+        let md = r.markdown();
+        assert!(
+            md.contains("**Shard 1/2** (`--shard 1/2`): the episodes at positions 1, 1 + 2,")
+                && md.contains("2 per scenario"),
+            "{md}"
+        );
+        let partial = Report::new(st, vec![("default".into(), vec![record(5, true)])]);
+        assert!(!partial.complete);
+        // The shard is recorded as its text; a report without one reads as the whole range.
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["settings"]["shard"], "1/2");
+        let whole = serde_json::to_value(Report::new(settings(), Vec::new())).unwrap();
+        assert!(whole["settings"].get("shard").is_none());
+        let back: Report = serde_json::from_value(whole).unwrap();
+        assert_eq!(back.settings.shard, None);
+        assert_eq!(back.settings.shard_or_whole(), Shard::WHOLE);
     }
 }
