@@ -3,36 +3,13 @@
 
 use std::path::Path;
 
+mod common;
+use common::tiny_run;
+
 use edf_cli::eval::report::{REPORT_CSV, REPORT_JSON, REPORT_MD, Report};
 use edf_cli::eval::{EvalArgs, run};
-use edf_cli::run::{ModelId, PresetName, RunDir, RunInfo};
-use edf_model::Trainer;
+use edf_cli::run::{ModelId, PresetName, RunDir};
 use edf_sim::spec::Task;
-
-fn tiny_run(root: &Path) -> RunDir {
-    let run = RunDir::new(root);
-    let info = RunInfo {
-        task: Task::MugOnHanger,
-        preset: PresetName::Cpu,
-        seed: 0,
-        demos: 1,
-        score_steps: 1,
-        place_steps: None,
-        critic_steps: 1,
-        camera: [64, 48],
-        lr: edf_cli::run::reference_lr(),
-        origins: edf_cli::run::reference_origins(),
-    };
-    run.write_info(&info).unwrap();
-    for id in ModelId::all() {
-        let (m, t) = edf_cli::train::model_configs(&info, id, 0);
-        Trainer::new(&m, t)
-            .unwrap()
-            .save_checkpoint(&run.model_dir(id))
-            .unwrap();
-    }
-    run
-}
 
 fn quick(run: &Path, out: &Path) -> EvalArgs {
     EvalArgs {

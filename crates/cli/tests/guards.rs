@@ -12,20 +12,8 @@ use edf_cli::train::{ExportArgs, TrainArgs, export_run, run as train};
 use edf_model::Trainer;
 use edf_sim::spec::Task;
 
-fn info() -> RunInfo {
-    RunInfo {
-        task: Task::MugOnHanger,
-        preset: PresetName::Cpu,
-        seed: 0,
-        demos: 1,
-        score_steps: 1,
-        place_steps: None,
-        critic_steps: 1,
-        camera: [64, 48],
-        lr: edf_cli::run::reference_lr(),
-        origins: edf_cli::run::reference_origins(),
-    }
-}
+mod common;
+use common::tiny_info as info;
 
 /// A run whose six untrained checkpoints claim to be finished (enough for export and eval).
 fn finished_run(root: &Path) -> RunDir {

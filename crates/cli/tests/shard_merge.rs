@@ -7,13 +7,13 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+use common::tiny_run;
+
 use edf_cli::eval::merge::merge_reports;
 use edf_cli::eval::policies::PolicyKind;
 use edf_cli::eval::report::{REPORT_CSV, REPORT_JSON, REPORT_MD, Report};
 use edf_cli::eval::{EvalArgs, run};
-use edf_cli::run::{ModelId, PresetName, RunDir, RunInfo};
-use edf_model::Trainer;
-use edf_sim::spec::Task;
 use serde_json::Value;
 
 const EDF: &str = env!("CARGO_BIN_EXE_edf");
@@ -30,32 +30,6 @@ const TIMING: [&str; 9] = [
     "simulation_s_mean",
     "total_s_mean",
 ];
-
-/// A run of untrained models (as in eval_pipeline.rs): the oracle needs the run's task and
-/// cameras, and `edf eval` loads its models.
-fn tiny_run(root: &Path) {
-    let run = RunDir::new(root);
-    let info = RunInfo {
-        task: Task::MugOnHanger,
-        preset: PresetName::Cpu,
-        seed: 0,
-        demos: 1,
-        score_steps: 1,
-        place_steps: None,
-        critic_steps: 1,
-        camera: [64, 48],
-        lr: edf_cli::run::reference_lr(),
-        origins: edf_cli::run::reference_origins(),
-    };
-    run.write_info(&info).unwrap();
-    for id in ModelId::all() {
-        let (m, t) = edf_cli::train::model_configs(&info, id, 0);
-        Trainer::new(&m, t)
-            .unwrap()
-            .save_checkpoint(&run.model_dir(id))
-            .unwrap();
-    }
-}
 
 /// Episodes 3, 4 and 5 of the default scenario with the oracle; MCAP logs, no PNGs.
 fn oracle(run: &Path, out: &Path, shard: Option<&str>) -> EvalArgs {

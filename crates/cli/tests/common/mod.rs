@@ -1,0 +1,41 @@
+//! Set-up shared by the CLI integration tests (each test binary uses part of it).
+#![allow(dead_code)]
+
+use std::path::Path;
+
+use edf_cli::run::{ModelId, PresetName, RunDir, RunInfo};
+use edf_model::Trainer;
+use edf_sim::spec::Task;
+
+/// A mug-on-hanger run of one demonstration, one step per model and 64 × 48 cameras, at the
+/// reference's learning rate and origins.
+pub fn tiny_info() -> RunInfo {
+    RunInfo {
+        task: Task::MugOnHanger,
+        preset: PresetName::Cpu,
+        seed: 0,
+        demos: 1,
+        score_steps: 1,
+        place_steps: None,
+        critic_steps: 1,
+        camera: [64, 48],
+        lr: edf_cli::run::reference_lr(),
+        origins: edf_cli::run::reference_origins(),
+    }
+}
+
+/// A [`tiny_info`] run of six untrained models (no step taken): enough for `edf eval` to load
+/// them.
+pub fn tiny_run(root: &Path) -> RunDir {
+    let run = RunDir::new(root);
+    let info = tiny_info();
+    run.write_info(&info).unwrap();
+    for id in ModelId::all() {
+        let (m, t) = edf_cli::train::model_configs(&info, id, 0);
+        Trainer::new(&m, t)
+            .unwrap()
+            .save_checkpoint(&run.model_dir(id))
+            .unwrap();
+    }
+    run
+}
