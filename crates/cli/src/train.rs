@@ -58,7 +58,7 @@ pub struct TrainArgs {
     /// preset's, see `default_place_steps`].
     #[arg(long)]
     pub place_steps: Option<u64>,
-    /// Optimizer steps of each critic [default: half the score models' steps].
+    /// Optimizer steps of each critic [default: half the pick score models' steps].
     #[arg(long)]
     pub critic_steps: Option<u64>,
     /// Train only these models (comma-separated, e.g. `pick-low,place-low`); lets several
@@ -121,9 +121,10 @@ pub fn default_steps(preset: PresetName) -> u64 {
 }
 
 /// Steps per place score model when neither `--place-steps` nor `--steps` is given: the same
-/// as the pick models' ([`default_steps`]). A cpu-preset run with 1000 place steps was measured
-/// on the tuning episodes with another place observation only (docs/BENCHMARK.md, "Diagnosis
-/// of the place stage"), so the default stays at the pick models' count.
+/// as the pick models' ([`default_steps`]). A cpu-preset checkpoint with 1000 place steps
+/// placed more on the tuning episodes and on the reported default ones, but its other
+/// scenarios are not measured yet (docs/BENCHMARK.md, "Diagnosis of the place stage"), so the
+/// default stays at the pick models' count.
 pub fn default_place_steps(preset: PresetName) -> u64 {
     default_steps(preset)
 }
