@@ -9,7 +9,8 @@
 //!
 //! **What it owns.** The run directory layout ([`run`]), loading and exporting checkpoints
 //! ([`checkpoint`]), the training pipeline ([`train`]) with its progress bars, metrics and loss
-//! curves ([`plot`]), and the evaluation pipeline ([`eval`]).
+//! curves ([`plot`]), and the evaluation pipeline ([`eval`]); the SE(3)-DiF baseline's
+//! training and policy in the same pipelines ([`se3dif`], `edf train --model se3dif`).
 //!
 //! **What it is not for.** Maths, models, physics and file formats live in the library crates;
 //! this crate only wires them together, so each of them stays usable on its own.
@@ -23,4 +24,5 @@ pub mod diagnose;
 pub mod eval;
 pub mod plot;
 pub mod run;
+pub mod se3dif;
 pub mod train;

@@ -13,6 +13,11 @@
 //!   eval/                    reports of `edf eval`
 //! ```
 //!
+//! An SE(3)-DiF run (`edf train --model se3dif`, `run.json` field `model: "se3dif"`) holds
+//! two models instead of six, `models/pick-se3dif/` and `models/place-se3dif/`, each an
+//! `edf_se3dif::checkpoint` training checkpoint (`config.json`, `train.json`,
+//! `model.safetensors` with the optimizer state) with its `metrics.jsonl` and `loss.png`.
+//!
 //! A shipped checkpoint (`fixtures/checkpoints/…`) has the same layout without the dataset,
 //! and its tensor files hold the parameters only (`edf export`).
 
@@ -138,6 +143,34 @@ impl FromStr for PresetName {
     }
 }
 
+/// Which models a run trains: the six EDF models, or the two of the SE(3)-DiF baseline.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    /// Diffusion-EDFs: per stage a low- and a high-resolution score model and a critic.
+    #[default]
+    Edf,
+    /// The SE(3)-DiffusionFields baseline (`edf-se3dif`): one model per stage.
+    Se3dif,
+}
+
+impl ModelKind {
+    /// `edf` or `se3dif`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Edf => "edf",
+            ModelKind::Se3dif => "se3dif",
+        }
+    }
+
+    /// Whether this is [`ModelKind::Edf`] (the kind `run.json` leaves unwritten).
+    pub fn is_edf(&self) -> bool {
+        *self == ModelKind::Edf
+    }
+}
+
 /// What a run is: written once as `run.json` when the run starts, checked on every resume.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {
@@ -170,6 +203,17 @@ pub struct RunInfo {
     /// (runs written before this field existed used the reference's 10).
     #[serde(default = "reference_origins")]
     pub origins: usize,
+    /// The models of the run (absent in EDF runs, which every run before this field was).
+    /// In an SE(3)-DiF run `score_steps` and `place_steps` are the pick and place models'
+    /// steps, `critic_steps` is 0, `lr` the feature net's and energy head's Adam rate (the
+    /// encoders' is half of it) and `origins` the noisy poses per step.
+    #[serde(default, skip_serializing_if = "ModelKind::is_edf")]
+    pub model: ModelKind,
+    /// SE(3)-DiF runs: whether the models see only the target object's points (the
+    /// manipulated object for the pick, the placement target for the place); absent in EDF
+    /// runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmentation: Option<bool>,
 }
 
 impl RunInfo {
@@ -264,6 +308,13 @@ impl RunDir {
     /// `RUN/models/<stage>-<role>/`.
     pub fn model_dir(&self, id: ModelId) -> PathBuf {
         self.root.join("models").join(id.name())
+    }
+
+    /// `RUN/models/<stage>-se3dif/`: the SE(3)-DiF model of `stage`.
+    pub fn se3dif_dir(&self, stage: Stage) -> PathBuf {
+        self.root
+            .join("models")
+            .join(format!("{}-se3dif", stage.name()))
     }
 
     /// `RUN/eval/`.
@@ -395,6 +446,8 @@ mod tests {
             camera: [64, 48],
             lr: 1e-3,
             origins: 40,
+            model: Default::default(),
+            segmentation: None,
         };
         run.write_info(&info).unwrap();
         assert_eq!(run.read_info().unwrap(), info);

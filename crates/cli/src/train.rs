@@ -30,7 +30,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::checkpoint::read_manifest;
 use crate::plot::{PlotSpec, Series, line_plot, moving_average};
-use crate::run::{ModelId, PresetName, Role, RunDir, RunInfo, Stage};
+use crate::run::{ModelId, ModelKind, PresetName, Role, RunDir, RunInfo, Stage};
 use edf_data::atomic::write_file;
 
 /// Arguments of `edf train`.
@@ -86,6 +86,30 @@ pub struct TrainArgs {
     /// No progress bars (one line per checkpoint instead).
     #[arg(long)]
     pub quiet: bool,
+    /// The models to train: `edf` (the six Diffusion-EDFs models) or `se3dif` (the
+    /// SE(3)-DiffusionFields baseline's pick and place models, docs/SE3DIF.md).
+    #[arg(long, value_enum, default_value_t = ModelKind::Edf)]
+    pub model: ModelKind,
+    /// `--model se3dif` only: `on` shows the models only the target object's points (the
+    /// clouds' object labels), `off` the whole scene [default: on].
+    #[arg(long, value_enum)]
+    pub segmentation: Option<OnOff>,
+}
+
+/// A switch on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OnOff {
+    /// On.
+    On,
+    /// Off.
+    Off,
+}
+
+impl OnOff {
+    /// Whether it is on.
+    pub fn is_on(self) -> bool {
+        self == OnOff::On
+    }
 }
 
 fn parse_camera(s: &str) -> Result<[usize; 2]> {
@@ -262,8 +286,36 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if args.checkpoint_every == 0 {
         bail!("--checkpoint-every 0: expected a step interval of at least 1");
     }
+    check_model_args(args)?;
     let run = RunDir::new(&out);
     let info = resolve_info(&run, args)?;
+    if info.model == ModelKind::Se3dif {
+        eprintln!(
+            "run {}: SE(3)-DiF, {} {} preset, seed {}, {} demos, {} pick / {} place steps, \
+             segmentation {}",
+            out.display(),
+            info.task.name(),
+            info.preset.name(),
+            info.seed,
+            info.demos,
+            info.score_steps,
+            info.steps_of(Stage::Place),
+            if info.segmentation.unwrap_or(false) {
+                "on"
+            } else {
+                "off"
+            }
+        );
+        let dataset = ensure_dataset(&run, &info, args.quiet)?;
+        let total = Instant::now();
+        crate::se3dif::train_all(&run, &info, &dataset, args.checkpoint_every, args.quiet)?;
+        eprintln!(
+            "done in {:.1} min: evaluate with `cargo xtask eval --run {}`",
+            total.elapsed().as_secs_f64() / 60.0,
+            out.display()
+        );
+        return Ok(());
+    }
     let only = parse_models("--only", &args.only)?;
     eprintln!(
         "run {}: {} {} preset, seed {}, {} demos, {} pick / {} place score and {} critic steps",
@@ -381,25 +433,79 @@ pub fn parse_models(flag: &str, names: &[String]) -> Result<Vec<ModelId>> {
         .collect()
 }
 
+/// Refuses the arguments that do not apply to `--model`: `--segmentation` with the EDF
+/// models; `--only`, `--jobs` and `--critic-steps` (the EDF models' names, parallel jobs and
+/// critics) with SE(3)-DiF.
+///
+/// # Errors
+/// The first argument that does not apply, naming it and the model.
+pub fn check_model_args(args: &TrainArgs) -> Result<()> {
+    match args.model {
+        ModelKind::Edf => {
+            if args.segmentation.is_some() {
+                bail!(
+                    "--segmentation: only for --model se3dif (the EDF models always see the \
+                     whole scene)"
+                );
+            }
+        }
+        ModelKind::Se3dif => {
+            let unused = [
+                ("--only", !args.only.is_empty()),
+                ("--jobs", args.jobs.is_some()),
+                ("--critic-steps", args.critic_steps.is_some()),
+            ];
+            if let Some((flag, _)) = unused.iter().find(|(_, given)| *given) {
+                bail!(
+                    "{flag}: not used by --model se3dif (it trains one pick and one place \
+                     model, one after the other, and has no critic); drop the argument"
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The run description: from the arguments for a new run; for an existing one, the stored
 /// description, after checking that the arguments do not ask for something else.
 fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
-    let score_steps = args.steps.unwrap_or(default_steps(args.preset));
+    let se3dif = args.model == ModelKind::Se3dif;
+    let default_steps = if se3dif {
+        crate::se3dif::default_steps(args.preset)
+    } else {
+        default_steps(args.preset)
+    };
+    let default_place_steps = if se3dif {
+        default_steps
+    } else {
+        default_place_steps(args.preset)
+    };
+    let score_steps = args.steps.unwrap_or(default_steps);
     let wanted = RunInfo {
         task: args.task,
         preset: args.preset,
         seed: args.seed,
         demos: args.demos.unwrap_or(10),
         score_steps,
-        place_steps: Some(
-            args.place_steps
-                .or(args.steps)
-                .unwrap_or(default_place_steps(args.preset)),
-        ),
-        critic_steps: args.critic_steps.unwrap_or(score_steps.div_ceil(2)),
+        place_steps: Some(args.place_steps.or(args.steps).unwrap_or(default_place_steps)),
+        critic_steps: if se3dif {
+            0
+        } else {
+            args.critic_steps.unwrap_or(score_steps.div_ceil(2))
+        },
         camera: args.camera.unwrap_or_else(crate::run::default_camera),
-        lr: args.lr.unwrap_or(default_lr(args.preset)),
-        origins: args.origins.unwrap_or(default_origins(args.preset)),
+        lr: args.lr.unwrap_or(if se3dif {
+            crate::se3dif::default_lr()
+        } else {
+            default_lr(args.preset)
+        }),
+        origins: args.origins.unwrap_or(if se3dif {
+            crate::se3dif::default_poses(args.preset)
+        } else {
+            default_origins(args.preset)
+        }),
+        model: args.model,
+        segmentation: se3dif.then(|| args.segmentation.is_none_or(OnOff::is_on)),
     };
     if !(1..=MAX_ORIGINS).contains(&wanted.origins) {
         bail!(
@@ -413,7 +519,7 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     if wanted.demos == 0
         || wanted.score_steps == 0
         || wanted.steps_of(Stage::Place) == 0
-        || wanted.critic_steps == 0
+        || (wanted.critic_steps == 0 && !se3dif)
     {
         bail!("--demos, --steps, --place-steps and --critic-steps must be at least 1");
     }
@@ -430,6 +536,23 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     }
     let have = run.read_info()?;
     let mut clash = Vec::new();
+    if have.model != wanted.model {
+        clash.push(format!(
+            "--model {} (run: {})",
+            wanted.model.name(),
+            have.model.name()
+        ));
+    }
+    if args.segmentation.is_some() && have.model == wanted.model {
+        let on = |s: Option<bool>| if s.unwrap_or(false) { "on" } else { "off" };
+        if have.segmentation != wanted.segmentation {
+            clash.push(format!(
+                "--segmentation {} (run: {})",
+                on(wanted.segmentation),
+                on(have.segmentation)
+            ));
+        }
+    }
     if have.task != wanted.task {
         clash.push(format!(
             "--task {} (run: {})",
@@ -1058,6 +1181,13 @@ pub fn export_run(args: &ExportArgs) -> Result<()> {
         crate::run::refuse_protected("--out", &args.out)
             .context("pass --force to replace the shipped checkpoint")?;
     }
+    if info.model != ModelKind::Edf {
+        bail!(
+            "--run {}: an SE(3)-DiF run; `edf export` copies the six EDF models only (its \
+             checkpoints in models/*-se3dif/ are evaluated in place)",
+            args.run.display()
+        );
+    }
     let out = RunDir::new(&args.out);
     let mut bytes = 0;
     for id in ModelId::all() {
@@ -1099,6 +1229,8 @@ mod tests {
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
             origins: default_origins(preset),
+            model: Default::default(),
+            segmentation: None,
         };
         let radius = |task, stage, role| {
             model_configs(&info(task, PresetName::Cpu), ModelId { stage, role }, 0)
@@ -1193,6 +1325,8 @@ mod tests {
                 camera: crate::run::default_camera(),
                 lr: 5e-3,
                 origins: 1,
+                model: Default::default(),
+                segmentation: None,
             },
             ModelId::all()[0],
             0,

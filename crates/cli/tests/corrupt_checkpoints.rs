@@ -24,6 +24,8 @@ fn info() -> RunInfo {
         camera: [64, 48],
         lr: 1e-3,
         origins: edf_cli::run::reference_origins(),
+        model: Default::default(),
+        segmentation: None,
     }
 }
 

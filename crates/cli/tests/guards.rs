@@ -71,6 +71,8 @@ fn train_args(out: &Path) -> TrainArgs {
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,
+        model: edf_cli::run::ModelKind::Edf,
+        segmentation: None,
     }
 }
 

@@ -27,6 +27,8 @@ fn args(out: &Path) -> TrainArgs {
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,
+        model: edf_cli::run::ModelKind::Edf,
+        segmentation: None,
     }
 }
 

@@ -31,6 +31,8 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,
+        model: edf_cli::run::ModelKind::Edf,
+        segmentation: None,
     }
 }
 

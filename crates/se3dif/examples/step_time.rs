@@ -1,6 +1,7 @@
 //! Times training steps and a sampling run of a preset on a synthetic 1000-point scene.
 //!
-//! `cargo run --release -p edf-se3dif --example step_time -- [cpu|paper] [steps]`
+//! `cargo run --release -p edf-se3dif --example step_time -- [cpu|paper] [steps] [samples]`
+//! (defaults: cpu, 10 steps, 20 samples, the pick samples of `edf eval`).
 
 use std::time::Instant;
 
@@ -19,6 +20,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let preset = args.get(1).map_or("cpu", String::as_str);
     let steps: usize = args.get(2).map_or(Ok(10), |s| s.parse())?;
+    let samples: usize = args.get(3).map_or(Ok(20), |s| s.parse())?;
     let (cfg, tcfg) = match preset {
         "cpu" => (Se3DifConfig::cpu(false), TrainConfig::cpu()),
         "paper" => (Se3DifConfig::paper(false), TrainConfig::paper()),
@@ -89,7 +91,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cond = model.encode(&ex.scene, None)?;
     let sampler = LangevinSampler::new(LangevinConfig::default())?;
     let t0 = Instant::now();
-    let out = sampler.sample(model, &cond, 10, &mut rng)?;
+    let out = sampler.sample(model, &cond, samples, &mut rng)?;
     println!(
         "{preset}: {:.2} s to sample {} poses (70 + 50 steps × 2)",
         t0.elapsed().as_secs_f64(),

@@ -38,15 +38,15 @@
 //! double backward); weight-norm gains start at `1/√3` rather than `‖v‖`; one scene per step
 //! instead of two objects; a `cpu` preset.
 //!
-//! # Plugging into the benchmark
+//! # In the benchmark
 //!
-//! `edf eval --policy` needs a `Policy` trait that another issue adds. A policy wraps a
-//! [`Se3DifModel`] per stage (pick, place), calls [`Se3DifModel::encode`] on the observation
-//! (scene cloud, optionally [`segment::select_by_label`]ed to the target object; for place
-//! also the grasp cloud), and [`sampler::LangevinSampler::sample`], which returns world poses
-//! (`edf_lie::Se3`, TCP frame) ranked by energy. Training data maps one demonstration step to
-//! one [`train::TrainingExample`]; the SDF samples come from the simulator's exact geometry.
-//! See `docs/SE3DIF.md`.
+//! `edf train --model se3dif` and `edf eval` wire it in from outside (`edf-cli`'s `se3dif`
+//! module): one [`train::TrainingExample`] per demonstration step, with SDF samples from the
+//! simulator's exact geometry, trained with the resumable [`Trainer::step_at`] and
+//! [`checkpoint::save_training`]; at evaluation a policy calls [`Se3DifModel::encode`] on the
+//! observation (optionally [`segment::select_by_label`]ed to the target object; for place
+//! also the grasp cloud) and [`sampler::LangevinSampler::sample`], which returns world poses
+//! (`edf_lie::Se3`, TCP frame) ranked by energy. See `docs/SE3DIF.md`.
 
 pub mod checkpoint;
 pub mod config;
@@ -55,6 +55,7 @@ pub mod error;
 pub mod feature;
 pub mod loss;
 pub mod model;
+pub mod optim;
 pub mod params;
 pub mod sampler;
 pub mod segment;

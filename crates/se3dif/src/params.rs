@@ -69,6 +69,14 @@ impl ParamStore {
             .collect()
     }
 
+    /// [`ParamStore::trainable`] with the variables' names.
+    pub fn trainable_named(&self, prefix: &str) -> Vec<(String, Var)> {
+        self.named_vars()
+            .into_iter()
+            .filter(|(k, _)| k.starts_with(prefix) && !k.ends_with(FROZEN_SUFFIX))
+            .collect()
+    }
+
     /// Copies of all tensors by name (for saving).
     pub fn tensors(&self) -> HashMap<String, Tensor> {
         self.named_vars()

@@ -18,9 +18,16 @@
 //!
 //! Dropout masks come from a ChaCha8 stream seeded by one draw of the step's generator, so a
 //! step is deterministic by seed.
+//!
+//! **Resumable runs.** [`Trainer::step_at`] draws step `k`'s example and randomness from the
+//! run's seed and `k` alone ([`step_rng`], [`example_index`]), and [`Trainer::state`] /
+//! [`Trainer::restore`] carry the optimizer moments, so a run stopped after any step and
+//! resumed from its checkpoint ([`crate::checkpoint::save_training`]) takes the steps of an
+//! uninterrupted one.
+
+use std::collections::HashMap;
 
 use candle_core::{DType, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use edf_lie::{Se3, So3};
 use nalgebra::{Matrix3, Vector3};
 use rand::seq::SliceRandom;
@@ -31,6 +38,7 @@ use crate::config::TrainConfig;
 use crate::error::{Result, Se3DifError};
 use crate::loss::{denoising_l1, denoising_target, perturb, sdf_l1, sigma};
 use crate::model::{Frame, Se3DifModel, pose_tensors};
+use crate::optim::{Adam, AdamParams};
 use crate::params::{ParamStore, standard_normal};
 
 /// One demonstration, in metres.
@@ -246,7 +254,7 @@ pub struct Trainer {
     model: Se3DifModel,
     store: ParamStore,
     cfg: TrainConfig,
-    optimizers: Vec<AdamW>,
+    optimizers: Vec<Adam>,
     step: u64,
 }
 
@@ -259,26 +267,45 @@ impl std::fmt::Debug for Trainer {
     }
 }
 
-fn adam(lr: f64) -> ParamsAdamW {
-    ParamsAdamW {
-        lr,
-        beta1: 0.9,
-        beta2: 0.999,
-        eps: 1e-8,
-        weight_decay: 0.0,
-    }
+/// The names of the optimizer groups, in [`Trainer`]'s order (the prefixes of their state in
+/// a checkpoint: `adam.encoder.m.<parameter>`, …).
+pub const OPTIMIZER_GROUPS: [&str; 3] = ["encoder", "feature", "energy_head"];
+
+/// The prefix of the optimizer tensors in a training checkpoint.
+pub const OPTIMIZER_PREFIX: &str = "adam.";
+
+/// The random stream of step `k` of a run seeded `seed`: ChaCha8 seeded by `seed`, stream `k`.
+pub fn step_rng(seed: u64, k: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(k);
+    r
+}
+
+/// The example step `k` of a run over `n` examples trains on: epochs of `n` steps, each a
+/// permutation of the examples drawn from `seed` and the epoch alone.
+///
+/// # Panics
+/// When `n` is 0.
+pub fn example_index(seed: u64, n: usize, k: u64) -> usize {
+    assert!(n > 0, "example_index over no example");
+    let epoch = k / n as u64;
+    let mut r = ChaCha8Rng::seed_from_u64(seed ^ 0x5E3D_1F0E_9A7C_B421);
+    r.set_stream(epoch);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut r);
+    order[(k % n as u64) as usize]
 }
 
 impl Trainer {
     /// A trainer of `model`, whose parameters live in `store`.
     pub fn new(model: Se3DifModel, store: ParamStore, cfg: TrainConfig) -> Result<Self> {
         cfg.validate()?;
-        let mut enc = store.trainable("encoder.");
-        enc.extend(store.trainable("grasp_encoder."));
+        let mut enc = store.trainable_named("encoder.");
+        enc.extend(store.trainable_named("grasp_encoder."));
         let groups = [
             (enc, cfg.lr_encoder),
-            (store.trainable("feature."), cfg.lr_feature),
-            (store.trainable("energy_head."), cfg.lr_head),
+            (store.trainable_named("feature."), cfg.lr_feature),
+            (store.trainable_named("energy_head."), cfg.lr_head),
         ];
         let mut optimizers = Vec::new();
         for (vars, lr) in groups {
@@ -287,7 +314,7 @@ impl Trainer {
                     "a parameter group is empty: was the model built over this store?".into(),
                 ));
             }
-            optimizers.push(AdamW::new(vars, adam(lr))?);
+            optimizers.push(Adam::new(vars, AdamParams::new(lr))?);
         }
         Ok(Self {
             model,
@@ -311,6 +338,49 @@ impl Trainer {
     /// Steps taken.
     pub fn steps(&self) -> u64 {
         self.step
+    }
+
+    /// The training configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// The optimizer moments, named `adam.<group>.{m,v}.<parameter>` ([`OPTIMIZER_GROUPS`]).
+    pub fn state(&self) -> Vec<(String, Tensor)> {
+        self.optimizers
+            .iter()
+            .zip(OPTIMIZER_GROUPS)
+            .flat_map(|(o, g)| o.state(&format!("{OPTIMIZER_PREFIX}{g}.")))
+            .collect()
+    }
+
+    /// Restores the moments written by [`Trainer::state`] and the count of steps taken.
+    ///
+    /// # Errors
+    /// A moment missing or of the wrong shape.
+    pub fn restore(&mut self, tensors: &HashMap<String, Tensor>, steps: u64) -> Result<()> {
+        for (o, g) in self.optimizers.iter_mut().zip(OPTIMIZER_GROUPS) {
+            o.restore(&format!("{OPTIMIZER_PREFIX}{g}."), tensors, steps)?;
+        }
+        self.step = steps;
+        Ok(())
+    }
+
+    /// The next step of a resumable run seeded `seed` over `examples`: step `k =`
+    /// [`Trainer::steps`] trains on [`example_index`] with [`step_rng`]; returns the metrics
+    /// and the example's index.
+    pub fn step_at(
+        &mut self,
+        examples: &[TrainingExample],
+        seed: u64,
+    ) -> Result<(StepMetrics, usize)> {
+        if examples.is_empty() {
+            return Err(Se3DifError::Input("no training examples".into()));
+        }
+        let k = self.step;
+        let i = example_index(seed, examples.len(), k);
+        let m = self.step(&examples[i], &mut step_rng(seed, k))?;
+        Ok((m, i))
     }
 
     /// One step on `ex`.

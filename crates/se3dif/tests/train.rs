@@ -198,3 +198,64 @@ fn world_scores_match_finite_differences_of_world_energies() {
         );
     }
 }
+
+/// A run stopped after two steps and resumed from its training checkpoint ends with the
+/// parameters and optimizer moments of an uninterrupted run, bit for bit; the parameter-only
+/// loader reads the training checkpoint too.
+#[test]
+fn resumed_training_equals_an_uninterrupted_run() {
+    let cfg = common::tiny(true);
+    let mut examples = vec![
+        common::bottle_example(120, 150, 4),
+        common::bottle_example(120, 150, 5),
+    ];
+    for (k, ex) in examples.iter_mut().enumerate() {
+        ex.grasp = Some(common::grasp_cloud(60, k as u64));
+    }
+    let tcfg = TrainConfig {
+        poses_per_step: 8,
+        sdf_points_per_step: 40,
+        ..TrainConfig::cpu()
+    };
+    let fresh = || {
+        let (model, store) = Se3DifModel::init(&cfg, 9, DType::F32).unwrap();
+        Trainer::new(model, store, tcfg.clone()).unwrap()
+    };
+    let bits = |t: &Trainer| -> Vec<(String, Vec<u32>)> {
+        let mut all = t.store().tensors().into_iter().collect::<Vec<_>>();
+        all.extend(t.state());
+        all.sort_by(|a, b| a.0.cmp(&b.0));
+        all.into_iter()
+            .map(|(k, v)| {
+                let v = v.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                (k, v.iter().map(|x| x.to_bits()).collect())
+            })
+            .collect()
+    };
+    let mut whole = fresh();
+    let mut seen = Vec::new();
+    for _ in 0..4 {
+        seen.push(whole.step_at(&examples, 21).unwrap().1);
+    }
+    // Both examples are visited in each epoch of two steps.
+    assert_eq!(seen[0] + seen[1], 1);
+    assert_eq!(seen[2] + seen[3], 1);
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = fresh();
+    for _ in 0..2 {
+        first.step_at(&examples, 21).unwrap();
+    }
+    checkpoint::save_training(dir.path(), &first).unwrap();
+    drop(first);
+    assert_eq!(checkpoint::steps_of(dir.path()).unwrap(), 2);
+    let mut resumed = checkpoint::load_training(dir.path(), DType::F32).unwrap();
+    assert_eq!(resumed.steps(), 2);
+    assert_eq!(resumed.config(), &tcfg);
+    for _ in 0..2 {
+        resumed.step_at(&examples, 21).unwrap();
+    }
+    assert_eq!(bits(&resumed), bits(&whole));
+    let (model, _) = checkpoint::load(dir.path(), DType::F32).unwrap();
+    assert_eq!(model.config(), &cfg);
+}

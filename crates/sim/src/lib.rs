@@ -51,6 +51,7 @@ pub mod image;
 pub mod objects;
 pub mod observe;
 pub mod scene;
+pub mod sdf;
 pub mod spec;
 
 pub use convert::ConvertError;

@@ -57,7 +57,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{LoadedModel, load_model};
-use crate::run::{ModelId, Role, RunDir, RunInfo, Stage};
+use crate::run::{ModelId, ModelKind, Role, RunDir, RunInfo, Stage};
+use crate::se3dif::Se3DifPolicy;
 use episode::{EpisodeContext, run_episode};
 use policies::{Decided, Oracle, PolicyKind, ScriptedPick, Trained};
 use policy::{Policy, StageModels};
@@ -123,7 +124,8 @@ pub struct EvalArgs {
     /// Sampler schedule: simulation, real-server, real-mug, real-bowl or real-bottle.
     #[arg(long, default_value = "simulation")]
     pub schedule: String,
-    /// Langevin steps per schedule piece instead of the preset's (same time ranges).
+    /// Langevin steps per schedule piece instead of the preset's (same time ranges); for an
+    /// SE(3)-DiF run, this many annealed and this many noise-free steps instead of 70 and 50.
     #[arg(long)]
     pub langevin_steps: Option<usize>,
     /// Noise-free refinement steps appended to the high-resolution stage at its smallest
@@ -168,9 +170,10 @@ pub struct EvalArgs {
     /// alone; the report marks the pick poses `scripted`).
     #[arg(long)]
     pub scripted_pick: bool,
-    /// The policy to evaluate: `trained` (the models of --run) or `oracle` (the scripted
-    /// oracle, which reads the scene's ground truth; --run still gives the task and the
-    /// cameras).
+    /// The policy to evaluate: `trained` (the models of --run, EDF or SE(3)-DiF as the run
+    /// records), `se3dif` (the same for an SE(3)-DiF run, refused for an EDF one) or `oracle`
+    /// (the scripted oracle, which reads the scene's ground truth; --run still gives the task
+    /// and the cameras).
     #[arg(long, value_enum, default_value_t = PolicyKind::Trained, conflicts_with = "scripted_pick")]
     pub policy: PolicyKind,
     /// Continue the report already in the output directory: its episodes (made with the same
@@ -528,12 +531,42 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let task = info.task;
     crate::run::refuse_protected("--out", &out)?;
-    let rank = RankConfig {
-        drop_lowest: args.drop_lowest.unwrap_or(2),
-        drop_highest: args.drop_highest.unwrap_or(match task {
-            SimTask::BottlesOnShelf => RankConfig::bottle().drop_highest,
-            _ => RankConfig::default().drop_highest,
-        }),
+    // Which models the policy samples with: the run's kind decides what `trained` loads.
+    let se3dif = match (args.policy, info.model) {
+        (PolicyKind::Se3dif, ModelKind::Edf) => bail!(
+            "--policy se3dif: the run {} holds the EDF models; train SE(3)-DiF models with \
+             `edf train --model se3dif` and pass that run with --run",
+            run.root().display()
+        ),
+        (PolicyKind::Trained | PolicyKind::Se3dif, ModelKind::Se3dif) => true,
+        _ => false,
+    };
+    if info.model == ModelKind::Se3dif {
+        for (flag, given) in [
+            ("--drop-lowest", args.drop_lowest.is_some()),
+            ("--drop-highest", args.drop_highest.is_some()),
+        ] {
+            if given && se3dif {
+                bail!(
+                    "{flag}: the SE(3)-DiF policy has no critic ranking (it executes the \
+                     lowest-energy sample); drop the argument"
+                );
+            }
+        }
+    }
+    let rank = if info.model == ModelKind::Se3dif {
+        RankConfig {
+            drop_lowest: 0,
+            drop_highest: 0,
+        }
+    } else {
+        RankConfig {
+            drop_lowest: args.drop_lowest.unwrap_or(2),
+            drop_highest: args.drop_highest.unwrap_or(match task {
+                SimTask::BottlesOnShelf => RankConfig::bottle().drop_highest,
+                _ => RankConfig::default().drop_highest,
+            }),
+        }
     };
     for (what, n) in [
         ("--pick-samples", args.pick_samples),
@@ -549,17 +582,44 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             );
         }
     }
-    let models = load_models(&run, &info)?;
-    let langevin_steps = sampler_cfg.total_steps();
-    let policy = Policy {
-        pick: stage_models(&models, Stage::Pick)?,
-        place: stage_models(&models, Stage::Place)?,
-        sampler: Sampler::new(sampler_cfg).map_err(|e| anyhow::anyhow!("sampler: {e}"))?,
-        pick_samples: args.pick_samples,
-        place_samples: args.place_samples,
-        rank,
-        place_collision_radius: (r > 0.0).then_some(r * 1e-3),
-        place_push_out: (push > 0.0).then_some(push * 1e-3),
+    let models = if info.model == ModelKind::Edf {
+        load_models(&run, &info)?
+    } else {
+        Vec::new()
+    };
+    let dif = if se3dif {
+        Some(crate::se3dif::Se3DifModels::load(
+            &run,
+            &info,
+            crate::se3dif::langevin_config(args.langevin_steps),
+            args.pick_samples,
+            args.place_samples,
+        )?)
+    } else {
+        None
+    };
+    let (langevin_steps, policy) = if info.model == ModelKind::Edf {
+        let steps = sampler_cfg.total_steps();
+        let policy = Policy {
+            pick: stage_models(&models, Stage::Pick)?,
+            place: stage_models(&models, Stage::Place)?,
+            sampler: Sampler::new(sampler_cfg).map_err(|e| anyhow::anyhow!("sampler: {e}"))?,
+            pick_samples: args.pick_samples,
+            place_samples: args.place_samples,
+            rank,
+            place_collision_radius: (r > 0.0).then_some(r * 1e-3),
+            place_push_out: (push > 0.0).then_some(push * 1e-3),
+        };
+        (steps, Some(policy))
+    } else {
+        let c = crate::se3dif::langevin_config(args.langevin_steps);
+        (c.annealed_steps + c.final_steps, None)
+    };
+    // The SE(3)-DiF policy has no collision check and no push-out.
+    let (r, push) = if info.model == ModelKind::Edf {
+        (r, push)
+    } else {
+        (0.0, 0.0)
     };
     let evaluator = Evaluator::new(task, EvalParams::default());
     // Observed exactly as the run's demonstrations (camera resolution included).
@@ -587,7 +647,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         shard: args.shard,
         threads: rayon::current_num_threads(),
         scripted_pick: args.scripted_pick,
-        policy: args.policy.name().into(),
+        policy: if se3dif {
+            PolicyKind::Se3dif.name().into()
+        } else {
+            args.policy.name().into()
+        },
+        segmentation: if se3dif { info.segmentation } else { None },
         camera: info.camera,
         hardware: report::hardware(),
     };
@@ -655,7 +720,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let ctx = EpisodeContext {
             evaluator: &evaluator,
             observer: observer.clone(),
-            log_preprocess: policy.pick.low.config().preprocess.clone(),
+            log_preprocess: match &policy {
+                Some(p) => p.pick.low.config().preprocess.clone(),
+                // The clouds of the logs as the EDF models of the run's preset would see them.
+                None => edf_model::ModelConfig::preset(
+                    info.preset.preset(),
+                    Stage::Pick,
+                    edf_model::Resolution::Low,
+                )
+                .preprocess,
+            },
             out_dir: Some(dir),
             png: !args.no_png,
             mcap: !args.no_mcap,
@@ -678,18 +752,36 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             let id = EpisodeId::try_new(task, scenario, Split::Eval, index)?;
             let spec = EpisodeSpec::generate(id)
                 .with_context(|| format!("{task} {scenario} episode {index}: the scene spec"))?;
-            let trained = || Trained {
-                policy: &policy,
-                rng: episode_rng(args.seed, scenario, index),
-            };
+            let rng = || episode_rng(args.seed, scenario, index);
             let mut episode_policy: Box<dyn edf_sim::eval::Policy<Record = Decided>> =
-                match (args.policy, args.scripted_pick) {
-                    (PolicyKind::Oracle, _) => Box::new(Oracle::for_episode(&spec)),
-                    (PolicyKind::Trained, true) => Box::new(ScriptedPick {
-                        oracle: Oracle::for_episode(&spec),
-                        trained: trained(),
-                    }),
-                    (PolicyKind::Trained, false) => Box::new(trained()),
+                match (args.policy, &policy, &dif) {
+                    (PolicyKind::Oracle, _, _) => Box::new(Oracle::for_episode(&spec)),
+                    (_, Some(policy), _) => {
+                        let trained = Trained {
+                            policy,
+                            rng: rng(),
+                        };
+                        if args.scripted_pick {
+                            Box::new(ScriptedPick {
+                                oracle: Oracle::for_episode(&spec),
+                                trained,
+                            })
+                        } else {
+                            Box::new(trained)
+                        }
+                    }
+                    (_, None, Some(models)) => {
+                        let trained = Se3DifPolicy { models, rng: rng() };
+                        if args.scripted_pick {
+                            Box::new(ScriptedPick {
+                                oracle: Oracle::for_episode(&spec),
+                                trained,
+                            })
+                        } else {
+                            Box::new(trained)
+                        }
+                    }
+                    (_, None, None) => unreachable!("a non-oracle policy has its models"),
                 };
             let rec = run_episode(&ctx, &spec, episode_policy.as_mut())
                 .with_context(|| format!("{task} {scenario} episode {index}"))?;

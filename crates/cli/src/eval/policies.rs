@@ -24,6 +24,9 @@ pub enum PolicyKind {
     /// The scripted oracle with its default pose noise (privileged: it reads the scene's
     /// ground truth, not the clouds).
     Oracle,
+    /// The SE(3)-DiF models of an `edf train --model se3dif` run (what `trained` runs for
+    /// such a run).
+    Se3dif,
 }
 
 impl PolicyKind {
@@ -32,6 +35,7 @@ impl PolicyKind {
         match self {
             PolicyKind::Trained => "trained",
             PolicyKind::Oracle => "oracle",
+            PolicyKind::Se3dif => "se3dif",
         }
     }
 }
@@ -124,14 +128,14 @@ impl SimPolicy for Oracle {
 
 /// The oracle's pick (with its pose noise), then the trained place: evaluates the place
 /// models alone (`--scripted-pick`).
-pub struct ScriptedPick<'p, 'a> {
+pub struct ScriptedPick<P> {
     /// The oracle whose picks run.
     pub oracle: Oracle,
-    /// The policy whose places run.
-    pub trained: Trained<'p, 'a>,
+    /// The policy whose places run ([`Trained`] or the SE(3)-DiF one).
+    pub trained: P,
 }
 
-impl SimPolicy for ScriptedPick<'_, '_> {
+impl<P: SimPolicy<Record = Decided>> SimPolicy for ScriptedPick<P> {
     type Record = Decided;
 
     fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {

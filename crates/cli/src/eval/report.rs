@@ -100,6 +100,10 @@ pub struct EvalSettings {
     /// default).
     #[serde(default = "trained", skip_serializing_if = "is_trained")]
     pub policy: String,
+    /// SE(3)-DiF: whether the models saw only the target object's points (absent for the
+    /// other policies).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmentation: Option<bool>,
     /// Camera resolution of the observations (the run's).
     pub camera: [usize; 2],
     /// The machine: CPU model and logical cores (Linux `/proc/cpuinfo`; `unknown` elsewhere).
@@ -267,7 +271,20 @@ impl Report {
                 n = sh.count(),
             );
         }
-        if st.policy != "trained" {
+        if st.policy == "se3dif" {
+            let _ = writeln!(
+                s,
+                "**The policy is the SE(3)-DiF baseline** (`edf train --model se3dif`, \
+                 segmentation {}): the run's score and place steps are its pick and place \
+                 models'; per stage the lowest-energy sample of the annealed Langevin sampler \
+                 is executed, with no critic ranking, collision check or push-out.\n",
+                if st.segmentation == Some(true) {
+                    "on"
+                } else {
+                    "off"
+                }
+            );
+        } else if st.policy != "trained" {
             s.push_str(&format!(
                 "**The policy is the {} (`--policy {}`)**, not the trained models.\n\n",
                 if st.policy == "oracle" {
@@ -286,7 +303,7 @@ impl Report {
                  closer).\n",
                 st.collision_radius_mm
             );
-        } else {
+        } else if st.policy != "se3dif" {
             s.push_str("Place: the critic's first choice is executed (no collision check).\n\n");
         }
         if st.push_out_mm > 0.0 {
@@ -408,6 +425,7 @@ mod tests {
             threads: 2,
             scripted_pick: false,
             policy: "trained".into(),
+            segmentation: None,
             camera: [320, 240],
             hardware: "test machine".into(),
         }

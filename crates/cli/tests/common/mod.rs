@@ -21,6 +21,8 @@ pub fn tiny_info() -> RunInfo {
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
         origins: edf_cli::run::reference_origins(),
+        model: Default::default(),
+        segmentation: None,
     }
 }
 
