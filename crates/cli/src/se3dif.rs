@@ -27,8 +27,8 @@
 //! step) and `loss.png` beside the checkpoint.
 //!
 //! **Evaluation** ([`Se3DifPolicy`]): per stage, the scene cloud of the observation
-//! (segmented as in training), subsampled to the training's `cloud_points`, and for the place
-//! the grasp cloud, are encoded; annealed Langevin sampling draws `--pick-samples` /
+//! (segmented as in training) and for the place the grasp cloud, each subsampled to the
+//! training's `cloud_points`, are encoded; annealed Langevin sampling draws `--pick-samples` /
 //! `--place-samples` poses and the lowest-energy one is executed. There is no critic, no
 //! collision check and no push-out (`edf_se3dif` has none).
 
@@ -539,6 +539,7 @@ impl Se3DifModels {
         let pts = scene_points(scene, self.segmentation, label)
             .with_context(|| format!("{what}: the scene cloud"))?;
         let pts = subsample(pts, self.cloud_points, rng);
+        let grasp = grasp.map(|g| subsample(g, self.cloud_points, rng));
         let cond = model
             .encode(&pts, grasp.as_deref())
             .with_context(|| format!("{what}: encoding the observation"))?;

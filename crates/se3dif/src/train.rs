@@ -118,8 +118,9 @@ fn subset(len: usize, n: usize, rng: &mut impl Rng) -> Vec<usize> {
     rand::seq::index::sample(rng, len, n).into_vec()
 }
 
-/// Maps an example into the internal frame: scene subsampled to `cloud_points` (the centroid
-/// of the subsample is the frame's centre), SDF samples subsampled to `sdf_points`, and the
+/// Maps an example into the internal frame: scene (and grasp cloud) subsampled to
+/// `cloud_points` (the centroid of the scene's subsample is the frame's centre), SDF samples
+/// subsampled to `sdf_points`, and the
 /// rotation `R_a` applied about the centroid when `rotation` is given.
 pub fn prepare_example(
     ex: &TrainingExample,
@@ -150,6 +151,14 @@ pub fn prepare_example(
     });
     let targets = ex.targets.iter().map(|g| frame.pose_in(g)).collect();
     let sidx = subset(ex.sdf_points.len(), sdf_points, rng);
+    // The grasp cloud (place) is subsampled to `cloud_points` as well (drawn last, and only
+    // when it is larger, so the other draws do not depend on it).
+    let grasp = grasp.map(|g: Vec<[f64; 3]>| {
+        subset(g.len(), cloud_points, rng)
+            .into_iter()
+            .map(|i| g[i])
+            .collect()
+    });
     let sdf_points = sidx
         .iter()
         .map(|&i| frame.point_in(&ex.sdf_points[i]))
