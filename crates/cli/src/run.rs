@@ -144,9 +144,7 @@ impl FromStr for PresetName {
 }
 
 /// Which models a run trains: the six EDF models, or the two of the SE(3)-DiF baseline.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ModelKind {
     /// Diffusion-EDFs: per stage a low- and a high-resolution score model and a critic.

@@ -389,9 +389,13 @@ fn train_stage(
     let started = Instant::now();
     while trainer.steps() < steps {
         let t = Instant::now();
-        let (m, example): (StepMetrics, usize) = trainer
-            .step_at(&data, seed)
-            .with_context(|| format!("training {name} (last good checkpoint in {})", dir.display()))?;
+        let (m, example): (StepMetrics, usize) =
+            trainer.step_at(&data, seed).with_context(|| {
+                format!(
+                    "training {name} (last good checkpoint in {})",
+                    dir.display()
+                )
+            })?;
         let line = Metric {
             step: m.step,
             example,
@@ -679,8 +683,9 @@ mod tests {
 
     #[test]
     fn segmentation_keeps_the_labelled_points() {
-        let pts: Vec<nalgebra::Point3<f32>> =
-            (0..6).map(|i| nalgebra::Point3::new(i as f32, 0.0, 0.0)).collect();
+        let pts: Vec<nalgebra::Point3<f32>> = (0..6)
+            .map(|i| nalgebra::Point3::new(i as f32, 0.0, 0.0))
+            .collect();
         let cloud = PointCloud::try_new(
             pts,
             vec![[0.5; 3]; 6],

@@ -487,7 +487,11 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         seed: args.seed,
         demos: args.demos.unwrap_or(10),
         score_steps,
-        place_steps: Some(args.place_steps.or(args.steps).unwrap_or(default_place_steps)),
+        place_steps: Some(
+            args.place_steps
+                .or(args.steps)
+                .unwrap_or(default_place_steps),
+        ),
         critic_steps: if se3dif {
             0
         } else {

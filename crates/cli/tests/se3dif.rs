@@ -106,7 +106,12 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
     let expected = snapshot(&whole);
     assert_eq!(expected.1.len(), 6);
     // Adam moments and the step count are in the checkpoint.
-    assert!(expected.0.keys().any(|k| k.starts_with("place/adam.encoder.m.")));
+    assert!(
+        expected
+            .0
+            .keys()
+            .any(|k| k.starts_with("place/adam.encoder.m."))
+    );
 
     // Killed once the pick model has a checkpoint, then run again.
     let killed = RunDir::new(tmp.path().join("killed"));
@@ -121,7 +126,10 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
-    assert!(steps_of(&killed, Stage::Place) < 3, "the kill came too late");
+    assert!(
+        steps_of(&killed, Stage::Place) < 3,
+        "the kill came too late"
+    );
     let again = run_ok(train(killed.root()));
     assert!(again.contains("pick-se3dif"), "{again}");
     assert_eq!(snapshot(&killed), expected);
@@ -165,9 +173,13 @@ fn arguments_that_do_not_apply_to_the_model_are_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("r");
     let mut seg = Command::new(EDF);
-    seg.args(["train", "--segmentation", "on", "--out"]).arg(&out);
+    seg.args(["train", "--segmentation", "on", "--out"])
+        .arg(&out);
     let e = run_err(seg);
-    assert!(e.contains("--segmentation") && e.contains("--model se3dif"), "{e}");
+    assert!(
+        e.contains("--segmentation") && e.contains("--model se3dif"),
+        "{e}"
+    );
     let mut critic = Command::new(EDF);
     critic
         .args(["train", "--model", "se3dif", "--critic-steps", "2", "--out"])
@@ -186,7 +198,10 @@ fn arguments_that_do_not_apply_to_the_model_are_refused() {
     eval.args(["eval", "--policy", "se3dif", "--episodes", "1", "--run"])
         .arg(edf_run.root());
     let e = run_err(eval);
-    assert!(e.contains("--policy se3dif") && e.contains("--model se3dif"), "{e}");
+    assert!(
+        e.contains("--policy se3dif") && e.contains("--model se3dif"),
+        "{e}"
+    );
     let mut retrain = Command::new(EDF);
     retrain
         .args(["train", "--model", "se3dif", "--demos", "1", "--out"])
@@ -204,7 +219,15 @@ fn arguments_that_do_not_apply_to_the_model_are_refused() {
     .unwrap();
     let mut seg_clash = Command::new(EDF);
     seg_clash
-        .args(["train", "--model", "se3dif", "--segmentation", "on", "--demos", "1"])
+        .args([
+            "train",
+            "--model",
+            "se3dif",
+            "--segmentation",
+            "on",
+            "--demos",
+            "1",
+        ])
         .args(["--steps", "1", "--camera", "64x48", "--out"])
         .arg(dif.root());
     let e = run_err(seg_clash);
@@ -213,7 +236,10 @@ fn arguments_that_do_not_apply_to_the_model_are_refused() {
     drop.args(["eval", "--drop-lowest", "1", "--episodes", "1", "--run"])
         .arg(dif.root());
     let e = run_err(drop);
-    assert!(e.contains("--drop-lowest") && e.contains("no critic"), "{e}");
+    assert!(
+        e.contains("--drop-lowest") && e.contains("no critic"),
+        "{e}"
+    );
     // No trained models: the message names the missing checkpoint.
     let mut missing = Command::new(EDF);
     missing

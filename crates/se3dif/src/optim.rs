@@ -202,7 +202,10 @@ mod tests {
                     }
                     return w2.as_tensor().to_vec1().unwrap();
                 }
-                let l = (w.as_tensor().sqr().unwrap() * 3.0).unwrap().sum_all().unwrap();
+                let l = (w.as_tensor().sqr().unwrap() * 3.0)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap();
                 opt.step(&l.backward().unwrap()).unwrap();
             }
             w.as_tensor().to_vec1().unwrap()

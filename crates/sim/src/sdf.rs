@@ -96,11 +96,7 @@ impl ObjectSdf {
             }
             out.push(convert::part(&placed).map_err(|source| SdfError::Convert { index, source })?);
         }
-        Ok(Self {
-            parts: out,
-            lo,
-            hi,
-        })
+        Ok(Self { parts: out, lo, hi })
     }
 
     /// The field of a scene object's collision geometry at its pose.
@@ -202,7 +198,10 @@ mod tests {
         assert!(close(at(0.15, 0.0, 0.0), 0.05));
         assert!(close(at(0.09, 0.0, 0.0), -0.01));
         let corner = at(0.13, 0.06, -0.03);
-        assert!(close(corner, (0.03f64.powi(2) + 0.04f64.powi(2)).sqrt()), "{corner}");
+        assert!(
+            close(corner, (0.03f64.powi(2) + 0.04f64.powi(2)).sqrt()),
+            "{corner}"
+        );
         let (lo, hi) = f.bounds();
         assert!(lo.x <= 0.9 + 1e-9 && hi.x >= 1.1 - 1e-9 && hi.z >= 0.15 - 1e-9);
         let samples = f.sample(200, 0.03, 0.005, &mut ChaCha8Rng::seed_from_u64(1));

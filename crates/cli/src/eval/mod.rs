@@ -723,12 +723,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             log_preprocess: match &policy {
                 Some(p) => p.pick.low.config().preprocess.clone(),
                 // The clouds of the logs as the EDF models of the run's preset would see them.
-                None => edf_model::ModelConfig::preset(
-                    info.preset.preset(),
-                    Stage::Pick,
-                    edf_model::Resolution::Low,
-                )
-                .preprocess,
+                None => {
+                    edf_model::ModelConfig::preset(
+                        info.preset.preset(),
+                        Stage::Pick,
+                        edf_model::Resolution::Low,
+                    )
+                    .preprocess
+                }
             },
             out_dir: Some(dir),
             png: !args.no_png,
@@ -757,10 +759,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 match (args.policy, &policy, &dif) {
                     (PolicyKind::Oracle, _, _) => Box::new(Oracle::for_episode(&spec)),
                     (_, Some(policy), _) => {
-                        let trained = Trained {
-                            policy,
-                            rng: rng(),
-                        };
+                        let trained = Trained { policy, rng: rng() };
                         if args.scripted_pick {
                             Box::new(ScriptedPick {
                                 oracle: Oracle::for_episode(&spec),
