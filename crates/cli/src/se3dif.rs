@@ -73,14 +73,10 @@ pub const SDF_SURFACE_STD_M: f64 = 0.005;
 /// The training dtype of the models.
 pub const DTYPE: DType = DType::F32;
 
-/// Steps per model when `--steps` / `--place-steps` are not given (docs/SE3DIF.md, "Training
-/// and evaluating it").
-pub fn default_steps(preset: PresetName) -> u64 {
-    match preset {
-        PresetName::Cpu => 2000,
-        PresetName::Reference => 20_000,
-    }
-}
+/// Steps per model when `--steps` / `--place-steps` are not given: 2010, the EDF reference's
+/// simulation schedule (10 demonstrations × 201 epochs, one demonstration per step as here),
+/// for both presets; not tuned for SE(3)-DiF (docs/SE3DIF.md, "Training and evaluating it").
+pub const DEFAULT_STEPS: u64 = 2010;
 
 /// Adam rate of the feature net and the energy head when `--lr` is not given (the reference's
 /// 1e-3; the encoders train at half the rate, as the reference's 5e-4).

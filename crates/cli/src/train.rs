@@ -51,7 +51,8 @@ pub struct TrainArgs {
     /// Demonstration episodes to generate (the paper's simulation uses 10).
     #[arg(long)]
     pub demos: Option<u64>,
-    /// Optimizer steps of each pick score model [default: the preset's, see `default_steps`].
+    /// Optimizer steps of each pick score model [default: the preset's, see `default_steps`;
+    /// with `--model se3dif` the pick model's, 2010].
     #[arg(long)]
     pub steps: Option<u64>,
     /// Optimizer steps of each place score model [default: `--steps` when given, else the
@@ -471,7 +472,7 @@ pub fn check_model_args(args: &TrainArgs) -> Result<()> {
 fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     let se3dif = args.model == ModelKind::Se3dif;
     let default_steps = if se3dif {
-        crate::se3dif::default_steps(args.preset)
+        crate::se3dif::DEFAULT_STEPS
     } else {
         default_steps(args.preset)
     };
