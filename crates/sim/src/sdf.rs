@@ -194,7 +194,7 @@ mod tests {
         let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
         // Above the ball, inside the ball, beside the box, inside the box, off a box corner.
         assert!(close(at(0.0, 0.0, 0.2), 0.05), "{}", at(0.0, 0.0, 0.2));
-        assert!(close(at(0.0, 0.0, 0.1), -0.05));
+        assert!(close(at(0.0, 0.01, 0.12), -(0.05 - 0.0005f64.sqrt())));
         assert!(close(at(0.15, 0.0, 0.0), 0.05));
         assert!(close(at(0.09, 0.0, 0.0), -0.01));
         let corner = at(0.13, 0.06, -0.03);
