@@ -70,11 +70,14 @@ pub struct TrainArgs {
     /// the number of CPU cores, at most the number of models].
     #[arg(long)]
     pub jobs: Option<usize>,
-    /// Adam learning rate of every model [default: the preset's, see `default_lr`].
+    /// Adam learning rate of every model [default: the preset's, see `default_lr`]; with
+    /// `--model se3dif` the feature net's and energy head's, the encoders' half of it
+    /// [default: 1e-3].
     #[arg(long)]
     pub lr: Option<f64>,
     /// Diffusion origins (noisy poses) per time interval in each score model's step [default:
-    /// the preset's, see `default_origins`].
+    /// the preset's, see `default_origins`]; with `--model se3dif` the noisy poses per step
+    /// [default: the preset's, 64 for cpu, 200 for reference].
     #[arg(long)]
     pub origins: Option<usize>,
     /// Write a checkpoint every this many steps (and at the end).
