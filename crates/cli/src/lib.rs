@@ -9,7 +9,8 @@
 //!
 //! **What it owns.** The run directory layout ([`run`]), loading and exporting checkpoints
 //! ([`checkpoint`]), the training pipeline ([`train`]) with its progress bars, metrics and loss
-//! curves ([`plot`]), and the evaluation pipeline ([`eval`]).
+//! curves ([`plot`]), the evaluation pipeline ([`eval`]), and inference on a user's own clouds
+//! ([`infer`]: `edf infer`, `edf example-clouds`).
 //!
 //! **What it is not for.** Maths, models, physics and file formats live in the library crates;
 //! this crate only wires them together, so each of them stays usable on its own.
@@ -21,6 +22,7 @@
 pub mod checkpoint;
 pub mod diagnose;
 pub mod eval;
+pub mod infer;
 pub mod plot;
 pub mod run;
 pub mod train;

@@ -5,6 +5,8 @@
 //! edf eval   [--task …] [--scenario default|…|all] [--episodes N] [--run DIR] [--shard I/N] …
 //! edf merge-reports --out DIR SHARD_DIR…
 //! edf export --run DIR --out DIR
+//! edf infer --run DIR --stage pick|place --scene FILE [--grasp FILE] --out DIR
+//! edf example-clouds --out DIR
 //! edf diagnose recall --run DIR | edf diagnose selection --eval DIR
 //! ```
 
@@ -32,6 +34,10 @@ enum Command {
     MergeReports(edf_cli::eval::merge::MergeArgs),
     /// Copy a run's models with their parameters only (no optimizer state), for shipping.
     Export(edf_cli::train::ExportArgs),
+    /// Sample and rank pick or place poses for your own point clouds with a trained run.
+    Infer(edf_cli::infer::InferArgs),
+    /// Write one simulated episode's scene and grasp clouds as PLY files (to try `edf infer`).
+    ExampleClouds(edf_cli::infer::example::ExampleArgs),
     /// Measure why a trained policy misses: recall at demonstrated poses, sample selection.
     Diagnose(edf_cli::diagnose::DiagnoseArgs),
 }
@@ -66,6 +72,8 @@ fn main() {
         Command::MergeReports(a) => edf_cli::eval::merge::run(&a),
         Command::Export(a) => edf_cli::train::export_run(&a),
         Command::Diagnose(a) => edf_cli::diagnose::run(&a),
+        Command::Infer(a) => edf_cli::infer::run(&a),
+        Command::ExampleClouds(a) => edf_cli::infer::example::run(&a),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");

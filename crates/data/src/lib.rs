@@ -9,7 +9,8 @@
 //! one Foxglove MCAP writer ([`foxglove`]: the bundled schemas and the channel and message
 //! plumbing that datasets, evaluation replays and episode logs share), the one pose 7-vector
 //! codec ([`pose::to_vec7`], [`pose::try_from_vec7`]), the one pick/place kind ([`StepKind`])
-//! and PLY export ([`write_ply`]).
+//! PLY export ([`write_ply`]), and reading and checking a user's own clouds ([`input`]:
+//! PLY or MCAP in, [`check_cloud`] before any model sees them).
 //!
 //! **Not for:** producing the data (that is `edf-sim`), preprocessing for the network
 //! (voxelization and rescaling live with the model), physics or tensors.
@@ -65,6 +66,7 @@ pub mod atomic;
 pub mod cloud;
 pub mod demo;
 pub mod foxglove;
+pub mod input;
 pub mod mcap_io;
 pub mod ply;
 pub mod pose;
@@ -72,6 +74,10 @@ pub mod protect;
 
 pub use cloud::{Aabb, CloudError, Labels, PointCloud, Rgb};
 pub use demo::{Dataset, DatasetMeta, DemoError, DemoMeta, DemoStep, Demonstration, StepKind};
+pub use input::{
+    CheckedCloud, CloudCheckError, CloudLimits, CloudReadError, RawCloud, check_cloud,
+    read_cloud_file,
+};
 pub use mcap_io::{
     Compression, Location, ReadError, ReadProblem, WriteError, WriteOptions, decode_dataset,
     encode_dataset, read_dataset, write_dataset,

@@ -387,7 +387,11 @@ fn model(models: &[(ModelId, LoadedModel)], stage: Stage, role: Role) -> &Loaded
         .1
 }
 
-fn stage_models(models: &[(ModelId, LoadedModel)], stage: Stage) -> Result<StageModels<'_>> {
+/// The three models of `stage` among the six of [`load_models`], with the critic's time.
+///
+/// # Errors
+/// A critic with no training time (its checkpoint names none).
+pub fn stage_models(models: &[(ModelId, LoadedModel)], stage: Stage) -> Result<StageModels<'_>> {
     let critic = model(models, stage, Role::Critic);
     let critic_t = critic
         .manifest

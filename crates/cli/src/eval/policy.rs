@@ -14,7 +14,12 @@ use edf_sampler::{RankConfig, RankedPose, Sampler, ScoreField, Trajectory, rank_
 use nalgebra::Isometry3;
 use rand::Rng;
 
-use crate::run::Stage;
+use crate::run::{Role, Stage};
+
+/// The encoder [`Policy::sample_with`] calls: a model's role, the model and the sampler's
+/// stream to the scene and grasp encodings.
+pub type EncodeFn<'f, R> =
+    dyn FnMut(Role, &EdfModel, &mut R) -> Result<(EncodedScene, EncodedGrasp)> + 'f;
 
 /// The three models of one stage.
 pub struct StageModels<'a> {
@@ -120,6 +125,27 @@ impl Policy<'_> {
         grasp: &PointCloud,
         rng: &mut impl Rng,
     ) -> Result<StageSample> {
+        let what = stage.name();
+        self.sample_with(stage, scene, grasp, rng, &mut |_, m, rng| {
+            encode(m, scene, grasp, what, rng)
+        })
+    }
+
+    /// [`Policy::sample`] with the encodings supplied by `encode` (called with each model's
+    /// role and the model, in the order low, high, critic, each after the last one's
+    /// encodings are no longer needed, and the sampler's stream): `edf infer` and the server
+    /// draw the encodings from streams of their own and cache them.
+    ///
+    /// # Errors
+    /// As [`Policy::sample`], and `encode`'s.
+    pub fn sample_with<R: Rng>(
+        &self,
+        stage: Stage,
+        scene: &PointCloud,
+        grasp: &PointCloud,
+        rng: &mut R,
+        encode: &mut EncodeFn<'_, R>,
+    ) -> Result<StageSample> {
         let (models, n) = match stage {
             Stage::Pick => (&self.pick, self.pick_samples),
             Stage::Place => (&self.place, self.place_samples),
@@ -128,8 +154,8 @@ impl Policy<'_> {
         // One model's encodings at a time beside the cascade's two: the critic encodes after
         // the score models' encodings are dropped (lower peak memory).
         let t0 = Instant::now();
-        let (es_low, eg_low) = encode(models.low, scene, grasp, what, rng)?;
-        let (es_high, eg_high) = encode(models.high, scene, grasp, what, rng)?;
+        let (es_low, eg_low) = encode(Role::Low, models.low, rng)?;
+        let (es_high, eg_high) = encode(Role::High, models.high, rng)?;
         let mut encode_time = t0.elapsed();
         let t1 = Instant::now();
         let mut low = models.low.score_field(es_low, eg_low);
@@ -141,7 +167,7 @@ impl Policy<'_> {
         let sample_time = t1.elapsed();
         drop((low, high));
         let t2 = Instant::now();
-        let (es_c, eg_c) = encode(models.critic, scene, grasp, what, rng)?;
+        let (es_c, eg_c) = encode(Role::Critic, models.critic, rng)?;
         encode_time += t2.elapsed();
         let t3 = Instant::now();
         let mut critic = models.critic.energy_field(es_c, eg_c, models.critic_t);
@@ -197,8 +223,11 @@ impl Policy<'_> {
     }
 }
 
-/// Preprocesses both clouds for `m` and encodes them.
-fn encode(
+/// Preprocesses both clouds for `m` and encodes them, drawing from `rng`.
+///
+/// # Errors
+/// Preprocessing or the model failing; the message names the stage (`what`).
+pub fn encode(
     m: &EdfModel,
     scene: &PointCloud,
     grasp: &PointCloud,
