@@ -10,7 +10,7 @@
 //! **What it owns.** The run directory layout ([`run`]), loading and exporting checkpoints
 //! ([`checkpoint`]), the training pipeline ([`train`]) with its progress bars, metrics and loss
 //! curves ([`plot`]), the evaluation pipeline ([`eval`]), and inference on a user's own clouds
-//! ([`infer`]: `edf infer`, `edf example-clouds`).
+//! ([`infer`]: `edf infer`, `edf example-clouds`) and over HTTP ([`serve`]: `edf serve`).
 //!
 //! **What it is not for.** Maths, models, physics and file formats live in the library crates;
 //! this crate only wires them together, so each of them stays usable on its own.
@@ -25,4 +25,5 @@ pub mod eval;
 pub mod infer;
 pub mod plot;
 pub mod run;
+pub mod serve;
 pub mod train;

@@ -7,6 +7,7 @@
 //! edf export --run DIR --out DIR
 //! edf infer --run DIR --stage pick|place --scene FILE [--grasp FILE] --out DIR
 //! edf example-clouds --out DIR
+//! edf serve --run DIR [--addr 127.0.0.1:8080] [--queue N]
 //! edf diagnose recall --run DIR | edf diagnose selection --eval DIR
 //! ```
 
@@ -38,6 +39,8 @@ enum Command {
     Infer(edf_cli::infer::InferArgs),
     /// Write one simulated episode's scene and grasp clouds as PLY files (to try `edf infer`).
     ExampleClouds(edf_cli::infer::example::ExampleArgs),
+    /// Serve pick and place inference over HTTP (docs/SERVE.md).
+    Serve(edf_cli::serve::ServeArgs),
     /// Measure why a trained policy misses: recall at demonstrated poses, sample selection.
     Diagnose(edf_cli::diagnose::DiagnoseArgs),
 }
@@ -73,6 +76,7 @@ fn main() {
         Command::Export(a) => edf_cli::train::export_run(&a),
         Command::Diagnose(a) => edf_cli::diagnose::run(&a),
         Command::Infer(a) => edf_cli::infer::run(&a),
+        Command::Serve(a) => edf_cli::serve::run(&a),
         Command::ExampleClouds(a) => edf_cli::infer::example::run(&a),
     };
     if let Err(e) = res {
