@@ -943,7 +943,11 @@ pub fn decode_dataset(bytes: &[u8], path: &Path) -> Result<Dataset, ReadError> {
                 }
             }
             Record::Schema { header, .. } => {
-                if Schema::of_name(&header.name).is_none() || header.encoding != SCHEMA_ENCODING {
+                let dataset_schema = matches!(
+                    header.name.as_str(),
+                    SCHEMA_POINT_CLOUD | SCHEMA_POSES | SCHEMA_TRANSFORM
+                );
+                if !dataset_schema || header.encoding != SCHEMA_ENCODING {
                     return Err(err(
                         at(),
                         ReadProblem::ForeignSchema {

@@ -117,17 +117,7 @@ pub(crate) fn part(part: &Part) -> Result<(Pose, SharedShape), ConvertError> {
 pub(crate) fn render_part(p: &Part) -> Result<(Pose, SharedShape), ConvertError> {
     match &p.shape {
         Shape::ConvexHull { points } => {
-            let pts: Vec<Vector> = points.iter().map(point).collect();
-            let (v, t) = parry3d::transformation::try_convex_hull(&pts).map_err(|_| {
-                ConvertError::DegenerateHull {
-                    points: points.len(),
-                }
-            })?;
-            if t.is_empty() {
-                return Err(ConvertError::DegenerateHull {
-                    points: points.len(),
-                });
-            }
+            let (v, t) = hull_triangles(points)?;
             let n = (v.len(), t.len());
             let shape = SharedShape::trimesh(v, t).map_err(|e| ConvertError::BadMesh {
                 vertices: n.0,
@@ -145,6 +135,42 @@ pub(crate) fn render_part(p: &Part) -> Result<(Pose, SharedShape), ConvertError>
         }),
         _ => part(p),
     }
+}
+
+/// The surface of the convex hull of `points` as a triangle mesh (parry's hull, vertices in
+/// `f32`).
+///
+/// # Errors
+/// [`ConvertError::DegenerateHull`] for fewer than 4 points or coplanar ones.
+fn hull_triangles(points: &[Point3<f64>]) -> Result<(Vec<Vector>, Vec<[u32; 3]>), ConvertError> {
+    let pts: Vec<Vector> = points.iter().map(point).collect();
+    let (v, t) = parry3d::transformation::try_convex_hull(&pts).map_err(|_| {
+        ConvertError::DegenerateHull {
+            points: points.len(),
+        }
+    })?;
+    if t.is_empty() {
+        return Err(ConvertError::DegenerateHull {
+            points: points.len(),
+        });
+    }
+    Ok((v, t))
+}
+
+/// [`hull_triangles`] in nalgebra `f64` (the vertices rounded to `f32` once, by parry).
+///
+/// # Errors
+/// [`ConvertError::DegenerateHull`] for fewer than 4 points or coplanar ones.
+pub(crate) fn hull_mesh(
+    points: &[Point3<f64>],
+) -> Result<(Vec<Point3<f64>>, Vec<[u32; 3]>), ConvertError> {
+    let (v, t) = hull_triangles(points)?;
+    Ok((
+        v.into_iter()
+            .map(|p| Point3::from(from_vector(p)))
+            .collect(),
+        t,
+    ))
 }
 
 /// The parts of one body as a single parry compound (the collider shape of a dynamic object).

@@ -7,7 +7,8 @@
 //! ([`camera`]), the URDF gripper ([`gripper`]) and what a policy observes ([`observe`]): the
 //! world layer. The rapier floating-gripper evaluator ([`eval`]) runs any [`eval::Policy`]
 //! through one episode runner, executes its pick and place poses in physics and reports
-//! labelled failures beside the legacy z-drop test. The scripted demonstration oracle
+//! labelled failures beside the legacy z-drop test; [`foxglove`] draws every body of a scene
+//! and the gripper's links as Foxglove scene entities for its replays. The scripted demonstration oracle
 //! ([`demo`]) is such a policy; it writes the demonstrations (filtered through the same
 //! runner) and is calibrated by [`calibrate`]. Each layer uses only the ones before it
 //! (docs/ARCHITECTURE.md).
@@ -45,6 +46,7 @@ pub mod collide;
 pub(crate) mod convert;
 pub mod demo;
 pub mod eval;
+pub mod foxglove;
 pub mod geometry;
 pub mod gripper;
 pub mod image;

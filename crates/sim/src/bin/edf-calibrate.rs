@@ -208,7 +208,7 @@ fn replay(
     let cloud = CameraRig::ceiling(cfg.width, cfg.height).scene_cloud(&scene, &cfg, &[])?;
     std::fs::create_dir_all(dir)?;
     let path = replay_path(dir, task, scenario, index);
-    write_replay(&path, &scene, &cloud, &trace)?;
+    write_replay(&path, &scene, ev.gripper(), &cloud, &trace)?;
     println!("replay: {}", path.display());
     Ok(())
 }
