@@ -307,7 +307,12 @@ pub fn run_episode(
         }
     }
     if let (Some(dir), true) = (&ctx.out_dir, ctx.mcap) {
-        write_episode_log(&dir.join(format!("episode_{ep:04}.mcap")), &scene, &logs)?;
+        write_episode_log(
+            &dir.join(format!("episode_{ep:04}.mcap")),
+            &scene,
+            gripper,
+            &logs,
+        )?;
     }
     Ok(EpisodeRecord {
         result: EpisodeResult {

@@ -16,6 +16,7 @@
 //! | `/pick/chosen`, `/place/chosen` | `foxglove.PosesInFrame` (the executed pose) | as the samples |
 //! | `/tf` | `foxglove.FrameTransform`: `world → pick_tcp / place_tcp` (chosen poses), then every object and `palm`, `left_finger`, `right_finger` over the physics replay | from `T_k + 2 s` |
 //! | `/phase` | JSON `{phase}` | at each phase change of the replay |
+//! | `/scene`, `/scene/collision` | `foxglove.SceneUpdate`: every body's render (resp. collision) geometry, one frame-locked entity per object and gripper link in its `/tf` frame ([`edf_sim::foxglove`]) | once, at 0 |
 
 use std::io::{Cursor, Seek, Write};
 use std::path::Path;
@@ -24,6 +25,8 @@ use anyhow::{Context, Result};
 use edf_data::foxglove::{FoxgloveWriter, Schema, json};
 use edf_lie::Se3;
 use edf_sim::eval::Trace;
+use edf_sim::foxglove::{GRIPPER_FRAMES, Layer, scene_updates};
+use edf_sim::gripper::Gripper;
 use edf_sim::scene::Scene;
 use nalgebra::Isometry3;
 use serde_json::{Value, json};
@@ -143,16 +146,23 @@ impl<W: Write + Seek> Log<W> {
     }
 }
 
-/// Encodes the log of one episode into any seekable writer.
+/// Encodes the log of one episode into any seekable writer; `gripper` is the evaluator's,
+/// whose links the traces move.
 ///
 /// # Errors
-/// When the MCAP writer fails.
-pub fn encode_episode_log<W: Write + Seek>(w: W, scene: &Scene, steps: &[StepLog]) -> Result<()> {
+/// When the MCAP writer fails or a shape cannot be drawn.
+pub fn encode_episode_log<W: Write + Seek>(
+    w: W,
+    scene: &Scene,
+    gripper: &Gripper,
+    steps: &[StepLog],
+) -> Result<()> {
     let mut m = FoxgloveWriter::new(w)?;
     for schema in [
         Schema::FrameTransform,
         Schema::PointCloud,
         Schema::PosesInFrame,
+        Schema::SceneUpdate,
     ] {
         m.add_schema(schema)?;
     }
@@ -178,7 +188,15 @@ pub fn encode_episode_log<W: Write + Seek>(w: W, scene: &Scene, steps: &[StepLog
     ] {
         m.add_channel(topic, schema)?;
     }
+    for layer in Layer::ALL {
+        m.add_channel(layer.topic(), Some(Schema::SceneUpdate))?;
+    }
     let mut log = Log { m };
+    // The bodies are the same over the episode (later steps move them, /tf follows): their
+    // geometry is written once.
+    for (topic, update) in scene_updates(0.0, scene, gripper)? {
+        log.write(topic, 0.0, &update)?;
+    }
     let mut t0 = 0.0;
     for s in steps {
         log.write("/step", t0, &json!({ "step": s.step, "phase": "sampling" }))?;
@@ -205,7 +223,7 @@ pub fn encode_episode_log<W: Write + Seek>(w: W, scene: &Scene, steps: &[StepLog
                 log.write("/tf", ft, &transform(ft, &o.name, p))?;
             }
             if let Some(g) = &f.gripper {
-                for (name, p) in ["palm", "left_finger", "right_finger"].iter().zip(g) {
+                for (name, p) in GRIPPER_FRAMES.iter().zip(g) {
                     log.write("/tf", ft, &transform(ft, name, p))?;
                 }
             }
@@ -221,9 +239,115 @@ pub fn encode_episode_log<W: Write + Seek>(w: W, scene: &Scene, steps: &[StepLog
 ///
 /// # Errors
 /// When encoding or the write fails; the message names the file.
-pub fn write_episode_log(path: &Path, scene: &Scene, steps: &[StepLog]) -> Result<()> {
+pub fn write_episode_log(
+    path: &Path,
+    scene: &Scene,
+    gripper: &Gripper,
+    steps: &[StepLog],
+) -> Result<()> {
     let mut buf = Cursor::new(Vec::new());
-    encode_episode_log(&mut buf, scene, steps)
+    encode_episode_log(&mut buf, scene, gripper, steps)
         .with_context(|| format!("encoding {}", path.display()))?;
     Ok(write_file(path, &buf.into_inner())?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use edf_data::foxglove::validate;
+    use edf_sim::eval::Frame;
+    use edf_sim::spec::{EpisodeId, EpisodeSpec, ObjectKind, Scenario, Split, Task};
+    use std::collections::{BTreeMap, BTreeSet};
+    use std::time::Duration;
+
+    fn sample(best: Isometry3<f64>) -> StageSample {
+        StageSample {
+            poses: vec![Se3::from_isometry(&best)],
+            kept: Vec::new(),
+            collisions: Vec::new(),
+            chosen: 0,
+            best,
+            pushed: None,
+            trajectory: None,
+            encode_time: Duration::ZERO,
+            sample_time: Duration::ZERO,
+            rank_time: Duration::ZERO,
+        }
+    }
+
+    #[test]
+    fn the_log_draws_every_body_once_in_a_frame_that_tf_moves() {
+        let id = EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Eval, 0).unwrap();
+        let scene = Scene::build(&EpisodeSpec::generate(id).unwrap());
+        let gripper = Gripper::franka();
+        let cloud = LogCloud {
+            points: vec![[0.0, 0.0, 0.0]],
+            colors: vec![[0.5; 3]],
+        };
+        let poses: Vec<Isometry3<f64>> = scene.objects.iter().map(|o| o.pose).collect();
+        let frame = |time: f64, gripper: bool| Frame {
+            time,
+            phase: if gripper { "grasp" } else { "setup" },
+            objects: poses.clone(),
+            gripper: gripper.then(|| [Isometry3::translation(0.0, 0.0, 0.3); 3]),
+        };
+        let tcp = Isometry3::translation(0.0, 0.0, 0.2);
+        let steps = [StepLog {
+            step: 0,
+            pick_scene: cloud.clone(),
+            pick_grasp: cloud.clone(),
+            place_scene: cloud.clone(),
+            pick: sample(tcp),
+            place: Some((sample(tcp), cloud)),
+            trace: Trace {
+                frames: vec![frame(0.0, false), frame(0.1, true), frame(0.2, true)],
+            },
+        }];
+        let mut buf = Cursor::new(Vec::new());
+        encode_episode_log(&mut buf, &scene, &gripper, &steps).unwrap();
+        let bytes = buf.into_inner();
+        let mut tf = BTreeSet::new();
+        let mut updates = BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let v: Value = serde_json::from_slice(&m.data).unwrap();
+            if let Some(s) = m.channel.schema.as_ref() {
+                let schema = Schema::of_name(&s.name).unwrap();
+                validate(schema, &v).unwrap_or_else(|e| panic!("{}: {e}", m.channel.topic));
+            }
+            match m.channel.topic.as_str() {
+                "/tf" => {
+                    tf.insert(v["child_frame_id"].as_str().unwrap().to_owned());
+                }
+                t @ ("/scene" | "/scene/collision") => {
+                    let s = m.channel.schema.as_ref().unwrap();
+                    assert_eq!(
+                        (s.name.as_str(), s.encoding.as_str()),
+                        ("foxglove.SceneUpdate", "jsonschema")
+                    );
+                    assert_eq!(m.channel.message_encoding, "json");
+                    assert_eq!(m.log_time, 0);
+                    assert!(updates.insert(t.to_owned(), v).is_none(), "{t} twice");
+                }
+                _ => {}
+            }
+        }
+        let bodies: Vec<&str> = scene
+            .objects
+            .iter()
+            .filter(|o| o.kind != ObjectKind::Floor)
+            .map(|o| o.name.as_str())
+            .chain(GRIPPER_FRAMES)
+            .collect();
+        assert_eq!(updates.len(), 2);
+        for (topic, u) in &updates {
+            let entities = u["entities"].as_array().unwrap();
+            let ids: Vec<&str> = entities.iter().map(|e| e["id"].as_str().unwrap()).collect();
+            assert_eq!(ids, bodies, "{topic}");
+            for e in entities {
+                let f = e["frame_id"].as_str().unwrap();
+                assert!(tf.contains(f), "{topic}: frame {f} is not in /tf ({tf:?})");
+            }
+        }
+    }
 }
