@@ -12,9 +12,11 @@
 //!   the physics sees (convex staves for a mug's wall, capsules for its handle).
 //!
 //! Shapes map exactly onto Foxglove primitives: boxes onto cubes, balls onto spheres, z-axis
-//! cylinders onto cylinders, capsules onto a cylinder and two end spheres, triangle meshes onto
-//! indexed triangle lists, convex hulls onto the triangles of their hull (parry's, vertices in
-//! `f32`). Half-spaces (the floor) are not drawn, so a body made only of one has no entity.
+//! cylinders onto cylinders, capsules onto a cylinder and two end spheres (a sphere equal to
+//! one the entity already has, where capsules of a polyline meet, is written once), triangle
+//! meshes onto indexed triangle lists, convex hulls onto the triangles of their hull (parry's,
+//! vertices in `f32`). Half-spaces (the floor) are not drawn, so a body made only of one has
+//! no entity.
 
 use crate::convert::{ConvertError, hull_mesh};
 use crate::geometry::{Part, Shape, z_to};
@@ -131,9 +133,15 @@ fn entity(
     parts: impl IntoIterator<Item = (Part, Color)>,
     metadata: Vec<(String, String)>,
 ) -> Result<Option<Entity>, ConvertError> {
-    let mut primitives = Vec::new();
+    let mut primitives: Vec<(Primitive, Color)> = Vec::new();
     for (p, c) in parts {
-        primitives.extend(part_primitives(&p, c)?);
+        for q in part_primitives(&p, c)? {
+            // A polyline of capsules (a mug's handle) repeats each inner joint's ball.
+            let repeated = matches!(q.0, Primitive::Sphere { .. }) && primitives.contains(&q);
+            if !repeated {
+                primitives.push(q);
+            }
+        }
     }
     Ok((!primitives.is_empty()).then(|| Entity {
         id: id.to_owned(),
