@@ -239,6 +239,26 @@ fn foreign_mcap_is_rejected() {
         other => panic!("{other:?}"),
     }
 
+    // Foxglove's SceneUpdate is a schema of replays and logs, never of a dataset.
+    let mut buf = Cursor::new(Vec::new());
+    {
+        let mut w = mcap::WriteOptions::new().create(&mut buf).unwrap();
+        w.write_metadata(&dataset_header(0)).unwrap();
+        let s = edf_data::foxglove::Schema::SceneUpdate;
+        w.add_schema(s.name(), "jsonschema", s.text()).unwrap();
+        w.finish().unwrap();
+    }
+    let e = decode_dataset(buf.get_ref(), Path::new("scene.mcap")).unwrap_err();
+    match &*e.problem {
+        ReadProblem::ForeignSchema { name, encoding } => {
+            assert_eq!(
+                (name.as_str(), encoding.as_str()),
+                ("foxglove.SceneUpdate", "jsonschema")
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+
     // An MCAP with no records at all.
     let mut buf = Cursor::new(Vec::new());
     mcap::WriteOptions::new()

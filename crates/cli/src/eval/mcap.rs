@@ -14,7 +14,8 @@
 //! | `/pick/trajectory`, `/place/trajectory` | `foxglove.PosesInFrame` (all samples) | spread over `[T_k, T_k + 1 s)`, `[T_k + 1 s, T_k + 2 s)` |
 //! | `/pick/samples`, `/place/samples` | `foxglove.PosesInFrame` (final samples) | `T_k + 1 s`, `T_k + 2 s` |
 //! | `/pick/chosen`, `/place/chosen` | `foxglove.PosesInFrame` (the executed pose) | as the samples |
-//! | `/tf` | `foxglove.FrameTransform`: `world → pick_tcp / place_tcp` (chosen poses), then every object and `palm`, `left_finger`, `right_finger` over the physics replay | from `T_k + 2 s` |
+//! | `/tf` | `foxglove.FrameTransform`: `world →` every object where the step starts (the first frame of its replay) | `T_k` |
+//! | `/tf` | `foxglove.FrameTransform`: `world → pick_tcp / place_tcp` (chosen poses), then every object and `palm`, `left_finger`, `right_finger` over the physics replay | from `T_k + 1 s` |
 //! | `/phase` | JSON `{phase}` | at each phase change of the replay |
 //! | `/scene`, `/scene/collision` | `foxglove.SceneUpdate`: every body's render (resp. collision) geometry, one frame-locked entity per object and gripper link in its `/tf` frame ([`edf_sim::foxglove`]) | once, at 0 |
 
@@ -206,6 +207,12 @@ pub fn encode_episode_log<W: Write + Seek>(
             t0,
             &cloud(t0, "world", &s.place_scene),
         )?;
+        // The objects where the step starts, so that they are drawn during the sampling too.
+        if let Some(f) = s.trace.frames.first() {
+            for (o, p) in scene.objects.iter().zip(&f.objects) {
+                log.write("/tf", t0, &transform(t0, &o.name, p))?;
+            }
+        }
         let mut t = log.stage("pick", t0, &s.pick, &s.pick_grasp)?;
         if let Some((p, g)) = &s.place {
             t = log.stage("place", t, p, g)?;
@@ -307,6 +314,7 @@ mod tests {
         encode_episode_log(&mut buf, &scene, &gripper, &steps).unwrap();
         let bytes = buf.into_inner();
         let mut tf = BTreeSet::new();
+        let mut tf_at_start = BTreeSet::new();
         let mut updates = BTreeMap::new();
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
@@ -317,7 +325,11 @@ mod tests {
             }
             match m.channel.topic.as_str() {
                 "/tf" => {
-                    tf.insert(v["child_frame_id"].as_str().unwrap().to_owned());
+                    let f = v["child_frame_id"].as_str().unwrap().to_owned();
+                    if m.log_time == 0 {
+                        tf_at_start.insert(f.clone());
+                    }
+                    tf.insert(f);
                 }
                 t @ ("/scene" | "/scene/collision") => {
                     let s = m.channel.schema.as_ref().unwrap();
@@ -347,6 +359,9 @@ mod tests {
             for e in entities {
                 let f = e["frame_id"].as_str().unwrap();
                 assert!(tf.contains(f), "{topic}: frame {f} is not in /tf ({tf:?})");
+                // The objects are placed from the start, for the sampling stages.
+                let object = !GRIPPER_FRAMES.contains(&f);
+                assert_eq!(tf_at_start.contains(f), object, "{topic}: {f} at 0");
             }
         }
     }
