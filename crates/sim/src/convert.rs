@@ -157,13 +157,14 @@ fn hull_triangles(points: &[Point3<f64>]) -> Result<(Vec<Vector>, Vec<[u32; 3]>)
     Ok((v, t))
 }
 
+/// A triangle mesh: vertices and triangles as vertex indices.
+pub(crate) type Mesh = (Vec<Point3<f64>>, Vec<[u32; 3]>);
+
 /// [`hull_triangles`] in nalgebra `f64` (the vertices rounded to `f32` once, by parry).
 ///
 /// # Errors
 /// [`ConvertError::DegenerateHull`] for fewer than 4 points or coplanar ones.
-pub(crate) fn hull_mesh(
-    points: &[Point3<f64>],
-) -> Result<(Vec<Point3<f64>>, Vec<[u32; 3]>), ConvertError> {
+pub(crate) fn hull_mesh(points: &[Point3<f64>]) -> Result<Mesh, ConvertError> {
     let (v, t) = hull_triangles(points)?;
     Ok((
         v.into_iter()
