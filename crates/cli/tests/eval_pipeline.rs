@@ -92,6 +92,12 @@ fn eval_writes_a_report_that_parses_runs_both_stages_and_refuses_bad_inputs() {
     }
     // 2 steps per piece × 4 pieces, recorded every 2 steps: the initial poses and 4 frames.
     assert_eq!(topics["/pick/trajectory"], 5, "{topics:?}");
+    // The bodies' geometry, once per layer.
+    assert_eq!(
+        (topics["/scene"], topics["/scene/collision"]),
+        (1, 1),
+        "{topics:?}"
+    );
     assert!(topics["/tf"] > 10 && topics["/phase"] >= 1, "{topics:?}");
     // Nothing half-written.
     for e in walk(&out) {
