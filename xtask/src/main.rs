@@ -6,7 +6,8 @@
 //!
 //! Commands:
 //! - `cargo xtask ci`: what CI runs (`.ci/run`): rustfmt check, no module cycle in any crate,
-//!   clippy with `-D warnings` over every target, and `cargo test --workspace`.
+//!   clippy with `-D warnings` over every target, `cargo test --workspace`, and the Python
+//!   package's tests ([`python`]: built with maturin into a fresh venv, then pytest).
 //! - `cargo xtask modules`: the module cycles of every crate (none is allowed; [`modules`]).
 //! - `cargo xtask train [ARGS]`: `edf train` (dataset + the six models of a task), release build.
 //! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
@@ -16,6 +17,7 @@
 //! `cargo xtask train --help` (and so on) prints the CLI's options.
 
 mod modules;
+mod python;
 
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -47,7 +49,7 @@ fn print_help() {
     println!(
         "cargo xtask <command>\n\n\
          commands:\n  \
-         ci      rustfmt check, module cycles, clippy -D warnings, cargo test --workspace\n  \
+         ci      rustfmt check, module cycles, clippy -D warnings, cargo test --workspace, pytest\n  \
          modules the module cycles of every crate (none is allowed)\n  \
          train   generate demonstrations and train the six models of a task (edf train)\n  \
          eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
@@ -70,6 +72,7 @@ fn ci() -> Result<(), String> {
         "warnings",
     ])?;
     cargo(&["test", "--workspace", "--locked"])?;
+    python::ci()?;
     Ok(())
 }
 

@@ -278,13 +278,101 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let dataset = ensure_dataset(&run, &info, args.quiet)?;
     let total = Instant::now();
-    train_all(&run, &info, only, &dataset, args)?;
+    train_all(&run, &info, only, &dataset, args, None)?;
     eprintln!(
         "done in {:.1} min: evaluate with `cargo xtask eval --run {}`",
         total.elapsed().as_secs_f64() / 60.0,
         out.display()
     );
     Ok(())
+}
+
+/// Called after every optimizer step of a model with the model, the steps it has done, its
+/// step count and the step's loss; an error stops the training there (the model keeps its
+/// last checkpoint) and is returned. With `--jobs` above 1 it is called from several threads.
+pub type Progress<'a> = &'a (dyn Fn(ModelId, u64, u64, f64) -> Result<()> + Sync);
+
+/// `edf train` on the demonstrations of the MCAP file `dataset` instead of generated ones:
+/// the dataset is copied into the run (`RUN/dataset/demos.mcap`), `args.demos` is its number
+/// of episodes, `args.camera` the resolution it records (key `camera`, else the default) and
+/// `args.task` is checked against its demonstrations' task (any task name is accepted when
+/// none parses as a benchmark task). A run continues only with the same file (byte for byte)
+/// and settings; `progress` sees every step. Returns the run directory.
+///
+/// # Errors
+/// A dataset that does not read, is empty, or holds another task's demonstrations; a run
+/// holding another dataset; as [`run`] otherwise. Each message names the file or argument.
+pub fn run_on_dataset(
+    args: &TrainArgs,
+    dataset: &Path,
+    progress: Option<Progress<'_>>,
+) -> Result<RunDir> {
+    let bytes = std::fs::read(dataset)
+        .with_context(|| format!("reading the dataset {}", dataset.display()))?;
+    let ds = edf_data::decode_dataset(&bytes, dataset)?;
+    if ds.demos.is_empty() {
+        bail!("{}: the dataset holds no demonstration", dataset.display());
+    }
+    for d in &ds.demos {
+        if let Ok(t) = d.meta.task.parse::<SimTask>()
+            && t != args.task
+        {
+            bail!(
+                "{}: episode {} is a demonstration of {t}, the run trains {} (pass task={t})",
+                dataset.display(),
+                d.meta.episode,
+                args.task
+            );
+        }
+    }
+    let episodes: std::collections::BTreeSet<u64> =
+        ds.demos.iter().map(|d| d.meta.episode).collect();
+    let camera = match ds.meta.extra.get(DATASET_CAMERA) {
+        Some(c) => Some(parse_camera(c).with_context(|| {
+            format!(
+                "{}: the dataset's `{DATASET_CAMERA}` entry",
+                dataset.display()
+            )
+        })?),
+        None => args.camera,
+    };
+    let args = TrainArgs {
+        demos: Some(episodes.len() as u64),
+        camera,
+        ..args.clone()
+    };
+    let out = args
+        .out
+        .clone()
+        .context("training on a dataset needs an output directory")?;
+    crate::run::refuse_protected("out", &out)?;
+    if args.checkpoint_every == 0 {
+        bail!("checkpoint_every 0: expected a step interval of at least 1");
+    }
+    let run = RunDir::new(&out);
+    let path = run.dataset_path();
+    if path.exists() {
+        let have = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        if have != bytes {
+            bail!(
+                "{}: the run was started on another dataset than {}; pass a new output \
+                 directory",
+                path.display(),
+                dataset.display()
+            );
+        }
+    }
+    let info = resolve_info(&run, &args)?;
+    let only = parse_models("only", &args.only)?;
+    if !path.exists() {
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
+        write_file(&path, &bytes)?;
+    }
+    train_all(&run, &info, only, &ds, &args, progress)?;
+    Ok(run)
 }
 
 /// Trains `ids` with `--jobs` worker threads, each taking the next untrained model from a
@@ -297,6 +385,7 @@ fn train_all(
     mut ids: Vec<ModelId>,
     ds: &Dataset,
     args: &TrainArgs,
+    progress: Option<Progress<'_>>,
 ) -> Result<()> {
     if args.jobs == Some(0) {
         bail!("--jobs 0: expected at least 1");
@@ -306,7 +395,7 @@ fn train_all(
     if jobs == 1 {
         let multi = MultiProgress::new();
         for id in ids {
-            train_model(run, info, id, ds, args, &multi)?;
+            train_model(run, info, id, ds, args, &multi, progress)?;
         }
         return Ok(());
     }
@@ -333,7 +422,8 @@ fn train_all(
                         let Some(id) = queue.lock().expect("queue lock").pop_front() else {
                             return Ok(());
                         };
-                        if let Err(e) = pool.install(|| train_model(run, info, id, ds, args, multi))
+                        if let Err(e) =
+                            pool.install(|| train_model(run, info, id, ds, args, multi, progress))
                         {
                             stop.store(true, std::sync::atomic::Ordering::SeqCst);
                             return Err(e);
@@ -845,6 +935,7 @@ fn train_model(
     ds: &Dataset,
     args: &TrainArgs,
     multi: &MultiProgress,
+    progress: Option<Progress<'_>>,
 ) -> Result<()> {
     let (mcfg, tcfg) = model_configs(info, id, args.checkpoint_every);
     let dir = run.model_dir(id);
@@ -931,6 +1022,9 @@ fn train_model(
                 metrics.push(m);
                 bar.set_position(n);
                 bar.set_message(format!("loss {loss:.4} {steps_per_second:.2} step/s"));
+                if let Some(report) = progress {
+                    report(id, n, steps, *loss)?;
+                }
             }
             TrainEvent::Checkpoint { step, .. } => {
                 prune_checkpoints(&dir)?;

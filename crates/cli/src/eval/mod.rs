@@ -404,6 +404,113 @@ fn stage_models(models: &[(ModelId, LoadedModel)], stage: Stage) -> Result<Stage
     })
 }
 
+/// Checks the sample counts, `--collision-radius-mm` and `--push-out-mm` against their limits
+/// (the checks `edf eval` makes before reading the run).
+///
+/// # Errors
+/// A value outside its range, naming the argument, the value and the range.
+pub fn check_sampling_limits(args: &EvalArgs) -> Result<()> {
+    for (what, n) in [
+        ("--pick-samples", args.pick_samples),
+        ("--place-samples", args.place_samples),
+    ] {
+        if n > MAX_SAMPLES {
+            bail!("{what} {n}: at most {MAX_SAMPLES} samples per step");
+        }
+    }
+    let r = args.collision_radius_mm;
+    if !(r.is_finite() && (0.0..=MAX_COLLISION_RADIUS_MM).contains(&r)) {
+        bail!(
+            "--collision-radius-mm {r}: expected 0 (no check) to {MAX_COLLISION_RADIUS_MM} \
+             millimetres"
+        );
+    }
+    let push = args.push_out_mm;
+    if !(push.is_finite() && (0.0..=MAX_PUSH_OUT_MM).contains(&push)) {
+        bail!("--push-out-mm {push}: expected 0 (no push-out) to {MAX_PUSH_OUT_MM} millimetres");
+    }
+    Ok(())
+}
+
+/// The critic ranking of `args` for `task` (`--drop-lowest` default 2, `--drop-highest`
+/// default 3, 2 for bottles), checked against the sample counts.
+///
+/// # Errors
+/// A sample count too small for the ranking to keep a sample.
+pub fn rank_config(args: &EvalArgs, task: SimTask) -> Result<RankConfig> {
+    let rank = RankConfig {
+        drop_lowest: args.drop_lowest.unwrap_or(2),
+        drop_highest: args.drop_highest.unwrap_or(match task {
+            SimTask::BottlesOnShelf => RankConfig::bottle().drop_highest,
+            _ => RankConfig::default().drop_highest,
+        }),
+    };
+    for (what, n) in [
+        ("--pick-samples", args.pick_samples),
+        ("--place-samples", args.place_samples),
+    ] {
+        if n < rank.drop_lowest + rank.drop_highest + 1 {
+            bail!(
+                "{what} {n}: the critic ranking drops the {} lowest and {} highest, so at least \
+                 {} samples are needed (or lower --drop-lowest / --drop-highest)",
+                rank.drop_lowest,
+                rank.drop_highest,
+                rank.drop_lowest + rank.drop_highest + 1
+            );
+        }
+    }
+    Ok(rank)
+}
+
+/// The trained policy `edf eval` runs with `args` over `models` (all six, from
+/// [`load_models`]) of a run of `task`: the cascade of [`sampler_config`], the ranking of
+/// [`rank_config`], the place collision check and push-out.
+///
+/// # Errors
+/// As [`sampler_config`], [`check_sampling_limits`] and [`rank_config`]; a critic without a
+/// training time.
+pub fn build_policy<'a>(
+    models: &'a [(ModelId, LoadedModel)],
+    args: &EvalArgs,
+    task: SimTask,
+) -> Result<Policy<'a>> {
+    check_sampling_limits(args)?;
+    let rank = rank_config(args, task)?;
+    let (r, push) = (args.collision_radius_mm, args.push_out_mm);
+    Ok(Policy {
+        pick: stage_models(models, Stage::Pick)?,
+        place: stage_models(models, Stage::Place)?,
+        sampler: Sampler::new(sampler_config(args)?)
+            .map_err(|e| anyhow::anyhow!("sampler: {e}"))?,
+        pick_samples: args.pick_samples,
+        place_samples: args.place_samples,
+        rank,
+        place_collision_radius: (r > 0.0).then_some(r * 1e-3),
+        place_push_out: (push > 0.0).then_some(push * 1e-3),
+    })
+}
+
+/// The ChaCha8 stream `edf eval --seed SEED` gives the pick of the first episode of the
+/// default scenario (`episode_rng(seed, Scenario::Default, 0)`, i.e.
+/// `ChaCha8Rng::seed_from_u64(seed)`): the stream a single sampling call with `seed` draws
+/// from (the Python bindings' `Policy.sample`).
+pub fn sample_rng(seed: u64) -> ChaCha8Rng {
+    episode_rng(seed, Scenario::Default, 0)
+}
+
+/// The pick stage's grasp cloud (TCP frame, metres) of a run: the open Franka gripper rendered
+/// by the grasp cameras at the run's camera resolution, exactly what `edf eval` observes for
+/// every pick (`edf_sim::observe::Observation::grasp_cloud` without a held object).
+///
+/// # Errors
+/// A gripper shape that cannot be rendered.
+pub fn pick_grasp_cloud(info: &RunInfo) -> Result<edf_data::PointCloud> {
+    let gripper = edf_sim::gripper::Gripper::franka();
+    let cfg = info.demo_config();
+    edf_sim::observe::grasp_cloud(&gripper, gripper.max_opening(), None, &cfg.grasp)
+        .context("rendering the open gripper's grasp cloud")
+}
+
 /// The most poses `--pick-samples` and `--place-samples` may ask for per step (the paper
 /// samples 20 and 10; each sample runs the whole Langevin cascade).
 pub const MAX_SAMPLES: usize = 1000;
@@ -495,25 +602,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let scenarios = parse_scenarios(&args.scenario)?;
     let sampler_cfg = sampler_config(args)?;
     check_episode_range(args.first_episode, args.episodes)?;
-    for (what, n) in [
-        ("--pick-samples", args.pick_samples),
-        ("--place-samples", args.place_samples),
-    ] {
-        if n > MAX_SAMPLES {
-            bail!("{what} {n}: at most {MAX_SAMPLES} samples per step");
-        }
-    }
-    let r = args.collision_radius_mm;
-    if !(r.is_finite() && (0.0..=MAX_COLLISION_RADIUS_MM).contains(&r)) {
-        bail!(
-            "--collision-radius-mm {r}: expected 0 (no check) to {MAX_COLLISION_RADIUS_MM} \
-             millimetres"
-        );
-    }
-    let push = args.push_out_mm;
-    if !(push.is_finite() && (0.0..=MAX_PUSH_OUT_MM).contains(&push)) {
-        bail!("--push-out-mm {push}: expected 0 (no push-out) to {MAX_PUSH_OUT_MM} millimetres");
-    }
+    check_sampling_limits(args)?;
+    let (r, push) = (args.collision_radius_mm, args.push_out_mm);
     let (run, out, shipped) = resolve_dirs(args)?;
     let info = run.read_info()?;
     if let Some(t) = args.task
@@ -528,39 +618,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let task = info.task;
     crate::run::refuse_protected("--out", &out)?;
-    let rank = RankConfig {
-        drop_lowest: args.drop_lowest.unwrap_or(2),
-        drop_highest: args.drop_highest.unwrap_or(match task {
-            SimTask::BottlesOnShelf => RankConfig::bottle().drop_highest,
-            _ => RankConfig::default().drop_highest,
-        }),
-    };
-    for (what, n) in [
-        ("--pick-samples", args.pick_samples),
-        ("--place-samples", args.place_samples),
-    ] {
-        if n < rank.drop_lowest + rank.drop_highest + 1 {
-            bail!(
-                "{what} {n}: the critic ranking drops the {} lowest and {} highest, so at least \
-                 {} samples are needed (or lower --drop-lowest / --drop-highest)",
-                rank.drop_lowest,
-                rank.drop_highest,
-                rank.drop_lowest + rank.drop_highest + 1
-            );
-        }
-    }
+    let rank = rank_config(args, task)?;
     let models = load_models(&run, &info)?;
     let langevin_steps = sampler_cfg.total_steps();
-    let policy = Policy {
-        pick: stage_models(&models, Stage::Pick)?,
-        place: stage_models(&models, Stage::Place)?,
-        sampler: Sampler::new(sampler_cfg).map_err(|e| anyhow::anyhow!("sampler: {e}"))?,
-        pick_samples: args.pick_samples,
-        place_samples: args.place_samples,
-        rank,
-        place_collision_radius: (r > 0.0).then_some(r * 1e-3),
-        place_push_out: (push > 0.0).then_some(push * 1e-3),
-    };
+    let policy = build_policy(&models, args, task)?;
     let evaluator = Evaluator::new(task, EvalParams::default());
     // Observed exactly as the run's demonstrations (camera resolution included).
     let demo = info.demo_config();

@@ -1,0 +1,133 @@
+//! `diffusion_edfs.train`: `edf train` on an MCAP dataset file
+//! (`edf_cli::train::run_on_dataset`), with the GIL released while the models train and taken
+//! back for each call of the progress callback.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use edf_cli::run::{ModelId, PresetName};
+use edf_cli::train::TrainArgs;
+use edf_sim::spec::Task as SimTask;
+use pyo3::prelude::*;
+
+use crate::errors::{Kind, from_anyhow, input};
+
+/// Trains the six models of a run in `out` on the demonstrations of the MCAP file `dataset`;
+/// returns the run directory. `progress(model, step, total, loss)` is called after every
+/// optimizer step; an exception it raises stops the training and is re-raised.
+#[pyfunction]
+#[pyo3(signature = (
+    dataset, out, *, task = None, preset = "cpu", seed = 0, steps = None, place_steps = None,
+    critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
+    jobs = None, progress = None, verbose = false
+))]
+pub fn train(
+    py: Python<'_>,
+    dataset: PathBuf,
+    out: PathBuf,
+    task: Option<&str>,
+    preset: &str,
+    seed: u64,
+    steps: Option<u64>,
+    place_steps: Option<u64>,
+    critic_steps: Option<u64>,
+    lr: Option<f64>,
+    origins: Option<usize>,
+    checkpoint_every: u64,
+    only: Option<Vec<String>>,
+    jobs: Option<usize>,
+    progress: Option<Py<PyAny>>,
+    verbose: bool,
+) -> PyResult<PathBuf> {
+    let preset: PresetName = preset
+        .parse()
+        .map_err(|e: anyhow::Error| input(format!("preset: {e:#}")))?;
+    for (name, v) in [
+        ("steps", steps),
+        ("place_steps", place_steps),
+        ("critic_steps", critic_steps),
+        ("checkpoint_every", Some(checkpoint_every)),
+    ] {
+        if v == Some(0) {
+            return Err(input(format!("{name}: expected at least 1, got 0")));
+        }
+    }
+    if let Some(lr) = lr
+        && !(lr.is_finite() && lr > 0.0 && lr < 1.0)
+    {
+        return Err(input(format!(
+            "lr: expected a learning rate in (0, 1), got {lr}"
+        )));
+    }
+    if jobs == Some(0) {
+        return Err(input("jobs: expected at least 1, got 0"));
+    }
+    if let Some(cb) = &progress
+        && !cb.bind(py).is_callable()
+    {
+        return Err(input(
+            "progress: expected a callable progress(model, step, total, loss)",
+        ));
+    }
+    let task = match task {
+        Some(t) => t
+            .parse::<SimTask>()
+            .map_err(|e| input(format!("task: {e}")))?,
+        None => infer_task(py, &dataset)?,
+    };
+    let args = TrainArgs {
+        task,
+        preset,
+        out: Some(out),
+        seed,
+        demos: None,
+        steps,
+        place_steps,
+        critic_steps,
+        only: only.unwrap_or_default(),
+        jobs,
+        lr,
+        origins,
+        checkpoint_every,
+        camera: None,
+        quiet: !verbose,
+    };
+    // The callback's own exception, re-raised as it is.
+    let raised: Mutex<Option<PyErr>> = Mutex::new(None);
+    let hook = |id: ModelId, step: u64, total: u64, loss: f64| -> anyhow::Result<()> {
+        Python::attach(|py| {
+            let r = py.check_signals().and_then(|()| match &progress {
+                Some(cb) => cb.call1(py, (id.name(), step, total, loss)).map(drop),
+                None => Ok(()),
+            });
+            r.map_err(|e| {
+                let text = e.to_string();
+                *raised.lock().expect("callback error lock") = Some(e);
+                anyhow::anyhow!("the progress callback raised {text}")
+            })
+        })
+    };
+    let res = py.detach(|| edf_cli::train::run_on_dataset(&args, &dataset, Some(&hook)));
+    if let Some(e) = raised.lock().expect("callback error lock").take() {
+        return Err(e);
+    }
+    let run = res.map_err(|e| from_anyhow(Kind::Training, &e))?;
+    Ok(run.root().to_path_buf())
+}
+
+/// The benchmark task of the first demonstration of `dataset` whose task name is one.
+fn infer_task(py: Python<'_>, dataset: &std::path::Path) -> PyResult<SimTask> {
+    let ds = py
+        .detach(|| edf_data::read_dataset(dataset))
+        .map_err(|e| from_anyhow(Kind::Io, &anyhow::Error::new(e)))?;
+    ds.demos
+        .iter()
+        .find_map(|d| d.meta.task.parse::<SimTask>().ok())
+        .ok_or_else(|| {
+            input(format!(
+                "task: {} names no benchmark task (mug-on-hanger, bowls-on-dishes or \
+                 bottles-on-shelf) in its demonstrations; pass task=",
+                dataset.display()
+            ))
+        })
+}
