@@ -208,16 +208,16 @@ fn label_vec(name: &str, obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Labels> {
     })
 }
 
-/// `(N, 3)` `float32` arrays of a cloud's positions and colours, and its labels (1-D, `uint16`
-/// or `uint32`) if it has any.
-pub fn cloud_arrays<'py>(
-    py: Python<'py>,
-    c: &PointCloud,
-) -> PyResult<(
+/// A cloud as numpy arrays: positions, colours, labels (if any).
+pub type CloudArrays<'py> = (
     Bound<'py, PyArray2<f32>>,
     Bound<'py, PyArray2<f32>>,
     Option<Bound<'py, PyAny>>,
-)> {
+);
+
+/// `(N, 3)` `float32` arrays of a cloud's positions and colours, and its labels (1-D, `uint16`
+/// or `uint32`) if it has any.
+pub fn cloud_arrays<'py>(py: Python<'py>, c: &PointCloud) -> PyResult<CloudArrays<'py>> {
     let pts: Vec<f32> = c.points().iter().flat_map(|p| [p.x, p.y, p.z]).collect();
     let cols: Vec<f32> = c.colors().iter().flatten().copied().collect();
     let n = c.len();
