@@ -9,6 +9,7 @@
 //!   clippy with `-D warnings` over every target, `cargo test --workspace`, and the Python
 //!   package's tests ([`python`]: built with maturin into a fresh venv, then pytest).
 //! - `cargo xtask modules`: the module cycles of every crate (none is allowed; [`modules`]).
+//! - `cargo xtask python`: the Python step of `ci` alone (build the package, run pytest).
 //! - `cargo xtask train [ARGS]`: `edf train` (dataset + the six models of a task), release build.
 //! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
 //!   build; with no arguments it evaluates the checkpoint shipped in `fixtures/`.
@@ -27,6 +28,7 @@ fn main() -> ExitCode {
     let result = match args.first().map(String::as_str) {
         Some("ci") => ci(),
         Some("modules") => check_modules(),
+        Some("python") => python::ci(),
         Some(cmd @ ("train" | "eval" | "export")) => edf(cmd, &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print_help();
@@ -51,6 +53,7 @@ fn print_help() {
          commands:\n  \
          ci      rustfmt check, module cycles, clippy -D warnings, cargo test --workspace, pytest\n  \
          modules the module cycles of every crate (none is allowed)\n  \
+         python  build the Python package into a fresh venv and run its tests (part of ci)\n  \
          train   generate demonstrations and train the six models of a task (edf train)\n  \
          eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
          export  copy a run's models without optimizer state (edf export)\n\n\
