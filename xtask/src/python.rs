@@ -9,7 +9,8 @@
 //! 3. `pytest python/tests`, with `EDF_SAMPLE_POSES` naming the `sample_poses` example that
 //!    `cargo test` built (the Rust side of the determinism test).
 //!
-//! When no Python interpreter is there, or pip cannot reach the package index, the step prints
+//! The interpreter is `python3` (`EDF_PYTHON` names another). When it is missing, or pip cannot
+//! reach the package index, the step prints
 //! `python tests NOT RUN: <reason>` and CI goes on, unless `EDF_REQUIRE_PYTHON=1` is set (then
 //! it fails). A failing build, install or test always fails.
 
