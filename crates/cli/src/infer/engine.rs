@@ -14,14 +14,15 @@ use anyhow::{Context, Result, bail};
 use edf_data::{CheckedCloud, CloudCheckError, CloudLimits, PointCloud, RawCloud, check_cloud};
 use edf_model::{EdfModel, EncodedScene, preprocess_grasp, preprocess_scene};
 use edf_sampler::{RankConfig, Sampler};
-use edf_sim::gripper::Gripper;
-use edf_sim::spec::Task as SimTask;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::LoadedModel;
 use crate::eval::policy::{Policy, StageSample};
-use crate::eval::{EvalArgs, MAX_SAMPLES, load_models, sampler_config, stage_models};
+use crate::eval::{
+    EvalArgs, MAX_SAMPLES, check_sampling_limits, load_models, pick_grasp_cloud, rank_config,
+    sampler_config, stage_models,
+};
 use crate::run::{ModelId, Role, RunDir, RunInfo, Stage};
 
 /// The sampling settings of `edf infer` and `edf serve` (the same meaning and defaults as
@@ -221,30 +222,20 @@ impl Engine {
         e.refine_steps = args.refine_steps;
         e.initial_height = args.initial_height;
         e.no_mcap = true;
+        e.collision_radius_mm = args.collision_radius_mm;
+        e.push_out_mm = args.push_out_mm;
+        e.drop_lowest = args.drop_lowest;
+        e.drop_highest = args.drop_highest;
+        // Sample counts come with each request (`Engine::check_samples`); the largest one
+        // here lets the shared checks judge only the ranking's drops.
+        e.pick_samples = MAX_SAMPLES;
+        e.place_samples = MAX_SAMPLES;
         let sampler_cfg = sampler_config(&e)?;
-        let r = args.collision_radius_mm;
-        if !(r.is_finite() && (0.0..=crate::eval::MAX_COLLISION_RADIUS_MM).contains(&r)) {
-            bail!(
-                "--collision-radius-mm {r}: expected 0 (no check) to {} millimetres",
-                crate::eval::MAX_COLLISION_RADIUS_MM
-            );
-        }
-        let push = args.push_out_mm;
-        if !(push.is_finite() && (0.0..=crate::eval::MAX_PUSH_OUT_MM).contains(&push)) {
-            bail!(
-                "--push-out-mm {push}: expected 0 (no push-out) to {} millimetres",
-                crate::eval::MAX_PUSH_OUT_MM
-            );
-        }
+        check_sampling_limits(&e)?;
+        let (r, push) = (args.collision_radius_mm, args.push_out_mm);
         let run = RunDir::new(&args.run);
         let info = run.read_info()?;
-        let rank = RankConfig {
-            drop_lowest: args.drop_lowest.unwrap_or(2),
-            drop_highest: args.drop_highest.unwrap_or(match info.task {
-                SimTask::BottlesOnShelf => RankConfig::bottle().drop_highest,
-                _ => RankConfig::default().drop_highest,
-            }),
-        };
+        let rank = rank_config(&e, info.task)?;
         let models = load_models(&run, &info)?;
         // The regions the models saw in training: the task's workspace crop of the scene
         // cameras (and any crop of the models), the grasp cameras' crop around the TCP (and,
@@ -270,10 +261,7 @@ impl Engine {
                 *l = l.intersect(b.min.map(|v| v / s), b.max.map(|v| v / s));
             }
         }
-        let gripper = Gripper::franka();
-        let pick_grasp =
-            edf_sim::observe::grasp_cloud(&gripper, gripper.max_opening(), None, &demo.grasp)
-                .context("rendering the open gripper's grasp cloud")?;
+        let pick_grasp = pick_grasp_cloud(&info)?;
         Ok(Self {
             run,
             info,
