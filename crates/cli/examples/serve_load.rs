@@ -88,13 +88,14 @@ fn main() -> Result<()> {
         }
         v.to_string()
     };
-    // Request bodies built before timing (a 150 000-point cloud is ~6 MB of JSON).
-    let bodies: Vec<String> = (0..a.requests).map(body).collect();
     println!(
         "| clients | requests | answered 200 | p50 latency (s) | p99 latency (s) | median queue (s) | median encode (s) | median sample (s) | median rank (s) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    for &c in &levels {
+    for (li, &c) in levels.iter().enumerate() {
+        // Request bodies built before timing (a 150 000-point cloud is ~6 MB of JSON); each
+        // level its own scenes, so no level finds another's encodings in the server's cache.
+        let bodies: Vec<String> = (0..a.requests).map(|i| body(li * a.requests + i)).collect();
         let next = AtomicUsize::new(0);
         let results: Mutex<Vec<(u16, f64, Option<InferReport>)>> = Mutex::new(Vec::new());
         std::thread::scope(|s| {
