@@ -122,9 +122,9 @@ pub fn default_steps(preset: PresetName) -> u64 {
 
 /// Steps per place score model when neither `--place-steps` nor `--steps` is given: the same
 /// as the pick models' ([`default_steps`]). A cpu-preset checkpoint with 1000 place steps
-/// placed more on the tuning episodes and on the reported default ones, but its other
-/// scenarios are not measured yet (docs/BENCHMARK.md, "Diagnosis of the place stage"), so the
-/// default stays at the pick models' count.
+/// placed more on the reported default and unseen-distractor episodes but fewer with unseen
+/// mug instances (docs/BENCHMARK.md, "Diagnosis of the place stage"), so the default stays at
+/// the pick models' count.
 pub fn default_place_steps(preset: PresetName) -> u64 {
     default_steps(preset)
 }
