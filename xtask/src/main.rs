@@ -6,8 +6,10 @@
 //!
 //! Commands:
 //! - `cargo xtask ci`: what CI runs (`.ci/run`): rustfmt check, no module cycle in any crate,
-//!   clippy with `-D warnings` over every target, and `cargo test --workspace`.
+//!   clippy with `-D warnings` over every target, `cargo test --workspace`, and the Python
+//!   package's tests ([`python`]: built with maturin into a fresh venv, then pytest).
 //! - `cargo xtask modules`: the module cycles of every crate (none is allowed; [`modules`]).
+//! - `cargo xtask python`: the Python step of `ci` alone (build the package, run pytest).
 //! - `cargo xtask train [ARGS]`: `edf train` (dataset + the six models of a task), release build.
 //! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
 //!   build; with no arguments it evaluates the checkpoint shipped in `fixtures/`.
@@ -16,6 +18,7 @@
 //! `cargo xtask train --help` (and so on) prints the CLI's options.
 
 mod modules;
+mod python;
 
 use std::path::Path;
 use std::process::{Command, ExitCode};
@@ -25,6 +28,7 @@ fn main() -> ExitCode {
     let result = match args.first().map(String::as_str) {
         Some("ci") => ci(),
         Some("modules") => check_modules(),
+        Some("python") => python::ci(),
         Some(cmd @ ("train" | "eval" | "export")) => edf(cmd, &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print_help();
@@ -47,8 +51,9 @@ fn print_help() {
     println!(
         "cargo xtask <command>\n\n\
          commands:\n  \
-         ci      rustfmt check, module cycles, clippy -D warnings, cargo test --workspace\n  \
+         ci      rustfmt check, module cycles, clippy -D warnings, cargo test --workspace, pytest\n  \
          modules the module cycles of every crate (none is allowed)\n  \
+         python  build the Python package into a fresh venv and run its tests (part of ci)\n  \
          train   generate demonstrations and train the six models of a task (edf train)\n  \
          eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
          export  copy a run's models without optimizer state (edf export)\n\n\
@@ -70,6 +75,7 @@ fn ci() -> Result<(), String> {
         "warnings",
     ])?;
     cargo(&["test", "--workspace", "--locked"])?;
+    python::ci()?;
     Ok(())
 }
 

@@ -9,8 +9,10 @@
 //!
 //! **What it owns.** The run directory layout ([`run`]), loading and exporting checkpoints
 //! ([`checkpoint`]), the training pipeline ([`train`]) with its progress bars, metrics and loss
-//! curves ([`plot`]), and the evaluation pipeline ([`eval`]); the SE(3)-DiF baseline's
-//! training and policy in the same pipelines ([`se3dif`], `edf train --model se3dif`).
+//! curves ([`plot`]), the evaluation pipeline ([`eval`]), and inference on a user's own clouds
+//! ([`infer`]: `edf infer`, `edf example-clouds`) and over HTTP ([`serve`]: `edf serve`); the
+//! SE(3)-DiF baseline's training and policy in the same pipelines ([`se3dif`],
+//! `edf train --model se3dif`).
 //!
 //! **What it is not for.** Maths, models, physics and file formats live in the library crates;
 //! this crate only wires them together, so each of them stays usable on its own.
@@ -22,7 +24,9 @@
 pub mod checkpoint;
 pub mod diagnose;
 pub mod eval;
+pub mod infer;
 pub mod plot;
 pub mod run;
 pub mod se3dif;
+pub mod serve;
 pub mod train;

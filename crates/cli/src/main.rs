@@ -5,6 +5,9 @@
 //! edf eval   [--task …] [--scenario default|…|all] [--episodes N] [--run DIR] [--shard I/N] …
 //! edf merge-reports --out DIR SHARD_DIR…
 //! edf export --run DIR --out DIR
+//! edf infer --run DIR --stage pick|place --scene FILE [--grasp FILE] --out DIR
+//! edf example-clouds --out DIR
+//! edf serve --run DIR [--addr 127.0.0.1:8080] [--queue N]
 //! edf diagnose recall --run DIR | edf diagnose selection --eval DIR
 //! ```
 
@@ -32,6 +35,12 @@ enum Command {
     MergeReports(edf_cli::eval::merge::MergeArgs),
     /// Copy a run's models with their parameters only (no optimizer state), for shipping.
     Export(edf_cli::train::ExportArgs),
+    /// Sample and rank pick or place poses for your own point clouds with a trained run.
+    Infer(edf_cli::infer::InferArgs),
+    /// Write one simulated episode's scene and grasp clouds as PLY files (to try `edf infer`).
+    ExampleClouds(edf_cli::infer::example::ExampleArgs),
+    /// Serve pick and place inference over HTTP (docs/SERVE.md).
+    Serve(edf_cli::serve::ServeArgs),
     /// Measure why a trained policy misses: recall at demonstrated poses, sample selection.
     Diagnose(edf_cli::diagnose::DiagnoseArgs),
 }
@@ -66,6 +75,9 @@ fn main() {
         Command::MergeReports(a) => edf_cli::eval::merge::run(&a),
         Command::Export(a) => edf_cli::train::export_run(&a),
         Command::Diagnose(a) => edf_cli::diagnose::run(&a),
+        Command::Infer(a) => edf_cli::infer::run(&a),
+        Command::Serve(a) => edf_cli::serve::run(&a),
+        Command::ExampleClouds(a) => edf_cli::infer::example::run(&a),
     };
     if let Err(e) = res {
         eprintln!("error: {e:#}");
