@@ -40,6 +40,7 @@ pub mod policies;
 pub mod policy;
 pub mod render;
 pub mod report;
+pub mod se3dif;
 pub mod shard;
 pub mod stats;
 
@@ -58,11 +59,11 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{LoadedModel, load_model};
 use crate::run::{ModelId, ModelKind, Role, RunDir, RunInfo, Stage};
-use crate::se3dif::Se3DifPolicy;
 use episode::{EpisodeContext, run_episode};
 use policies::{Decided, Oracle, PolicyKind, ScriptedPick, Trained};
 use policy::{Policy, StageModels};
 use report::{EvalSettings, Report};
+use se3dif::Se3DifPolicy;
 use shard::Shard;
 
 /// Where the shipped checkpoints live (relative to the repository root).
@@ -670,10 +671,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         Vec::new()
     };
     let dif = if se3dif {
-        Some(crate::se3dif::Se3DifModels::load(
+        Some(se3dif::Se3DifModels::load(
             &run,
             &info,
-            crate::se3dif::langevin_config(args.langevin_steps),
+            se3dif::langevin_config(args.langevin_steps),
             args.pick_samples,
             args.place_samples,
         )?)
@@ -686,7 +687,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             Some(build_policy(&models, args, task)?),
         )
     } else {
-        let c = crate::se3dif::langevin_config(args.langevin_steps);
+        let c = se3dif::langevin_config(args.langevin_steps);
         (c.annealed_steps + c.final_steps, None)
     };
     // The SE(3)-DiF policy has no collision check and no push-out.
