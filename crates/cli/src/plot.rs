@@ -213,6 +213,49 @@ fn fmt_tick(v: f64) -> String {
     }
 }
 
+/// A model's `loss.png` in `dir`: the total loss (black) and its two parts (red, blue) of each
+/// step in `steps`, as moving averages over a 25th of the history (1 to 50 steps), on a log
+/// axis; `curves` are `(legend, values)` with one value per step. Nothing is drawn for an empty
+/// history.
+///
+/// # Errors
+/// As [`line_plot`].
+pub fn loss_curves(
+    dir: &Path,
+    name: &str,
+    steps: &[u64],
+    curves: [(&str, Vec<f64>); 3],
+) -> Result<()> {
+    if steps.is_empty() {
+        return Ok(());
+    }
+    let window = (steps.len() / 25).clamp(1, 50);
+    let colors: [Rgb; 3] = [[20, 20, 20], [214, 39, 40], [31, 119, 180]];
+    let series: Vec<Series> = curves
+        .into_iter()
+        .zip(colors)
+        .map(|((legend, values), color)| {
+            let raw: Vec<(f64, f64)> = steps.iter().map(|&s| s as f64).zip(values).collect();
+            Series {
+                name: legend.into(),
+                color,
+                points: moving_average(&raw, window),
+            }
+        })
+        .collect();
+    line_plot(
+        &dir.join("loss.png"),
+        &PlotSpec {
+            title: format!("{name} training loss (moving average of {window})"),
+            x_label: "step".into(),
+            y_label: "loss".into(),
+            log_y: true,
+            size: (720, 420),
+        },
+        &series,
+    )
+}
+
 /// Draws `series` into a PNG at `path` (written atomically).
 ///
 /// # Errors

@@ -50,7 +50,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::plot::{PlotSpec, Series, line_plot, moving_average};
+use crate::plot::loss_curves;
 use crate::run::{PresetName, RunDir, RunInfo, Stage};
 use edf_data::atomic::write_file;
 
@@ -236,39 +236,15 @@ fn read_metrics(path: &Path, before: u64) -> Result<Vec<Metric>> {
 }
 
 fn plot(dir: &Path, name: &str, metrics: &[Metric]) -> Result<()> {
-    if metrics.is_empty() {
-        return Ok(());
-    }
-    let window = (metrics.len() / 25).clamp(1, 50);
-    let pts = |f: fn(&Metric) -> f64| -> Vec<(f64, f64)> {
-        let raw: Vec<(f64, f64)> = metrics.iter().map(|m| (m.step as f64, f(m))).collect();
-        moving_average(&raw, window)
-    };
-    line_plot(
-        &dir.join("loss.png"),
-        &PlotSpec {
-            title: format!("{name} training loss (moving average of {window})"),
-            x_label: "step".into(),
-            y_label: "loss".into(),
-            log_y: true,
-            size: (720, 420),
-        },
-        &[
-            Series {
-                name: "total".into(),
-                color: [20, 20, 20],
-                points: pts(|m| m.loss),
-            },
-            Series {
-                name: "score".into(),
-                color: [214, 39, 40],
-                points: pts(|m| m.score_loss),
-            },
-            Series {
-                name: "sdf".into(),
-                color: [31, 119, 180],
-                points: pts(|m| m.sdf_loss),
-            },
+    let col = |f: fn(&Metric) -> f64| metrics.iter().map(f).collect::<Vec<_>>();
+    loss_curves(
+        dir,
+        name,
+        &metrics.iter().map(|m| m.step).collect::<Vec<_>>(),
+        [
+            ("total", col(|m| m.loss)),
+            ("score", col(|m| m.score_loss)),
+            ("sdf", col(|m| m.sdf_loss)),
         ],
     )
 }

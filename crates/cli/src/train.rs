@@ -29,7 +29,7 @@ use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::checkpoint::read_manifest;
-use crate::plot::{PlotSpec, Series, line_plot, moving_average};
+use crate::plot::loss_curves;
 use crate::run::{ModelId, ModelKind, PresetName, Role, RunDir, RunInfo, Stage};
 use edf_data::atomic::write_file;
 
@@ -960,44 +960,15 @@ fn write_metrics(path: &Path, metrics: &[Metric]) -> Result<()> {
 
 /// Draws `loss.png` from the loss history.
 fn plot_metrics(dir: &Path, id: ModelId, metrics: &[Metric]) -> Result<()> {
-    if metrics.is_empty() {
-        return Ok(());
-    }
-    let window = (metrics.len() / 25).clamp(1, 50);
-    let pts = |f: fn(&Metric) -> f64| -> Vec<(f64, f64)> {
-        moving_average(
-            &metrics
-                .iter()
-                .map(|m| (m.step as f64, f(m)))
-                .collect::<Vec<_>>(),
-            window,
-        )
-    };
-    line_plot(
-        &dir.join("loss.png"),
-        &PlotSpec {
-            title: format!("{id} training loss (moving average of {window})"),
-            x_label: "step".into(),
-            y_label: "loss".into(),
-            log_y: true,
-            size: (720, 420),
-        },
-        &[
-            Series {
-                name: "total".into(),
-                color: [20, 20, 20],
-                points: pts(|m| m.loss),
-            },
-            Series {
-                name: "angular".into(),
-                color: [214, 39, 40],
-                points: pts(|m| m.angular),
-            },
-            Series {
-                name: "linear".into(),
-                color: [31, 119, 180],
-                points: pts(|m| m.linear),
-            },
+    let col = |f: fn(&Metric) -> f64| metrics.iter().map(f).collect::<Vec<_>>();
+    loss_curves(
+        dir,
+        &id.to_string(),
+        &metrics.iter().map(|m| m.step).collect::<Vec<_>>(),
+        [
+            ("total", col(|m| m.loss)),
+            ("angular", col(|m| m.angular)),
+            ("linear", col(|m| m.linear)),
         ],
     )
 }

@@ -833,28 +833,16 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             let mut episode_policy: Box<dyn edf_sim::eval::Policy<Record = Decided>> =
                 match (args.policy, &policy, &dif) {
                     (PolicyKind::Oracle, _, _) => Box::new(Oracle::for_episode(&spec)),
-                    (_, Some(policy), _) => {
-                        let trained = Trained { policy, rng: rng() };
-                        if args.scripted_pick {
-                            Box::new(ScriptedPick {
-                                oracle: Oracle::for_episode(&spec),
-                                trained,
-                            })
-                        } else {
-                            Box::new(trained)
-                        }
-                    }
-                    (_, None, Some(models)) => {
-                        let trained = Se3DifPolicy { models, rng: rng() };
-                        if args.scripted_pick {
-                            Box::new(ScriptedPick {
-                                oracle: Oracle::for_episode(&spec),
-                                trained,
-                            })
-                        } else {
-                            Box::new(trained)
-                        }
-                    }
+                    (_, Some(policy), _) => ScriptedPick::boxed_if(
+                        args.scripted_pick,
+                        &spec,
+                        Trained { policy, rng: rng() },
+                    ),
+                    (_, None, Some(models)) => ScriptedPick::boxed_if(
+                        args.scripted_pick,
+                        &spec,
+                        Se3DifPolicy { models, rng: rng() },
+                    ),
                     (_, None, None) => unreachable!("a non-oracle policy has its models"),
                 };
             let rec = run_episode(&ctx, &spec, episode_policy.as_mut())

@@ -135,6 +135,25 @@ pub struct ScriptedPick<P> {
     pub trained: P,
 }
 
+impl<'a, P: SimPolicy<Record = Decided> + 'a> ScriptedPick<P> {
+    /// `trained` for the episode `spec`, behind the oracle's picks when `scripted_pick` is set
+    /// (`--scripted-pick`).
+    pub fn boxed_if(
+        scripted_pick: bool,
+        spec: &EpisodeSpec,
+        trained: P,
+    ) -> Box<dyn SimPolicy<Record = Decided> + 'a> {
+        if scripted_pick {
+            Box::new(Self {
+                oracle: Oracle::for_episode(spec),
+                trained,
+            })
+        } else {
+            Box::new(trained)
+        }
+    }
+}
+
 impl<P: SimPolicy<Record = Decided>> SimPolicy for ScriptedPick<P> {
     type Record = Decided;
 
