@@ -23,8 +23,11 @@ mod simd;
 mod softmax;
 mod tp;
 
+pub(crate) use common::has_avx2;
 pub use common::{EdgeIndex, EdgeIndexError, Real};
 pub use sh::{MAX_SH_L, edge_spherical_harmonics, spherical_harmonics_f64};
+#[cfg(target_arch = "x86_64")]
+pub(crate) use simd::rows_times_w;
 pub use softmax::segment_softmax;
 pub use tp::{FusedTp, FusedTpError, KernelPath, PathMode, fused_tensor_product};
 

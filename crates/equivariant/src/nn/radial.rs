@@ -10,6 +10,8 @@ use super::inference::{fast_path, from_vec, param, to_vec};
 use super::kernels::Real;
 use super::kernels::mlp::{MlpSpec, fused_mlp};
 use super::kernels::rbf::{RbfSpec, fused_rbf};
+#[cfg(target_arch = "x86_64")]
+use super::kernels::{has_avx2, rows_times_w};
 use super::linear::ScalarLinear;
 use std::sync::Arc;
 
@@ -185,6 +187,11 @@ impl SinusoidalEmbedding {
     }
 }
 
+/// Rows per register block of the f32 AVX2 radial MLP (at most 6, the widest block
+/// `rows_times_w` keeps 16 channels of).
+#[cfg(target_arch = "x86_64")]
+const MLP_BLOCK_ROWS: usize = 6;
+
 /// Equiformer's `RadialProfile(ch)`: `Linear → LayerNorm → SiLU` for each hidden width, then a
 /// last `Linear` without bias plus an `offset` vector. Parameters: `net.{2i}.weight/bias`
 /// (linears), `net.{2i+1}.weight/bias` (layer norms; numbering follows the reference's
@@ -234,6 +241,8 @@ impl RadialMlp {
         if fast_path(x) && x.rank() == 2 {
             return match x.dtype() {
                 DType::F64 => self.forward_rows::<f64>(x),
+                #[cfg(target_arch = "x86_64")]
+                DType::F32 if has_avx2() => self.forward_blocks_avx2(x),
                 _ => self.forward_rows::<f32>(x),
             };
         }
@@ -268,6 +277,111 @@ impl RadialMlp {
             h = candle_nn::ops::silu(&ln.forward(&lin.forward(&h)?)?)?;
         }
         self.last.forward(&h)?.broadcast_add(&param(&self.offset))
+    }
+
+    /// [`RadialMlp::forward_rows`] in f32 on blocks of [`MLP_BLOCK_ROWS`] rows with AVX2/FMA:
+    /// each layer is one register-blocked product of the block's rows with the transposed
+    /// weight (padded to a multiple of 8 output columns), so a weight vector loaded once serves
+    /// every row of the block. The same map as the row loop, summed in another order (f32
+    /// rounding apart).
+    #[cfg(target_arch = "x86_64")]
+    fn forward_blocks_avx2(&self, x: &Tensor) -> Result<Tensor> {
+        let (n, d_in) = x.dims2()?;
+        let xs = to_vec::<f32>(x)?;
+        // (in, out8) weight with zero columns beyond `out`, and a bias of length out8.
+        let transposed =
+            |w: &Tensor, bias: Option<Vec<f32>>| -> Result<(Vec<f32>, Vec<f32>, usize)> {
+                let (m, k) = w.dims2()?;
+                let ws = to_vec::<f32>(w)?;
+                let m8 = m.div_ceil(8) * 8;
+                let mut wt = vec![0f32; k * m8];
+                for o in 0..m {
+                    for u in 0..k {
+                        wt[u * m8 + o] = ws[o * k + u];
+                    }
+                }
+                let mut b = bias.unwrap_or_else(|| vec![0f32; m]);
+                b.resize(m8, 0.0);
+                Ok((wt, b, m))
+            };
+        let mut hidden = Vec::with_capacity(self.layers.len());
+        for (lin, ln) in &self.layers {
+            let b = match &lin.bias {
+                Some(b) => Some(to_vec::<f32>(b)?),
+                None => None,
+            };
+            let (wt, b, m) = transposed(&lin.weight, b)?;
+            hidden.push((
+                wt,
+                b,
+                m,
+                to_vec::<f32>(&ln.weight)?,
+                to_vec::<f32>(&ln.bias)?,
+            ));
+        }
+        let (w_last, off, d_out) =
+            transposed(&self.last.weight, Some(to_vec::<f32>(&self.offset)?))?;
+        let mut out = vec![0f32; n * d_out];
+        if n == 0 || d_out == 0 {
+            return from_vec(out, (n, d_out));
+        }
+        let width = hidden
+            .iter()
+            .map(|h| h.1.len())
+            .chain([off.len(), d_in])
+            .max()
+            .unwrap_or(0);
+        let r = MLP_BLOCK_ROWS;
+        let eps = 1e-5f32;
+        out.par_chunks_mut(r * d_out)
+            .zip(xs.par_chunks(r * d_in.max(1)))
+            .for_each_init(
+                || (vec![0f32; r * width], vec![0f32; r * width]),
+                |(a, o), (y, xr)| {
+                    let rows = y.len() / d_out;
+                    let mut k = d_in;
+                    a[..rows * d_in].copy_from_slice(&xr[..rows * d_in]);
+                    for (wt, bias, m, lw, lb) in &hidden {
+                        let m8 = bias.len();
+                        for row in o[..rows * m8].chunks_exact_mut(m8) {
+                            row.copy_from_slice(bias);
+                        }
+                        // SAFETY: AVX2/FMA were detected by the caller; the slices hold
+                        // rows·k, k·m8 and rows·m8 values (rows ≤ MLP_BLOCK_ROWS ≤ 7).
+                        unsafe {
+                            rows_times_w(&a[..rows * k], rows, k, wt, m8, &mut o[..rows * m8])
+                        };
+                        let inv_m = 1.0 / *m as f32;
+                        for i in 0..rows {
+                            let h = &mut o[i * m8..i * m8 + m];
+                            let mean = h.iter().sum::<f32>() * inv_m;
+                            let mut var = 0f32;
+                            for v in h.iter_mut() {
+                                *v -= mean;
+                                var += *v * *v;
+                            }
+                            let inv = 1.0 / (var * inv_m + eps).sqrt();
+                            for (j, &v) in h.iter().enumerate() {
+                                let z = v * inv * lw[j] + lb[j];
+                                a[i * m + j] = z / (1.0 + (-z).exp());
+                            }
+                        }
+                        k = *m;
+                    }
+                    let m8 = off.len();
+                    for row in o[..rows * m8].chunks_exact_mut(m8) {
+                        row.copy_from_slice(&off);
+                    }
+                    // SAFETY: as above.
+                    unsafe {
+                        rows_times_w(&a[..rows * k], rows, k, &w_last, m8, &mut o[..rows * m8])
+                    };
+                    for i in 0..rows {
+                        y[i * d_out..(i + 1) * d_out].copy_from_slice(&o[i * m8..i * m8 + d_out]);
+                    }
+                },
+            );
+        from_vec(out, (n, d_out))
     }
 
     /// The same map row by row (forward only): `Linear → LayerNorm → SiLU` per hidden layer,
