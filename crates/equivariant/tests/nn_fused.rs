@@ -141,6 +141,78 @@ fn fused_linear_matches_composed_ops_and_central_differences() {
     }
 }
 
+/// The f32 kernel (the AVX2 build where available) against the f64 map: forward and the input
+/// and weight gradients, on row counts that leave partial row chunks.
+#[test]
+fn fused_linear_f32_matches_f64() {
+    let cases = [
+        ("16x0e+8x1e+4x2e", "16x0e+8x1e+4x2e", true),
+        ("8x0e+16x1o+3x2e", "24x0e+8x1o+5x2e", false),
+        ("32x0e+8x1e", "16x0e+16x1e", true),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    for (si, so, bias) in cases {
+        let (irreps_in, irreps_out): (Irreps, Irreps) = (si.parse().unwrap(), so.parse().unwrap());
+        let vm = VarMap::new();
+        let lin = EquivariantLinear::new(
+            &irreps_in,
+            &irreps_out,
+            bias,
+            VarBuilder::from_varmap(&vm, DType::F64, &DEV),
+        )
+        .unwrap();
+        randomize(&vm, &mut rng);
+        let vm32 = VarMap::new();
+        let lin32 = EquivariantLinear::new(
+            &irreps_in,
+            &irreps_out,
+            bias,
+            VarBuilder::from_varmap(&vm32, DType::F32, &DEV),
+        )
+        .unwrap();
+        {
+            let src = vm.data().lock().unwrap();
+            let dst = vm32.data().lock().unwrap();
+            for (k, v) in src.iter() {
+                dst[k]
+                    .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
+                    .unwrap();
+            }
+        }
+        for rows in [1, 5, 7, 37] {
+            let what = format!("{si} -> {so} (bias {bias}), {rows} rows");
+            let x = Var::from_tensor(&randn(&mut rng, (rows, irreps_in.dim()))).unwrap();
+            let r = randn(&mut rng, (rows, irreps_out.dim()));
+            let y = lin.forward(x.as_tensor()).unwrap();
+            let x32 = Var::from_tensor(&x.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
+            let y32 = lin32.forward(x32.as_tensor()).unwrap();
+            let up = |t: &Tensor| to_vec(&t.to_dtype(DType::F64).unwrap());
+            assert_close(&up(&y32), &to_vec(&y), 1e-5, &format!("{what} forward"));
+            let g = (y * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let g32 = (y32 * r.to_dtype(DType::F32).unwrap())
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let a = up(g32.get(x32.as_tensor()).unwrap());
+            let b = to_vec(g.get(x.as_tensor()).unwrap());
+            assert_close(&a, &b, 1e-5, &format!("{what} d/dx"));
+            for ((name, v32), (_, v64)) in sorted_vars(&vm32).iter().zip(&sorted_vars(&vm)) {
+                let a = up(g32.get(v32.as_tensor()).unwrap());
+                let b = to_vec(g.get(v64.as_tensor()).unwrap());
+                let scale = b.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                    assert!(
+                        (p - q).abs() <= 1e-5 * scale,
+                        "{what} d/d{name}[{i}]: {p} vs {q}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn fused_gate_matches_composed_ops_and_central_differences() {
     let cases = [

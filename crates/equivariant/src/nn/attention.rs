@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::activation::{Gate, smooth_leaky_relu};
 use super::dropout::{alpha_dropout, proj_dropout};
-use super::inference::{fast_path, from_vec, param, to_vec};
+use super::inference::{fast_path, from_vec, param, to_vec, with_slice};
 use super::kernels::attn::{alpha_logits, gather_add, head_aggregate, head_select, head_sums};
 use super::kernels::{EdgeIndex, Real, segment_softmax};
 use super::linear::EquivariantLinear;
@@ -316,7 +316,6 @@ impl GraphAttention {
         let (e, du) = u.dims2()?;
         let h = self.num_heads;
         let n_dst = index.n_dst();
-        let us = to_vec::<T>(u)?;
         let al = to_vec::<T>(a)?;
         if al.len() != e * h {
             bail!(
@@ -327,22 +326,25 @@ impl GraphAttention {
         let csr = &index.inner.by_dst;
         let mut sums = vec![T::zero(); n_dst * h * du];
         let mut norm = vec![T::zero(); n_dst * h];
-        sums.par_chunks_mut((h * du).max(1))
-            .zip(norm.par_chunks_mut(h.max(1)))
-            .enumerate()
-            .for_each(|(i, (acc, s))| {
-                for &ed in csr.row(i) {
-                    let ed = ed as usize;
-                    let ur = &us[ed * du..(ed + 1) * du];
-                    for k in 0..h {
-                        let w = al[ed * h + k];
-                        s[k] += w;
-                        for (o, &x) in acc[k * du..(k + 1) * du].iter_mut().zip(ur) {
-                            *o += w * x;
+        // The value outputs are read in place (no copy of the `(E, dim)` tensor).
+        with_slice::<T, _>(u, |us| {
+            sums.par_chunks_mut((h * du).max(1))
+                .zip(norm.par_chunks_mut(h.max(1)))
+                .enumerate()
+                .for_each(|(i, (acc, s))| {
+                    for &ed in csr.row(i) {
+                        let ed = ed as usize;
+                        let ur = &us[ed * du..(ed + 1) * du];
+                        for k in 0..h {
+                            let w = al[ed * h + k];
+                            s[k] += w;
+                            for (o, &x) in acc[k * du..(k + 1) * du].iter_mut().zip(ur) {
+                                *o += w * x;
+                            }
                         }
                     }
-                }
-            });
+                });
+        })?;
         let y = self
             .value_lin
             .forward_no_bias(&from_vec(sums, (n_dst * h, du))?)?;

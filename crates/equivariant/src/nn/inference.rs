@@ -10,7 +10,7 @@
 
 use std::cell::Cell;
 
-use candle_core::{DType, Device, Result, Tensor};
+use candle_core::{DType, Device, Result, Storage, Tensor};
 
 use super::kernels::Real;
 
@@ -51,6 +51,18 @@ pub(crate) fn fast_path(x: &Tensor) -> bool {
 /// The elements of `t` in row-major order as `T` (a copy).
 pub(crate) fn to_vec<T: Real>(t: &Tensor) -> Result<Vec<T>> {
     t.flatten_all()?.to_dtype(T::DTYPE)?.to_vec1::<T>()
+}
+
+/// Calls `f` with the elements of `t` in row-major order as `T`: the tensor's own CPU storage
+/// when it is a contiguous `T` tensor (no copy), else a converted copy as [`to_vec`] makes.
+pub(crate) fn with_slice<T: Real, R>(t: &Tensor, f: impl FnOnce(&[T]) -> R) -> Result<R> {
+    if t.dtype() == T::DTYPE && t.device().is_cpu() {
+        let (storage, layout) = t.storage_and_layout();
+        if let (Storage::Cpu(cpu), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
+            return Ok(f(&cpu.as_slice::<T>()?[a..b]));
+        }
+    }
+    Ok(f(&to_vec::<T>(t)?))
 }
 
 /// A CPU tensor of `shape` from row-major `data`.
