@@ -59,7 +59,7 @@ pub use outcome::{
     EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome, ZDropOutcome,
 };
 pub use policy::{Decision, Policy, PolicyError};
-pub use world::{EvalParams, Frame, Trace};
+pub use world::{EvalParams, Frame, SUPPORT_FRICTION, Trace};
 
 use crate::ConvertError;
 use crate::spec::Task;

@@ -49,9 +49,9 @@ pub enum SpecError {
     /// A task name that is not one of the three.
     #[error("unknown task {0:?} (expected mug-on-hanger, bowls-on-dishes or bottles-on-shelf)")]
     UnknownTask(String),
-    /// A scenario name that is not one of the five.
+    /// A scenario name that is not one of the six.
     #[error(
-        "unknown scenario {0:?} (expected default, unseen-instances, unseen-poses, unseen-distractors or combined)"
+        "unknown scenario {0:?} (expected default, unseen-instances, unseen-poses (or its alias unseen-poses-lying), unseen-poses-pedestal, unseen-distractors or combined)"
     )]
     UnknownScenario(String),
     /// A split name that is not demo or eval.
@@ -115,27 +115,37 @@ impl FromStr for Task {
 }
 
 /// An evaluation scenario (Table 1 of the paper, docs/BENCHMARK_DESIGN.md §3.3).
+///
+/// The discriminants are the scenarios' stream ids ([`Scenario::id`]): they pick every
+/// episode's random streams, so they never change (a new scenario takes the next free one).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Scenario {
     /// Train instances, upright, small pose ranges, no distractors.
-    Default,
+    Default = 0,
     /// Unseen instances of the object and the target.
-    UnseenInstances,
-    /// Lying or raised objects, wide target poses.
-    UnseenPoses,
+    UnseenInstances = 1,
+    /// The lying kind of unseen pose: mugs and bottles on their side (on the table or a flat
+    /// pedestal), bowls raised; wide target poses. Also accepted as `unseen-poses-lying`.
+    #[serde(alias = "unseen-poses-lying")]
+    UnseenPoses = 2,
+    /// The pedestal kind of unseen pose (EDF's "pose" case): the object stands tilted by up to
+    /// 45° on a 15 × 15 cm pedestal whose top is inclined under it, raised 0–7 cm; wide target
+    /// poses as in [`Scenario::UnseenPoses`].
+    UnseenPosesPedestal = 5,
     /// 2–4 unseen distractors.
-    UnseenDistractors,
-    /// All of the above.
-    Combined,
+    UnseenDistractors = 3,
+    /// Unseen instances, the lying kind of unseen pose and distractors together.
+    Combined = 4,
 }
 
 impl Scenario {
-    /// All scenarios.
-    pub const ALL: [Scenario; 5] = [
+    /// All scenarios, in report order (the pedestal kind of unseen pose beside the lying one).
+    pub const ALL: [Scenario; 6] = [
         Scenario::Default,
         Scenario::UnseenInstances,
         Scenario::UnseenPoses,
+        Scenario::UnseenPosesPedestal,
         Scenario::UnseenDistractors,
         Scenario::Combined,
     ];
@@ -146,12 +156,25 @@ impl Scenario {
             Scenario::Default => "default",
             Scenario::UnseenInstances => "unseen-instances",
             Scenario::UnseenPoses => "unseen-poses",
+            Scenario::UnseenPosesPedestal => "unseen-poses-pedestal",
             Scenario::UnseenDistractors => "unseen-distractors",
             Scenario::Combined => "combined",
         }
     }
 
-    fn id(self) -> u64 {
+    /// Other names accepted for the scenario when parsed.
+    pub fn aliases(self) -> &'static [&'static str] {
+        match self {
+            Scenario::UnseenPoses => &["unseen-poses-lying"],
+            _ => &[],
+        }
+    }
+
+    /// The scenario's stream id (its discriminant: 0–4 for the five original scenarios in
+    /// their original order, 5 for [`Scenario::UnseenPosesPedestal`]). Random streams derive
+    /// from it, never from the position in [`Scenario::ALL`], so adding a scenario leaves
+    /// every other scenario's episodes as they were.
+    pub fn id(self) -> u64 {
         self as u64
     }
 
@@ -163,9 +186,12 @@ impl Scenario {
         }
     }
 
-    /// Whether objects take unseen poses.
+    /// Whether objects take unseen poses (either kind) and the targets wide poses.
     pub fn unseen_poses(self) -> bool {
-        matches!(self, Scenario::UnseenPoses | Scenario::Combined)
+        matches!(
+            self,
+            Scenario::UnseenPoses | Scenario::UnseenPosesPedestal | Scenario::Combined
+        )
     }
 
     /// Whether distractors are present.
@@ -185,7 +211,7 @@ impl FromStr for Scenario {
     fn from_str(s: &str) -> Result<Self, SpecError> {
         Scenario::ALL
             .into_iter()
-            .find(|t| t.name() == s)
+            .find(|t| t.name() == s || t.aliases().contains(&s))
             .ok_or_else(|| SpecError::UnknownScenario(s.to_owned()))
     }
 }
@@ -413,6 +439,20 @@ pub enum ObjectKind {
         /// Height.
         height: f64,
     },
+    /// A 15 × 15 cm pedestal whose top is inclined (the pedestal kind of unseen pose): a box
+    /// standing on the table, cut from above by the plane through `(0, 0, height)` (object
+    /// frame) with normal `(sin tilt · cos azimuth, sin tilt · sin azimuth, cos tilt)`, and
+    /// clipped at the table top where the plane goes below it.
+    TiltedPedestal {
+        /// Half extents in x and y.
+        half_extents: [f64; 2],
+        /// Height of the top plane above the table at the pedestal's centre.
+        height: f64,
+        /// Angle of the top plane from the horizontal (rad).
+        tilt: f64,
+        /// Direction in which the top falls, from world x (rad).
+        azimuth: f64,
+    },
     /// A mug.
     Mug(MugParams),
     /// A hanger.
@@ -475,7 +515,8 @@ pub struct ObjectSpec {
     /// Pose of the object frame in the world, `(qw, qx, qy, qz, x, y, z)`.
     #[serde(with = "edf_data::pose::serde_vec7")]
     pub pose: Isometry3<f64>,
-    /// How the pose was chosen (`"upright"`, `"lying"`, `"raised"`, `"tilted"`).
+    /// How the pose was chosen (`"upright"`, `"lying"`, `"raised"`, `"tilted"`; a manipulated
+    /// object of the pedestal kind of unseen pose: `"tilted_pedestal"`).
     pub pose_mode: String,
 }
 
@@ -517,6 +558,24 @@ impl ObjectSpec {
                 Vector3::new(0.0, 0.0, 0.5 * height),
                 self.color,
             ),
+            ObjectKind::TiltedPedestal {
+                half_extents,
+                height,
+                tilt,
+                azimuth,
+            } => {
+                let p = Part::at_origin(Shape::ConvexHull {
+                    points: tilted_pedestal_points(*half_extents, *height, *tilt, *azimuth),
+                });
+                ObjectGeometry {
+                    collision: vec![p.clone()],
+                    render: vec![RenderPart {
+                        part: p,
+                        color: self.color,
+                    }],
+                    semantics: Semantics::None,
+                }
+            }
             ObjectKind::Mug(p) => p.geometry(self.color),
             ObjectKind::Hanger(p) => p.geometry(self.color),
             ObjectKind::Bowl(p) => p.geometry(self.color),
@@ -650,6 +709,28 @@ impl Footprint {
         ];
         self.radius = self.radius.max(h * std::f64::consts::SQRT_2);
         self
+    }
+}
+
+impl Footprint {
+    /// Grows the footprint to cover a square of half side `h` centred at `at` (relative to
+    /// the object origin): an inclined pedestal, centred under the tilted object's base.
+    fn cover_square_at(self, at: [f64; 2], h: f64) -> Self {
+        let b = self.bounds;
+        let bounds = [
+            b[0].min(at[0] - h),
+            b[1].max(at[0] + h),
+            b[2].min(at[1] - h),
+            b[3].max(at[1] + h),
+        ];
+        let center = [0.5 * (bounds[0] + bounds[1]), 0.5 * (bounds[2] + bounds[3])];
+        let dist = |p: [f64; 2]| ((p[0] - center[0]).powi(2) + (p[1] - center[1]).powi(2)).sqrt();
+        Self {
+            center,
+            radius: (dist(self.center) + self.radius)
+                .max(dist(at) + h * std::f64::consts::SQRT_2),
+            bounds,
+        }
     }
 }
 
@@ -900,6 +981,18 @@ fn try_layout(
         let y = xy[1] + sym(rng, 0.05);
         let psi = rng.random_range(0.0..TAU);
         let mut spec = p.spec.clone();
+        if id.scenario == Scenario::UnseenPosesPedestal {
+            let t = tilted_on_pedestal(p, x, y, psi, rng)?;
+            let origin = t.pose.translation.vector;
+            if !layout.place(Point3::new(origin.x, origin.y, 0.0), t.footprint, false) {
+                return None;
+            }
+            spec.pose = t.pose;
+            spec.pose_mode = "tilted_pedestal".to_owned();
+            extra.push(t.pedestal(&format!("pedestal_{}", spec.name)));
+            out.push(spec);
+            continue;
+        }
         let (mut rot, mode, support) = if wide {
             unseen_object_pose(&spec.kind, psi, rng)
         } else {
@@ -1113,6 +1206,202 @@ fn lying_mug(m: &MugParams, side: f64) -> UnitQuaternion<f64> {
         }
     }
     rot(hi)
+}
+
+/// Largest tilt of an object standing on the inclined top of its pedestal (rad): 45° (the
+/// EDF "pose" case, docs/BENCHMARK_DESIGN.md §3.3), less where the object would tip over.
+pub const PEDESTAL_MAX_TILT: f64 = std::f64::consts::FRAC_PI_4;
+/// Fraction of an object's tipping angle its tilt on an inclined pedestal stays within.
+pub const PEDESTAL_TIP_FRACTION: f64 = 0.8;
+/// Largest height of a tilted object's lowest point above the table (m): EDF raises its
+/// support box by U[0, 7] cm.
+pub const PEDESTAL_MAX_RAISE: f64 = 0.07;
+/// Least height of an inclined pedestal's top under the object's base centre (m): a thinner
+/// pedestal would be a sliver (the object is lifted with it).
+pub const PEDESTAL_MIN_HEIGHT: f64 = 0.005;
+
+/// The angle (rad) at which an object standing upright on an incline, its base flat on it,
+/// would tip over: the smallest over 72 downhill directions of
+/// `atan(reach / h)`, with `reach` the distance from the centre of mass to the far edge of
+/// the base (the hull points within 1 mm of the lowest) along the direction and `h` the height
+/// of the centre of mass above the base. The centre of mass is the collision compound's at
+/// uniform density, as the evaluator's mass properties are. `None` when the parts do not
+/// convert to a compound.
+pub fn tipping_angle(parts: &[Part]) -> Option<f64> {
+    let com = crate::convert::compound(parts)
+        .ok()?
+        .mass_properties(1.0)
+        .local_com;
+    let com = crate::convert::from_vector(com);
+    let pts: Vec<Point3<f64>> = parts
+        .iter()
+        .flat_map(|p| {
+            let pose = p.pose;
+            p.hull_points()
+                .unwrap_or_default()
+                .into_iter()
+                .map(move |q| pose * q)
+        })
+        .collect();
+    let zmin = pts.iter().map(|q| q.z).fold(f64::INFINITY, f64::min);
+    let base: Vec<&Point3<f64>> = pts.iter().filter(|q| q.z <= zmin + 1e-3).collect();
+    let h = com.z - zmin;
+    (0..72)
+        .map(|k| {
+            let a = TAU * k as f64 / 72.0;
+            let d = Vector3::new(a.cos(), a.sin(), 0.0);
+            let reach = base
+                .iter()
+                .map(|q| (q.coords - com).dot(&d))
+                .fold(f64::NEG_INFINITY, f64::max);
+            reach.atan2(h)
+        })
+        .reduce(f64::min)
+}
+
+/// The largest tilt drawn for an object on an inclined pedestal (rad):
+/// [`PEDESTAL_MAX_TILT`], or [`PEDESTAL_TIP_FRACTION`] × its [`tipping_angle`] where that is
+/// smaller.
+pub fn pedestal_max_tilt(parts: &[Part]) -> Option<f64> {
+    Some(PEDESTAL_MAX_TILT.min(PEDESTAL_TIP_FRACTION * tipping_angle(parts)?))
+}
+
+/// An object standing tilted on an inclined pedestal: its pose, its footprint with the
+/// pedestal's, and the pedestal.
+struct TiltedRest {
+    pose: Isometry3<f64>,
+    footprint: Footprint,
+    center: [f64; 2],
+    height: f64,
+    tilt: f64,
+    azimuth: f64,
+}
+
+impl TiltedRest {
+    fn pedestal(&self, name: &str) -> ObjectSpec {
+        ObjectSpec {
+            name: name.to_owned(),
+            kind: ObjectKind::TiltedPedestal {
+                half_extents: [PEDESTAL_HALF, PEDESTAL_HALF],
+                height: self.height,
+                tilt: self.tilt,
+                azimuth: self.azimuth,
+            },
+            role: Role::Environment,
+            body: BodyKind::Fixed,
+            visual_only: false,
+            color: PEDESTAL_COLOR,
+            pose: pose(
+                UnitQuaternion::identity(),
+                Vector3::new(self.center[0], self.center[1], 0.0),
+            ),
+            pose_mode: "tilted".to_owned(),
+        }
+    }
+}
+
+/// The pedestal kind of unseen pose: the object's base centre at `(x, y)`, its axis tilted
+/// by U[0, [`pedestal_max_tilt`]] toward a uniform azimuth and turned by `psi` about itself,
+/// standing with its base flat on the top of a 15 × 15 cm pedestal inclined by the same tilt
+/// and centred under the base centre; the object's lowest point U[0, 7 cm] above the table
+/// (the pedestal at least [`PEDESTAL_MIN_HEIGHT`] under the base centre). `None` when the
+/// parts do not convert (the layout then fails).
+fn tilted_on_pedestal(
+    p: &Pending,
+    x: f64,
+    y: f64,
+    psi: f64,
+    rng: &mut impl Rng,
+) -> Option<TiltedRest> {
+    let max_tilt = pedestal_max_tilt(&p.parts)?;
+    let tilt = rng.random_range(0.0..=max_tilt);
+    let azimuth = rng.random_range(0.0..TAU);
+    let raise = rng.random_range(0.0..=PEDESTAL_MAX_RAISE);
+    let n = Vector3::new(
+        tilt.sin() * azimuth.cos(),
+        tilt.sin() * azimuth.sin(),
+        tilt.cos(),
+    );
+    let rot = crate::geometry::z_to(&n) * yaw(psi);
+    let pts: Vec<Point3<f64>> = p
+        .parts
+        .iter()
+        .flat_map(|q| {
+            let pose = q.pose;
+            q.hull_points()
+                .unwrap_or_default()
+                .into_iter()
+                .map(move |v| pose * v)
+        })
+        .collect();
+    let zmin = pts.iter().map(|q| q.z).fold(f64::INFINITY, f64::min);
+    // Lowest extent along the normal (the base, `zmin`, unless something reaches below it)
+    // and lowest world height of the rotated object.
+    let dmin = pts
+        .iter()
+        .map(|q| n.dot(&(rot * q.coords)))
+        .fold(f64::INFINITY, f64::min);
+    let low = pts
+        .iter()
+        .map(|q| (rot * q.coords).z)
+        .fold(f64::INFINITY, f64::min);
+    let base = rot * Vector3::new(0.0, 0.0, zmin);
+    // Origin t = c − base − n (dmin − zmin) for the base centre c = (x, y, zc) on the plane;
+    // its lowest point is then at low + t.z = raise.
+    let zc = (raise - low + base.z + n.z * (dmin - zmin)).max(PEDESTAL_MIN_HEIGHT);
+    let c = Vector3::new(x, y, zc);
+    let t = c - base - n * (dmin - zmin);
+    let fp = p
+        .footprint(&rot)
+        .cover_square_at([c.x - t.x, c.y - t.y], PEDESTAL_HALF);
+    Some(TiltedRest {
+        pose: pose(rot, t),
+        footprint: fp,
+        center: [c.x, c.y],
+        height: zc,
+        tilt,
+        azimuth,
+    })
+}
+
+/// Hull points of an inclined pedestal (object frame: the table top at z = 0): the square
+/// `± half` clipped to where the top plane is above the table, at z = 0 and on the plane.
+pub fn tilted_pedestal_points(
+    half: [f64; 2],
+    height: f64,
+    tilt: f64,
+    azimuth: f64,
+) -> Vec<Point3<f64>> {
+    let slope = tilt.tan();
+    let top = |x: f64, y: f64| height - slope * (azimuth.cos() * x + azimuth.sin() * y);
+    let square = [
+        (-half[0], -half[1]),
+        (half[0], -half[1]),
+        (half[0], half[1]),
+        (-half[0], half[1]),
+    ];
+    // Sutherland–Hodgman against top(x, y) >= 0.
+    let mut poly = Vec::new();
+    for k in 0..4 {
+        let (a, b) = (square[k], square[(k + 1) % 4]);
+        let (za, zb) = (top(a.0, a.1), top(b.0, b.1));
+        if za >= 0.0 {
+            poly.push(a);
+        }
+        if (za >= 0.0) != (zb >= 0.0) {
+            let s = za / (za - zb);
+            poly.push((a.0 + s * (b.0 - a.0), a.1 + s * (b.1 - a.1)));
+        }
+    }
+    let mut pts = Vec::with_capacity(2 * poly.len());
+    for (x, y) in poly {
+        pts.push(Point3::new(x, y, 0.0));
+        let z = top(x, y);
+        if z > 1e-6 {
+            pts.push(Point3::new(x, y, z));
+        }
+    }
+    pts
 }
 
 fn pedestal(name: &str, x: f64, y: f64, height: f64) -> ObjectSpec {

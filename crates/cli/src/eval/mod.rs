@@ -95,8 +95,9 @@ pub struct EvalArgs {
     /// run's task].
     #[arg(long)]
     pub task: Option<SimTask>,
-    /// Scenario: default, unseen-instances, unseen-poses, unseen-distractors, combined, a
-    /// comma list of them, or `all` for the five in turn.
+    /// Scenario: default, unseen-instances, unseen-poses (the lying kind; also
+    /// unseen-poses-lying), unseen-poses-pedestal, unseen-distractors, combined, a comma list
+    /// of them, or `all` for the six in turn.
     #[arg(long, default_value = "default")]
     pub scenario: String,
     /// Episodes per scenario.
@@ -242,7 +243,7 @@ pub fn parse_scenarios(s: &str) -> Result<Vec<Scenario>> {
     for name in s.split(',').map(str::trim) {
         let sc = name.parse::<Scenario>().map_err(|e| {
             anyhow::anyhow!(
-                "--scenario: {e}, or `all` for the five in turn (a comma list runs several)"
+                "--scenario: {e}, or `all` for the six in turn (a comma list runs several)"
             )
         })?;
         if out.contains(&sc) {
@@ -545,13 +546,11 @@ pub fn check_episode_range(first: u64, episodes: u64) -> Result<()> {
     }
 }
 
-/// The ChaCha8 stream of one episode: `seed`, stream = scenario × 2³² + index (indices up to
+/// The ChaCha8 stream of one episode: `seed`, stream = scenario id × 2³² + index (the
+/// scenario's stable [`Scenario::id`], never its position in [`Scenario::ALL`]; indices up to
 /// [`MAX_EPISODE_INDEX`], see [`check_episode_range`]).
 pub fn episode_rng(seed: u64, scenario: Scenario, index: u64) -> ChaCha8Rng {
-    let s = Scenario::ALL
-        .iter()
-        .position(|&x| x == scenario)
-        .expect("a scenario of ALL") as u64;
+    let s = scenario.id();
     let mut r = ChaCha8Rng::seed_from_u64(seed);
     r.set_stream((s << 32) | (index & 0xFFFF_FFFF));
     r
@@ -903,7 +902,7 @@ mod tests {
         let a = Cli::try_parse_from(["edf", "--scenario", "all", "--langevin-steps", "3"])
             .unwrap()
             .eval;
-        assert_eq!(parse_scenarios(&a.scenario).unwrap().len(), 5);
+        assert_eq!(parse_scenarios(&a.scenario).unwrap().len(), 6);
         assert_eq!(
             parse_scenarios("default, combined").unwrap(),
             vec![Scenario::Default, Scenario::Combined]

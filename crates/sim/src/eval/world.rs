@@ -41,8 +41,14 @@ pub struct EvalParams {
     pub object_friction: f64,
     /// Friction of pegs (hanger parts).
     pub peg_friction: f64,
-    /// Friction of the table, shelf, dishes and pedestals.
+    /// Friction of the table, shelf, dishes and flat pedestals.
     pub env_friction: f64,
+    /// Friction of an inclined pedestal's top (combine rule Max, so it is the contact's
+    /// friction): what holds an object standing tilted by up to 45° on it (it needs more than
+    /// tan 45° = 1; EDF's support box has a lateral friction of 3). A report written before the
+    /// inclined pedestals existed reads as the frozen value: it had none for it to act on.
+    #[serde(default = "default_support_friction")]
+    pub support_friction: f64,
     /// Force cap of each finger motor (N); the URDF effort is 20 N.
     pub finger_force: f64,
     /// Finger motor stiffness (N/m).
@@ -105,6 +111,13 @@ pub struct EvalParams {
     pub max_tilt: f64,
 }
 
+/// The frozen [`EvalParams::support_friction`].
+pub const SUPPORT_FRICTION: f64 = 1.5;
+
+fn default_support_friction() -> f64 {
+    SUPPORT_FRICTION
+}
+
 impl Default for EvalParams {
     fn default() -> Self {
         Self {
@@ -118,6 +131,7 @@ impl Default for EvalParams {
             object_friction: 0.7,
             peg_friction: 0.2,
             env_friction: 0.5,
+            support_friction: SUPPORT_FRICTION,
             finger_force: 20.0,
             finger_stiffness: 2000.0,
             finger_damping: 40.0,
@@ -339,15 +353,21 @@ impl SimWorld {
                     let body = w
                         .bodies
                         .insert(RigidBodyBuilder::fixed().pose(convert::pose(&pose)));
-                    let friction = match o.kind {
-                        crate::spec::ObjectKind::Hanger(_) => params.peg_friction,
-                        _ => params.env_friction,
+                    let (friction, combine) = match o.kind {
+                        crate::spec::ObjectKind::Hanger(_) => {
+                            (params.peg_friction, CoefficientCombineRule::Average)
+                        }
+                        crate::spec::ObjectKind::TiltedPedestal { .. } => {
+                            (params.support_friction, CoefficientCombineRule::Max)
+                        }
+                        _ => (params.env_friction, CoefficientCombineRule::Average),
                     };
                     let mut colliders = Vec::new();
                     for (k, (ppose, shape)) in parts.iter().enumerate() {
                         let c = ColliderBuilder::new(shape.clone())
                             .position(*ppose)
                             .friction(friction as f32)
+                            .friction_combine_rule(combine)
                             .restitution(0.0)
                             .user_data(encode(Owner::Object { index: i, part: k }))
                             .collision_groups(InteractionGroups::new(
