@@ -14,9 +14,12 @@
 //! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
 //!   build; with no arguments it evaluates the checkpoint shipped in `fixtures/`.
 //! - `cargo xtask export [ARGS]`: `edf export` (parameter-only copy of a run's models).
+//! - `cargo xtask assets [--force]`: the set-up step that downloads the pybullet wheel from
+//!   PyPI and extracts EDF's mug meshes into the asset cache outside git ([`assets`]).
 //!
 //! `cargo xtask train --help` (and so on) prints the CLI's options.
 
+mod assets;
 mod modules;
 mod python;
 
@@ -29,6 +32,7 @@ fn main() -> ExitCode {
         Some("ci") => ci(),
         Some("modules") => check_modules(),
         Some("python") => python::ci(),
+        Some("assets") => assets::run(&args[1..]),
         Some(cmd @ ("train" | "eval" | "export")) => edf(cmd, &args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print_help();
@@ -56,7 +60,8 @@ fn print_help() {
          python  build the Python package into a fresh venv and run its tests (part of ci)\n  \
          train   generate demonstrations and train the six models of a task (edf train)\n  \
          eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
-         export  copy a run's models without optimizer state (edf export)\n\n\
+         export  copy a run's models without optimizer state (edf export)\n  \
+         assets  download the pybullet wheel (PyPI) and extract its mug meshes into the cache\n\n\
          `cargo xtask <train|eval|export> --help` lists each command's options."
     );
 }

@@ -174,6 +174,25 @@ pub(crate) fn hull_mesh(points: &[Point3<f64>]) -> Result<Mesh, ConvertError> {
     ))
 }
 
+/// Parry's approximate convex decomposition (V-HACD, default parameters) of a triangle mesh:
+/// the points of each convex part (the exact hull of the mesh triangles it holds).
+pub(crate) fn convex_decomposition(
+    vertices: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+) -> Vec<Vec<Point3<f64>>> {
+    use parry3d::transformation::vhacd::{VHACD, VHACDParameters};
+    let pts: Vec<Vector> = vertices.iter().map(point).collect();
+    let d = VHACD::decompose(&VHACDParameters::default(), &pts, triangles, true);
+    d.compute_exact_convex_hulls(&pts, triangles)
+        .into_iter()
+        .map(|(v, _)| {
+            v.into_iter()
+                .map(|p| Point3::from(from_vector(p)))
+                .collect()
+        })
+        .collect()
+}
+
 /// The parts of one body as a single parry compound (the collider shape of a dynamic object).
 ///
 /// # Errors

@@ -467,6 +467,9 @@ pub enum ObjectKind {
     Shelf(ShelfParams),
     /// A distractor.
     Distractor(DistractorParams),
+    /// An object from OBJ meshes (convex collision parts and a render mesh, carried in the
+    /// spec).
+    Mesh(crate::objects::mesh::MeshParams),
 }
 
 /// The role an object plays in the task.
@@ -583,6 +586,7 @@ impl ObjectSpec {
             ObjectKind::Bottle(p) => p.geometry(self.color),
             ObjectKind::Shelf(p) => p.geometry(self.color),
             ObjectKind::Distractor(p) => p.geometry(),
+            ObjectKind::Mesh(p) => p.geometry(self.color),
         }
     }
 }
@@ -727,8 +731,7 @@ impl Footprint {
         let dist = |p: [f64; 2]| ((p[0] - center[0]).powi(2) + (p[1] - center[1]).powi(2)).sqrt();
         Self {
             center,
-            radius: (dist(self.center) + self.radius)
-                .max(dist(at) + h * std::f64::consts::SQRT_2),
+            radius: (dist(self.center) + self.radius).max(dist(at) + h * std::f64::consts::SQRT_2),
             bounds,
         }
     }

@@ -11,6 +11,7 @@ pub mod bowl;
 pub mod dish;
 pub mod distractor;
 pub mod hanger;
+pub mod mesh;
 pub mod mug;
 pub mod shelf;
 
