@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 #
-# Sharded `edf eval` as a Slurm job array (README.md, "Sharded evaluation (Slurm)").
+# Sharded `edf eval` as a Slurm job array (README.md, "Scale-out: sharded evaluation, Slurm and Ray").
 #
 # Array task I of N runs `edf eval --shard I/N` into $EDF_OUT/shards/I; a job that depends on
 # the whole array (afterok) joins the N shards with `edf merge-reports` into $EDF_OUT

@@ -10,6 +10,10 @@ frame, the grasp cloud in the TCP frame; poses are ``(qw, qx, qy, qz, x, y, z)``
 >>> points, colors = edf.observe_scene("mug-on-hanger", "default", 0)  # doctest: +SKIP
 >>> pick = policy.sample("pick", points, colors, seed=0)              # doctest: +SKIP
 >>> pick.poses.shape, pick.pose                                       # doctest: +SKIP
+
+Also: :func:`evaluate` and :func:`merge_reports` (``edf eval`` and ``edf merge-reports`` in
+this process), :mod:`diffusion_edfs.scale` (evaluation shards, a run's models and seed sweeps
+as Ray tasks) and :mod:`diffusion_edfs.client` (a client of ``edf serve``).
 """
 
 from __future__ import annotations
@@ -24,7 +28,15 @@ from .dataset import (
     read_dataset,
     write_dataset,
 )
-from .errors import EdfError, EdfIOError, InputError, SamplingError, TrainingError
+from .errors import (
+    EdfError,
+    EdfIOError,
+    EvaluationError,
+    InputError,
+    SamplingError,
+    TrainingError,
+)
+from .evaluation import Report, evaluate, merge_reports, read_report
 from .policy import Policy, Sample, load, observe_scene
 from .training import train
 
@@ -36,15 +48,20 @@ __all__ = [
     "Demonstration",
     "EdfError",
     "EdfIOError",
+    "EvaluationError",
     "InputError",
     "PointCloud",
     "Policy",
+    "Report",
     "Sample",
     "SamplingError",
     "TrainingError",
+    "evaluate",
     "load",
+    "merge_reports",
     "observe_scene",
     "read_dataset",
+    "read_report",
     "train",
     "write_dataset",
 ]

@@ -90,3 +90,39 @@ def train(
     verbose: bool = False,
 ) -> str:
     """Trains a run on an MCAP dataset; returns the run directory."""
+
+def evaluate(
+    run: _Path,
+    out: Optional[_Path] = None,
+    *,
+    task: Optional[str] = None,
+    scenario: str = "default",
+    episodes: int = 10,
+    first_episode: int = 0,
+    shard: Optional[str] = None,
+    seed: int = 0,
+    schedule: str = "simulation",
+    langevin_steps: Optional[int] = None,
+    refine_steps: int = 0,
+    initial_height: float = 0.3,
+    pick_samples: int = 20,
+    place_samples: int = 10,
+    drop_lowest: Optional[int] = None,
+    drop_highest: Optional[int] = None,
+    collision_radius_mm: float = 1.5,
+    push_out_mm: float = 15.0,
+    record_every: int = 10,
+    scripted_pick: bool = False,
+    policy: str = "trained",
+    resume: bool = False,
+    force: bool = False,
+    mcap: bool = True,
+    png: bool = True,
+    quiet: bool = True,
+) -> Tuple[str, str]:
+    """Runs ``edf eval``; returns ``(report_json_text, report_dir)``."""
+
+def merge_reports(
+    out: _Path, shards: List[_Path], *, force: bool = False, copy: bool = True
+) -> str:
+    """Runs ``edf merge-reports``; returns the merged ``report.json`` text."""

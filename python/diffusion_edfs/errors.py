@@ -7,7 +7,14 @@ file, field or argument involved.
 
 from __future__ import annotations
 
-__all__ = ["EdfError", "InputError", "EdfIOError", "SamplingError", "TrainingError"]
+__all__ = [
+    "EdfError",
+    "InputError",
+    "EdfIOError",
+    "SamplingError",
+    "TrainingError",
+    "EvaluationError",
+]
 
 
 class EdfError(Exception):
@@ -32,3 +39,10 @@ class SamplingError(EdfError):
 class TrainingError(EdfError):
     """Training failed: a run directory made with other settings, a failing training step,
     a dataset of another task."""
+
+
+class EvaluationError(EdfError):
+    """An evaluation or a report merge failed or was refused: a report already in the output
+    folder (pass ``resume`` or ``force``), a run of another task, shards that do not belong
+    together or are unfinished (the message names the ``report.json`` and the field), a model
+    or evaluator failure."""

@@ -50,7 +50,8 @@ class Sample:
 
 
 class Policy:
-    """The trained policy of a run (its six models and the sampling settings of ``edf eval``).
+    """The trained policy of a run: its six models in the engine of ``edf infer`` and
+    ``edf serve``, with the sampling settings of ``edf eval``.
 
     Create one with :func:`load`.
     """
@@ -79,14 +80,20 @@ class Policy:
                 (:meth:`pick_grasp_cloud`); the place needs it (the gripper with the held
                 object).
             grasp_colors: ``(M, 3)`` float array of RGB in ``[0, 1]``; mid grey when omitted.
-            seed: seed of the sampler's random stream: the stream ``edf eval --seed SEED``
-                gives the pick of its first default-scenario episode, so the same seed and
-                clouds give the same poses in Python and in Rust.
+            seed: seed of the Langevin cascade. Sampling is ``edf infer``'s and
+                ``edf serve``'s (the same engine): the same clouds, seed and settings give the
+                same poses here, from ``edf infer --seed SEED`` and from the server (the
+                encodings draw from streams seeded by each cloud's content).
+
+        The clouds are checked and cropped as ``edf infer`` checks its files: points outside
+        the region the models were trained on (the task's workspace for the scene, a 0.2 m
+        cube around the TCP for the grasp) are dropped.
 
         Raises:
             InputError: a cloud that is not ``(N, 3)``, not floating-point, empty or not
-                finite, colours outside ``[0, 1]``, an unknown stage, a place without a grasp
-                cloud.
+                finite, colours outside ``[0, 1]``, a cloud about 100x or 1000x the workspace
+                (centimetres or millimetres), no point left after the crop, an unknown stage,
+                a place without a grasp cloud.
             SamplingError: the sampling itself failed (e.g. no point left after the crop).
         """
         d = self._native.sample(stage, scene, scene_colors, grasp, grasp_colors, seed)

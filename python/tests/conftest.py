@@ -77,16 +77,20 @@ def make_dataset(scene: tuple, grasp: tuple, demos: int = 1, seed: int = 0) -> e
     return edf.Dataset(demos=out, name="synthetic")
 
 
-def sample_poses_binary() -> str:
-    """The Rust example `sample_poses` (edf-cli): `EDF_SAMPLE_POSES` when set (CI points it at
-    the build of `cargo test`), else built here with cargo into the workspace's target dir."""
-    exe = os.environ.get("EDF_SAMPLE_POSES")
+def edf_binary() -> str:
+    """The `edf` binary: `EDF_BIN` when set (CI points it at the build of `cargo test`), else
+    built here with cargo into the workspace's target dir."""
+    exe = os.environ.get("EDF_BIN")
     if exe:
+        if not os.access(exe, os.X_OK):
+            raise FileNotFoundError(f"EDF_BIN={exe} is not an executable (build it with `cargo build -p edf-cli`)")
         return exe
     subprocess.run(
-        ["cargo", "build", "--quiet", "--locked", "-p", "edf-cli", "-p", "edf-lie", "--example", "sample_poses"],
+        ["cargo", "build", "--quiet", "--locked", "-p", "edf-cli", "-p", "edf-lie", "--bin", "edf"],
         cwd=REPO,
         check=True,
     )
     target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
-    return str(target / "debug" / "examples" / "sample_poses")
+    if not target.is_absolute():
+        target = REPO / target
+    return str(target / "debug" / "edf")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import diffusion_edfs as edf
-from conftest import FAST, SHIPPED, make_dataset, sample_poses_binary
+from conftest import SHIPPED, edf_binary
 
 
 def check_sample(s: edf.Sample, n: int) -> None:
@@ -67,47 +67,52 @@ def test_same_seed_same_poses(shipped: edf.Policy, scene: tuple) -> None:
     np.testing.assert_array_equal(a.poses, d.poses)
 
 
+def write_ply(path, points: np.ndarray, colors: np.ndarray) -> None:
+    """A binary PLY of float32 positions and float colours (what `edf infer --scene` reads)."""
+    n = len(points)
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {n}\n"
+        + "".join(f"property float {p}\n" for p in ("x", "y", "z", "red", "green", "blue"))
+        + "end_header\n"
+    )
+    rows = np.concatenate([points, colors], axis=1).astype("<f4")
+    path.write_bytes(header.encode() + rows.tobytes())
+
+
 def test_python_and_rust_sample_the_same_poses(tmp_path, scene: tuple, shipped: edf.Policy) -> None:
-    """`Policy.sample` and the Rust `Policy::sample` (example `sample_poses`) with the same
-    seed, settings and clouds give bit-identical poses, energies and choices."""
-    path = tmp_path / "demo.mcap"
-    edf.write_dataset(path, make_dataset(scene, shipped.pick_grasp_cloud()))
-    step = edf.read_dataset(path).demos[0]
+    """`Policy.sample` and `edf infer` (the engine `edf serve` runs too) with the same seed,
+    settings and clouds give bit-identical poses, energies and choices."""
+    grasp = shipped.pick_grasp_cloud()
+    write_ply(tmp_path / "scene.ply", *scene)
+    write_ply(tmp_path / "grasp.ply", *grasp)
     cli = [
         f"--run={SHIPPED}",
-        f"--dataset={path}",
         "--langevin-steps=2",
-        "--pick-samples=5",
-        "--place-samples=5",
+        "--samples=5",
         "--drop-lowest=1",
         "--drop-highest=1",
+        f"--scene={tmp_path / 'scene.ply'}",
     ]
-    for stage, grasp, extra in [
-        ("pick", None, ["--default-grasp"]),
-        ("place", step.place.grasp, []),
+    for stage, extra, kwargs in [
+        ("pick", [], {}),
+        ("place", [f"--grasp={tmp_path / 'grasp.ply'}"], dict(grasp=grasp[0], grasp_colors=grasp[1])),
     ]:
         seed = 11
-        out = subprocess.run(
-            [sample_poses_binary(), *cli, f"--stage={stage}", f"--sample-seed={seed}", *extra],
+        out = tmp_path / f"infer-{stage}"
+        subprocess.run(
+            [edf_binary(), "infer", *cli, f"--stage={stage}", f"--seed={seed}", f"--out={out}", *extra],
             check=True,
             capture_output=True,
-            text=True,
         )
-        rust = json.loads(out.stdout)
-        st = getattr(step, stage)
-        py = shipped.sample(
-            stage,
-            st.scene.points,
-            st.scene.colors,
-            grasp=None if grasp is None else grasp.points,
-            grasp_colors=None if grasp is None else grasp.colors,
-            seed=seed,
-        )
-        np.testing.assert_array_equal(py.poses, np.array(rust["poses"]))
-        np.testing.assert_array_equal(py.kept, np.array(rust["kept"]))
-        np.testing.assert_array_equal(py.energies, np.array(rust["energies"]))
-        assert py.chosen == rust["chosen"]
-        np.testing.assert_array_equal(py.pose, np.array(rust["pose"]))
+        rust = json.loads((out / "infer.json").read_text())
+        py = shipped.sample(stage, scene[0], scene[1], seed=seed, **kwargs)
+        np.testing.assert_array_equal(py.poses, np.array(rust["samples_all"]))
+        np.testing.assert_array_equal(py.kept, np.array([r["sample"] for r in rust["ranked"]]))
+        np.testing.assert_array_equal(py.energies, np.array([r["energy"] for r in rust["ranked"]]))
+        assert py.chosen == rust["chosen"]["sample"]
+        np.testing.assert_array_equal(py.pose, np.array(rust["chosen"]["pose"]))
+        assert py.pushed_m == rust["chosen"].get("pushed_m")
 
 
 GOOD = np.zeros((4, 3), np.float32) + [0.0, 0.0, 0.05]

@@ -6,8 +6,14 @@
 //! 2. `maturin build --profile dev` of `python/pyproject.toml` into `TARGET/python-ci/wheels`,
 //!    with the same target directory as the cargo tests, so the dependencies built by
 //!    `cargo test --workspace` are reused; the wheel installed into the venv.
-//! 3. `pytest python/tests`, with `EDF_SAMPLE_POSES` naming the `sample_poses` example that
-//!    `cargo test` built (the Rust side of the determinism test).
+//! 3. [`RAY`] installed by pip, for the tests of the Ray driver (`python/tests/test_scale.py`,
+//!    on a local Ray instance). Ray has no wheel for every interpreter: when it cannot be
+//!    installed the step prints `ray tests NOT RUN: <reason>` and those tests are skipped
+//!    (with `EDF_REQUIRE_PYTHON=1` it fails instead); when it is installed pytest gets
+//!    `EDF_REQUIRE_RAY=1`, so they cannot be skipped.
+//! 4. `pytest python/tests`, with `EDF_BIN` naming the `edf` binary that `cargo test` built
+//!    (the Rust side of the determinism test, `edf infer`, and the server of the client's
+//!    tests, `edf serve`).
 //!
 //! The interpreter is `python3` (`EDF_PYTHON` names another). When it is missing, or pip cannot
 //! reach the package index, the step prints
@@ -20,6 +26,30 @@ use std::time::Instant;
 
 /// The packages pip installs into the venv, pinned.
 pub const PINS: [&str; 3] = ["maturin==1.16.0", "numpy==2.4.6", "pytest==9.2.0"];
+
+/// Ray, pinned, for the tests of `diffusion_edfs.scale` (installed after [`PINS`], on its own:
+/// see the module docs).
+pub const RAY: &str = "ray==2.40.0";
+
+fn pip_install(py: &Path) -> Command {
+    let mut pip = Command::new(py);
+    pip.args([
+        "-m",
+        "pip",
+        "install",
+        "--disable-pip-version-check",
+        "--quiet",
+        "--retries",
+        "1",
+        "--timeout",
+        "30",
+    ]);
+    pip
+}
+
+fn require_python() -> bool {
+    std::env::var("EDF_REQUIRE_PYTHON").as_deref() == Ok("1")
+}
 
 /// Runs the Python step.
 pub fn ci() -> Result<(), String> {
@@ -45,22 +75,22 @@ pub fn ci() -> Result<(), String> {
         return not_run(&format!("`{python} -m venv` failed ({why})"));
     }
     let py = venv.join("bin").join("python");
-    let mut pip = Command::new(&py);
-    pip.args([
-        "-m",
-        "pip",
-        "install",
-        "--disable-pip-version-check",
-        "--quiet",
-        "--retries",
-        "1",
-        "--timeout",
-        "30",
-    ])
-    .args(PINS);
-    if let Err(why) = run(&mut pip) {
+    if let Err(why) = run(pip_install(&py).args(PINS)) {
         return not_run(&format!("pip could not install {} ({why})", PINS.join(" ")));
     }
+    let ray_start = Instant::now();
+    let ray = match run(pip_install(&py).arg(RAY)) {
+        Ok(()) => true,
+        Err(why) => {
+            let line = format!("ray tests NOT RUN: pip could not install {RAY} ({why})");
+            if require_python() {
+                return Err(format!("{line} (EDF_REQUIRE_PYTHON=1)"));
+            }
+            eprintln!("\n{}\n{line}\n{}\n", "!".repeat(78), "!".repeat(78));
+            false
+        }
+    };
+    let ray_s = ray_start.elapsed().as_secs_f64();
     if wheels.exists() {
         std::fs::remove_dir_all(&wheels)
             .map_err(|e| format!("removing {}: {e}", wheels.display()))?;
@@ -93,10 +123,13 @@ pub fn ci() -> Result<(), String> {
     pytest
         .current_dir(&root)
         .env("CARGO_TARGET_DIR", &target)
-        .args(["-m", "pytest", "-q", "python/tests"]);
-    let example = target.join("debug").join("examples").join("sample_poses");
-    if example.exists() {
-        pytest.env("EDF_SAMPLE_POSES", &example);
+        .args(["-m", "pytest", "-q", "--durations=8", "python/tests"]);
+    let edf = target.join("debug").join("edf");
+    if edf.exists() {
+        pytest.env("EDF_BIN", &edf);
+    }
+    if ray {
+        pytest.env("EDF_REQUIRE_RAY", "1");
     }
     let tested = Instant::now();
     run(&mut pytest).map_err(|e| {
@@ -107,7 +140,8 @@ pub fn ci() -> Result<(), String> {
         }
     })?;
     eprintln!(
-        "xtask: python: {:.0} s in all (maturin build {build_s:.0} s, pytest {:.0} s)",
+        "xtask: python: {:.0} s in all (pip install of {RAY} {ray_s:.0} s, maturin build \
+         {build_s:.0} s, pytest {:.0} s)",
         start.elapsed().as_secs_f64(),
         tested.elapsed().as_secs_f64()
     );
@@ -117,7 +151,7 @@ pub fn ci() -> Result<(), String> {
 /// Skips the step with a loud line, or fails when `EDF_REQUIRE_PYTHON=1`.
 fn not_run(reason: &str) -> Result<(), String> {
     let line = format!("python tests NOT RUN: {reason}");
-    if std::env::var("EDF_REQUIRE_PYTHON").as_deref() == Ok("1") {
+    if require_python() {
         return Err(format!("{line} (EDF_REQUIRE_PYTHON=1)"));
     }
     eprintln!("\n{}\n{line}\n{}\n", "!".repeat(78), "!".repeat(78));

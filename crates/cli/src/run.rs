@@ -349,6 +349,21 @@ impl RunDir {
         let json = serde_json::to_vec_pretty(info)?;
         Ok(write_file(&self.info_path(), &json)?)
     }
+
+    /// Creates `run.json` with `info` unless the run has one already (creating the directory);
+    /// returns whether this call created it. Of several processes starting the same run at
+    /// once (`edf train --only` per model, the Ray driver), exactly one creates the file and
+    /// the others read the winner's description and compare it with theirs
+    /// (`edf_data::atomic::create_file`).
+    ///
+    /// # Errors
+    /// On I/O failure, naming the file.
+    pub fn create_info(&self, info: &RunInfo) -> Result<bool> {
+        std::fs::create_dir_all(&self.root)
+            .with_context(|| format!("creating {}", self.root.display()))?;
+        let json = serde_json::to_vec_pretty(info)?;
+        Ok(edf_data::atomic::create_file(&self.info_path(), &json)?)
+    }
 }
 
 pub use edf_data::protect::{protected_ancestor, refuse_protected, resolve_path};

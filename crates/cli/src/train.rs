@@ -407,25 +407,32 @@ pub fn run_on_dataset(
     }
     let run = RunDir::new(&out);
     let path = run.dataset_path();
+    let other_dataset = || {
+        anyhow::anyhow!(
+            "{}: the run was started on another dataset than {}; pass a new output directory",
+            path.display(),
+            dataset.display()
+        )
+    };
     if path.exists() {
         let have = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
         if have != bytes {
-            bail!(
-                "{}: the run was started on another dataset than {}; pass a new output \
-                 directory",
-                path.display(),
-                dataset.display()
-            );
+            return Err(other_dataset());
         }
     }
     let info = resolve_info(&run, &args)?;
     let only = parse_models("only", &args.only)?;
-    if !path.exists() {
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    // Created exclusively, as `run.json`: a process that loses the race to another one
+    // starting the run compares the dataset that one copied.
+    if !edf_data::atomic::create_file(&path, &bytes)? {
+        let have = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        if have != bytes {
+            return Err(other_dataset());
         }
-        write_file(&path, &bytes)?;
     }
     train_all(&run, &info, only, &ds, &args, progress)?;
     Ok(run)
@@ -628,8 +635,9 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             edf_sim::spec::EVAL_SEED_OFFSET
         );
     }
-    if !run.info_path().exists() {
-        run.write_info(&wanted)?;
+    // Created exclusively: of processes starting one run at once (one per model with
+    // `--only`), one writes `run.json` and the others compare their settings with it below.
+    if run.create_info(&wanted)? {
         return Ok(wanted);
     }
     let have = run.read_info()?;
@@ -1288,6 +1296,58 @@ pub fn export_run(args: &ExportArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn processes_starting_one_run_at_once_agree_on_its_description() {
+        let tmp = tempfile::tempdir().unwrap();
+        let args = |seed: u64| TrainArgs {
+            task: SimTask::MugOnHanger,
+            preset: PresetName::Cpu,
+            out: Some(tmp.path().join("run")),
+            seed,
+            demos: Some(1),
+            steps: Some(2),
+            place_steps: None,
+            critic_steps: Some(1),
+            only: Vec::new(),
+            jobs: Some(1),
+            lr: None,
+            origins: None,
+            checkpoint_every: 25,
+            camera: None,
+            quiet: true,
+            model: ModelKind::Edf,
+            segmentation: None,
+        };
+        let run = RunDir::new(tmp.path().join("run"));
+        // Eight starts at once with two different seeds: one `run.json` is written, the
+        // starts with its seed continue it and the others are refused, naming the clash.
+        let results: Vec<(u64, Result<RunInfo>)> = std::thread::scope(|s| {
+            let hs: Vec<_> = (0..8u64)
+                .map(|i| {
+                    let (run, a) = (&run, args(i % 2));
+                    s.spawn(move || (a.seed, resolve_info(run, &a)))
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let stored = run.read_info().unwrap();
+        for (seed, r) in &results {
+            match r {
+                Ok(info) => assert_eq!((info, *seed), (&stored, stored.seed)),
+                Err(e) => {
+                    let e = format!("{e:#}");
+                    assert!(*seed != stored.seed, "{e}");
+                    assert!(
+                        e.contains("run.json belongs to another run")
+                            && e.contains(&format!("--seed {seed} (run: {})", stored.seed)),
+                        "{e}"
+                    );
+                }
+            }
+        }
+        assert_eq!(results.iter().filter(|(_, r)| r.is_ok()).count(), 4);
+    }
 
     #[test]
     fn place_models_use_the_reference_simulation_contact_radius_and_the_cpu_recipe() {

@@ -12,6 +12,8 @@
 //! - [`write_atomically`]: a closure that streams into a buffered writer on the temporary file.
 //! - [`write_via_path`]: a closure that writes the temporary file by path (for encoders that
 //!   only take a path, such as `candle_core::safetensors::save`).
+//! - [`create_file`]: a byte buffer, only if the file does not exist yet (a hard link instead
+//!   of the rename, so that of several processes creating one file exactly one wins).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Write};
@@ -153,6 +155,72 @@ pub fn write_via_path<E>(
     if result.is_err() {
         let _ = fs::remove_file(&tmp_path);
     }
+    result
+}
+
+/// Creates `path` with `bytes` durably and atomically unless it exists already: the data goes
+/// to a synced temporary file as in [`write_file`], which is then hard-linked to `path` (a link
+/// never replaces an existing file) and removed. Of several processes creating the same file
+/// at once, exactly one gets `Ok(true)`; the others get `Ok(false)` and the file holds the
+/// winner's bytes, complete. Returns whether this call created the file.
+///
+/// # Errors
+/// [`AtomicWriteError`] naming the step and the file (a file system without hard links among
+/// them); `path` is then untouched.
+pub fn create_file(path: &Path, bytes: &[u8]) -> Result<bool, AtomicWriteError> {
+    let as_write_error = |e: AtomicError<io::Error>| match e {
+        AtomicError::Io {
+            action,
+            path,
+            source,
+        } => AtomicWriteError {
+            action,
+            path,
+            source,
+        },
+        AtomicError::Inner(source) => AtomicWriteError {
+            action: "write",
+            path: path.to_path_buf(),
+            source,
+        },
+    };
+    let (dir, name) = dir_and_name(path).map_err(as_write_error)?;
+    let (tmp_path, file) = create_temp::<io::Error>(&dir, &name).map_err(as_write_error)?;
+    let result = (|| -> Result<bool, AtomicWriteError> {
+        let mut w = BufWriter::new(file);
+        let werr = |source| AtomicWriteError {
+            action: "write",
+            path: tmp_path.clone(),
+            source,
+        };
+        w.write_all(bytes).map_err(werr)?;
+        let file = w.into_inner().map_err(|e| werr(e.into_error()))?;
+        file.sync_all().map_err(|source| AtomicWriteError {
+            action: "sync",
+            path: tmp_path.clone(),
+            source,
+        })?;
+        drop(file);
+        match fs::hard_link(&tmp_path, path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => return Ok(false),
+            Err(source) => {
+                return Err(AtomicWriteError {
+                    action: "link the temporary file to",
+                    path: path.to_path_buf(),
+                    source,
+                });
+            }
+        }
+        sync_dir(path).map_err(|source| AtomicWriteError {
+            action: "sync the directory of",
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(true)
+    })();
+    // The temporary name is garbage either way (after a link, `path` keeps the data).
+    let _ = fs::remove_file(&tmp_path);
     result
 }
 
@@ -345,6 +413,33 @@ mod tests {
         let err = write_file(&scratch("no-dir-2").join("x"), b"x").unwrap_err();
         assert_eq!(err.action, "create temporary file");
         assert!(err.to_string().contains("no-dir-2"), "{err}");
+    }
+
+    #[test]
+    fn create_file_creates_once_and_never_replaces() {
+        let p = scratch("created.json");
+        let _ = fs::remove_file(&p);
+        assert!(create_file(&p, b"first").unwrap());
+        assert!(!create_file(&p, b"second").unwrap());
+        assert_eq!(fs::read(&p).unwrap(), b"first");
+        assert!(leftovers(&p).is_empty());
+        // Of racing creators exactly one wins, and the file is the winner's, whole.
+        let race = scratch("raced.json");
+        let _ = fs::remove_file(&race);
+        let contents: Vec<Vec<u8>> = (0..8u8).map(|i| vec![b'a' + i; 100_000]).collect();
+        let won: Vec<bool> = std::thread::scope(|s| {
+            let hs: Vec<_> = contents
+                .iter()
+                .map(|c| s.spawn(|| create_file(&race, c).unwrap()))
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        assert_eq!(won.iter().filter(|w| **w).count(), 1, "{won:?}");
+        let winner = won.iter().position(|w| *w).unwrap();
+        assert_eq!(fs::read(&race).unwrap(), contents[winner]);
+        assert!(leftovers(&race).is_empty());
+        let err = create_file(&scratch("no-dir-3").join("x"), b"x").unwrap_err();
+        assert_eq!(err.action, "create temporary file");
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Raising the exceptions of `diffusion_edfs.errors` (defined in Python, so that they can
 //! also derive from `ValueError` and `OSError`): `EdfError` is the base, `InputError` a bad
 //! argument, `EdfIOError` a file that cannot be read or written (or whose content is invalid),
-//! `SamplingError` and `TrainingError` a failure of the pipeline itself.
+//! `SamplingError`, `TrainingError` and `EvaluationError` a failure of the pipeline itself.
 
 use pyo3::prelude::*;
 
@@ -17,6 +17,8 @@ pub enum Kind {
     Sampling,
     /// `TrainingError`: a training step or the training pipeline failed.
     Training,
+    /// `EvaluationError`: an evaluation or a report merge failed or was refused.
+    Evaluation,
 }
 
 impl Kind {
@@ -27,6 +29,7 @@ impl Kind {
             Kind::Io => "EdfIOError",
             Kind::Sampling => "SamplingError",
             Kind::Training => "TrainingError",
+            Kind::Evaluation => "EvaluationError",
         }
     }
 }

@@ -1,13 +1,14 @@
-//! `diffusion_edfs.load` and `Policy.sample`: a run's six models loaded as `edf eval --run`
-//! loads them, and the trained policy of `edf eval` (`edf_cli::eval::build_policy`) sampling
-//! one stage from numpy clouds.
+//! `diffusion_edfs.load` and `Policy.sample`: a run's six models loaded into the inference
+//! engine of `edf infer` and `edf serve` (`edf_cli::infer::engine::Engine`), sampling one stage
+//! from numpy clouds with the same checks, crops and random streams, so a seed gives the same
+//! poses from Python, `edf infer --seed` and `edf serve`.
 
 use std::path::PathBuf;
 
-use edf_cli::checkpoint::LoadedModel;
-use edf_cli::eval::{EvalArgs, build_policy, load_models, pick_grasp_cloud, sample_rng};
-use edf_cli::run::{ModelId, RunDir, RunInfo, Stage};
-use edf_data::PointCloud;
+use edf_cli::eval::EvalArgs;
+use edf_cli::infer::engine::{Engine, SamplingArgs, SceneEncodings};
+use edf_cli::run::{RunDir, RunInfo, Stage};
+use edf_data::{PointCloud, RawCloud};
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task as SimTask};
 use numpy::PyArray1;
 use pyo3::prelude::*;
@@ -16,14 +17,14 @@ use pyo3::types::PyDict;
 use crate::arrays::{cloud, cloud_arrays, poses_array};
 use crate::errors::{Kind, from_anyhow, input};
 
-/// A loaded run: its description, its six models and the sampling settings.
+/// A loaded run: the inference engine of `edf infer` and `edf serve` over its six models, and
+/// the sampling settings.
 #[pyclass(module = "diffusion_edfs._native", frozen)]
 pub struct Policy {
     root: PathBuf,
     info: RunInfo,
-    models: Vec<(ModelId, LoadedModel)>,
+    engine: Engine,
     args: EvalArgs,
-    pick_grasp: PointCloud,
 }
 
 fn stage_of(stage: &str) -> PyResult<Stage> {
@@ -36,8 +37,21 @@ fn stage_of(stage: &str) -> PyResult<Stage> {
     }
 }
 
+/// `c` as the raw input `edf infer` reads from a file (positions in `f64`, colours kept).
+fn raw(c: &PointCloud) -> RawCloud {
+    RawCloud {
+        points: c
+            .points()
+            .iter()
+            .map(|p| [p.x, p.y, p.z].map(f64::from))
+            .collect(),
+        colors: Some(c.colors().to_vec()),
+    }
+}
+
 /// Loads the run or exported checkpoint directory `run` with the sampling settings of
-/// `edf eval` (the keyword arguments are its options, same defaults).
+/// `edf eval` (the keyword arguments are its options, same defaults) into the engine of
+/// `edf infer` / `edf serve` (`edf_cli::infer::engine::Engine`).
 #[pyfunction]
 #[pyo3(signature = (
     run, *, schedule = "simulation".to_owned(), langevin_steps = None, refine_steps = 0,
@@ -77,19 +91,27 @@ pub fn load(
     // The settings first (no file read for a bad one).
     edf_cli::eval::sampler_config(&args).map_err(|e| from_anyhow(Kind::Input, &e))?;
     edf_cli::eval::check_sampling_limits(&args).map_err(|e| from_anyhow(Kind::Input, &e))?;
+    let sampling = SamplingArgs {
+        run: run.clone(),
+        schedule: args.schedule.clone(),
+        langevin_steps,
+        refine_steps,
+        initial_height,
+        drop_lowest,
+        drop_highest,
+        collision_radius_mm,
+        push_out_mm,
+    };
     py.detach(|| -> Result<Policy, (Kind, anyhow::Error)> {
-        let dir = RunDir::new(&run);
-        let info = dir.read_info().map_err(|e| (Kind::Io, e))?;
+        let info = RunDir::new(&run).read_info().map_err(|e| (Kind::Io, e))?;
+        // The sample counts against the ranking, with `edf eval`'s message.
         edf_cli::eval::rank_config(&args, info.task).map_err(|e| (Kind::Input, e))?;
-        let models = load_models(&dir, &info).map_err(|e| (Kind::Io, e))?;
-        build_policy(&models, &args, info.task).map_err(|e| (Kind::Io, e))?;
-        let pick_grasp = pick_grasp_cloud(&info).map_err(|e| (Kind::Sampling, e))?;
+        let engine = Engine::load(&sampling).map_err(|e| (Kind::Io, e))?;
         Ok(Policy {
             root: run.clone(),
             info,
-            models,
+            engine,
             args,
-            pick_grasp,
         })
     })
     .map_err(|(k, e)| from_anyhow(k, &e))
@@ -99,7 +121,9 @@ pub fn load(
 impl Policy {
     /// Samples poses of `stage` ("pick" or "place") from the scene cloud (world frame,
     /// metres) and the grasp cloud (TCP frame, metres; for the pick it defaults to the open
-    /// gripper's, what `edf eval` observes). Returns a dict of numpy arrays and timings.
+    /// gripper's, what `edf eval` observes), as `edf infer` and `edf serve` do: the clouds
+    /// checked and cropped by `Engine::check_scene` / `Engine::check_grasp`, then
+    /// `Engine::infer` with `seed`. Returns a dict of numpy arrays and timings.
     #[pyo3(signature = (stage, scene, scene_colors = None, grasp = None, grasp_colors = None, seed = 0))]
     fn sample<'py>(
         &self,
@@ -113,29 +137,47 @@ impl Policy {
     ) -> PyResult<Bound<'py, PyDict>> {
         let stage = stage_of(stage)?;
         let scene = cloud("scene", scene, "scene_colors", scene_colors)?;
+        let scene = self
+            .engine
+            .check_scene(&raw(&scene), "scene")
+            .map_err(|e| input(e.to_string()))?
+            .cloud;
         let grasp = match grasp.filter(|g| !g.is_none()) {
-            Some(g) => cloud("grasp", g, "grasp_colors", grasp_colors)?,
-            None if stage == Stage::Pick => {
-                if grasp_colors.is_some_and(|c| !c.is_none()) {
+            Some(g) => {
+                let g = cloud("grasp", g, "grasp_colors", grasp_colors)?;
+                self.engine
+                    .check_grasp(stage, &raw(&g), "grasp")
+                    .map_err(|e| input(e.to_string()))?
+                    .cloud
+            }
+            None => match self.engine.default_grasp(stage) {
+                Some(g) => {
+                    if grasp_colors.is_some_and(|c| !c.is_none()) {
+                        return Err(input(
+                            "grasp_colors: given without grasp (the default pick grasp cloud \
+                             has its own colours)",
+                        ));
+                    }
+                    g.clone()
+                }
+                None => {
                     return Err(input(
-                        "grasp_colors: given without grasp (the default pick grasp cloud has \
-                         its own colours)",
+                        "grasp: the place stage needs the grasp cloud (TCP frame, metres) of \
+                         the gripper holding the object",
                     ));
                 }
-                self.pick_grasp.clone()
-            }
-            None => {
-                return Err(input(
-                    "grasp: the place stage needs the grasp cloud (TCP frame, metres) of the \
-                     gripper holding the object",
-                ));
-            }
+            },
+        };
+        let samples = match stage {
+            Stage::Pick => self.args.pick_samples,
+            Stage::Place => self.args.place_samples,
         };
         let out = py
             .detach(|| {
-                let policy = build_policy(&self.models, &self.args, self.info.task)?;
-                let mut rng = sample_rng(seed);
-                policy.sample(stage, &scene, &grasp, &mut rng)
+                let mut encodings = SceneEncodings::new(scene);
+                self.engine
+                    .infer(stage, &mut encodings, &grasp, seed, samples)
+                    .map(|inf| inf.sample)
             })
             .map_err(|e| from_anyhow(Kind::Sampling, &e))?;
         let d = PyDict::new(py);
@@ -169,7 +211,11 @@ impl Policy {
     /// The pick stage's default grasp cloud: `(points, colors)`, `(N, 3)` float32 each (TCP
     /// frame, metres).
     fn pick_grasp_cloud<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let (p, c, _) = cloud_arrays(py, &self.pick_grasp)?;
+        let g = self
+            .engine
+            .default_grasp(Stage::Pick)
+            .expect("the pick has a default grasp cloud");
+        let (p, c, _) = cloud_arrays(py, g)?;
         Ok((p, c).into_pyobject(py)?.into_any())
     }
 

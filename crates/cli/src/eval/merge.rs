@@ -330,12 +330,23 @@ fn copy_episode_files(report: &Report, shards: &[(Shard, PathBuf)], out: &Path) 
     Ok(copied)
 }
 
-/// Runs `edf merge-reports`.
+/// Runs `edf merge-reports`: [`merge`], then the merged report's table on stdout.
+///
+/// # Errors
+/// As [`merge`].
+pub fn run(args: &MergeArgs) -> Result<()> {
+    let report = merge(args)?;
+    print!("{}", report.markdown());
+    Ok(())
+}
+
+/// Merges the shards as `edf merge-reports` does ([`merge_reports`], then the files written
+/// into `--out`, a summary line on stderr) and returns the merged report.
 ///
 /// # Errors
 /// The checks of [`merge_reports`]; an `--out` inside `fixtures/`, one of the shard folders,
 /// or one that holds a report already (without `--force`); I/O, naming the file.
-pub fn run(args: &MergeArgs) -> Result<()> {
+pub fn merge(args: &MergeArgs) -> Result<Report> {
     crate::run::refuse_protected("--out", &args.out)?;
     if let Ok(out) = args.out.canonicalize() {
         for d in &args.shards {
@@ -376,8 +387,7 @@ pub fn run(args: &MergeArgs) -> Result<()> {
         dirs.len(),
         args.out.join(REPORT_MD).display()
     );
-    print!("{}", report.markdown());
-    Ok(())
+    Ok(report)
 }
 
 #[cfg(test)]

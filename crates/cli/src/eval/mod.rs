@@ -498,14 +498,6 @@ pub fn build_policy<'a>(
     })
 }
 
-/// The ChaCha8 stream `edf eval --seed SEED` gives the pick of the first episode of the
-/// default scenario (`episode_rng(seed, Scenario::Default, 0)`, i.e.
-/// `ChaCha8Rng::seed_from_u64(seed)`): the stream a single sampling call with `seed` draws
-/// from (the Python bindings' `Policy.sample`).
-pub fn sample_rng(seed: u64) -> ChaCha8Rng {
-    episode_rng(seed, Scenario::Default, 0)
-}
-
 /// The pick stage's grasp cloud (TCP frame, metres) of a run: the open Franka gripper rendered
 /// by the grasp cameras at the run's camera resolution, exactly what `edf eval` observes for
 /// every pick (`edf_sim::observe::Observation::grasp_cloud` without a held object).
@@ -600,13 +592,36 @@ fn previous_episodes(
         .collect())
 }
 
-/// Runs `edf eval`.
+/// Runs `edf eval`: [`evaluate`], then the report's table on stdout.
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let (report, _) = evaluate(args)?;
+    print!("{}", report.markdown());
+    Ok(())
+}
+
+/// The checks `edf eval` makes of its arguments before reading anything: the scenarios, the
+/// sampler settings, the episode range and the sampling limits.
+///
+/// # Errors
+/// The first bad argument, named, with what was expected.
+pub fn check_args(args: &EvalArgs) -> Result<()> {
+    parse_scenarios(&args.scenario)?;
+    sampler_config(args)?;
+    check_episode_range(args.first_episode, args.episodes)?;
+    check_sampling_limits(args)
+}
+
+/// Evaluates as `edf eval` does (progress on stderr) and returns the report written, with the
+/// folder it is in (`--out`, or its default).
 ///
 /// # Errors
 /// Unknown task, scenario or schedule; a run of another task; a missing, corrupt or
 /// incompatible checkpoint; a report directory inside `fixtures/`; model, sampler or evaluator
 /// failures; I/O. Each message says what is wrong and what to run instead.
-pub fn run(args: &EvalArgs) -> Result<()> {
+pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
     let scenarios = parse_scenarios(&args.scenario)?;
     let sampler_cfg = sampler_config(args)?;
     check_episode_range(args.first_episode, args.episodes)?;
@@ -877,8 +892,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         start.elapsed().as_secs_f64() / 60.0,
         report_dir.join(report::REPORT_MD).display()
     );
-    print!("{}", report.markdown());
-    Ok(())
+    Ok((report, report_dir))
 }
 
 #[cfg(test)]
