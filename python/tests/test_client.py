@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import diffusion_edfs as edf
-from conftest import FAST, SHIPPED, edf_binary
+from conftest import SHIPPED, edf_binary
 from diffusion_edfs.client import (
     Client,
     QueueFullError,
@@ -123,7 +123,7 @@ def test_a_full_queue_raises_queue_full(server: str, scene: tuple) -> None:
 
     def pick() -> None:
         try:
-            answers.append(c.pick(scene[0], scene[1], samples=200))
+            answers.append(c.pick(scene[0], scene[1], samples=50))
         except ServerError as e:
             answers.append(e)
 

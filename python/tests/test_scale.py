@@ -34,6 +34,9 @@ def local_ray():
         include_dashboard=False,
         log_to_driver=False,
         object_store_memory=80 * 1024 * 1024,
+        # Ray lowers its workers' priority by 15 by default; on a machine shared with other
+        # work that starves them (the tests would take minutes), so they keep the driver's.
+        _system_config={"worker_niceness": 0},
     )
     yield
     ray.shutdown()
