@@ -47,7 +47,10 @@ fn shipped_checkpoints_load_and_match_their_run_descriptions() {
                 m.model, model,
                 "{name} {id}: model configuration differs from the preset's"
             );
-            assert_eq!(m.train, train, "{name} {id}: training configuration differs");
+            assert_eq!(
+                m.train, train,
+                "{name} {id}: training configuration differs"
+            );
             assert_eq!(
                 m.step, train.steps,
                 "{name} {id}: fully trained to the run's step count"
