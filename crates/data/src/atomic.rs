@@ -78,7 +78,13 @@ pub struct AtomicWriteError {
 /// # Errors
 /// [`AtomicWriteError`] naming the step and the file; the target is then untouched.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), AtomicWriteError> {
-    write_atomically(path, |w| w.write_all(bytes)).map_err(|e| match e {
+    write_atomically(path, |w| w.write_all(bytes)).map_err(|e| write_error(path, e))
+}
+
+/// An [`AtomicError`] of a plain byte write as the [`AtomicWriteError`] naming its step (a
+/// failed write of the bytes themselves is the `write` step on `path`).
+fn write_error(path: &Path, e: AtomicError<io::Error>) -> AtomicWriteError {
+    match e {
         AtomicError::Io {
             action,
             path,
@@ -93,7 +99,7 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), AtomicWriteError> {
             path: path.to_path_buf(),
             source,
         },
-    })
+    }
 }
 
 fn dir_and_name<E>(path: &Path) -> Result<(PathBuf, String), AtomicError<E>> {
@@ -168,22 +174,7 @@ pub fn write_via_path<E>(
 /// [`AtomicWriteError`] naming the step and the file (a file system without hard links among
 /// them); `path` is then untouched.
 pub fn create_file(path: &Path, bytes: &[u8]) -> Result<bool, AtomicWriteError> {
-    let as_write_error = |e: AtomicError<io::Error>| match e {
-        AtomicError::Io {
-            action,
-            path,
-            source,
-        } => AtomicWriteError {
-            action,
-            path,
-            source,
-        },
-        AtomicError::Inner(source) => AtomicWriteError {
-            action: "write",
-            path: path.to_path_buf(),
-            source,
-        },
-    };
+    let as_write_error = |e: AtomicError<io::Error>| write_error(path, e);
     let (dir, name) = dir_and_name(path).map_err(as_write_error)?;
     let (tmp_path, file) = create_temp::<io::Error>(&dir, &name).map_err(as_write_error)?;
     let result = (|| -> Result<bool, AtomicWriteError> {

@@ -50,6 +50,17 @@ fn randomize(vm: &VarMap, rng: &mut impl Rng) {
     }
 }
 
+/// Sets every variable of `dst` (an f32 copy of the same layer) to `src`'s value.
+fn copy_as_f32(src: &VarMap, dst: &VarMap) {
+    let src = src.data().lock().unwrap();
+    let dst = dst.data().lock().unwrap();
+    for (k, v) in src.iter() {
+        dst[k]
+            .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
+            .unwrap();
+    }
+}
+
 fn sorted_vars(vm: &VarMap) -> Vec<(String, Var)> {
     let data = vm.data().lock().unwrap();
     let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
@@ -170,15 +181,7 @@ fn fused_linear_f32_matches_f64() {
             VarBuilder::from_varmap(&vm32, DType::F32, &DEV),
         )
         .unwrap();
-        {
-            let src = vm.data().lock().unwrap();
-            let dst = vm32.data().lock().unwrap();
-            for (k, v) in src.iter() {
-                dst[k]
-                    .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
-                    .unwrap();
-            }
-        }
+        copy_as_f32(&vm, &vm32);
         for rows in [1, 5, 7, 37] {
             let what = format!("{si} -> {so} (bias {bias}), {rows} rows");
             let x = Var::from_tensor(&randn(&mut rng, (rows, irreps_in.dim()))).unwrap();
@@ -400,15 +403,7 @@ fn fused_radial_mlp_matches_composed_ops_central_differences_and_f32() {
         let vm32 = VarMap::new();
         let vb32 = VarBuilder::from_varmap(&vm32, DType::F32, &DEV);
         let mlp32 = RadialMlp::new(&dims, vb32).unwrap();
-        {
-            let src = vm.data().lock().unwrap();
-            let dst = vm32.data().lock().unwrap();
-            for (k, v) in src.iter() {
-                dst[k]
-                    .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
-                    .unwrap();
-            }
-        }
+        copy_as_f32(&vm, &vm32);
         let x32 = Var::from_tensor(&x.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
         let r32 = r.to_dtype(DType::F32).unwrap();
         let y32 = mlp32.forward(x32.as_tensor()).unwrap();
@@ -525,15 +520,7 @@ fn fused_radial_basis_matches_composed_ops_central_differences_and_f32() {
             vb32,
         )
         .unwrap();
-        {
-            let src = vm.data().lock().unwrap();
-            let dst = vm32.data().lock().unwrap();
-            for (name, v) in src.iter() {
-                dst[name]
-                    .set(&v.as_tensor().to_dtype(DType::F32).unwrap())
-                    .unwrap();
-            }
-        }
+        copy_as_f32(&vm, &vm32);
         let x32 = Var::from_tensor(&x.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
         let y32 = rbf32.forward(x32.as_tensor()).unwrap();
         let up = |t: &Tensor| to_vec(&t.to_dtype(DType::F64).unwrap());
