@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use edf_cli::checkpoint::{ModelSet, read_manifest};
+use edf_cli::eval::SHIPPED_TASKS;
 use edf_cli::run::{ModelId, RunDir};
 use edf_cli::train::model_configs;
 
@@ -24,7 +25,7 @@ fn shipped() -> Vec<std::path::PathBuf> {
 #[test]
 fn shipped_checkpoints_load_and_match_their_run_descriptions() {
     let all = shipped();
-    for task in ["mug-on-hanger", "bottles-on-shelf"] {
+    for task in SHIPPED_TASKS.map(|t| t.name()) {
         assert!(
             all.iter().any(|p| p.ends_with(format!("{task}-cpu"))),
             "fixtures/checkpoints/{task}-cpu is missing (cargo xtask eval --task {task} needs it)"

@@ -69,6 +69,9 @@ use shard::Shard;
 /// Where the shipped checkpoints live (relative to the repository root).
 pub const SHIPPED_DIR: &str = "fixtures/checkpoints";
 
+/// The tasks with a policy in [`SHIPPED_DIR`] (`TASK-cpu`).
+pub const SHIPPED_TASKS: [SimTask; 2] = [SimTask::MugOnHanger, SimTask::BottlesOnShelf];
+
 /// Default of `--initial-height`: the reference's simulation seed, 0.3 m above the table top.
 pub const DEFAULT_INITIAL_HEIGHT_M: f64 = 0.3;
 
@@ -333,13 +336,16 @@ fn resolve_dirs(args: &EvalArgs) -> Result<(RunDir, PathBuf, bool)> {
                 repo_root().join(SHIPPED_DIR).join(&name)
             };
             if !dir.join(crate::run::RUN_INFO).exists() {
-                let what = if task == SimTask::MugOnHanger {
+                let what = if SHIPPED_TASKS.contains(&task) {
                     format!(
                         "the shipped checkpoint {} is missing (it comes with the repository)",
                         rel.display()
                     )
                 } else {
-                    format!("no checkpoint ships for {task} (only mug-on-hanger has one)")
+                    format!(
+                        "no checkpoint ships for {task} (only {} have one)",
+                        SHIPPED_TASKS.map(|t| t.name()).join(" and ")
+                    )
                 };
                 bail!(
                     "{what}: train one with `cargo xtask train --task {task}` and evaluate it \
