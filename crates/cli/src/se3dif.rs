@@ -51,6 +51,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::plot::loss_curves;
+use crate::progress::{say, say_trained};
 use crate::run::{PresetName, RunDir, RunInfo, Stage};
 use edf_data::atomic::write_file;
 
@@ -249,12 +250,6 @@ fn plot(dir: &Path, name: &str, metrics: &[Metric]) -> Result<()> {
     )
 }
 
-fn say(multi: &MultiProgress, line: String) {
-    if multi.is_hidden() || multi.println(&line).is_err() {
-        eprintln!("{line}");
-    }
-}
-
 /// Trains (or resumes) the pick and the place model of the SE(3)-DiF run `run`.
 ///
 /// # Errors
@@ -386,18 +381,8 @@ fn train_stage(
         }
     }
     bar.finish_and_clear();
-    let recent = &metrics[metrics.len().saturating_sub(50)..];
-    let mean = recent.iter().map(|m| m.loss).sum::<f64>() / recent.len().max(1) as f64;
-    say(
-        multi,
-        format!(
-            "{name}: {steps} steps in {:.1} min (this session), mean loss of the last {} steps \
-             {mean:.4}; {}",
-            started.elapsed().as_secs_f64() / 60.0,
-            recent.len(),
-            dir.join("loss.png").display()
-        ),
-    );
+    let losses: Vec<f64> = metrics.iter().map(|m| m.loss).collect();
+    say_trained(multi, &name.to_string(), steps, started, &losses, &dir);
     Ok(())
 }
 

@@ -30,6 +30,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 
 use crate::checkpoint::read_manifest;
 use crate::plot::loss_curves;
+use crate::progress::{say, say_trained};
 use crate::run::{ModelId, ModelKind, PresetName, Role, RunDir, RunInfo, Stage};
 use edf_data::atomic::write_file;
 
@@ -994,13 +995,6 @@ fn prune_checkpoints(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// A line for the user: above the progress bars when they are drawn, else on stderr.
-fn say(multi: &MultiProgress, line: String) {
-    if multi.is_hidden() || multi.println(&line).is_err() {
-        eprintln!("{line}");
-    }
-}
-
 /// Unwinds out of [`Trainer::run`] when the event handler of [`train_model`] fails (the
 /// trainer's callback cannot return an error); raised with `resume_unwind`, so no panic
 /// message is printed, and caught in [`train_model`].
@@ -1175,18 +1169,8 @@ fn train_model(
         Err(payload) => std::panic::resume_unwind(payload),
     };
     res.with_context(|| format!("training {id} (last good checkpoint in {})", dir.display()))?;
-    let recent = &metrics[metrics.len().saturating_sub(50)..];
-    let mean = recent.iter().map(|m| m.loss).sum::<f64>() / recent.len().max(1) as f64;
-    say(
-        multi,
-        format!(
-            "{id}: {steps} steps in {:.1} min (this session), mean loss of the last {} steps \
-             {mean:.4}; {}",
-            started.elapsed().as_secs_f64() / 60.0,
-            recent.len(),
-            dir.join("loss.png").display()
-        ),
-    );
+    let losses: Vec<f64> = metrics.iter().map(|m| m.loss).collect();
+    say_trained(multi, &id.to_string(), steps as u64, started, &losses, &dir);
     Ok(())
 }
 
