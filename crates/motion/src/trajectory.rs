@@ -19,8 +19,8 @@
 //!   radian);
 //! - goal (decoupled only): `w_g W log(tcp(q_T)⁻¹ g*)`.
 //!
-//! **Solver.** Penalty rounds of Levenberg–Marquardt: each round multiplies the constraint
-//! residuals' weights by [`TrajectoryConfig::penalty_growth`] and warm-starts from the last. In a
+//! **Solver.** Penalty rounds of Levenberg–Marquardt: each round multiplies every weight but
+//! the smoothness weights by [`TrajectoryConfig::penalty_growth`] and warm-starts from the last. In a
 //! round, LM on the residuals with the energy's gradient added:
 //! `(JᵀJ + λ (diag(JᵀJ) + εI)) δ = −(Jᵀ r + w_E J_Tᵀ ∇E)`, accepting a step when `f` decreases
 //! (λ ÷ 3) and retrying with λ × 4 otherwise; the dense normal equations are solved by faer's
@@ -74,9 +74,10 @@ pub struct TrajectoryConfig {
     pub grasp_exempt_links: Vec<String>,
     /// LM iterations per penalty round.
     pub iterations: usize,
-    /// Penalty rounds: each multiplies the constraint weights (limits, joint velocity,
-    /// collision, approach, goal; not smoothness or energy) by [`TrajectoryConfig::penalty_growth`]
-    /// and continues from the last round's answer, so the constraints win over smoothness.
+    /// Penalty rounds: each multiplies every weight but the smoothness weights (limits, joint
+    /// velocity, collision, approach, goal, energy) by [`TrajectoryConfig::penalty_growth`] and
+    /// continues from the last round's answer, so that the constraints and the grasp win over
+    /// smoothness while keeping their balance with each other.
     pub penalty_rounds: usize,
     /// The constraint weights' factor from one round to the next.
     pub penalty_growth: f64,
@@ -103,7 +104,7 @@ impl Default for TrajectoryConfig {
             goal_weight: 300.0,
             energy_weight: 1.0,
             grasp_exempt_links: vec!["panda_hand".into(), "panda_fingers".into()],
-            iterations: 100,
+            iterations: 300,
             penalty_rounds: 3,
             penalty_growth: 10.0,
             initial_damping: 1e-3,
@@ -153,6 +154,7 @@ struct Eval {
     r: Vec<f64>,
     jac: Option<Mat<f64>>,
     energy: Option<(f64, Vec<f64>)>,
+    penalty: f64,
 }
 
 impl Problem<'_> {
@@ -345,7 +347,7 @@ impl Problem<'_> {
                 let gq = jb.transpose() * g.to_rot_first();
                 let mut grad = vec![0.0; n];
                 for j in 0..d {
-                    grad[(tt - 1) * d + j] = c.energy_weight * gq[j];
+                    grad[(tt - 1) * d + j] = penalty * c.energy_weight * gq[j];
                 }
                 energy = Some((e, grad));
             }
@@ -360,14 +362,14 @@ impl Problem<'_> {
             }
             m
         });
-        Ok(Eval { r, jac, energy })
+        Ok(Eval { r, jac, energy, penalty })
     }
 
     fn cost(&self, e: &Eval) -> f64 {
         0.5 * e.r.iter().map(|v| v * v).sum::<f64>()
             + e.energy
                 .as_ref()
-                .map_or(0.0, |(v, _)| self.config.energy_weight * v)
+                .map_or(0.0, |(v, _)| e.penalty * self.config.energy_weight * v)
     }
 
     /// The residuals at a trajectory (`q_1 … q_T` flattened) and their Jacobian (rows ×
