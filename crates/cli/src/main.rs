@@ -3,6 +3,7 @@
 //! ```text
 //! edf train  [--task mug-on-hanger] [--preset cpu] [--out DIR] [--seed N] …
 //! edf eval   [--task …] [--scenario default|…|all] [--episodes N] [--run DIR] [--shard I/N] …
+//! edf eval   --task all [--jobs N] [--out runs/table] …   (the whole benchmark table)
 //! edf merge-reports --out DIR SHARD_DIR…
 //! edf export --run DIR --out DIR
 //! edf infer --run DIR --stage pick|place --scene FILE [--grasp FILE] --out DIR
@@ -29,7 +30,7 @@ enum Command {
     /// Generate the demonstration dataset (if missing) and train the six models of a task.
     Train(edf_cli::train::TrainArgs),
     /// Sample poses with trained models and execute them in the physics evaluator.
-    Eval(edf_cli::eval::EvalArgs),
+    Eval(edf_cli::eval::table::EvalCommand),
     /// Join the reports of a sharded evaluation (`edf eval --shard I/N`, one folder per shard)
     /// into the report of the whole episode range.
     MergeReports(edf_cli::eval::merge::MergeArgs),
@@ -71,7 +72,7 @@ fn main() {
     let cli = Cli::parse();
     let res = match cli.command {
         Command::Train(a) => edf_cli::train::run(&a),
-        Command::Eval(a) => edf_cli::eval::run(&a),
+        Command::Eval(a) => edf_cli::eval::table::run(&a),
         Command::MergeReports(a) => edf_cli::eval::merge::run(&a),
         Command::Export(a) => edf_cli::train::export_run(&a),
         Command::Diagnose(a) => edf_cli::diagnose::run(&a),

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::tiny_run;
+use common::{tiny_run, untimed};
 
 use edf_cli::eval::merge::merge_reports;
 use edf_cli::eval::policies::PolicyKind;
@@ -17,19 +17,6 @@ use edf_cli::eval::{EvalArgs, run};
 use serde_json::Value;
 
 const EDF: &str = env!("CARGO_BIN_EXE_edf");
-
-/// The keys of `report.json` that hold wall-clock times.
-const TIMING: [&str; 9] = [
-    "sampling_s",
-    "simulation_s",
-    "total_s",
-    "encode_s",
-    "sample_s",
-    "rank_s",
-    "sampling_s_mean",
-    "simulation_s_mean",
-    "total_s_mean",
-];
 
 /// Episodes 3, 4 and 5 of the default scenario with the oracle; MCAP logs, no PNGs.
 fn oracle(run: &Path, out: &Path, shard: Option<&str>) -> EvalArgs {
@@ -56,21 +43,6 @@ fn read(dir: &Path) -> Report {
 
 fn json(dir: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(dir.join(REPORT_JSON)).unwrap()).unwrap()
-}
-
-/// `v` without its timing keys; returns how many it removed.
-fn untimed(v: &mut Value) -> usize {
-    match v {
-        Value::Object(m) => {
-            let mut n = TIMING.iter().filter(|k| m.remove(**k).is_some()).count();
-            for x in m.values_mut() {
-                n += untimed(x);
-            }
-            n
-        }
-        Value::Array(a) => a.iter_mut().map(untimed).sum(),
-        _ => 0,
-    }
 }
 
 fn untimed_value<T: serde::Serialize>(t: &T) -> Value {

@@ -32,6 +32,10 @@
 //! ([`shard`]) and records the shard in the report's settings; `edf merge-reports`
 //! ([`merge`]) checks that the shards' reports belong together and writes the report of the
 //! whole range.
+//!
+//! **The whole table.** `edf eval --task all` ([`table`]) evaluates every task's shipped
+//! checkpoint in sharded child processes, merges each task's shards, and writes the benchmark
+//! table beside the paper's numbers; rerunning it resumes.
 
 pub mod episode;
 pub mod mcap;
@@ -43,6 +47,7 @@ pub mod report;
 pub mod se3dif;
 pub mod shard;
 pub mod stats;
+pub mod table;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -95,8 +100,9 @@ pub const MAX_COLLISION_RADIUS_MM: f64 = 50.0;
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
     /// The benchmark task: mug-on-hanger, bowls-on-dishes or bottles-on-shelf [default: the
-    /// run's task].
-    #[arg(long)]
+    /// run's task]. On the command line `--task` is [`table::EvalCommand`]'s, which also takes
+    /// `all` (the whole benchmark table).
+    #[arg(skip)]
     pub task: Option<SimTask>,
     /// Scenario: default, unseen-instances, unseen-poses (the lying kind; also
     /// unseen-poses-lying), unseen-poses-pedestal, unseen-distractors, combined, a comma list
@@ -986,7 +992,6 @@ mod tests {
             ),
             (7, 0.0, before.t_min, before.t_min, before.dtau)
         );
-        assert!(Cli::try_parse_from(["edf", "--task", "kitchen"]).is_err());
         // `--shard I/N`: the error names the argument, the value and what was expected.
         let a = Cli::try_parse_from(["edf", "--shard", "1/3"]).unwrap().eval;
         assert_eq!(a.shard, Some(Shard::new(1, 3).unwrap()));

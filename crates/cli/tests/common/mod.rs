@@ -29,8 +29,16 @@ pub fn tiny_info() -> RunInfo {
 /// A [`tiny_info`] run of six untrained models (no step taken): enough for `edf eval` to load
 /// them.
 pub fn tiny_run(root: &Path) -> RunDir {
+    tiny_run_of(root, Task::MugOnHanger)
+}
+
+/// [`tiny_run`] of `task`.
+pub fn tiny_run_of(root: &Path, task: Task) -> RunDir {
     let run = RunDir::new(root);
-    let info = tiny_info();
+    let info = RunInfo {
+        task,
+        ..tiny_info()
+    };
     run.write_info(&info).unwrap();
     for id in ModelId::all() {
         let (m, t) = edf_cli::train::model_configs(&info, id, 0);
@@ -40,4 +48,33 @@ pub fn tiny_run(root: &Path) -> RunDir {
             .unwrap();
     }
     run
+}
+
+/// The keys of `report.json` (and `table.json`) that hold wall-clock times.
+pub const TIMING: [&str; 9] = [
+    "sampling_s",
+    "simulation_s",
+    "total_s",
+    "encode_s",
+    "sample_s",
+    "rank_s",
+    "sampling_s_mean",
+    "simulation_s_mean",
+    "total_s_mean",
+];
+
+/// `v` without its [`TIMING`] keys; returns how many it removed.
+pub fn untimed(v: &mut serde_json::Value) -> usize {
+    use serde_json::Value;
+    match v {
+        Value::Object(m) => {
+            let mut n = TIMING.iter().filter(|k| m.remove(**k).is_some()).count();
+            for x in m.values_mut() {
+                n += untimed(x);
+            }
+            n
+        }
+        Value::Array(a) => a.iter_mut().map(untimed).sum(),
+        _ => 0,
+    }
 }
