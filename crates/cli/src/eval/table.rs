@@ -38,6 +38,7 @@ use edf_sim::spec::{Scenario, Task as SimTask};
 use serde::{Deserialize, Serialize};
 
 use super::merge::{MergeArgs, merge as merge_shards};
+use super::policies::PolicyKind;
 use super::report::{REPORT_JSON, REPORT_MD, Report};
 use super::shard::Shard;
 use super::stats::ScenarioSummary;
@@ -373,9 +374,12 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
         push_out_mm.to_string(),
         "--record-every".into(),
         record_every.to_string(),
-        "--policy".into(),
-        policy.name().into(),
     ];
+    // `--policy` conflicts with `--scripted-pick` (which runs the trained policy's place), so
+    // the default policy is left implicit.
+    if *policy != PolicyKind::Trained {
+        v.extend(["--policy".to_owned(), policy.name().to_owned()]);
+    }
     for (flag, value) in [
         ("--langevin-steps", langevin_steps),
         ("--drop-lowest", drop_lowest),
@@ -820,7 +824,7 @@ mod tests {
         assert_eq!(c.eval.initial_height.to_bits(), a.initial_height.to_bits());
         // The oracle, with the defaults.
         let o = EvalArgs {
-            policy: super::super::policies::PolicyKind::Oracle,
+            policy: PolicyKind::Oracle,
             ..EvalArgs::defaults()
         };
         let argv = child_args(&o, SimTask::BottlesOnShelf, Shard::WHOLE, dir);
