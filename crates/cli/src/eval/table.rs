@@ -14,6 +14,10 @@
 //! intervals), the legacy z-drop total, the failure labels counted, the sampling time per
 //! episode and Diffusion-EDFs' total from the paper ([`PAPER_TOTAL`]).
 //!
+//! The scripted oracle (`--policy oracle`) is no exception: `edf eval` takes the cameras from
+//! the run's `run.json` and loads its models for every policy, so a task without a shipped
+//! checkpoint has no oracle row either.
+//!
 //! **Resuming.** Running the same command again continues: each piece is started again with
 //! `--resume`, so a finished shard keeps all its episodes (its child only rereads and rewrites
 //! its report) and an interrupted one runs only its missing episodes. The child's settings
