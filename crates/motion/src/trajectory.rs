@@ -362,7 +362,12 @@ impl Problem<'_> {
             }
             m
         });
-        Ok(Eval { r, jac, energy, penalty })
+        Ok(Eval {
+            r,
+            jac,
+            energy,
+            penalty,
+        })
     }
 
     fn cost(&self, e: &Eval) -> f64 {
