@@ -6,51 +6,12 @@
 //! `cargo run --release -p edf-motion --example plan_timing -- [REPEATS]` prints one line per
 //! scene and planner with the median planning time over REPEATS runs (default 5).
 
-use std::f64::consts::TAU;
-
-use edf_lie::{Se3, So3};
+use edf_lie::Se3;
+use edf_motion::synthetic::{plane, rim_energy, rim_grasp, single_grasp_energy, sphere, top_down};
 use edf_motion::{
-    Arm, GraspEnergy, PANDA_READY, Plan, PlanConfig, PointGrid, PoseSetEnergy, plan_decoupled,
-    plan_joint,
+    Arm, GraspEnergy, PANDA_READY, Plan, PlanConfig, PointGrid, plan_decoupled, plan_joint,
 };
-use nalgebra::{Matrix3, Vector3};
-
-fn top_down(p: Vector3<f64>, yaw: f64) -> Se3 {
-    let y = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
-    let z = Vector3::new(0.0, 0.0, -1.0);
-    let r = So3::try_from_matrix(&Matrix3::from_columns(&[y.cross(&z), y, z])).expect("rotation");
-    Se3::new(r, p)
-}
-
-fn plane(x: (f64, f64), y: (f64, f64), z: f64, step: f64) -> Vec<[f64; 3]> {
-    let mut out = Vec::new();
-    let nx = ((x.1 - x.0) / step).round() as usize;
-    let ny = ((y.1 - y.0) / step).round() as usize;
-    for i in 0..=nx {
-        for j in 0..=ny {
-            out.push([x.0 + i as f64 * step, y.0 + j as f64 * step, z]);
-        }
-    }
-    out
-}
-
-fn ring(centre: Vector3<f64>, radius: f64, n: usize) -> PoseSetEnergy {
-    let poses = (0..n)
-        .map(|k| {
-            let th = TAU * k as f64 / n as f64;
-            top_down(
-                centre + Vector3::new(radius * th.cos(), radius * th.sin(), 0.0),
-                th,
-            )
-        })
-        .collect();
-    PoseSetEnergy {
-        poses,
-        translation_scale: 0.02,
-        rotation_scale: 0.3,
-        temperature: 0.5,
-    }
-}
+use nalgebra::Vector3;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -92,12 +53,7 @@ fn main() -> edf_motion::Result<()> {
     // Bare table.
     let scene = PointGrid::new(&table, 0.05)?;
     let grasp = top_down(Vector3::new(0.5, 0.15, 0.08), 0.5);
-    let near = PoseSetEnergy {
-        poses: vec![grasp],
-        translation_scale: 0.02,
-        rotation_scale: 0.3,
-        temperature: 0.5,
-    };
+    let near = single_grasp_energy(grasp);
     let runs = |f: &dyn Fn() -> edf_motion::Result<Plan>| -> edf_motion::Result<Vec<Plan>> {
         (0..repeats.max(1)).map(|_| f()).collect()
     };
@@ -118,23 +74,9 @@ fn main() -> edf_motion::Result<()> {
     let grasp = top_down(Vector3::new(0.45, -0.3, 0.08), 0.0);
     let mut pts = table.clone();
     let c = Vector3::new(0.40, -0.12, 0.42);
-    for i in 0..400 {
-        let y = 1.0 - 2.0 * (i as f64 + 0.5) / 400.0;
-        let r = (1.0 - y * y).sqrt();
-        let phi = i as f64 * 2.399963229728653;
-        pts.push([
-            c.x + 0.05 * r * phi.cos(),
-            c.y + 0.05 * y,
-            c.z + 0.05 * r * phi.sin(),
-        ]);
-    }
+    pts.extend(sphere(c, 0.05, 400));
     let scene = PointGrid::new(&pts, 0.05)?;
-    let near = PoseSetEnergy {
-        poses: vec![grasp],
-        translation_scale: 0.02,
-        rotation_scale: 0.3,
-        temperature: 0.5,
-    };
+    let near = single_grasp_energy(grasp);
     report(
         "ball",
         "decoupled",
@@ -150,16 +92,11 @@ fn main() -> edf_motion::Result<()> {
 
     // The ring at the edge of reach.
     let centre = Vector3::new(0.72, 0.0, 0.1);
-    let energy = ring(centre, 0.15, 36);
+    let energy = rim_energy(centre, 0.15, 36);
     let scene = PointGrid::new(&table, 0.05)?;
     let candidates: Vec<Se3> = [0.15f64, -0.25, 0.35]
         .iter()
-        .map(|th| {
-            top_down(
-                centre + Vector3::new(0.15 * th.cos(), 0.15 * th.sin(), 0.0),
-                *th,
-            )
-        })
+        .map(|th| rim_grasp(centre, 0.15, *th))
         .collect();
     report(
         "ring",

@@ -17,6 +17,7 @@
 //!   [`PoseSetEnergy`].
 //! - [`trajectory`]: the Levenberg–Marquardt trajectory optimizer (faer's Cholesky for the
 //!   normal equations) with a fixed grasp pose or the energy as the goal.
+//! - [`synthetic`]: top-down grasps, planes, spheres and rim energies for tests and examples.
 //! - [`plan`]: the decoupled and joint planners, the feasibility assessment and the failure
 //!   labels `ik_infeasible`, `arm_collision`, `joint_limit`.
 //!
@@ -43,6 +44,7 @@ pub mod energy;
 mod error;
 pub mod ik;
 pub mod plan;
+pub mod synthetic;
 pub mod trajectory;
 
 pub use arm::{Arm, Capsule, Joint, Kinematics, PANDA_READY, PANDA_URDF, PANDA_URDF_PATH};

@@ -1,37 +1,13 @@
 //! The trajectory optimizer's derivatives, the energy trait's gradient, and the two planners.
 
 use edf_lie::{Se3, So3};
+use edf_motion::synthetic::{plane, rim_energy, rim_grasp, sphere, top_down};
 use edf_motion::trajectory::{Goal, Problem, TrajectoryConfig};
 use edf_motion::{
     Arm, GraspEnergy, PANDA_READY, PlanConfig, PlanFailure, PointGrid, PoseSetEnergy, assess,
     plan_decoupled, plan_joint,
 };
-use nalgebra::{Matrix3, Vector3};
-
-/// A top-down grasp at `p` with the fingers opening along `yaw`.
-fn top_down(p: Vector3<f64>, yaw: f64) -> Se3 {
-    // TCP z down, TCP y (the finger axis) along (cos yaw, sin yaw, 0).
-    let y = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
-    let z = Vector3::new(0.0, 0.0, -1.0);
-    let x = y.cross(&z);
-    let r = So3::try_from_matrix(&Matrix3::from_columns(&[x, y, z])).unwrap();
-    Se3::new(r, p)
-}
-
-/// Points of a horizontal square (the table top) at height `z`.
-fn plane(x: (f64, f64), y: (f64, f64), z: f64, step: f64) -> Vec<[f64; 3]> {
-    let mut out = Vec::new();
-    let mut a = x.0;
-    while a <= x.1 {
-        let mut b = y.0;
-        while b <= y.1 {
-            out.push([a, b, z]);
-            b += step;
-        }
-        a += step;
-    }
-    out
-}
+use nalgebra::Vector3;
 
 struct FiniteDifferenceOnly(PoseSetEnergy);
 
@@ -41,27 +17,9 @@ impl GraspEnergy for FiniteDifferenceOnly {
     }
 }
 
-fn ring_energy(centre: Vector3<f64>, radius: f64, n: usize) -> PoseSetEnergy {
-    let poses = (0..n)
-        .map(|k| {
-            let th = std::f64::consts::TAU * k as f64 / n as f64;
-            top_down(
-                centre + Vector3::new(radius * th.cos(), radius * th.sin(), 0.0),
-                th,
-            )
-        })
-        .collect();
-    PoseSetEnergy {
-        poses,
-        translation_scale: 0.02,
-        rotation_scale: 0.3,
-        temperature: 0.5,
-    }
-}
-
 #[test]
 fn default_energy_gradient_matches_the_closed_form() {
-    let e = ring_energy(Vector3::new(0.5, 0.0, 0.1), 0.1, 12);
+    let e = rim_energy(Vector3::new(0.5, 0.0, 0.1), 0.1, 12);
     let fd = FiniteDifferenceOnly(e.clone());
     for (k, g) in [
         top_down(Vector3::new(0.58, 0.03, 0.12), 0.4),
@@ -98,7 +56,7 @@ fn residual_jacobian_matches_finite_differences() {
         duration: 0.6,
         ..TrajectoryConfig::default()
     };
-    let energy = ring_energy(Vector3::new(0.5, 0.0, 0.1), 0.1, 12);
+    let energy = rim_energy(Vector3::new(0.5, 0.0, 0.1), 0.1, 12);
     let mut x = Vec::new();
     for t in 1..=cfg.waypoints {
         for (j, q) in PANDA_READY.iter().enumerate() {
@@ -181,17 +139,8 @@ fn the_optimizer_goes_around_an_obstacle() {
     let half = 0.4 * (tcp[n - 1] - tcp[0]).norm();
     let wrist = *tcp.iter().find(|p| (*p - tcp[0]).norm() >= half).unwrap();
     let mut pts = table.clone();
-    for i in 0..400 {
-        // A Fibonacci sphere of radius 6 cm and its centre.
-        let y = 1.0 - 2.0 * (i as f64 + 0.5) / 400.0;
-        let r = (1.0 - y * y).sqrt();
-        let phi = i as f64 * 2.399963229728653;
-        pts.push([
-            wrist.x + 0.05 * r * phi.cos(),
-            wrist.y + 0.05 * y,
-            wrist.z + 0.05 * r * phi.sin(),
-        ]);
-    }
+    // A 10 cm ball of points (and its centre).
+    pts.extend(sphere(wrist, 0.05, 400));
     pts.push([wrist.x, wrist.y, wrist.z]);
     let scene = PointGrid::new(&pts, 0.05).unwrap();
     let old = assess(&arm, &scene, &first, &cfg.trajectory, cfg.substeps);
@@ -222,16 +171,11 @@ fn joint_optimization_reaches_grasps_that_decoupled_planning_cannot() {
     // (what a sampler would return) all lie on the far side.
     let arm = Arm::panda();
     let centre = Vector3::new(0.72, 0.0, 0.1);
-    let energy = ring_energy(centre, 0.15, 36);
+    let energy = rim_energy(centre, 0.15, 36);
     let scene = PointGrid::new(&plane((0.1, 1.0), (-0.5, 0.5), 0.0, 0.03), 0.05).unwrap();
     let candidates: Vec<Se3> = [0.15f64, -0.25, 0.35]
         .iter()
-        .map(|th| {
-            top_down(
-                centre + Vector3::new(0.15 * th.cos(), 0.15 * th.sin(), 0.0),
-                *th,
-            )
-        })
+        .map(|th| rim_grasp(centre, 0.15, *th))
         .collect();
     let cfg = PlanConfig::default();
     let decoupled = plan_decoupled(&arm, &scene, &PANDA_READY, &candidates, &cfg).unwrap();
