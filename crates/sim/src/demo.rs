@@ -148,12 +148,14 @@ impl DemoGenError {
     pub fn from_eval(e: crate::eval::EvalError) -> Self {
         use crate::eval::{EvalError, PolicyError};
         match e {
-            EvalError::Policy(PolicyError::NoPose(b) | PolicyError::Failed(b)) => {
-                match b.downcast::<DemoGenError>() {
-                    Ok(d) => *d,
-                    Err(b) => Self::Eval(Box::new(EvalError::Policy(PolicyError::Failed(b)))),
-                }
-            }
+            EvalError::Policy(
+                PolicyError::NoPose(b)
+                | PolicyError::Failed(b)
+                | PolicyError::Arm { source: b, .. },
+            ) => match b.downcast::<DemoGenError>() {
+                Ok(d) => *d,
+                Err(b) => Self::Eval(Box::new(EvalError::Policy(PolicyError::Failed(b)))),
+            },
             e => Self::Eval(Box::new(e)),
         }
     }

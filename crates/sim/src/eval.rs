@@ -56,7 +56,8 @@ pub use episode::{
     zdrop,
 };
 pub use outcome::{
-    EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome, ZDropOutcome,
+    ArmFailure, EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,
+    ZDropOutcome,
 };
 pub use policy::{Decision, Policy, PolicyError};
 pub use world::{EvalParams, Frame, SUPPORT_FRICTION, Trace};

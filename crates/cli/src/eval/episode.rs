@@ -67,6 +67,9 @@ pub struct StageRecord {
     pub sample_s: f64,
     /// Critic ranking time (s).
     pub rank_s: f64,
+    /// The arm's plan (arm mode only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm: Option<super::arm::ArmRecord>,
 }
 
 impl StageRecord {
@@ -91,6 +94,7 @@ impl StageRecord {
             encode_s: s.encode_time.as_secs_f64(),
             sample_s: s.sample_time.as_secs_f64(),
             rank_s: s.rank_time.as_secs_f64(),
+            arm: s.arm.clone(),
         }
     }
 }

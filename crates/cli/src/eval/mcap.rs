@@ -279,6 +279,7 @@ mod tests {
             encode_time: Duration::ZERO,
             sample_time: Duration::ZERO,
             rank_time: Duration::ZERO,
+            arm: None,
         }
     }
 

@@ -37,6 +37,7 @@
 //! checkpoint in sharded child processes, merges each task's shards, and writes the benchmark
 //! table beside the paper's numbers; rerunning it resumes.
 
+pub mod arm;
 pub mod episode;
 pub mod mcap;
 pub mod merge;
@@ -181,6 +182,16 @@ pub struct EvalArgs {
     /// alone; the report marks the pick poses `scripted`).
     #[arg(long)]
     pub scripted_pick: bool,
+    /// Arm mode: plan each pick for a Franka Panda beside the table and execute only a grasp
+    /// the arm reaches without collision: `decoupled` (the best kept sample with a feasible
+    /// trajectory) or `joint` (grasp and trajectory optimized together with the critic's energy
+    /// as a cost; docs/MOTION.md). The floating gripper executes the planned grasp; the arm's
+    /// motion is not simulated. Trained EDF policy only.
+    #[arg(long, value_enum)]
+    pub arm: Option<arm::ArmPlanner>,
+    /// The arm's base on the table top, `X,Y,YAW` (metres, metres, degrees).
+    #[arg(long, value_name = "X,Y,YAW", value_parser = arm::parse_base, default_value = "-0.6,0,0")]
+    pub arm_base: [f64; 3],
     /// The policy to evaluate: `trained` (the models of --run, EDF or SE(3)-DiF as the run
     /// records), `se3dif` (the same for an SE(3)-DiF run, refused for an EDF one) or `oracle`
     /// (the scripted oracle, which reads the scene's ground truth; --run still gives the task
@@ -231,6 +242,8 @@ impl EvalArgs {
             record_every: 10,
             scripted_pick: false,
             policy: PolicyKind::Trained,
+            arm: None,
+            arm_base: [-0.6, 0.0, 0.0],
             resume: false,
             force: false,
             no_mcap: false,
@@ -754,9 +767,33 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
             args.policy.name().into()
         },
         segmentation: if se3dif { info.segmentation } else { None },
+        arm: args.arm.map(|p| {
+            format!(
+                "{} base {},{},{}",
+                p.name(),
+                args.arm_base[0],
+                args.arm_base[1],
+                args.arm_base[2]
+            )
+        }),
         camera: info.camera,
         hardware: report::hardware(),
     };
+    if args.arm.is_some() && (se3dif || args.policy != PolicyKind::Trained || args.scripted_pick) {
+        bail!(
+            "--arm plans the trained EDF policy's picks; it cannot run with --policy {} {}",
+            settings.policy,
+            if args.scripted_pick {
+                "and --scripted-pick"
+            } else {
+                ""
+            }
+        );
+    }
+    let arm_model = args
+        .arm
+        .map(|_| edf_motion::Arm::panda().with_base(arm::base_pose(args.arm_base)));
+    let arm_config = edf_motion::PlanConfig::default();
     let report_dir = out;
     let held = settings.episodes_held();
     eprintln!(
@@ -859,11 +896,19 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
             let mut episode_policy: Box<dyn edf_sim::eval::Policy<Record = Decided>> =
                 match (args.policy, &policy, &dif) {
                     (PolicyKind::Oracle, _, _) => Box::new(Oracle::for_episode(&spec)),
-                    (_, Some(policy), _) => ScriptedPick::boxed_if(
-                        args.scripted_pick,
-                        &spec,
-                        Trained { policy, rng: rng() },
-                    ),
+                    (_, Some(policy), _) => match (&arm_model, args.arm) {
+                        (Some(arm), Some(planner)) => Box::new(arm::ArmPlanned {
+                            inner: Trained { policy, rng: rng() },
+                            arm,
+                            planner,
+                            config: &arm_config,
+                        }),
+                        _ => ScriptedPick::boxed_if(
+                            args.scripted_pick,
+                            &spec,
+                            Trained { policy, rng: rng() },
+                        ),
+                    },
                     (_, None, Some(models)) => ScriptedPick::boxed_if(
                         args.scripted_pick,
                         &spec,

@@ -86,6 +86,8 @@ pub struct StageSample {
     pub sample_time: Duration,
     /// Critic ranking time.
     pub rank_time: Duration,
+    /// The arm's plan of an arm-mode pick (`edf eval --arm`).
+    pub arm: Option<super::arm::ArmRecord>,
 }
 
 impl StageSample {
@@ -102,6 +104,7 @@ impl StageSample {
             encode_time: Duration::ZERO,
             sample_time: Duration::ZERO,
             rank_time: Duration::ZERO,
+            arm: None,
         }
     }
 
@@ -219,6 +222,7 @@ impl Policy<'_> {
             encode_time,
             sample_time,
             rank_time,
+            arm: None,
         })
     }
 }

@@ -104,6 +104,9 @@ pub struct EvalSettings {
     /// other policies).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub segmentation: Option<bool>,
+    /// Arm mode (`--arm`): the planner and the base `X,Y,YAW` (absent without an arm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm: Option<String>,
     /// Camera resolution of the observations (the run's).
     pub camera: [usize; 2],
     /// The machine: CPU model and logical cores (Linux `/proc/cpuinfo`; `unknown` elsewhere).
@@ -426,6 +429,7 @@ mod tests {
             scripted_pick: false,
             policy: "trained".into(),
             segmentation: None,
+            arm: None,
             camera: [320, 240],
             hardware: "test machine".into(),
         }

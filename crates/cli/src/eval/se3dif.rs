@@ -160,6 +160,7 @@ impl Se3DifModels {
                 encode_time,
                 sample_time,
                 rank_time: Duration::ZERO,
+                arm: None,
             },
             observe_time,
         ))

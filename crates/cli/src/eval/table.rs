@@ -342,6 +342,8 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
         record_every,
         scripted_pick,
         policy,
+        arm,
+        arm_base,
         resume: _,
         force: _,
         no_mcap,
@@ -383,6 +385,14 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
     // the default policy is left implicit.
     if *policy != PolicyKind::Trained {
         v.extend(["--policy".to_owned(), policy.name().to_owned()]);
+    }
+    if let Some(planner) = arm {
+        v.extend([
+            "--arm".to_owned(),
+            planner.name().to_owned(),
+            "--arm-base".to_owned(),
+            format!("{},{},{}", arm_base[0], arm_base[1], arm_base[2]),
+        ]);
     }
     for (flag, value) in [
         ("--langevin-steps", langevin_steps),

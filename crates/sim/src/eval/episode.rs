@@ -3,7 +3,8 @@
 use super::EvalError;
 use super::checks;
 use super::outcome::{
-    EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome, ZDropOutcome,
+    ArmFailure, EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,
+    ZDropOutcome,
 };
 use super::policy::{Given, Policy, PolicyError};
 use super::world::{
@@ -122,6 +123,9 @@ pub struct EpisodeRun<R> {
     /// The policy had no pose for the step after the last one run
     /// ([`PolicyError::NoPose`]).
     pub no_pose: bool,
+    /// An arm-mode policy had no trajectory for the step after the last one run
+    /// ([`PolicyError::Arm`]).
+    pub arm_failure: Option<ArmFailure>,
     /// The steps that ran (a failed step ends the episode).
     pub steps: Vec<StepRun<R>>,
 }
@@ -134,6 +138,7 @@ impl<R> EpisodeRun<R> {
             steps: self.steps.iter().map(|s| s.outcome.clone()).collect(),
             n_steps: self.n_steps,
             oracle_infeasible: self.no_pose,
+            arm_failure: self.arm_failure,
         }
     }
 }
@@ -492,10 +497,15 @@ impl Evaluator {
         let shapes = SceneShapes::new(&scene)?;
         let mut steps = Vec::new();
         let mut no_pose = false;
+        let mut arm_failure = None;
         for k in 0..spec.steps.len() {
             let run = match self.run_step_with(observer, spec, &scene, &shapes, k, policy, opts) {
                 Err(EvalError::Policy(PolicyError::NoPose(_))) => {
                     no_pose = true;
+                    break;
+                }
+                Err(EvalError::Policy(PolicyError::Arm { failure, .. })) => {
+                    arm_failure = Some(failure);
                     break;
                 }
                 r => r?,
@@ -517,6 +527,7 @@ impl Evaluator {
             index: spec.id.index,
             n_steps: spec.steps.len(),
             no_pose,
+            arm_failure,
             steps,
         })
     }

@@ -189,6 +189,32 @@ pub struct EpisodeOutcome {
     /// The scripted oracle found no interference-free pose for a step (labelled
     /// `oracle_no_pose`; an oracle failure, not an evaluator one).
     pub oracle_infeasible: bool,
+    /// An arm-mode policy found no trajectory for a step's pick (absent without an arm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_failure: Option<ArmFailure>,
+}
+
+/// Why an arm-mode policy could not execute a pose: the arm's failure labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmFailure {
+    /// No candidate pose (or its pre-grasp) has an IK solution within the joint limits.
+    IkInfeasible,
+    /// Every trajectory found comes closer to the scene than allowed.
+    ArmCollision,
+    /// Every trajectory found leaves the joint position or velocity limits.
+    JointLimit,
+}
+
+impl ArmFailure {
+    /// The failure label of the report.
+    pub fn label(self) -> &'static str {
+        match self {
+            ArmFailure::IkInfeasible => "ik_infeasible",
+            ArmFailure::ArmCollision => "arm_collision",
+            ArmFailure::JointLimit => "joint_limit",
+        }
+    }
 }
 
 impl EpisodeOutcome {
@@ -213,8 +239,13 @@ impl EpisodeOutcome {
 
     /// The first failure label, if any.
     pub fn failure_label(&self) -> Option<&'static str> {
-        if self.oracle_infeasible && self.steps.iter().all(StepOutcome::success) {
-            return Some("oracle_no_pose");
+        if self.steps.iter().all(StepOutcome::success) {
+            if let Some(f) = self.arm_failure {
+                return Some(f.label());
+            }
+            if self.oracle_infeasible {
+                return Some("oracle_no_pose");
+            }
         }
         self.steps.iter().find_map(StepOutcome::failure_label)
     }

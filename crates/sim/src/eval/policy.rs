@@ -5,6 +5,7 @@
 //!
 //! [`Evaluator::run_step`]: super::Evaluator::run_step
 
+use crate::eval::outcome::ArmFailure;
 use crate::observe::Observation;
 use nalgebra::Isometry3;
 use thiserror::Error;
@@ -20,6 +21,15 @@ pub enum PolicyError {
     /// The policy failed (a model, a sampler, a render): the episode is not judged.
     #[error(transparent)]
     Failed(Box<dyn std::error::Error + Send + Sync>),
+    /// An arm-mode policy found no trajectory to any pose it would execute. An outcome: the
+    /// episode ends there and is labelled with the [`ArmFailure`]'s label.
+    #[error("{}: {source}", failure.label())]
+    Arm {
+        /// Why the arm cannot execute the pose.
+        failure: ArmFailure,
+        /// The planner's account.
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 impl PolicyError {

@@ -1,0 +1,246 @@
+//! Arm mode of `edf eval` (`--arm decoupled|joint`): the pick is planned for a Franka Panda
+//! (`edf-motion`) standing beside the table, and only a pose the arm reaches without collision
+//! is executed.
+//!
+//! Per pick: the trained policy samples and ranks its candidates as usual; then
+//! - `decoupled` plans to the kept candidates in critic order and executes the first one with a
+//!   feasible trajectory (`edf_motion::plan_decoupled`);
+//! - `joint` optimizes grasp and trajectory together from the first kept candidates, the critic's
+//!   energy on the observed scene one cost term (`edf_motion::plan_joint`; the critic's
+//!   gradient by central differences, [`CriticEnergy`]).
+//!
+//! Collisions are checked against the observed scene cloud, the arm's start is Franka's ready
+//! configuration. When no trajectory passes, the episode ends with the planner's label
+//! (`ik_infeasible`, `arm_collision`, `joint_limit`). What is executed is still the floating
+//! gripper at the planned grasp: the arm's own motion is not simulated (docs/MOTION.md). The
+//! place is the trained policy's, unchanged.
+
+use std::cell::RefCell;
+use std::time::Instant;
+
+use edf_lie::{Se3, So3};
+use edf_motion::{Arm, GraspEnergy, PANDA_READY, PlanConfig, PlanFailure, PointGrid};
+use edf_sampler::EnergyField;
+use edf_sim::eval::{ArmFailure, Decision, Policy as SimPolicy, PolicyError};
+use edf_sim::observe::Observation;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::policies::{Decided, Trained};
+use super::policy::encode;
+
+/// Which planner the arm mode runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ArmPlanner {
+    /// Sample grasps, then plan to the best reachable one.
+    Decoupled,
+    /// Optimize the grasp and the trajectory together with the critic's energy as a cost.
+    Joint,
+}
+
+impl ArmPlanner {
+    /// The name on the command line and in the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmPlanner::Decoupled => "decoupled",
+            ArmPlanner::Joint => "joint",
+        }
+    }
+}
+
+/// Parses `--arm-base X,Y,YAW` (metres, metres, degrees).
+///
+/// # Errors
+/// When it is not three finite numbers.
+pub fn parse_base(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("expected X,Y,YAW (metres, metres, degrees): {e}"))?;
+    match v.as_slice() {
+        [x, y, yaw] if v.iter().all(|a| a.is_finite()) => Ok([*x, *y, *yaw]),
+        _ => Err(format!("expected three finite numbers X,Y,YAW, got {s:?}")),
+    }
+}
+
+/// The arm's base pose from `[x, y, yaw°]`.
+pub fn base_pose(b: [f64; 3]) -> Se3 {
+    Se3::new(
+        So3::exp(&Vector3::new(0.0, 0.0, b[2].to_radians())),
+        Vector3::new(b[0], b[1], 0.0),
+    )
+}
+
+/// What the report keeps of an arm-mode pick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmRecord {
+    /// `decoupled` or `joint`.
+    pub planner: String,
+    /// The kept candidate the executed plan started from (position in `kept`).
+    pub candidate: usize,
+    /// Planning time (s).
+    pub plan_s: f64,
+    /// Trajectory optimizations run.
+    pub optimizations: usize,
+    /// The TCP's path length (m).
+    pub tcp_path_m: f64,
+    /// The joint-space path length (rad).
+    pub joint_path_rad: f64,
+    /// The smallest clearance from the observed scene (m).
+    pub min_clearance_m: f64,
+    /// The critic's energy at the executed grasp.
+    pub energy: f64,
+    /// The joint waypoints `q_0 … q_T` (rad).
+    pub waypoints: Vec<Vec<f64>>,
+}
+
+/// The pick critic on one observation, as a [`GraspEnergy`] (its gradient by the trait's
+/// central differences).
+pub struct CriticEnergy<'a> {
+    field: RefCell<edf_model::ModelEnergyField<'a>>,
+}
+
+impl GraspEnergy for CriticEnergy<'_> {
+    fn energies(&self, poses: &[Se3]) -> edf_motion::Result<Vec<f64>> {
+        let mut out = vec![0.0; poses.len()];
+        self.field
+            .borrow_mut()
+            .energy(poses, &mut out)
+            .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))?;
+        Ok(out)
+    }
+}
+
+/// The trained policy with its pick planned for an arm.
+pub struct ArmPlanned<'p, 'a> {
+    /// The trained policy (its place is used unchanged).
+    pub inner: Trained<'p, 'a>,
+    /// The arm, its base placed.
+    pub arm: &'p Arm,
+    /// Which planner.
+    pub planner: ArmPlanner,
+    /// The planners' settings.
+    pub config: &'p PlanConfig,
+}
+
+fn label(f: PlanFailure) -> ArmFailure {
+    match f {
+        PlanFailure::IkInfeasible => ArmFailure::IkInfeasible,
+        PlanFailure::ArmCollision => ArmFailure::ArmCollision,
+        PlanFailure::JointLimit => ArmFailure::JointLimit,
+    }
+}
+
+impl SimPolicy for ArmPlanned<'_, '_> {
+    type Record = Decided;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        let mut d = self.inner.pick(obs)?;
+        let sample = &mut d.record.sample;
+        let scene = obs.scene_cloud().map_err(PolicyError::failed)?;
+        let grasp = obs.grasp_cloud().map_err(PolicyError::failed)?;
+        let pts: Vec<[f64; 3]> = scene
+            .points()
+            .iter()
+            .map(|p| [f64::from(p.x), f64::from(p.y), f64::from(p.z)])
+            .collect();
+        let grid = PointGrid::new(&pts, 0.05).map_err(PolicyError::failed)?;
+        let candidates: Vec<Se3> = sample.kept.iter().map(|k| k.pose).collect();
+        let models = &self.inner.policy.pick;
+        // The critic's encodings draw from a copy of the episode's stream, so the place stage
+        // sees the same stream as without the arm.
+        let mut rng = self.inner.rng.clone();
+        let (es, eg) =
+            encode(models.critic, scene, grasp, "pick", &mut rng).map_err(PolicyError::failed)?;
+        let energy = CriticEnergy {
+            field: RefCell::new(models.critic.energy_field(es, eg, models.critic_t)),
+        };
+        let t = Instant::now();
+        let plan = match self.planner {
+            ArmPlanner::Decoupled => {
+                edf_motion::plan_decoupled(self.arm, &grid, &PANDA_READY, &candidates, self.config)
+            }
+            ArmPlanner::Joint => edf_motion::plan_joint(
+                self.arm,
+                &grid,
+                &PANDA_READY,
+                &candidates,
+                &energy,
+                self.config,
+            ),
+        }
+        .map_err(PolicyError::failed)?;
+        let plan_s = t.elapsed().as_secs_f64();
+        let (traj, a) = match plan.outcome {
+            Ok(ok) => ok,
+            Err(f) => {
+                return Err(PolicyError::Arm {
+                    failure: label(f),
+                    source: format!(
+                        "{} planning found no trajectory to any of {} candidates in {plan_s:.1} s",
+                        self.planner.name(),
+                        candidates.len()
+                    )
+                    .into(),
+                });
+            }
+        };
+        let e = energy
+            .energies(&[traj.grasp])
+            .map_err(PolicyError::failed)?[0];
+        let candidate = plan.candidate.unwrap_or(0);
+        sample.chosen = candidate;
+        sample.best = traj.grasp.to_isometry();
+        sample.arm = Some(ArmRecord {
+            planner: self.planner.name().to_owned(),
+            candidate,
+            plan_s,
+            optimizations: plan.optimizations,
+            tcp_path_m: a.tcp_path_length,
+            joint_path_rad: a.joint_path_length,
+            min_clearance_m: a.min_clearance,
+            energy: e,
+            waypoints: traj.waypoints,
+        });
+        d.tcp = sample.best;
+        Ok(d)
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        self.inner.place(obs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_base_parses_and_the_defaults_agree() {
+        assert_eq!(
+            parse_base("-0.6,0,0").unwrap(),
+            super::super::EvalArgs::defaults().arm_base
+        );
+        assert_eq!(parse_base(" 0.1, -0.2 ,90").unwrap(), [0.1, -0.2, 90.0]);
+        for bad in ["1,2", "1,2,3,4", "a,b,c", "1,nan,0", ""] {
+            let e = parse_base(bad).unwrap_err();
+            assert!(e.contains("X,Y,YAW"), "{bad}: {e}");
+        }
+        let b = base_pose([0.5, 0.1, 90.0]);
+        assert!((b.rotation().rotate(&Vector3::x()) - Vector3::y()).norm() < 1e-12);
+        assert_eq!(*b.translation(), Vector3::new(0.5, 0.1, 0.0));
+    }
+
+    #[test]
+    fn planner_failures_map_to_the_report_labels() {
+        for (f, l) in [
+            (PlanFailure::IkInfeasible, "ik_infeasible"),
+            (PlanFailure::ArmCollision, "arm_collision"),
+            (PlanFailure::JointLimit, "joint_limit"),
+        ] {
+            assert_eq!(label(f).label(), l);
+            assert_eq!(f.label(), l);
+        }
+    }
+}
