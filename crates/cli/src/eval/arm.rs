@@ -79,7 +79,8 @@ pub struct ArmRecord {
     pub planner: String,
     /// The kept candidate the executed plan started from (position in `kept`).
     pub candidate: usize,
-    /// Planning time (s).
+    /// Planning time (s): the planner, and for `joint` the critic's encoding of the observation
+    /// it optimizes on.
     pub plan_s: f64,
     /// Trajectory optimizations run.
     pub optimizations: usize,
@@ -89,7 +90,8 @@ pub struct ArmRecord {
     pub joint_path_rad: f64,
     /// The smallest clearance from the observed scene (m).
     pub min_clearance_m: f64,
-    /// The critic's energy at the executed grasp.
+    /// The critic's energy at the executed grasp (`joint`: on the planner's encoding;
+    /// `decoupled`: the ranking's energy of the candidate planned to).
     pub energy: f64,
     /// The joint waypoints `q_0 … q_T` (rad).
     pub waypoints: Vec<Vec<f64>>,
@@ -148,29 +150,33 @@ impl SimPolicy for ArmPlanned<'_, '_> {
         let grid = PointGrid::new(&pts, 0.05).map_err(PolicyError::failed)?;
         let candidates: Vec<Se3> = sample.kept.iter().map(|k| k.pose).collect();
         let models = &self.inner.policy.pick;
-        // The critic's encodings draw from a copy of the episode's stream, so the place stage
-        // sees the same stream as without the arm.
-        let mut rng = self.inner.rng.clone();
-        let (es, eg) =
-            encode(models.critic, scene, grasp, "pick", &mut rng).map_err(PolicyError::failed)?;
-        let energy = CriticEnergy {
-            field: RefCell::new(models.critic.energy_field(es, eg, models.critic_t)),
-        };
         let t = Instant::now();
-        let plan = match self.planner {
-            ArmPlanner::Decoupled => {
-                edf_motion::plan_decoupled(self.arm, &grid, &PANDA_READY, &candidates, self.config)
-            }
-            ArmPlanner::Joint => edf_motion::plan_joint(
-                self.arm,
-                &grid,
-                &PANDA_READY,
-                &candidates,
-                &energy,
-                self.config,
+        let (plan, energy) = match self.planner {
+            ArmPlanner::Decoupled => (
+                edf_motion::plan_decoupled(self.arm, &grid, &PANDA_READY, &candidates, self.config),
+                None,
             ),
-        }
-        .map_err(PolicyError::failed)?;
+            ArmPlanner::Joint => {
+                // The critic's encodings draw from a copy of the episode's stream, so the place
+                // stage sees the same stream as without the arm.
+                let mut rng = self.inner.rng.clone();
+                let (es, eg) = encode(models.critic, scene, grasp, "pick", &mut rng)
+                    .map_err(PolicyError::failed)?;
+                let energy = CriticEnergy {
+                    field: RefCell::new(models.critic.energy_field(es, eg, models.critic_t)),
+                };
+                let plan = edf_motion::plan_joint(
+                    self.arm,
+                    &grid,
+                    &PANDA_READY,
+                    &candidates,
+                    &energy,
+                    self.config,
+                );
+                (plan, Some(energy))
+            }
+        };
+        let plan = plan.map_err(PolicyError::failed)?;
         let plan_s = t.elapsed().as_secs_f64();
         let (traj, a) = match plan.outcome {
             Ok(ok) => ok,
@@ -186,10 +192,15 @@ impl SimPolicy for ArmPlanned<'_, '_> {
                 });
             }
         };
-        let e = energy
-            .energies(&[traj.grasp])
-            .map_err(PolicyError::failed)?[0];
         let candidate = plan.candidate.unwrap_or(0);
+        // The joint planner's grasp is scored by the critic on its own encoding; the decoupled
+        // planner executes a kept sample (within the planner's tolerance), scored by the ranking.
+        let e = match &energy {
+            Some(energy) => energy
+                .energies(&[traj.grasp])
+                .map_err(PolicyError::failed)?[0],
+            None => sample.kept[candidate].energy,
+        };
         sample.chosen = candidate;
         sample.best = traj.grasp.to_isometry();
         sample.arm = Some(ArmRecord {

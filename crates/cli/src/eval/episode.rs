@@ -231,7 +231,13 @@ pub fn run_episode(
         let obj = ts.object;
         let pick = &step.pick.record;
         sampling += pick.sample.total_time();
-        policy_time += pick.sample.total_time() + pick.observe_time;
+        // Arm mode plans inside the policy's pick: its time is the policy's, not the physics'.
+        let plan = pick
+            .sample
+            .arm
+            .as_ref()
+            .map_or(Duration::ZERO, |a| Duration::from_secs_f64(a.plan_s));
+        policy_time += pick.sample.total_time() + pick.observe_time + plan;
         if let Some(p) = &step.place {
             sampling += p.record.sample.total_time();
             policy_time += p.record.sample.total_time() + p.record.observe_time;

@@ -1,0 +1,125 @@
+//! `edf eval --arm`: the pick planned for the Panda on a tiny untrained run (one episode, three
+//! samples, two Langevin steps per schedule piece): the labels of what the arm cannot reach, the
+//! plan in the report, the refusals.
+
+use std::path::Path;
+
+mod common;
+use common::tiny_run;
+
+use edf_cli::eval::arm::ArmPlanner;
+use edf_cli::eval::report::{REPORT_JSON, Report};
+use edf_cli::eval::{EvalArgs, run};
+
+fn quick(run: &Path, out: &Path, planner: ArmPlanner, base: [f64; 3]) -> EvalArgs {
+    EvalArgs {
+        run: Some(run.to_owned()),
+        out: Some(out.to_owned()),
+        episodes: 1,
+        langevin_steps: Some(2),
+        pick_samples: 3,
+        place_samples: 3,
+        drop_lowest: Some(1),
+        drop_highest: Some(1),
+        record_every: 2,
+        quiet: true,
+        no_mcap: true,
+        no_png: true,
+        arm: Some(planner),
+        arm_base: base,
+        ..EvalArgs::defaults()
+    }
+}
+
+fn report(out: &Path) -> Report {
+    serde_json::from_slice(&std::fs::read(out.join(REPORT_JSON)).unwrap()).unwrap()
+}
+
+#[test]
+fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("run");
+    tiny_run(&run_dir);
+
+    // Ten metres away nothing is reachable: the decoupled planner has no IK solution.
+    let far = tmp.path().join("far");
+    run(&quick(
+        &run_dir,
+        &far,
+        ArmPlanner::Decoupled,
+        [10.0, 0.0, 0.0],
+    ))
+    .unwrap();
+    let r = report(&far);
+    assert_eq!(r.settings.arm.as_deref(), Some("decoupled base 10,0,0"));
+    let ep = &r.episodes[0][0];
+    assert_eq!(ep.result.failure.as_deref(), Some("ik_infeasible"));
+    assert!(!ep.result.pick_success && ep.steps.is_empty());
+
+    // Beside the table, each planner either executes a planned grasp (recorded with its
+    // trajectory, starting at the ready pose) or names why not.
+    for planner in [ArmPlanner::Decoupled, ArmPlanner::Joint] {
+        let out = tmp.path().join(planner.name());
+        run(&quick(&run_dir, &out, planner, [-0.6, 0.0, 0.0])).unwrap();
+        let r = report(&out);
+        let ep = &r.episodes[0][0];
+        match ep.steps.first() {
+            Some(step) => {
+                let arm = step
+                    .pick
+                    .arm
+                    .as_ref()
+                    .expect("an arm-mode pick records its plan");
+                assert_eq!(arm.planner, planner.name());
+                assert_eq!(
+                    arm.waypoints.first().unwrap().as_slice(),
+                    edf_motion::PANDA_READY
+                );
+                assert!(arm.min_clearance_m >= 0.0 && arm.energy.is_finite());
+                let arm_panda = edf_motion::Arm::panda()
+                    .with_base(edf_cli::eval::arm::base_pose([-0.6, 0.0, 0.0]));
+                let tcp = arm_panda.tcp(arm.waypoints.last().unwrap()).to_vec7();
+                let chosen = step.pick.chosen;
+                let d: f64 = (4..7)
+                    .map(|i| (tcp[i] - chosen[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(
+                    d < 1e-6,
+                    "the executed pose is the trajectory's end ({d} m apart)"
+                );
+            }
+            None => {
+                let f = ep.result.failure.as_deref().unwrap();
+                assert!(
+                    ["ik_infeasible", "arm_collision", "joint_limit"].contains(&f),
+                    "{f}"
+                );
+            }
+        }
+    }
+
+    // The arm plans the trained EDF policy only.
+    let e = run(&EvalArgs {
+        policy: edf_cli::eval::policies::PolicyKind::Oracle,
+        ..quick(
+            &run_dir,
+            &tmp.path().join("oracle"),
+            ArmPlanner::Joint,
+            [-0.6, 0.0, 0.0],
+        )
+    })
+    .unwrap_err();
+    assert!(format!("{e:#}").contains("--arm"), "{e:#}");
+    let e = run(&EvalArgs {
+        scripted_pick: true,
+        ..quick(
+            &run_dir,
+            &tmp.path().join("scripted"),
+            ArmPlanner::Joint,
+            [-0.6, 0.0, 0.0],
+        )
+    })
+    .unwrap_err();
+    assert!(format!("{e:#}").contains("--scripted-pick"), "{e:#}");
+}
