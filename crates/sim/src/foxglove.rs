@@ -24,7 +24,7 @@ use crate::gripper::Gripper;
 use crate::scene::{Scene, SceneObject};
 use crate::spec::BodyKind;
 use edf_data::foxglove::scene::{Color, Entity, Primitive};
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
 /// Topic of the visual layer (`foxglove.SceneUpdate`).
 pub const SCENE_TOPIC: &str = "/scene";
@@ -83,7 +83,7 @@ pub fn part_primitives(part: &Part, color: Color) -> Result<Vec<(Primitive, Colo
             size: Vector3::new(2.0 * radius, 2.0 * radius, 2.0 * half_height),
         }],
         Shape::Capsule { a, b, radius } => {
-            let ball = |c: &nalgebra::Point3<f64>| Primitive::Sphere {
+            let ball = |c: &Point3<f64>| Primitive::Sphere {
                 pose: at * Translation3::from(c.coords),
                 size: Vector3::repeat(2.0 * radius),
             };
@@ -230,6 +230,35 @@ pub fn gripper_entities(g: &Gripper, layer: Layer) -> Result<Vec<Entity>, Conver
     Ok(out)
 }
 
+/// A capsule as `(a, b, radius)`: the segment's ends and the radius.
+pub type CapsuleSegment = (Point3<f64>, Point3<f64>, f64);
+
+/// The entities of an arm drawn as capsules (arm-mode episode logs): one entity per link frame
+/// `name`, frame-locked to it, its capsules `(a, b, radius)` in that frame, in the collision
+/// colour.
+///
+/// # Errors
+/// [`ConvertError`] for a degenerate capsule.
+pub fn capsule_entities(
+    links: &[(String, Vec<CapsuleSegment>)],
+) -> Result<Vec<Entity>, ConvertError> {
+    let mut out = Vec::new();
+    for (name, caps) in links {
+        let parts = caps.iter().map(|&(a, b, radius)| {
+            (
+                Part::at_origin(Shape::Capsule { a, b, radius }),
+                collision_color(),
+            )
+        });
+        out.extend(entity(
+            name,
+            parts,
+            vec![("role".to_owned(), "arm".to_owned())],
+        )?);
+    }
+    Ok(out)
+}
+
 /// Every body's entity on `layer`: the scene's objects in scene order (those with something
 /// to draw), then the gripper's links.
 ///
@@ -275,7 +304,7 @@ pub fn scene_updates(
 mod tests {
     use super::*;
     use crate::spec::{EpisodeId, EpisodeSpec, ObjectKind, Scenario, Split, Task};
-    use nalgebra::{Point3, UnitQuaternion};
+    use nalgebra::UnitQuaternion;
 
     fn color() -> Color {
         Color::rgb([0.1, 0.2, 0.3])

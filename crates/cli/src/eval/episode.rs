@@ -39,6 +39,8 @@ pub struct EpisodeContext<'a> {
     pub mcap: bool,
     /// Size of each of the two panels of a PNG render.
     pub png_size: (usize, usize),
+    /// The arm of arm mode (`edf eval --arm`), drawn in the MCAP logs.
+    pub arm: Option<&'a edf_motion::Arm>,
 }
 
 /// One stage's samples as the report keeps them.
@@ -321,6 +323,7 @@ pub fn run_episode(
             &dir.join(format!("episode_{ep:04}.mcap")),
             &scene,
             gripper,
+            ctx.arm,
             &logs,
         )?;
     }

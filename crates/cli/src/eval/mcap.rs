@@ -18,6 +18,9 @@
 //! | `/tf` | `foxglove.FrameTransform`: `world → pick_tcp / place_tcp` (chosen poses), then every object and `palm`, `left_finger`, `right_finger` over the physics replay | from `T_k + 1 s` |
 //! | `/phase` | JSON `{phase}` | at each phase change of the replay |
 //! | `/scene`, `/scene/collision` | `foxglove.SceneUpdate`: every body's render (resp. collision) geometry, one frame-locked entity per object and gripper link in its `/tf` frame ([`edf_sim::foxglove`]) | once, at 0 |
+//! | `/arm` | `foxglove.SceneUpdate`: the arm's capsules, one entity per link frame `panda_link0 … panda_link7` (arm mode only) | once, at 0 |
+//! | `/arm/joint_states` | JSON `{name, position}` (rad) at each waypoint of the planned trajectory (arm mode only) | spread over `[T_k + 2 s, T_k + 2 s + ARM_SPAN)`, before the physics replay |
+//! | `/tf` | `foxglove.FrameTransform`: `world → panda_link0 … panda_link7` at each waypoint (arm mode only) | as the joint states |
 
 use std::io::{Cursor, Seek, Write};
 use std::path::Path;
@@ -25,8 +28,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use edf_data::foxglove::{FoxgloveWriter, Schema, json};
 use edf_lie::Se3;
+use edf_motion::Arm;
 use edf_sim::eval::Trace;
-use edf_sim::foxglove::{GRIPPER_FRAMES, Layer, scene_updates};
+use edf_sim::foxglove::{GRIPPER_FRAMES, Layer, capsule_entities, scene_updates};
 use edf_sim::gripper::Gripper;
 use edf_sim::scene::Scene;
 use nalgebra::Isometry3;
@@ -156,6 +160,7 @@ pub fn encode_episode_log<W: Write + Seek>(
     w: W,
     scene: &Scene,
     gripper: &Gripper,
+    arm: Option<&Arm>,
     steps: &[StepLog],
 ) -> Result<()> {
     let mut m = FoxgloveWriter::new(w)?;
@@ -192,7 +197,14 @@ pub fn encode_episode_log<W: Write + Seek>(
     for layer in Layer::ALL {
         m.add_channel(layer.topic(), Some(Schema::SceneUpdate))?;
     }
+    if arm.is_some() {
+        m.add_channel("/arm", Some(Schema::SceneUpdate))?;
+        m.add_channel("/arm/joint_states", None)?;
+    }
     let mut log = Log { m };
+    if let Some(arm) = arm {
+        log.write("/arm", 0.0, &json::scene_update(0.0, &arm_entities(arm)?))?;
+    }
     // The bodies are the same over the episode (later steps move them, /tf follows): their
     // geometry is written once.
     for (topic, update) in scene_updates(0.0, scene, gripper)? {
@@ -216,6 +228,22 @@ pub fn encode_episode_log<W: Write + Seek>(
         let mut t = log.stage("pick", t0, &s.pick, &s.pick_grasp)?;
         if let Some((p, g)) = &s.place {
             t = log.stage("place", t, p, g)?;
+        }
+        if let (Some(arm), Some(plan)) = (arm, &s.pick.arm) {
+            let n = plan.waypoints.len().max(1) as f64;
+            for (i, q) in plan.waypoints.iter().enumerate() {
+                let tw = t + ARM_SPAN * i as f64 / n;
+                let names: Vec<&str> = arm.joints.iter().map(|j| j.name.as_str()).collect();
+                log.write(
+                    "/arm/joint_states",
+                    tw,
+                    &json!({ "name": names, "position": q }),
+                )?;
+                for (k, f) in arm.kinematics(q).frames.iter().enumerate() {
+                    log.write("/tf", tw, &transform(tw, ARM_FRAMES[k], &f.to_isometry()))?;
+                }
+            }
+            t += ARM_SPAN;
         }
         let sim0 = t;
         let mut last_phase = "";
@@ -242,6 +270,42 @@ pub fn encode_episode_log<W: Write + Seek>(
     Ok(())
 }
 
+/// Log time the planned arm trajectory of an arm-mode pick takes (s).
+pub const ARM_SPAN: f64 = 2.0;
+
+/// The `/tf` frames of the arm: its base and the frame after each joint.
+pub const ARM_FRAMES: [&str; 8] = [
+    "panda_link0",
+    "panda_link1",
+    "panda_link2",
+    "panda_link3",
+    "panda_link4",
+    "panda_link5",
+    "panda_link6",
+    "panda_link7",
+];
+
+fn arm_entities(arm: &Arm) -> Result<Vec<edf_data::foxglove::scene::Entity>> {
+    anyhow::ensure!(
+        arm.dof() < ARM_FRAMES.len(),
+        "the episode log draws arms of at most {} joints, this one has {}",
+        ARM_FRAMES.len() - 1,
+        arm.dof()
+    );
+    let links: Vec<(String, Vec<_>)> = (0..=arm.dof())
+        .map(|k| {
+            let caps = arm
+                .capsules
+                .iter()
+                .filter(|c| c.frame == k)
+                .map(|c| (c.a.into(), c.b.into(), c.radius))
+                .collect();
+            (ARM_FRAMES[k].to_owned(), caps)
+        })
+        .collect();
+    Ok(capsule_entities(&links)?)
+}
+
 /// Writes the log of one episode to `path` atomically.
 ///
 /// # Errors
@@ -250,10 +314,11 @@ pub fn write_episode_log(
     path: &Path,
     scene: &Scene,
     gripper: &Gripper,
+    arm: Option<&Arm>,
     steps: &[StepLog],
 ) -> Result<()> {
     let mut buf = Cursor::new(Vec::new());
-    encode_episode_log(&mut buf, scene, gripper, steps)
+    encode_episode_log(&mut buf, scene, gripper, arm, steps)
         .with_context(|| format!("encoding {}", path.display()))?;
     Ok(write_file(path, &buf.into_inner())?)
 }
@@ -312,7 +377,7 @@ mod tests {
             },
         }];
         let mut buf = Cursor::new(Vec::new());
-        encode_episode_log(&mut buf, &scene, &gripper, &steps).unwrap();
+        encode_episode_log(&mut buf, &scene, &gripper, None, &steps).unwrap();
         let bytes = buf.into_inner();
         let mut tf = BTreeSet::new();
         let mut tf_at_start = BTreeSet::new();
@@ -365,5 +430,85 @@ mod tests {
                 assert_eq!(tf_at_start.contains(f), object, "{topic}: {f} at 0");
             }
         }
+    }
+
+    #[test]
+    fn an_arm_mode_log_draws_the_arm_and_moves_its_links_along_the_plan() {
+        let id = EpisodeId::try_new(Task::MugOnHanger, Scenario::Default, Split::Eval, 0).unwrap();
+        let scene = Scene::build(&EpisodeSpec::generate(id).unwrap());
+        let gripper = Gripper::franka();
+        let arm = Arm::panda().with_base(crate::eval::arm::base_pose([-0.6, 0.0, 0.0]));
+        let cloud = LogCloud {
+            points: vec![[0.0, 0.0, 0.0]],
+            colors: vec![[0.5; 3]],
+        };
+        let tcp = Isometry3::translation(0.0, 0.0, 0.2);
+        let mut pick = sample(tcp);
+        let q1: Vec<f64> = edf_motion::PANDA_READY.iter().map(|v| v + 0.1).collect();
+        pick.arm = Some(crate::eval::arm::ArmRecord {
+            planner: "joint".into(),
+            candidate: 0,
+            plan_s: 1.0,
+            optimizations: 1,
+            tcp_path_m: 0.1,
+            joint_path_rad: 0.2,
+            min_clearance_m: 0.05,
+            energy: 1.0,
+            waypoints: vec![edf_motion::PANDA_READY.to_vec(), q1.clone()],
+        });
+        let steps = [StepLog {
+            step: 0,
+            pick_scene: cloud.clone(),
+            pick_grasp: cloud.clone(),
+            place_scene: cloud,
+            pick,
+            place: None,
+            trace: Trace { frames: vec![] },
+        }];
+        let mut buf = Cursor::new(Vec::new());
+        encode_episode_log(&mut buf, &scene, &gripper, Some(&arm), &steps).unwrap();
+        let bytes = buf.into_inner();
+        let (mut entities, mut states, mut link7) = (Vec::new(), Vec::new(), Vec::new());
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let v: Value = serde_json::from_slice(&m.data).unwrap();
+            if let Some(s) = m.channel.schema.as_ref() {
+                let schema = Schema::of_name(&s.name).unwrap();
+                validate(schema, &v).unwrap_or_else(|e| panic!("{}: {e}", m.channel.topic));
+            }
+            match m.channel.topic.as_str() {
+                "/arm" => {
+                    entities = v["entities"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|e| e["frame_id"].as_str().unwrap().to_owned())
+                        .collect();
+                }
+                "/arm/joint_states" => states.push(v),
+                "/tf" if v["child_frame_id"] == "panda_link7" => {
+                    let t = &v["translation"];
+                    link7.push([
+                        t["x"].as_f64().unwrap(),
+                        t["y"].as_f64().unwrap(),
+                        t["z"].as_f64().unwrap(),
+                    ]);
+                }
+                _ => {}
+            }
+        }
+        assert_eq!(entities, ARM_FRAMES, "one entity per link frame");
+        assert_eq!(states.len(), 2);
+        assert_eq!(states[1]["name"][6], "panda_joint7");
+        let q: Vec<f64> = states[1]["position"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(q, q1);
+        let expect = arm.kinematics(&q1).frames[7].translation().clone();
+        assert_eq!(link7.len(), 2);
+        assert!((nalgebra::Vector3::from(link7[1]) - expect).norm() < 1e-9);
     }
 }

@@ -874,6 +874,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
             png: !args.no_png,
             mcap: !args.no_mcap,
             png_size: (480, 360),
+            arm: arm_model.as_ref(),
         };
         per_scenario.push((scenario.name().to_owned(), Vec::new()));
         for index in settings.episode_indices() {
