@@ -507,7 +507,7 @@ mod tests {
             .map(|x| x.as_f64().unwrap())
             .collect();
         assert_eq!(q, q1);
-        let expect = arm.kinematics(&q1).frames[7].translation().clone();
+        let expect = *arm.kinematics(&q1).frames[7].translation();
         assert_eq!(link7.len(), 2);
         assert!((nalgebra::Vector3::from(link7[1]) - expect).norm() < 1e-9);
     }
