@@ -384,42 +384,58 @@ impl ModelLock {
     /// # Errors
     /// When another process holds it (the message names that process's id), or on I/O failure.
     pub fn acquire(dir: &Path) -> Result<Self> {
-        use std::io::Write;
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(TRAIN_LOCK);
-        let mut file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                let holder = holder.trim();
-                bail!(
-                    "{} is locked: {} is training this model in the same directory; wait for \
-                     it to finish (or stop it), or train other models with --only",
-                    path.display(),
-                    if holder.is_empty() {
-                        "another process".to_owned()
-                    } else {
-                        format!("process {holder}")
-                    }
-                );
-            }
-            Err(std::fs::TryLockError::Error(e)) => {
-                return Err(e).with_context(|| format!("locking {}", path.display()));
-            }
-        }
-        file.set_len(0)
-            .and_then(|()| write!(file, "{}", std::process::id()))
-            .and_then(|()| file.flush())
-            .with_context(|| format!("writing {}", path.display()))?;
+        let file = pid_lock(dir, TRAIN_LOCK, |path, holder| {
+            format!(
+                "{} is locked: {} is training this model in the same directory; wait for it to \
+                 finish (or stop it), or train other models with --only",
+                path.display(),
+                if holder.is_empty() {
+                    "another process".to_owned()
+                } else {
+                    format!("process {holder}")
+                }
+            )
+        })?;
         Ok(Self { _file: file })
     }
+}
+
+/// Takes an exclusive lock on `dir/name` (creating the directory; released when the returned
+/// file is dropped or the process dies) and records this process's id in it. When another
+/// process holds it, the error is `busy(path, holder's recorded id)`.
+///
+/// # Errors
+/// When the lock is held, or on I/O failure (naming the file).
+pub fn pid_lock(
+    dir: &Path,
+    name: &str,
+    busy: impl FnOnce(&Path, &str) -> String,
+) -> Result<std::fs::File> {
+    use std::io::Write;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(name);
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let holder = std::fs::read_to_string(&path).unwrap_or_default();
+            bail!("{}", busy(&path, holder.trim()));
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(e).with_context(|| format!("locking {}", path.display()));
+        }
+    }
+    file.set_len(0)
+        .and_then(|()| write!(file, "{}", std::process::id()))
+        .and_then(|()| file.flush())
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(file)
 }
 
 #[cfg(test)]

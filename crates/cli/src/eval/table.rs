@@ -515,35 +515,14 @@ struct TableLock {
 
 impl TableLock {
     fn acquire(out: &Path) -> Result<Self> {
-        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-        let path = out.join(TABLE_LOCK);
-        let mut file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                bail!(
-                    "--out {}: {} is locked by process {}, which is evaluating the table in \
-                     this folder; wait for it (or stop it), or choose another --out",
-                    out.display(),
-                    path.display(),
-                    holder.trim()
-                );
-            }
-            Err(std::fs::TryLockError::Error(e)) => {
-                return Err(e).with_context(|| format!("locking {}", path.display()));
-            }
-        }
-        file.set_len(0)
-            .and_then(|()| write!(file, "{}", std::process::id()))
-            .and_then(|()| file.flush())
-            .with_context(|| format!("writing {}", path.display()))?;
+        let file = crate::run::pid_lock(out, TABLE_LOCK, |path, holder| {
+            format!(
+                "--out {}: {} is locked by process {holder}, which is evaluating the table in \
+                 this folder; wait for it (or stop it), or choose another --out",
+                out.display(),
+                path.display(),
+            )
+        })?;
         Ok(Self { _file: file })
     }
 }
