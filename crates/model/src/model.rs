@@ -826,6 +826,32 @@ pub struct ModelEnergyField<'a> {
     t: f64,
 }
 
+impl ModelEnergyField<'_> {
+    /// The energies of `poses` (metres) and their exact gradients along the body-frame
+    /// directions `g·exp(ξ)`, `ξ = (ω [rad], ν [m])`, by autodiff ([`EdfModel::energy_scores`]):
+    /// `E(g·exp(ξ)) ≈ E(g) + ⟨∇E, ξ⟩`.
+    ///
+    /// # Errors
+    /// When the model's evaluation fails.
+    pub fn energies_and_gradients(&self, poses: &[Se3]) -> Result<(Vec<f64>, Vec<Twist>)> {
+        let s = self.model.cfg.preprocess.unit_per_metre;
+        let internal: Vec<Se3> = poses
+            .iter()
+            .map(|g| Se3::new(*g.rotation(), g.translation() * s))
+            .collect();
+        let (e, scores) = self
+            .model
+            .energy_scores(&self.scene, &self.grasp, &internal, self.t)?;
+        let (a, l) = (self.model.cfg.ang_mult, self.model.cfg.lin_mult);
+        // scores = (A·(−∂_ω E), L·(−∂_ν' E)) with ν' = s ν the internal translation.
+        let grads = scores
+            .iter()
+            .map(|sc| Twist::new(sc.omega * (-1.0 / a), sc.nu * (-s / l)))
+            .collect();
+        Ok((e, grads))
+    }
+}
+
 impl edf_sampler::EnergyField for ModelEnergyField<'_> {
     fn energy(
         &mut self,

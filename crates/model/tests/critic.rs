@@ -199,3 +199,46 @@ fn a_critic_trains_with_the_dsm_loss_at_a_fixed_time() {
     assert!(l.loss.is_finite());
     assert_ne!(tr.evaluate(&ex, 50).unwrap().loss, before);
 }
+
+#[test]
+fn the_energy_fields_metre_gradient_matches_central_differences() {
+    use edf_sampler::EnergyField;
+    let m = model(DType::F64);
+    let s = m.config().preprocess.unit_per_metre;
+    let scene = common::random_cloud(160, 10.0, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let enc = m.encode_scene(&scene, &mut rng).unwrap();
+    let gr = m.encode_grasp(&scene, &mut rng).unwrap();
+    let mut field = m.energy_field(enc, gr, 1.0);
+    // Poses in metres (the internal frame is `unit_per_metre` times larger).
+    let poses: Vec<Se3> = (0..3)
+        .map(|_| {
+            let g = common::random_pose(&mut rng, 3.0);
+            Se3::new(*g.rotation(), g.translation() / s)
+        })
+        .collect();
+    let (e, grads) = field.energies_and_gradients(&poses).unwrap();
+    let mut direct = vec![0.0; poses.len()];
+    field.energy(&poses, &mut direct).unwrap();
+    let mut worst: f64 = 0.0;
+    for (b, g) in poses.iter().enumerate() {
+        assert!((e[b] - direct[b]).abs() < 1e-9 * direct[b].abs().max(1.0));
+        let mut fd = Vector6::zeros();
+        for k in 0..6 {
+            // Radians for ω, metres for ν.
+            let h = if k < 3 { 1e-5 } else { 1e-5 / s };
+            let mut v = Vector6::zeros();
+            v[k] = h;
+            let pm = [
+                g * &Se3::exp(&Twist::from_rot_first(&v)),
+                g * &Se3::exp(&Twist::from_rot_first(&(-v))),
+            ];
+            let mut out = [0.0; 2];
+            field.energy(&pm, &mut out).unwrap();
+            fd[k] = (out[0] - out[1]) / (2.0 * h);
+        }
+        let got = grads[b].to_rot_first();
+        worst = worst.max((got - fd).norm() / fd.norm());
+    }
+    assert!(worst < 1e-5, "relative error {worst}");
+}

@@ -7,7 +7,7 @@
 //!   feasible trajectory (`edf_motion::plan_decoupled`);
 //! - `joint` optimizes grasp and trajectory together from the first kept candidates, the critic's
 //!   energy on the observed scene one cost term (`edf_motion::plan_joint`; the critic's
-//!   gradient by central differences, [`CriticEnergy`]).
+//!   exact gradient by autodiff, [`CriticEnergy`]).
 //!
 //! Collisions are checked against the observed scene cloud, the arm's start is Franka's ready
 //! configuration. When no trajectory passes, the episode ends with the planner's label
@@ -97,8 +97,8 @@ pub struct ArmRecord {
     pub waypoints: Vec<Vec<f64>>,
 }
 
-/// The pick critic on one observation, as a [`GraspEnergy`] (its gradient by the trait's
-/// central differences).
+/// The pick critic on one observation, as a [`GraspEnergy`] (its exact gradient by autodiff,
+/// `edf_model::ModelEnergyField::energies_and_gradients`).
 pub struct CriticEnergy<'a> {
     field: RefCell<edf_model::ModelEnergyField<'a>>,
 }
@@ -111,6 +111,15 @@ impl GraspEnergy for CriticEnergy<'_> {
             .energy(poses, &mut out)
             .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))?;
         Ok(out)
+    }
+
+    fn energy_and_gradient(&self, pose: &Se3) -> edf_motion::Result<(f64, edf_lie::Twist)> {
+        let (e, g) = self
+            .field
+            .borrow()
+            .energies_and_gradients(std::slice::from_ref(pose))
+            .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))?;
+        Ok((e[0], g[0]))
     }
 }
 
