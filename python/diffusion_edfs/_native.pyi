@@ -5,7 +5,7 @@ dataclasses; the native functions return plain dicts of numpy arrays.
 """
 
 import os
-from typing import Any, Callable, Dict, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -114,6 +114,8 @@ def evaluate(
     record_every: int = 10,
     scripted_pick: bool = False,
     policy: str = "trained",
+    arm: Optional[str] = None,
+    arm_base: Sequence[float] = ...,
     resume: bool = False,
     force: bool = False,
     mcap: bool = True,

@@ -138,6 +138,8 @@ def evaluate(
     record_every: int = 10,
     scripted_pick: bool = False,
     policy: str = "trained",
+    arm: Optional[str] = None,
+    arm_base: Tuple[float, float, float] = (-0.6, 0.0, 0.0),
     resume: bool = False,
     force: bool = False,
     mcap: bool = True,
@@ -149,7 +151,8 @@ def evaluate(
 
     The keyword arguments are ``edf eval``'s options (same names without the dashes, same
     defaults); ``shard`` is ``"I/N"`` or ``(I, N)`` (``--shard``: the episodes at positions
-    ``I, I + N, ...`` of the range); ``mcap=False`` / ``png=False`` write no per-episode MCAP
+    ``I, I + N, ...`` of the range); ``arm`` is ``"decoupled"`` or ``"joint"`` (``--arm``) and
+    ``arm_base`` its ``(x, y, yaw_deg)``; ``mcap=False`` / ``png=False`` write no per-episode MCAP
     logs / PNG renders; ``quiet`` prints one line per episode on stderr (``False``: a progress
     bar on a terminal). The work runs in this process without the GIL and without an ``edf``
     binary.
@@ -185,6 +188,8 @@ def evaluate(
         record_every=record_every,
         scripted_pick=scripted_pick,
         policy=policy,
+        arm=arm,
+        arm_base=list(arm_base),
         resume=resume,
         force=force,
         mcap=mcap,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import diffusion_edfs as edf
-from conftest import SHIPPED, edf_binary
+from conftest import FAST, SHIPPED, edf_binary
 
 
 def check_sample(s: edf.Sample, n: int) -> None:
@@ -173,3 +173,18 @@ def test_observe_scene_checks_its_arguments() -> None:
         edf.observe_scene("mug-on-hanger", "nope")
     with pytest.raises(edf.InputError, match="camera"):
         edf.observe_scene(camera=(4, 4))
+
+
+def test_evaluate_in_arm_mode_labels_what_the_arm_cannot_reach(tmp_path) -> None:
+    # Ten metres away no candidate has an IK solution: the decoupled planner ends the episode.
+    report = edf.evaluate(
+        SHIPPED, tmp_path / "far", episodes=1, mcap=False, png=False, arm="decoupled",
+        arm_base=(10.0, 0.0, 0.0), **FAST,
+    )
+    assert report.data["settings"]["arm"] == "decoupled base 10,0,0"
+    episode = report.data["episodes"][0][0]
+    assert episode["result"]["failure"] == "ik_infeasible"
+    with pytest.raises(edf.InputError, match="arm"):
+        edf.evaluate(SHIPPED, tmp_path / "bad", episodes=1, arm="teleport", **FAST)
+    with pytest.raises(edf.InputError, match="arm_base"):
+        edf.evaluate(SHIPPED, tmp_path / "bad2", episodes=1, arm="joint", arm_base=(0.0, float("nan"), 0.0), **FAST)

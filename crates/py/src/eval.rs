@@ -6,6 +6,7 @@
 
 use std::path::PathBuf;
 
+use edf_cli::eval::arm::ArmPlanner;
 use edf_cli::eval::merge::MergeArgs;
 use edf_cli::eval::policies::PolicyKind;
 use edf_cli::eval::report::Report;
@@ -44,7 +45,8 @@ fn report_json(report: &Report) -> PyResult<String> {
     langevin_steps = None, refine_steps = 0, initial_height = 0.3, pick_samples = 20,
     place_samples = 10, drop_lowest = None, drop_highest = None, collision_radius_mm = 1.5,
     push_out_mm = 15.0, record_every = 10, scripted_pick = false, policy = "trained",
-    resume = false, force = false, mcap = true, png = true, quiet = true
+    arm = None, arm_base = [-0.6, 0.0, 0.0], resume = false, force = false, mcap = true,
+    png = true, quiet = true
 ))]
 pub fn evaluate(
     py: Python<'_>,
@@ -69,6 +71,8 @@ pub fn evaluate(
     record_every: usize,
     scripted_pick: bool,
     policy: &str,
+    arm: Option<&str>,
+    arm_base: [f64; 3],
     resume: bool,
     force: bool,
     mcap: bool,
@@ -100,6 +104,24 @@ pub fn evaluate(
     if record_every == 0 {
         return Err(input("record_every: expected at least 1, got 0"));
     }
+    let arm = arm
+        .map(|a| {
+            [ArmPlanner::Decoupled, ArmPlanner::Joint]
+                .into_iter()
+                .find(|p| p.name() == a)
+                .ok_or_else(|| {
+                    input(format!(
+                        "arm: expected \"decoupled\" or \"joint\", got {a:?}"
+                    ))
+                })
+        })
+        .transpose()?;
+    if let Some(i) = arm_base.iter().position(|v| !v.is_finite()) {
+        return Err(input(format!(
+            "arm_base: expected finite (x, y, yaw_deg), entry {i} is {}",
+            arm_base[i]
+        )));
+    }
     let args = EvalArgs {
         task,
         scenario,
@@ -122,6 +144,8 @@ pub fn evaluate(
         record_every,
         scripted_pick,
         policy,
+        arm,
+        arm_base,
         resume,
         force,
         no_mcap: !mcap,
