@@ -24,10 +24,9 @@ use edf_sampler::EnergyField;
 use edf_sim::eval::{ArmFailure, Decision, Policy as SimPolicy, PolicyError};
 use edf_sim::observe::Observation;
 use nalgebra::Vector3;
-use serde::{Deserialize, Serialize};
 
 use super::policies::{Decided, Trained};
-use super::policy::encode;
+use super::policy::{ArmRecord, encode};
 
 /// Which planner the arm mode runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -70,31 +69,6 @@ pub fn base_pose(b: [f64; 3]) -> Se3 {
         So3::exp(&Vector3::new(0.0, 0.0, b[2].to_radians())),
         Vector3::new(b[0], b[1], 0.0),
     )
-}
-
-/// What the report keeps of an arm-mode pick.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ArmRecord {
-    /// `decoupled` or `joint`.
-    pub planner: String,
-    /// The kept candidate the executed plan started from (position in `kept`).
-    pub candidate: usize,
-    /// Planning time (s): the planner, and for `joint` the critic's encoding of the observation
-    /// it optimizes on.
-    pub plan_s: f64,
-    /// Trajectory optimizations run.
-    pub optimizations: usize,
-    /// The TCP's path length (m).
-    pub tcp_path_m: f64,
-    /// The joint-space path length (rad).
-    pub joint_path_rad: f64,
-    /// The smallest clearance from the observed scene (m).
-    pub min_clearance_m: f64,
-    /// The critic's energy at the executed grasp (`joint`: on the planner's encoding;
-    /// `decoupled`: the ranking's energy of the candidate planned to).
-    pub energy: f64,
-    /// The joint waypoints `q_0 … q_T` (rad).
-    pub waypoints: Vec<Vec<f64>>,
 }
 
 /// The pick critic on one observation, as a [`GraspEnergy`] (its exact gradient by autodiff,

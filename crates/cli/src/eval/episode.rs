@@ -71,7 +71,7 @@ pub struct StageRecord {
     pub rank_s: f64,
     /// The arm's plan (arm mode only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub arm: Option<super::arm::ArmRecord>,
+    pub arm: Option<super::policy::ArmRecord>,
 }
 
 impl StageRecord {

@@ -445,7 +445,7 @@ mod tests {
         let tcp = Isometry3::translation(0.0, 0.0, 0.2);
         let mut pick = sample(tcp);
         let q1: Vec<f64> = edf_motion::PANDA_READY.iter().map(|v| v + 0.1).collect();
-        pick.arm = Some(crate::eval::arm::ArmRecord {
+        pick.arm = Some(crate::eval::policy::ArmRecord {
             planner: "joint".into(),
             candidate: 0,
             plan_s: 1.0,

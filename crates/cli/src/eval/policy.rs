@@ -13,6 +13,7 @@ use edf_model::{EdfModel, EncodedGrasp, EncodedScene, preprocess_grasp, preproce
 use edf_sampler::{RankConfig, RankedPose, Sampler, ScoreField, Trajectory, rank_by_energy};
 use nalgebra::Isometry3;
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::run::{Role, Stage};
 
@@ -61,6 +62,31 @@ pub const PUSH_OUT_RADIUS: f64 = 3e-3;
 /// Step of the place push-out (metres).
 pub const PUSH_OUT_STEP: f64 = 0.5e-3;
 
+/// What the report keeps of an arm-mode pick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmRecord {
+    /// `decoupled` or `joint`.
+    pub planner: String,
+    /// The kept candidate the executed plan started from (position in `kept`).
+    pub candidate: usize,
+    /// Planning time (s): the planner, and for `joint` the critic's encoding of the observation
+    /// it optimizes on.
+    pub plan_s: f64,
+    /// Trajectory optimizations run.
+    pub optimizations: usize,
+    /// The TCP's path length (m).
+    pub tcp_path_m: f64,
+    /// The joint-space path length (rad).
+    pub joint_path_rad: f64,
+    /// The smallest clearance from the observed scene (m).
+    pub min_clearance_m: f64,
+    /// The critic's energy at the executed grasp (`joint`: on the planner's encoding;
+    /// `decoupled`: the ranking's energy of the candidate planned to).
+    pub energy: f64,
+    /// The joint waypoints `q_0 … q_T` (rad).
+    pub waypoints: Vec<Vec<f64>>,
+}
+
 /// The samples of one stage and the chosen pose.
 #[derive(Debug, Clone)]
 pub struct StageSample {
@@ -87,7 +113,7 @@ pub struct StageSample {
     /// Critic ranking time.
     pub rank_time: Duration,
     /// The arm's plan of an arm-mode pick (`edf eval --arm`).
-    pub arm: Option<super::arm::ArmRecord>,
+    pub arm: Option<ArmRecord>,
 }
 
 impl StageSample {
