@@ -13,21 +13,12 @@ use edf_cli::eval::{EvalArgs, run};
 
 fn quick(run: &Path, out: &Path, planner: ArmPlanner, base: [f64; 3]) -> EvalArgs {
     EvalArgs {
-        run: Some(run.to_owned()),
-        out: Some(out.to_owned()),
-        episodes: 1,
-        langevin_steps: Some(2),
-        pick_samples: 3,
-        place_samples: 3,
-        drop_lowest: Some(1),
-        drop_highest: Some(1),
         record_every: 2,
-        quiet: true,
         no_mcap: true,
         no_png: true,
         arm: Some(planner),
         arm_base: base,
-        ..EvalArgs::defaults()
+        ..common::quick_eval(run, out)
     }
 }
 

@@ -13,17 +13,8 @@ use edf_sim::spec::Task;
 
 fn quick(run: &Path, out: &Path) -> EvalArgs {
     EvalArgs {
-        run: Some(run.to_owned()),
-        out: Some(out.to_owned()),
-        episodes: 1,
-        langevin_steps: Some(2),
-        pick_samples: 3,
-        place_samples: 3,
-        drop_lowest: Some(1),
-        drop_highest: Some(1),
         record_every: 2,
-        quiet: true,
-        ..EvalArgs::defaults()
+        ..common::quick_eval(run, out)
     }
 }
 

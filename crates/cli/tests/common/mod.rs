@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use edf_cli::eval::EvalArgs;
 use edf_cli::run::{ModelId, PresetName, RunDir, RunInfo};
 use edf_model::Trainer;
 use edf_sim::spec::Task;
@@ -76,5 +77,23 @@ pub fn untimed(v: &mut serde_json::Value) -> usize {
         }
         Value::Array(a) => a.iter_mut().map(untimed).sum(),
         _ => 0,
+    }
+}
+
+/// `edf eval` of `run` into `out` at test size: one episode, three pick and three place
+/// samples (one dropped at each end of the ranking), two Langevin steps per schedule piece, no
+/// progress bar.
+pub fn quick_eval(run: &Path, out: &Path) -> EvalArgs {
+    EvalArgs {
+        run: Some(run.to_owned()),
+        out: Some(out.to_owned()),
+        episodes: 1,
+        langevin_steps: Some(2),
+        pick_samples: 3,
+        place_samples: 3,
+        drop_lowest: Some(1),
+        drop_highest: Some(1),
+        quiet: true,
+        ..EvalArgs::defaults()
     }
 }
