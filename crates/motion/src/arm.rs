@@ -79,6 +79,9 @@ pub struct Arm {
     pub capsules: Vec<Capsule>,
     /// The robot base in the world.
     pub base: Se3,
+    /// The link of each actuated frame: `frames[0]` the root link, `frames[i + 1]` joint `i`'s
+    /// child (what [`Kinematics::frames`] and [`Capsule::frame`] index).
+    pub frames: Vec<String>,
 }
 
 /// The world poses of every actuated frame and the TCP for one configuration.
@@ -154,6 +157,7 @@ impl Arm {
         let mut pending = Se3::identity();
         let mut frame_of: BTreeMap<String, (usize, Se3)> = BTreeMap::new();
         frame_of.insert(root.to_string(), (0, Se3::identity()));
+        let mut frames = vec![root.to_string()];
         for j in &chain {
             let origin = pose(&j.origin);
             match j.joint_type {
@@ -184,6 +188,7 @@ impl Arm {
                     });
                     pending = Se3::identity();
                     frame_of.insert(j.child.link.clone(), (joints.len(), Se3::identity()));
+                    frames.push(j.child.link.clone());
                 }
                 urdf_rs::JointType::Fixed => {
                     pending = pending * origin;
@@ -257,6 +262,7 @@ impl Arm {
             tcp_offset: pending,
             capsules,
             base: Se3::identity(),
+            frames,
         })
     }
 

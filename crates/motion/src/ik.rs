@@ -65,9 +65,9 @@ pub struct IkSolution {
     pub attempt: usize,
 }
 
-/// The TCP's error `(rotation angle, position distance)` between `q` and `target`.
-pub fn pose_error(arm: &Arm, q: &[f64], target: &Se3) -> (f64, f64) {
-    let d = arm.tcp(q).inverse() * *target;
+/// The gap `a⁻¹ b` between two poses as `(rotation angle, translation distance)`.
+pub fn pose_gap(a: &Se3, b: &Se3) -> (f64, f64) {
+    let d = a.inverse() * *b;
     (d.rotation().angle(), d.translation().norm())
 }
 
@@ -76,11 +76,9 @@ pub fn descend(arm: &Arm, target: &Se3, q: &mut [f64], cfg: &IkConfig) -> (f64, 
     let w = cfg.rotation_weight;
     for _ in 0..cfg.max_iterations {
         let k = arm.kinematics(q);
-        let xi = (k.tcp.inverse() * *target).log();
-        let (rot, pos) = (
-            xi.omega.norm(),
-            (k.tcp.inverse() * *target).translation().norm(),
-        );
+        let gap = k.tcp.inverse() * *target;
+        let xi = gap.log();
+        let (rot, pos) = (xi.omega.norm(), gap.translation().norm());
         if pos < cfg.position_tolerance && rot < cfg.rotation_tolerance {
             return (rot, pos);
         }
@@ -108,7 +106,7 @@ pub fn descend(arm: &Arm, target: &Se3, q: &mut [f64], cfg: &IkConfig) -> (f64, 
         }
         arm.clamp(q);
     }
-    pose_error(arm, q, target)
+    pose_gap(&arm.tcp(q), target)
 }
 
 /// Solves for a configuration whose TCP is at `target`, starting at `seed_q`; `None` when no

@@ -24,8 +24,8 @@ use crate::arm::Arm;
 use crate::distance::PointGrid;
 use crate::energy::GraspEnergy;
 use crate::error::Result;
-use crate::ik::{IkConfig, descend, solve_ik};
-use crate::trajectory::{Goal, Problem, Trajectory, TrajectoryConfig, pose_gap};
+use crate::ik::{IkConfig, descend, pose_gap, solve_ik};
+use crate::trajectory::{Goal, Problem, Trajectory, TrajectoryConfig};
 
 /// Why no trajectory was executed, as the evaluator labels it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -131,6 +131,7 @@ pub fn assess(
     let mut tcp_path_length = 0.0;
     let mut joint_path_length = 0.0;
     let within_limits = w.iter().all(|q| arm.within_limits(q, 0.0));
+    let tcp: Vec<Se3> = w.iter().map(|q| arm.tcp(q)).collect();
     let sub = substeps.max(1);
     for t in 1..=tt {
         let (a, b) = (&w[t - 1], &w[t]);
@@ -143,10 +144,10 @@ pub fn assess(
             .map(|(x, y)| (y - x).powi(2))
             .sum::<f64>()
             .sqrt();
-        tcp_path_length += (arm.tcp(b).translation() - arm.tcp(a).translation()).norm();
+        tcp_path_length += (tcp[t].translation() - tcp[t - 1].translation()).norm();
         for s in 1..=sub {
             let u = s as f64 / sub as f64;
-            let q: Vec<f64> = a.iter().zip(b).map(|(x, y)| x + (y - x) * u).collect();
+            let q = lerp(a, b, u);
             // The last segment is the approach: the palm and fingers close in on the object along
             // it by design, so only the rest of the arm is checked there.
             let approach = t == tt;
@@ -164,7 +165,7 @@ pub fn assess(
         }
     }
     let s = Se3::from_translation(Vector3::new(0.0, 0.0, cfg.approach));
-    let approach_error = pose_gap(&(arm.tcp(&w[tt - 1]) * s), &arm.tcp(&w[tt]));
+    let approach_error = pose_gap(&(tcp[tt - 1] * s), &tcp[tt]);
     Assessment {
         min_clearance,
         within_limits,
@@ -196,14 +197,7 @@ fn pregrasp(grasp: &Se3, approach: f64) -> Se3 {
 
 fn interpolate(start: &[f64], pre: &[f64], grasp: &[f64], waypoints: usize) -> Vec<Vec<f64>> {
     let mut out: Vec<Vec<f64>> = (1..waypoints)
-        .map(|t| {
-            let u = t as f64 / (waypoints - 1) as f64;
-            start
-                .iter()
-                .zip(pre)
-                .map(|(a, b)| a + (b - a) * u)
-                .collect()
-        })
+        .map(|t| lerp(start, pre, t as f64 / (waypoints - 1) as f64))
         .collect();
     out.push(grasp.to_vec());
     out

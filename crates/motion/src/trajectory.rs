@@ -477,9 +477,3 @@ impl Problem<'_> {
         })
     }
 }
-
-/// The body error `log(a⁻¹ b)` as `(rotation angle, translation distance)`.
-pub fn pose_gap(a: &Se3, b: &Se3) -> (f64, f64) {
-    let d = a.inverse() * *b;
-    (d.rotation().angle(), d.translation().norm())
-}

@@ -17,6 +17,8 @@ fn random_q(arm: &Arm, rng: &mut ChaCha8Rng) -> Vec<f64> {
 fn panda_matches_published_poses() {
     let arm = Arm::panda();
     assert_eq!(arm.dof(), 7);
+    let frames: Vec<String> = (0..8).map(|i| format!("panda_link{i}")).collect();
+    assert_eq!(arm.frames, frames);
     // All joints at zero (joint 4 outside its limits, as in Franka's DH table): the flange at
     // (0.088, 0, 0.333 + 0.316 + 0.384 − 0.107) = (0.088, 0, 0.926).
     let k = arm.kinematics(&[0.0; 7]);

@@ -18,7 +18,7 @@
 //! | `/tf` | `foxglove.FrameTransform`: `world → pick_tcp / place_tcp` (chosen poses), then every object and `palm`, `left_finger`, `right_finger` over the physics replay | from `T_k + 1 s` |
 //! | `/phase` | JSON `{phase}` | at each phase change of the replay |
 //! | `/scene`, `/scene/collision` | `foxglove.SceneUpdate`: every body's render (resp. collision) geometry, one frame-locked entity per object and gripper link in its `/tf` frame ([`edf_sim::foxglove`]) | once, at 0 |
-//! | `/arm` | `foxglove.SceneUpdate`: the arm's capsules, one entity per link frame `panda_link0 … panda_link7` (arm mode only) | once, at 0 |
+//! | `/arm` | `foxglove.SceneUpdate`: the arm's capsules, one entity per actuated link frame (`panda_link0 … panda_link7`; `edf_motion::Arm::frames`) (arm mode only) | once, at 0 |
 //! | `/arm/joint_states` | JSON `{name, position}` (rad) at each waypoint of the planned trajectory (arm mode only) | spread over `[T_k + 2 s, T_k + 2 s + ARM_SPAN)`, before the physics replay |
 //! | `/tf` | `foxglove.FrameTransform`: `world → panda_link0 … panda_link7` at each waypoint (arm mode only) | as the joint states |
 
@@ -240,7 +240,7 @@ pub fn encode_episode_log<W: Write + Seek>(
                     &json!({ "name": names, "position": q }),
                 )?;
                 for (k, f) in arm.kinematics(q).frames.iter().enumerate() {
-                    log.write("/tf", tw, &transform(tw, ARM_FRAMES[k], &f.to_isometry()))?;
+                    log.write("/tf", tw, &transform(tw, &arm.frames[k], &f.to_isometry()))?;
                 }
             }
             t += ARM_SPAN;
@@ -273,34 +273,21 @@ pub fn encode_episode_log<W: Write + Seek>(
 /// Log time the planned arm trajectory of an arm-mode pick takes (s).
 pub const ARM_SPAN: f64 = 2.0;
 
-/// The `/tf` frames of the arm: its base and the frame after each joint.
-pub const ARM_FRAMES: [&str; 8] = [
-    "panda_link0",
-    "panda_link1",
-    "panda_link2",
-    "panda_link3",
-    "panda_link4",
-    "panda_link5",
-    "panda_link6",
-    "panda_link7",
-];
-
+/// The arm's capsules as entities, one per actuated frame, named by its link (the `/tf` frames
+/// the log moves along the plan).
 fn arm_entities(arm: &Arm) -> Result<Vec<edf_data::foxglove::scene::Entity>> {
-    anyhow::ensure!(
-        arm.dof() < ARM_FRAMES.len(),
-        "the episode log draws arms of at most {} joints, this one has {}",
-        ARM_FRAMES.len() - 1,
-        arm.dof()
-    );
-    let links: Vec<(String, Vec<_>)> = (0..=arm.dof())
-        .map(|k| {
+    let links: Vec<(String, Vec<_>)> = arm
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
             let caps = arm
                 .capsules
                 .iter()
                 .filter(|c| c.frame == k)
                 .map(|c| (c.a.into(), c.b.into(), c.radius))
                 .collect();
-            (ARM_FRAMES[k].to_owned(), caps)
+            (name.clone(), caps)
         })
         .collect();
     Ok(capsule_entities(&links)?)
@@ -497,7 +484,9 @@ mod tests {
                 _ => {}
             }
         }
-        assert_eq!(entities, ARM_FRAMES, "one entity per link frame");
+        assert_eq!(entities, arm.frames, "one entity per link frame");
+        assert_eq!(arm.frames[0], "panda_link0");
+        assert_eq!(arm.frames[7], "panda_link7");
         assert_eq!(states.len(), 2);
         assert_eq!(states[1]["name"][6], "panda_joint7");
         let q: Vec<f64> = states[1]["position"]
