@@ -217,6 +217,8 @@ pub fn model_configs(
     if id.role.resolution().is_some() {
         t.contact_radius_m = sim_contact_radius_m(info.task, id.stage);
         t.n_origins = info.origins;
+    } else {
+        t.contact_radius_m = critic_contact_radius_m(info.task, id.stage);
     }
     (t.lr_schedule, t.time_sampling) = default_schedule(info.preset, id.role);
     (m, t)
@@ -229,6 +231,18 @@ pub fn sim_contact_radius_m(task: SimTask, stage: Stage) -> f64 {
     match (stage, task) {
         (Stage::Pick, _) | (Stage::Place, SimTask::BottlesOnShelf) => 0.05,
         (Stage::Place, SimTask::MugOnHanger | SimTask::BowlsOnDishes) => 0.03,
+    }
+}
+
+/// Contact radius of a critic's diffusion origins in metres: the reference's 2 cm
+/// (docs/METHOD.md §2.9), except for bowl picks. The open gripper of a bowl pick straddles a
+/// 5 mm rim wall with its fingers 80 mm apart, so its nearest point sits 1.5–2.7 cm from the
+/// scene cloud and a 2 cm radius finds no contact in some demonstrations; the bowl pick
+/// critic takes the score models' 5 cm.
+pub fn critic_contact_radius_m(task: SimTask, stage: Stage) -> f64 {
+    match (stage, task) {
+        (Stage::Pick, SimTask::BowlsOnDishes) => 0.05,
+        _ => TrainConfig::critic(1, 0).contact_radius_m,
     }
 }
 
@@ -1364,10 +1378,23 @@ mod tests {
             radius(SimTask::BottlesOnShelf, Stage::Place, Role::High),
             0.05
         );
-        // The critic keeps the critic preset's radius.
+        // The critics keep the critic preset's radius but for bowl picks, where the open
+        // gripper never comes within it of the rim.
+        for task in [SimTask::MugOnHanger, SimTask::BottlesOnShelf] {
+            for stage in [Stage::Pick, Stage::Place] {
+                assert_eq!(
+                    radius(task, stage, Role::Critic),
+                    TrainConfig::critic(1, 0).contact_radius_m
+                );
+            }
+        }
         assert_eq!(
-            radius(SimTask::MugOnHanger, Stage::Place, Role::Critic),
-            TrainConfig::critic(1, 0).contact_radius_m
+            radius(SimTask::BowlsOnDishes, Stage::Place, Role::Critic),
+            0.02
+        );
+        assert_eq!(
+            radius(SimTask::BowlsOnDishes, Stage::Pick, Role::Critic),
+            0.05
         );
         let cfg = |preset, role| {
             model_configs(

@@ -5,9 +5,9 @@
 use std::path::Path;
 
 use edf_cli::checkpoint::{ModelSet, read_manifest};
-use edf_cli::eval::SHIPPED_TASKS;
 use edf_cli::run::{ModelId, RunDir};
 use edf_cli::train::model_configs;
+use edf_sim::spec::Task;
 
 /// Every checkpoint under `fixtures/checkpoints/` (the shipped policy of each task, and the
 /// candidates kept beside them).
@@ -25,7 +25,7 @@ fn shipped() -> Vec<std::path::PathBuf> {
 #[test]
 fn shipped_checkpoints_load_and_match_their_run_descriptions() {
     let all = shipped();
-    for task in SHIPPED_TASKS.map(|t| t.name()) {
+    for task in Task::ALL.map(|t| t.name()) {
         assert!(
             all.iter().any(|p| p.ends_with(format!("{task}-cpu"))),
             "fixtures/checkpoints/{task}-cpu is missing (cargo xtask eval --task {task} needs it)"

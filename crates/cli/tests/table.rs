@@ -5,7 +5,7 @@
 //! unsharded `edf eval` of the same range (timings apart); an interrupted table (a merged report
 //! removed, a shard's report cut short) resumes to the same result; a rerun with another seed is
 //! refused by the child, naming the task, the shard, the exit status and the log; `--task all
-//! --run` and `--jobs` without `--task all` are refused; a task without a shipped checkpoint is
+//! --run` and `--jobs` without `--task all` are refused; a task whose checkpoint is absent is
 //! not evaluated and listed as such.
 
 use std::path::Path;
@@ -14,7 +14,6 @@ use std::process::{Command, Output};
 mod common;
 use common::{tiny_run_of, untimed};
 
-use edf_cli::eval::SHIPPED_TASKS;
 use edf_cli::eval::report::{REPORT_JSON, Report};
 use edf_cli::eval::table::{NO_SHIPPED_POLICY, TABLE_JSON, TABLE_MD, Table};
 use edf_sim::spec::Task;
@@ -81,7 +80,9 @@ fn read_table(out: &Path) -> Table {
 fn the_whole_table_in_pieces_resumes_and_matches_one_process() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
-    for task in SHIPPED_TASKS {
+    // Bowls-on-dishes' checkpoint is absent here: its rows must say so.
+    let shipped = [Task::MugOnHanger, Task::BottlesOnShelf];
+    for task in shipped {
         tiny_run_of(
             &root.join(format!("fixtures/checkpoints/{}-cpu", task.name())),
             task,
@@ -109,10 +110,6 @@ fn the_whole_table_in_pieces_resumes_and_matches_one_process() {
     assert!(!out.exists() && !root.join("one").exists());
 
     let e = ok(&table(root, &out, &[]));
-    let shipped: Vec<Task> = Task::ALL
-        .into_iter()
-        .filter(|t| SHIPPED_TASKS.contains(t))
-        .collect();
     for task in Task::ALL {
         let line = format!("{task}: {NO_SHIPPED_POLICY}");
         assert_eq!(e.contains(&line), !shipped.contains(&task), "{task}: {e}");

@@ -75,9 +75,6 @@ use shard::Shard;
 /// Where the shipped checkpoints live (relative to the repository root).
 pub const SHIPPED_DIR: &str = "fixtures/checkpoints";
 
-/// The tasks with a policy in [`SHIPPED_DIR`] (`TASK-cpu`).
-pub const SHIPPED_TASKS: [SimTask; 2] = [SimTask::MugOnHanger, SimTask::BottlesOnShelf];
-
 /// Default of `--initial-height`: the reference's simulation seed, 0.3 m above the table top.
 pub const DEFAULT_INITIAL_HEIGHT_M: f64 = 0.3;
 
@@ -334,6 +331,18 @@ fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// The shipped checkpoint of `task`, `SHIPPED_DIR/TASK-cpu`: under the current directory when
+/// it has a `SHIPPED_DIR` (a checkout of the repository), else under the repository this
+/// binary was built from.
+pub fn shipped_run_dir(task: SimTask) -> PathBuf {
+    let root = if Path::new(SHIPPED_DIR).exists() {
+        PathBuf::new()
+    } else {
+        repo_root()
+    };
+    root.join(SHIPPED_DIR).join(format!("{}-cpu", task.name()))
+}
+
 /// The run to evaluate and the report directory.
 fn resolve_dirs(args: &EvalArgs) -> Result<(RunDir, PathBuf, bool)> {
     match &args.run {
@@ -348,28 +357,14 @@ fn resolve_dirs(args: &EvalArgs) -> Result<(RunDir, PathBuf, bool)> {
         None => {
             let task = args.task.unwrap_or(SimTask::MugOnHanger);
             let name = format!("{}-cpu", task.name());
-            let rel = Path::new(SHIPPED_DIR).join(&name);
-            let dir = if rel.exists() {
-                rel.clone()
-            } else {
-                repo_root().join(SHIPPED_DIR).join(&name)
-            };
+            let dir = shipped_run_dir(task);
             if !dir.join(crate::run::RUN_INFO).exists() {
-                let what = if SHIPPED_TASKS.contains(&task) {
-                    format!(
-                        "the shipped checkpoint {} is missing (it comes with the repository)",
-                        rel.display()
-                    )
-                } else {
-                    format!(
-                        "no checkpoint ships for {task} (only {} have one)",
-                        SHIPPED_TASKS.map(|t| t.name()).join(" and ")
-                    )
-                };
                 bail!(
-                    "{what}: train one with `cargo xtask train --task {task}` and evaluate it \
-                     with `cargo xtask eval --run runs/{task}-cpu-s0`, or pass another run with \
-                     --run"
+                    "the shipped checkpoint {} is missing (it comes with the repository): \
+                     restore it with `git checkout -- {SHIPPED_DIR}/{name}`, or train one with \
+                     `cargo xtask train --task {task}` and evaluate it with `cargo xtask eval \
+                     --run runs/{task}-cpu-s0`, or pass another run with --run",
+                    dir.display()
                 );
             }
             let base = if Path::new(SHIPPED_DIR).exists() {

@@ -1,9 +1,9 @@
 //! `edf eval --task all`: the whole benchmark table (the paper's Table 1) in one resumable
 //! command.
 //!
-//! Every task of the benchmark ([`SimTask::ALL`]) with a shipped checkpoint
-//! ([`SHIPPED_TASKS`], `fixtures/checkpoints/TASK-cpu`) is evaluated; a task without one is
-//! not, and its rows say "no shipped policy". Each evaluated task runs in `N` pieces (the
+//! Every task of the benchmark ([`SimTask::ALL`]) is evaluated with its shipped checkpoint
+//! (`fixtures/checkpoints/TASK-cpu`, [`shipped_run_dir`]); a task whose checkpoint is absent
+//! is not, and its rows say "no shipped policy". Each evaluated task runs in `N` pieces (the
 //! shards `0/N` … `N-1/N` of the episode range, [`super::shard`]): `--jobs J` child
 //! processes of this binary at a time, each `edf eval --task T --shard I/N --resume --quiet
 //! --out OUT/T/shard-I` with `RAYON_NUM_THREADS=1` and its stdout and stderr appended to
@@ -46,7 +46,7 @@ use super::policies::PolicyKind;
 use super::report::{REPORT_JSON, REPORT_MD, Report};
 use super::shard::Shard;
 use super::stats::ScenarioSummary;
-use super::{EvalArgs, SHIPPED_DIR, SHIPPED_TASKS, check_args, parse_scenarios};
+use super::{EvalArgs, SHIPPED_DIR, check_args, parse_scenarios, shipped_run_dir};
 
 /// Default `--out` of `edf eval --task all` (relative to the current directory).
 pub const DEFAULT_TABLE_OUT: &str = "runs/table";
@@ -296,9 +296,9 @@ impl Table {
         if self.rows.iter().any(|r| r.summary.is_none()) {
             let _ = writeln!(
                 s,
-                "\n*{NO_SHIPPED_POLICY}*: no checkpoint ships for the task in {SHIPPED_DIR} \
-                 (train one with `cargo xtask train --task TASK` and evaluate it with `cargo \
-                 xtask eval --run DIR`)."
+                "\n*{NO_SHIPPED_POLICY}*: the task's checkpoint {SHIPPED_DIR}/TASK-cpu was \
+                 absent (restore it from git, or train one with `cargo xtask train --task TASK` \
+                 and evaluate it with `cargo xtask eval --run DIR`)."
             );
         }
         s
@@ -574,12 +574,14 @@ pub fn run_table(args: &EvalArgs, jobs: Option<usize>) -> Result<Table> {
 
     let mut evaluated = Vec::new();
     for task in SimTask::ALL {
-        if SHIPPED_TASKS.contains(&task) {
+        let dir = shipped_run_dir(task);
+        if dir.join(crate::run::RUN_INFO).exists() {
             evaluated.push(task);
         } else {
             eprintln!(
-                "{task}: {NO_SHIPPED_POLICY} (no checkpoint ships for it in {SHIPPED_DIR}): not \
-                 evaluated; the table lists it as \"{NO_SHIPPED_POLICY}\""
+                "{task}: {NO_SHIPPED_POLICY} (its checkpoint {} is absent): not evaluated; the \
+                 table lists it as \"{NO_SHIPPED_POLICY}\"",
+                dir.display()
             );
         }
     }
