@@ -966,6 +966,36 @@ fn read_metrics(path: &Path, before: u64) -> Result<Vec<Metric>> {
         .collect()
 }
 
+/// The training time of the model in `model_dir` in seconds: the sum of the step times its
+/// `metrics.jsonl` records (`1 / steps_per_second` per step), so the compute the model took
+/// under whatever load it trained beside, whether in one process or across resumed ones.
+///
+/// # Errors
+/// A missing or unreadable `metrics.jsonl`, a line that does not parse, or a step time that is
+/// not positive; the message names the file.
+pub fn training_seconds(model_dir: &Path) -> Result<f64> {
+    let path = model_dir.join("metrics.jsonl");
+    if !path.exists() {
+        bail!(
+            "{}: no such file (the model's training log)",
+            path.display()
+        );
+    }
+    let metrics = read_metrics(&path, u64::MAX)?;
+    metrics.iter().try_fold(0.0, |sum, m| {
+        if m.steps_per_second.is_finite() && m.steps_per_second > 0.0 {
+            Ok(sum + 1.0 / m.steps_per_second)
+        } else {
+            bail!(
+                "{}: step {}: steps_per_second {} (expected a positive rate)",
+                path.display(),
+                m.step,
+                m.steps_per_second
+            )
+        }
+    })
+}
+
 fn metric_line(m: &Metric) -> Result<String> {
     let mut line = serde_json::to_string(m)?;
     line.push('\n');

@@ -14,6 +14,8 @@ use std::process::{Command, Output};
 mod common;
 use common::{tiny_run_of, untimed};
 
+use edf_cli::run::ModelId;
+
 use edf_cli::eval::report::{REPORT_JSON, Report};
 use edf_cli::eval::table::{NO_SHIPPED_POLICY, TABLE_JSON, TABLE_MD, Table};
 use edf_sim::spec::Task;
@@ -83,10 +85,20 @@ fn the_whole_table_in_pieces_resumes_and_matches_one_process() {
     // Bowls-on-dishes' checkpoint is absent here: its rows must say so.
     let shipped = [Task::MugOnHanger, Task::BottlesOnShelf];
     for task in shipped {
-        tiny_run_of(
+        let run = tiny_run_of(
             &root.join(format!("fixtures/checkpoints/{}-cpu", task.name())),
             task,
         );
+        // Two logged steps of 3 s per model: the table's training time reads them.
+        for id in ModelId::all() {
+            let line = |step| {
+                format!(
+                    "{{\"step\":{step},\"example\":0,\"loss\":1.0,\"angular\":0.5,\"linear\":0.5,\"steps_per_second\":{}}}\n",
+                    1.0 / 3.0
+                )
+            };
+            std::fs::write(run.model_dir(id).join("metrics.jsonl"), line(0) + &line(1)).unwrap();
+        }
     }
     let out = root.join("table");
 
@@ -145,6 +157,19 @@ fn the_whole_table_in_pieces_resumes_and_matches_one_process() {
             let line = format!("| {task} | default | {NO_SHIPPED_POLICY} | — | — | — | — |");
             assert!(md.contains(&line), "{line}\n{md}");
         }
+    }
+    // Each evaluated task's training time: six models of 6 s, 0.1 min each.
+    assert_eq!(
+        t1.training
+            .iter()
+            .map(|t| t.task.as_str())
+            .collect::<Vec<_>>(),
+        shipped.map(|t| t.name())
+    );
+    for t in &t1.training {
+        assert!((t.total_minutes() - 0.6).abs() < 1e-9, "{t:?}");
+        let line = format!("* {}: 0.6 (pick-low 0.1, ", t.task);
+        assert!(md.contains(&line), "{line}\n{md}");
     }
     // The paper's numbers beside the rows: 0.95 for the mug's default, none for bowls.
     assert_eq!(t1.rows[0].paper_total, Some(0.95));

@@ -199,6 +199,41 @@ pub struct TableRow {
     pub paper_total: Option<f64>,
 }
 
+/// The training time of one task's evaluated checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskTraining {
+    /// Task name.
+    pub task: String,
+    /// Minutes per model (`pick-low` …), the step times its `metrics.jsonl` records, summed
+    /// ([`crate::train::training_seconds`]).
+    pub models: Vec<(String, f64)>,
+}
+
+impl TaskTraining {
+    /// The training time of the checkpoint in `run` for `task`.
+    ///
+    /// # Errors
+    /// A model's missing or unreadable `metrics.jsonl`, naming the file.
+    pub fn of(task: SimTask, run: &crate::run::RunDir) -> Result<Self> {
+        let models = crate::run::ModelId::all()
+            .into_iter()
+            .map(|id| {
+                let s = crate::train::training_seconds(&run.model_dir(id))?;
+                Ok((id.to_string(), s / 60.0))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            task: task.name().into(),
+            models,
+        })
+    }
+
+    /// The six models' minutes summed.
+    pub fn total_minutes(&self) -> f64 {
+        self.models.iter().map(|(_, m)| m).sum()
+    }
+}
+
 /// `OUT/table.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Table {
@@ -206,6 +241,9 @@ pub struct Table {
     pub settings: TableSettings,
     /// Task × scenario, tasks in [`SimTask::ALL`] order, scenarios in `--scenario` order.
     pub rows: Vec<TableRow>,
+    /// The training time of each evaluated task's checkpoint (absent in older tables).
+    #[serde(default)]
+    pub training: Vec<TaskTraining>,
     /// Where the paper's numbers come from ([`PAPER_SOURCE`]).
     pub paper_source: String,
 }
@@ -292,6 +330,27 @@ impl Table {
                  (docs/BENCHMARK.md, \"The two kinds of unseen pose\"); the paper has no \
                  number for it.\n",
             );
+        }
+        if !self.training.is_empty() {
+            s.push_str(
+                "\nTraining time of each checkpoint: the step times each model's \
+                 `metrics.jsonl` records, summed (compute under the load it trained beside; \
+                 `edf train` runs the models two at a time on two cores), in minutes:\n\n",
+            );
+            for t in &self.training {
+                let per: Vec<String> = t
+                    .models
+                    .iter()
+                    .map(|(m, min)| format!("{m} {min:.1}"))
+                    .collect();
+                let _ = writeln!(
+                    s,
+                    "* {}: {:.1} ({})",
+                    t.task,
+                    t.total_minutes(),
+                    per.join(", ")
+                );
+            }
         }
         if self.rows.iter().any(|r| r.summary.is_none()) {
             let _ = writeln!(
@@ -723,6 +782,13 @@ pub fn run_table(args: &EvalArgs, jobs: Option<usize>) -> Result<Table> {
             });
         }
     }
+    let training = evaluated
+        .iter()
+        .map(|&task| {
+            let run = crate::run::RunDir::new(shipped_run_dir(task));
+            TaskTraining::of(task, &run).with_context(|| format!("{task}: training time"))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let table = Table {
         settings: TableSettings {
             policy: args.policy.name().into(),
@@ -733,6 +799,7 @@ pub fn run_table(args: &EvalArgs, jobs: Option<usize>) -> Result<Table> {
             pieces,
         },
         rows,
+        training,
         paper_source: PAPER_SOURCE.into(),
     };
     table.write(&out)?;
@@ -882,6 +949,7 @@ mod tests {
                 row(SimTask::MugOnHanger, Scenario::UnseenPosesPedestal),
                 row(SimTask::BowlsOnDishes, Scenario::UnseenPoses),
             ],
+            training: Vec::new(),
             paper_source: PAPER_SOURCE.into(),
         };
         let md = t.markdown();
