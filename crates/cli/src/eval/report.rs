@@ -146,6 +146,21 @@ pub fn hardware() -> String {
     format!("{model}, {cores} logical cores")
 }
 
+/// One step's rates in [`Report::per_step`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRates {
+    /// Step index (0-based).
+    pub step: usize,
+    /// The step's object (`bowl_red` …).
+    pub object: String,
+    /// Episodes that reached the step.
+    pub reached: u64,
+    /// Of those, the picks of the step's object.
+    pub pick: Rate,
+    /// Of those, the placements on its target.
+    pub place_given_pick: Rate,
+}
+
 /// The whole report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -217,6 +232,73 @@ impl Report {
                 sc.total_s_mean,
                 failures.join(";")
             );
+        }
+        s
+    }
+
+    /// Per scenario and step of a multi-step task (bowls-on-dishes): the episodes that reached
+    /// the step, how many of them picked the step's object and how many of those placed it
+    /// (physics test). Empty when no episode has more than one step.
+    pub fn per_step(&self) -> Vec<(String, Vec<StepRates>)> {
+        if !self.episodes.iter().flatten().any(|e| e.steps.len() > 1) {
+            return Vec::new();
+        }
+        self.scenarios
+            .iter()
+            .zip(&self.episodes)
+            .map(|(sc, eps)| {
+                let n = eps.iter().map(|e| e.steps.len()).max().unwrap_or(0);
+                let rates = (0..n)
+                    .map(|k| {
+                        let steps: Vec<_> = eps.iter().filter_map(|e| e.steps.get(k)).collect();
+                        let picked: Vec<_> =
+                            steps.iter().filter(|st| st.outcome.pick_success).collect();
+                        let placed = picked
+                            .iter()
+                            .filter(|st| st.outcome.place_success == Some(true))
+                            .count();
+                        StepRates {
+                            step: k,
+                            object: steps
+                                .first()
+                                .map(|st| st.object.clone())
+                                .unwrap_or_default(),
+                            reached: steps.len() as u64,
+                            pick: Rate::new(picked.len() as u64, steps.len() as u64),
+                            place_given_pick: Rate::new(placed as u64, picked.len() as u64),
+                        }
+                    })
+                    .collect();
+                (sc.scenario.clone(), rates)
+            })
+            .collect()
+    }
+
+    fn per_step_markdown(&self) -> String {
+        let per = self.per_step();
+        if per.is_empty() {
+            return String::new();
+        }
+        let mut s = String::from(
+            "\n## Per step\n\nThe episodes that reached each step (a failed step ends its \
+             episode), how many picked the step's object, and how many of those placed it on its \
+             target under the physics test.\n\n| Scenario | Step | Object | Reached | Pick | \
+             Place \\| pick |\n|---|---:|---|---:|---|---|\n",
+        );
+        for (scenario, rates) in per {
+            for r in rates {
+                let _ = writeln!(
+                    s,
+                    "| {scenario} | {} | {} | {} | {} ({}) | {} ({}) |",
+                    r.step,
+                    r.object,
+                    r.reached,
+                    r.pick.cell(),
+                    r.pick.successes,
+                    r.place_given_pick.cell(),
+                    r.place_given_pick.successes,
+                );
+            }
         }
         s
     }
@@ -348,6 +430,7 @@ impl Report {
                 sc.simulation_s_mean,
             );
         }
+        s.push_str(&self.per_step_markdown());
         s.push_str("\n## Failure labels (first failure of each episode)\n\n");
         let mut labels: Vec<&String> = self
             .scenarios
@@ -493,6 +576,105 @@ mod tests {
             .map(|e| e.unwrap().file_name().into_string().unwrap())
             .collect();
         assert_eq!(names.len(), 3, "{names:?}");
+    }
+
+    fn step(k: usize, pick: bool, place: Option<bool>) -> super::super::episode::StepRecord {
+        use super::super::episode::{StageRecord, StepRecord, StepVerdict};
+        let stage = StageRecord {
+            source: "policy".into(),
+            chosen: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            energy: Some(1.0),
+            collisions: Vec::new(),
+            pushed_m: None,
+            samples: Vec::new(),
+            kept: Vec::new(),
+            encode_s: 0.0,
+            sample_s: 0.0,
+            rank_s: 0.0,
+            arm: None,
+        };
+        StepRecord {
+            step: k,
+            object: ["bowl_red", "bowl_green", "bowl_blue"][k].into(),
+            target: "dish".into(),
+            pick: stage.clone(),
+            place: place.map(|_| stage),
+            in_hand: None,
+            grasp_opening: None,
+            outcome: StepVerdict {
+                pick_success: pick,
+                pick_failure: (!pick).then(|| "wrong_object".into()),
+                pregrasp_penetration: None,
+                approach_penetration: None,
+                slip_translation: None,
+                slip_rotation: None,
+                place_success: place,
+                place_failure: (place == Some(false)).then(|| "wrong_support".into()),
+                place_penetration: None,
+                no_free_approach: None,
+                final_pose: None,
+                zdrop_success: place,
+                zdrop_final_z: None,
+            },
+        }
+    }
+
+    #[test]
+    fn multi_step_reports_count_each_step() {
+        // One-step episodes have no per-step section.
+        let one = Report::new(settings(), vec![("default".into(), vec![record(0, true)])]);
+        assert!(one.per_step().is_empty() && !one.markdown().contains("## Per step"));
+        // Episode 0 completes three steps; 1 fails the first pick; 2 fails the first place;
+        // 3 fails the second pick.
+        let eps = [
+            vec![
+                step(0, true, Some(true)),
+                step(1, true, Some(true)),
+                step(2, true, Some(true)),
+            ],
+            vec![step(0, false, None)],
+            vec![step(0, true, Some(false))],
+            vec![step(0, true, Some(true)), step(1, false, None)],
+        ];
+        let recs = eps
+            .into_iter()
+            .enumerate()
+            .map(|(i, steps)| EpisodeRecord {
+                steps,
+                ..record(i as u64, i == 0)
+            })
+            .collect();
+        let r = Report::new(settings(), vec![("default".into(), recs)]);
+        let per = r.per_step();
+        assert_eq!(per.len(), 1);
+        let got: Vec<_> = per[0]
+            .1
+            .iter()
+            .map(|s| {
+                (
+                    s.object.as_str(),
+                    s.reached,
+                    s.pick.successes,
+                    s.place_given_pick.successes,
+                    s.place_given_pick.trials,
+                )
+            })
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("bowl_red", 4, 3, 2, 3),
+                ("bowl_green", 2, 1, 1, 1),
+                ("bowl_blue", 1, 1, 1, 1)
+            ]
+        );
+        let md = r.markdown();
+        assert!(
+            md.contains(
+                "| default | 0 | bowl_red | 4 | 75.0 % [30.1, 95.4] (3) | 66.7 % [20.8, 93.9] (2) |"
+            ),
+            "{md}"
+        );
     }
 
     #[test]
