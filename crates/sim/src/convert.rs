@@ -193,6 +193,12 @@ pub(crate) fn convex_decomposition(
         .collect()
 }
 
+/// Whether `p` lies inside the convex hull of `points` (false for a degenerate hull).
+pub(crate) fn hull_contains(points: &[Point3<f64>], p: &Point3<f64>) -> bool {
+    let pts: Vec<Vector> = points.iter().map(point).collect();
+    SharedShape::convex_hull(&pts).is_some_and(|s| s.contains_local_point(point(p)))
+}
+
 /// The parts of one body as a single parry compound (the collider shape of a dynamic object).
 ///
 /// # Errors

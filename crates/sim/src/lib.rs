@@ -40,6 +40,7 @@
 //! assert!(cloud.len() > 100);
 //! ```
 
+pub mod assets;
 pub mod calibrate;
 pub mod camera;
 pub mod collide;

@@ -58,6 +58,14 @@ pub enum MeshError {
         /// The group's name.
         group: String,
     },
+    /// The mesh is not measurable as a mug (`objects::mesh_mug::measure_mug`).
+    #[error("{source_name}: not measurable as a mug: {reason}")]
+    NotAMug {
+        /// The file.
+        source_name: String,
+        /// Which measurement step failed, and what it expected.
+        reason: String,
+    },
     /// A scale that is not a positive finite number.
     #[error("mesh scale {0} (expected a positive finite number)")]
     BadScale(f64),

@@ -12,6 +12,7 @@ pub mod dish;
 pub mod distractor;
 pub mod hanger;
 pub mod mesh;
+pub mod mesh_mug;
 pub mod mug;
 pub mod shelf;
 

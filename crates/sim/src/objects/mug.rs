@@ -5,6 +5,7 @@
 //! cylinder, and `HANDLE_CAPSULES` capsules along the handle centre line. Render: a revolved
 //! mesh and a finer chain of capsules along the same centre line.
 
+use super::mesh_mug::MugSemantics;
 use super::{InstanceBox, Interval, MAX_REJECTIONS, ObjectGeometry, Semantics};
 use crate::geometry::{Part, RenderPart, Shape, polyline_capsules, revolve, revolved_staves};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Unit, UnitQuaternion, Vector3};
@@ -91,7 +92,8 @@ const UNSEEN: MugBox = MugBox {
     handle_height_frac: Interval::new(0.40, 0.70),
 };
 
-const MASS: Interval = Interval::new(0.25, 0.35);
+/// Mass range of a mug (kg; mesh mugs take theirs from it too).
+pub(crate) const MASS: Interval = Interval::new(0.25, 0.35);
 
 impl MugParams {
     /// Samples an instance from `which` box (rejecting handles that do not fit the body, and for
@@ -281,6 +283,39 @@ impl MugParams {
     }
 }
 
+impl MugSemantics for MugParams {
+    fn rim_height(&self) -> f64 {
+        self.height
+    }
+    fn rim_outer_radius(&self) -> f64 {
+        self.rim_radius
+    }
+    fn outer_radius_at(&self, z: f64) -> f64 {
+        self.outer_radius(z)
+    }
+    fn wall_thickness(&self) -> f64 {
+        self.wall
+    }
+    fn inner_bottom(&self) -> f64 {
+        BOTTOM
+    }
+    fn grasp_centerline(&self) -> Vec<Point3<f64>> {
+        self.centerline(40)
+    }
+    fn handle_half_thickness(&self) -> f64 {
+        self.handle_radius
+    }
+    fn loop_clearance(&self) -> f64 {
+        self.handle_clearance
+    }
+    fn loop_centre(&self) -> Point3<f64> {
+        self.loop_center()
+    }
+    fn mass_centre(&self) -> Point3<f64> {
+        Point3::new(0.0, 0.0, 0.5 * self.height)
+    }
+}
+
 /// The pose of mug `m` hung by its handle on the peg from `a` (root) to `b` (tip) of radius
 /// `peg_radius`, all in one frame: the peg axis through the handle loop at `insertion` of the
 /// peg's length, the loop plane perpendicular to the peg with its face `flip` = ±1 toward the
@@ -288,7 +323,7 @@ impl MugParams {
 /// mug lifted along the peg normal by up to 1 cm while the peg stays 2 mm clear of the loop's
 /// inner boundary (docs/BENCHMARK_DESIGN.md §3.5, "Mug place").
 pub fn hang_pose(
-    m: &MugParams,
+    m: &impl MugSemantics,
     a: &Point3<f64>,
     b: &Point3<f64>,
     peg_radius: f64,
@@ -303,8 +338,8 @@ pub fn hang_pose(
     let y_w = d * flip;
     // Hanging: the centre of mass below the loop centre (gravity projected onto the loop
     // plane), ± the swing about the peg.
-    let lc = m.loop_center();
-    let com = Point3::new(0.0, 0.0, 0.5 * m.height);
+    let lc = m.loop_centre();
+    let com = m.mass_centre();
     let v = (com - lc).normalize(); // in the mug's x–z plane
     let down = (-Vector3::z() + d * d.z).normalize();
     let t = UnitQuaternion::from_axis_angle(&Unit::new_normalize(y_w), swing) * down;
@@ -316,7 +351,7 @@ pub fn hang_pose(
     // Hanging, the loop's vertical extent is the handle clearance (the wall below, the handle
     // tube above the peg).
     let up = -down;
-    let inner_half = 0.5 * m.handle_clearance;
+    let inner_half = 0.5 * m.loop_clearance();
     let lift = (inner_half - peg_radius - 0.002).clamp(0.0, 0.01);
     let origin = p + up * lift - r * lc.coords;
     crate::geometry::pose(r, origin.coords)
