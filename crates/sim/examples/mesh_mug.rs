@@ -9,7 +9,6 @@ use edf_sim::objects::mesh_mug::MeshMugParams;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let visual = read_obj(&edf_sim::assets::pybullet_object("mug.obj")?)?;
-    let collision = read_obj(&edf_sim::assets::pybullet_object("mug_col.obj")?)?;
     let (v, _) = visual.merged();
     let lo = v.iter().fold([f64::INFINITY; 3], |b, p| {
         [b[0].min(p.x), b[1].min(p.y), b[2].min(p.z)]
@@ -19,7 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     });
     println!("mug.obj bounding box (file frame): {lo:.4?} .. {hi:.4?}");
     let t0 = std::time::Instant::now();
-    let m = MeshMugParams::from_obj(&visual, &collision, 0.3)?;
+    let m = MeshMugParams::from_obj(&visual, 0.3)?;
     println!("measured and decomposed in {:.2?}", t0.elapsed());
     let s = &m.shape;
     println!(
@@ -29,6 +28,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "handle_radius {:.4}  handle_clearance {:.4}  loop_center ({:.4}, {:.4}, {:.4})",
         s.handle_radius, s.handle_clearance, s.loop_center.x, s.loop_center.y, s.loop_center.z
+    );
+    println!(
+        "center_of_mass ({:.4}, {:.4}, {:.4})",
+        s.center_of_mass.x, s.center_of_mass.y, s.center_of_mass.z
     );
     let x_max = s.handle_centerline.iter().map(|p| p.x).fold(0.0, f64::max);
     let (z0, z1) = s

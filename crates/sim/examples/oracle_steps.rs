@@ -44,6 +44,14 @@ fn describe(kind: &ObjectKind) -> String {
             1000.0 * m.handle_radius,
             1000.0 * m.handle_clearance
         ),
+        ObjectKind::MeshMug(m) => format!(
+            "mesh mug r {:.1} h {:.1} wall {:.1} handle r {:.1} clearance {:.1}",
+            1000.0 * m.shape.rim_radius,
+            1000.0 * m.shape.height,
+            1000.0 * m.shape.wall,
+            1000.0 * m.shape.handle_radius,
+            1000.0 * m.shape.handle_clearance
+        ),
         ObjectKind::Dish(d) => format!(
             "dish R {:.1} h {:.1} rim {:.0}°",
             1000.0 * d.radius,

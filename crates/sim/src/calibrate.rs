@@ -715,7 +715,8 @@ fn object_control_pose(
             let lowest = min_z(parts, &pose(r, Vector3::zeros()));
             pose(r, Vector3::new(c.x, c.y, c.z - lowest + 0.005))
         }
-        (ControlKind::MugByRim, Semantics::Hanger { pegs }, ObjectKind::Mug(m)) => {
+        (ControlKind::MugByRim, Semantics::Hanger { pegs }, kind) if kind.mug().is_some() => {
+            let m = kind.mug()?;
             let s = pegs.first()?;
             let (a, b) = (t.pose * s.a, t.pose * s.b);
             let len = (b - a).norm();
@@ -723,12 +724,11 @@ fn object_control_pose(
             // Mug axis against the peg: the opening faces the post, the peg inside the cup
             // just under the upper inner wall.
             let up = (Vector3::z() - d * d.z).normalize();
-            let r_in = m.rim_radius - m.wall;
+            let r_in = m.rim_outer_radius() - m.wall_thickness();
             let off = r_in - s.radius - 0.002;
             let rot = crate::geometry::z_to(&-d);
-            let depth =
-                (len + crate::objects::mug::BOTTOM + s.radius + 0.004 - m.height).max(0.5 * len);
-            let origin = a + d * (depth + m.height) + up * off;
+            let depth = (len + m.inner_bottom() + s.radius + 0.004 - m.rim_height()).max(0.5 * len);
+            let origin = a + d * (depth + m.rim_height()) + up * off;
             pose(rot, origin.coords)
         }
         _ => return None,

@@ -193,10 +193,11 @@ pub(crate) fn convex_decomposition(
         .collect()
 }
 
-/// Whether `p` lies inside the convex hull of `points` (false for a degenerate hull).
-pub(crate) fn hull_contains(points: &[Point3<f64>], p: &Point3<f64>) -> bool {
-    let pts: Vec<Vector> = points.iter().map(point).collect();
-    SharedShape::convex_hull(&pts).is_some_and(|s| s.contains_local_point(point(p)))
+/// The centre of mass of the parts at uniform density (parry's mass properties of their
+/// compound, as the evaluator's bodies), `None` if a part cannot be converted.
+pub(crate) fn center_of_mass(parts: &[Part]) -> Option<Point3<f64>> {
+    let com = compound(parts).ok()?.mass_properties(1.0).local_com;
+    Some(Point3::from(from_vector(com)))
 }
 
 /// The parts of one body as a single parry compound (the collider shape of a dynamic object).

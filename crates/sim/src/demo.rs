@@ -45,6 +45,7 @@ use crate::eval::{
 use crate::geometry::{Part, pose, z_to};
 use crate::gripper::Gripper;
 use crate::objects::Semantics;
+use crate::objects::mesh_mug::MugSemantics;
 use crate::observe::{Grasp, Observation, Observer, grasp_render_config};
 use crate::scene::Scene;
 use crate::spec::{EpisodeSpec, ObjectKind, SpecError, Task, TaskStep};
@@ -472,11 +473,11 @@ const FINGER_HALF_WIDTH: f64 = 0.0105;
 /// far wall the fully open inner finger met (`oracle_no_pose`). Closing, the inner finger
 /// then reaches the wall first and pushes the mug outward by the offset until the other pad
 /// meets it. `z` is the pinch height; the fingertip reaches 7 mm deeper.
-fn rim_pinch_offset(m: &crate::objects::mug::MugParams, z: f64) -> f64 {
-    let r_mid = m.outer_radius(z) - 0.5 * m.wall;
+fn rim_pinch_offset(m: &(impl MugSemantics + ?Sized), z: f64) -> f64 {
+    let r_mid = m.outer_radius_at(z) - 0.5 * m.wall_thickness();
     // The far back corners of the open inner finger (half its 21 mm width to each side) must
     // stay inside the inner wall circle at the fingertip's depth, 3 mm to spare.
-    let r_in_tip = m.outer_radius(z - 0.007) - m.wall - 0.003;
+    let r_in_tip = m.outer_radius_at(z - 0.007) - m.wall_thickness() - 0.003;
     let reach = (r_in_tip * r_in_tip - FINGER_HALF_WIDTH * FINGER_HALF_WIDTH)
         .max(0.0)
         .sqrt();
@@ -496,7 +497,7 @@ const MUG_UPRIGHT_LIMIT: f64 = 45.0 * PI / 180.0;
 /// meets the table or the mug whenever the axis lies down; its handle grasp finds the handle
 /// resting on the support.)
 fn lying_mug_grasp(
-    m: &crate::objects::mug::MugParams,
+    m: &(impl MugSemantics + ?Sized),
     up: &Vector3<f64>,
     rng: &mut impl Rng,
 ) -> GraspPlan {
@@ -516,8 +517,8 @@ fn lying_mug_grasp(
         }
     };
     let pitch = rng.random_range(15f64..=40.0).to_radians();
-    let z = m.height - 0.01;
-    let r = m.outer_radius(z) - 0.5 * m.wall + rim_pinch_offset(m, z);
+    let z = m.rim_height() - 0.01;
+    let r = m.outer_radius_at(z) - 0.5 * m.wall_thickness() + rim_pinch_offset(m, z);
     let tangent = Vector3::z().cross(&radial(phi));
     // Down the wall's plane: the approach gains a downward component.
     let tangent = if tangent.dot(up) > 0.0 {
@@ -533,7 +534,52 @@ fn lying_mug_grasp(
             radial(phi),
             Point3::from(radial(phi) * r + Vector3::z() * z),
         ),
-        closed_opening: m.wall,
+        closed_opening: m.wall_thickness(),
+    }
+}
+
+/// The upright mixture of mug grasps (docs/BENCHMARK.md, "Scripted demonstrations"): 70 % rim
+/// pinch, 30 % handle grasp; [`lying_mug_grasp`] for a mug that is not upright.
+fn mug_grasp(m: &(impl MugSemantics + ?Sized), up: &Vector3<f64>, rng: &mut impl Rng) -> GraspPlan {
+    if up.z < MUG_UPRIGHT_LIMIT.cos() {
+        return lying_mug_grasp(m, up, rng);
+    }
+    if rng.random_bool(0.7) {
+        let exclude = 40f64.to_radians();
+        let phi = loop {
+            let phi = rng.random_range(0.0..TAU);
+            if wrap(phi).abs() > exclude {
+                break phi;
+            }
+        };
+        let z = m.rim_height() - 0.01;
+        let r = m.outer_radius_at(z) - 0.5 * m.wall_thickness() + rim_pinch_offset(m, z);
+        GraspPlan {
+            mode: "rim".to_owned(),
+            obj_tcp: frame(
+                -Vector3::z(),
+                radial(phi),
+                Point3::from(radial(phi) * r + Vector3::z() * z),
+            ),
+            closed_opening: m.wall_thickness(),
+        }
+    } else {
+        // The outermost point of the handle's centre line; where several tie (the straight
+        // outer bar of a D-shaped handle), the middle of them. (The first of them was the
+        // bar's top corner: the pads held the tube only at the bend, and three of the
+        // unseen-instance mugs slipped in the shake.)
+        let c = m.grasp_centerline();
+        let x_max = c.iter().map(|q| q.x).fold(f64::NEG_INFINITY, f64::max);
+        let tied: Vec<Point3<f64>> = c.iter().copied().filter(|q| q.x >= x_max - 1e-9).collect();
+        let p = Point3::from(
+            tied.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / tied.len() as f64,
+        );
+        let flip = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        GraspPlan {
+            mode: "handle".to_owned(),
+            obj_tcp: frame(-Vector3::x(), Vector3::y() * flip, p),
+            closed_opening: 2.0 * m.handle_half_thickness(),
+        }
     }
 }
 
@@ -541,46 +587,8 @@ fn lying_mug_grasp(
 /// frame (it selects [`lying_mug_grasp`] for a mug that is not upright).
 pub fn plan_grasp(kind: &ObjectKind, up: &Vector3<f64>, rng: &mut impl Rng) -> Option<GraspPlan> {
     Some(match kind {
-        ObjectKind::Mug(m) if up.z < MUG_UPRIGHT_LIMIT.cos() => lying_mug_grasp(m, up, rng),
-        ObjectKind::Mug(m) => {
-            if rng.random_bool(0.7) {
-                let exclude = 40f64.to_radians();
-                let phi = loop {
-                    let phi = rng.random_range(0.0..TAU);
-                    if wrap(phi).abs() > exclude {
-                        break phi;
-                    }
-                };
-                let z = m.height - 0.01;
-                let r = m.outer_radius(z) - 0.5 * m.wall + rim_pinch_offset(m, z);
-                GraspPlan {
-                    mode: "rim".to_owned(),
-                    obj_tcp: frame(
-                        -Vector3::z(),
-                        radial(phi),
-                        Point3::from(radial(phi) * r + Vector3::z() * z),
-                    ),
-                    closed_opening: m.wall,
-                }
-            } else {
-                // The outermost point of the handle's centre line; where several tie (the
-                // straight outer bar of a D-shaped handle), the middle of them. (The first of
-                // them was the bar's top corner: the pads held the tube only at the bend, and
-                // three of the unseen-instance mugs slipped in the shake.)
-                let c = m.centerline(40);
-                let x_max = c.iter().map(|q| q.x).fold(f64::NEG_INFINITY, f64::max);
-                let tied: Vec<Point3<f64>> =
-                    c.iter().copied().filter(|q| q.x >= x_max - 1e-9).collect();
-                let p = Point3::from(
-                    tied.iter().fold(Vector3::zeros(), |a, q| a + q.coords) / tied.len() as f64,
-                );
-                let flip = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-                GraspPlan {
-                    mode: "handle".to_owned(),
-                    obj_tcp: frame(-Vector3::x(), Vector3::y() * flip, p),
-                    closed_opening: 2.0 * m.handle_radius,
-                }
-            }
+        ObjectKind::Mug(_) | ObjectKind::MeshMug(_) => {
+            mug_grasp(kind.mug().expect("a mug"), up, rng)
         }
         ObjectKind::Bowl(b) => {
             let phi = rng.random_range(0.0..TAU);
@@ -633,7 +641,8 @@ pub fn plan_place(
 ) -> Option<(String, Isometry3<f64>)> {
     let tp = target.pose;
     match (kind, target.semantics()) {
-        (ObjectKind::Mug(m), Semantics::Hanger { pegs }) => {
+        (ObjectKind::Mug(_) | ObjectKind::MeshMug(_), Semantics::Hanger { pegs }) => {
+            let m = kind.mug().expect("a mug");
             let k = rng.random_range(0..pegs.len());
             let s = &pegs[k];
             let insertion = rng.random_range(0.4..=0.7);
@@ -796,7 +805,7 @@ pub fn script_step(
             let mut parts = gripper_world(gripper, &place_tcp, g.closed_opening);
             parts.extend(crate::geometry::placed(&obj.geometry.collision, &held_at));
             // A hung mug's hand must stay `MUG_PLACE_HAND_CLEARANCE` above the table.
-            let clear = !matches!(obj.kind, ObjectKind::Mug(_))
+            let clear = !matches!(obj.kind, ObjectKind::Mug(_) | ObjectKind::MeshMug(_))
                 || crate::geometry::min_z(
                     &gripper_world(gripper, &place_tcp, g.closed_opening),
                     &Isometry3::identity(),

@@ -13,6 +13,7 @@ use crate::objects::bowl::BowlParams;
 use crate::objects::dish::DishParams;
 use crate::objects::distractor::DistractorParams;
 use crate::objects::hanger::{self, HangerParams};
+use crate::objects::mesh_mug::MugSemantics;
 use crate::objects::mug::{self, MugParams};
 use crate::objects::shelf::{self, ShelfParams};
 use crate::objects::{InstanceBox, ObjectGeometry, jitter_color};
@@ -49,9 +50,9 @@ pub enum SpecError {
     /// A task name that is not one of the three.
     #[error("unknown task {0:?} (expected mug-on-hanger, bowls-on-dishes or bottles-on-shelf)")]
     UnknownTask(String),
-    /// A scenario name that is not one of the six.
+    /// A scenario name that is not one of the seven.
     #[error(
-        "unknown scenario {0:?} (expected default, unseen-instances, unseen-poses (or its alias unseen-poses-lying), unseen-poses-pedestal, unseen-distractors or combined)"
+        "unknown scenario {0:?} (expected default, unseen-instances, unseen-instances-mesh, unseen-poses (or its alias unseen-poses-lying), unseen-poses-pedestal, unseen-distractors or combined)"
     )]
     UnknownScenario(String),
     /// A split name that is not demo or eval.
@@ -66,6 +67,76 @@ pub enum SpecError {
     /// The placement sampler found no collision-free layout.
     #[error("no collision-free layout for {0} after {1} attempts")]
     NoLayout(String, usize),
+    /// A mesh scenario's asset file is absent (the row is skipped, never fetched).
+    #[error("{scenario}: {reason}")]
+    MissingAsset {
+        /// The scenario.
+        scenario: String,
+        /// Which file is missing and how to fetch it.
+        reason: String,
+    },
+    /// A mesh scenario's asset could not be read or measured.
+    #[error("{scenario}: {reason}")]
+    BadAsset {
+        /// The scenario.
+        scenario: String,
+        /// The mesh error.
+        reason: String,
+    },
+    /// A mesh scenario for a task that has no mesh asset.
+    #[error(
+        "{scenario} has no {task} episodes: no mesh asset ships for {task} (mesh instances exist for mug-on-hanger only, from pybullet's mug)"
+    )]
+    NoMeshAsset {
+        /// The scenario.
+        scenario: String,
+        /// The task.
+        task: String,
+    },
+}
+
+impl SpecError {
+    /// Whether the error says that a scenario's episodes cannot exist on this machine or for
+    /// this task (a missing asset, or no mesh asset for the task): a report skips that row
+    /// with the message.
+    pub fn is_unavailable(&self) -> bool {
+        matches!(
+            self,
+            SpecError::MissingAsset { .. } | SpecError::NoMeshAsset { .. }
+        )
+    }
+}
+
+/// Range of the per-episode uniform scale of a mesh mug in [`Scenario::UnseenInstancesMesh`]:
+/// pybullet's mug (rim radius 41 mm, 100 mm tall, 8.3 mm wall, handle 11 mm thick with a
+/// 33 mm opening) becomes 33–49 mm in radius and 80–120 mm tall, the unseen box's range of
+/// procedural mugs; its wall (6.7–10 mm) and handle (9–13 mm) stay far inside the gripper's
+/// 80 mm opening, and its loop (26–40 mm) takes every peg with the 2 mm margins.
+pub const MESH_MUG_SCALE: [f64; 2] = [0.8, 1.2];
+
+/// Whether the episodes of `task` in `scenario` can be generated here: `Ok` for every
+/// procedural scenario; for [`Scenario::UnseenInstancesMesh`], [`SpecError::NoMeshAsset`] for
+/// a task without a mesh asset, [`SpecError::MissingAsset`] when the asset files are absent.
+///
+/// # Errors
+/// As described.
+pub fn check_available(task: Task, scenario: Scenario) -> Result<(), SpecError> {
+    if scenario != Scenario::UnseenInstancesMesh {
+        return Ok(());
+    }
+    if task != Task::MugOnHanger {
+        return Err(SpecError::NoMeshAsset {
+            scenario: scenario.name().to_owned(),
+            task: task.name().to_owned(),
+        });
+    }
+    crate::assets::pybullet_object(crate::objects::mesh_mug::PYBULLET_MUG_FILE).map_err(|e| {
+        SpecError::MissingAsset {
+            scenario: scenario.name().to_owned(),
+            reason: e.to_string(),
+        }
+    })?;
+    Ok(())
 }
 
 /// A benchmark task.
@@ -137,13 +208,20 @@ pub enum Scenario {
     UnseenDistractors = 3,
     /// Unseen instances, the lying kind of unseen pose and distractors together.
     Combined = 4,
+    /// Unseen instances whose mugs are real meshes (pybullet's mug, EDF's own, scaled
+    /// per episode by [`MESH_MUG_SCALE`]) with their semantic geometry measured on the mesh;
+    /// hangers, poses and everything else as in [`Scenario::UnseenInstances`]. Only the mug
+    /// task has mesh instances; the meshes come from the asset cache (`cargo xtask assets`).
+    UnseenInstancesMesh = 6,
 }
 
 impl Scenario {
-    /// All scenarios, in report order (the pedestal kind of unseen pose beside the lying one).
-    pub const ALL: [Scenario; 6] = [
+    /// All scenarios, in report order (the mesh instances beside the procedural unseen ones, the
+    /// pedestal kind of unseen pose beside the lying one).
+    pub const ALL: [Scenario; 7] = [
         Scenario::Default,
         Scenario::UnseenInstances,
+        Scenario::UnseenInstancesMesh,
         Scenario::UnseenPoses,
         Scenario::UnseenPosesPedestal,
         Scenario::UnseenDistractors,
@@ -155,6 +233,7 @@ impl Scenario {
         match self {
             Scenario::Default => "default",
             Scenario::UnseenInstances => "unseen-instances",
+            Scenario::UnseenInstancesMesh => "unseen-instances-mesh",
             Scenario::UnseenPoses => "unseen-poses",
             Scenario::UnseenPosesPedestal => "unseen-poses-pedestal",
             Scenario::UnseenDistractors => "unseen-distractors",
@@ -171,7 +250,8 @@ impl Scenario {
     }
 
     /// The scenario's stream id (its discriminant: 0–4 for the five original scenarios in
-    /// their original order, 5 for [`Scenario::UnseenPosesPedestal`]). Random streams derive
+    /// their original order, 5 for [`Scenario::UnseenPosesPedestal`], 6 for
+    /// [`Scenario::UnseenInstancesMesh`]). Random streams derive
     /// from it, never from the position in [`Scenario::ALL`], so adding a scenario leaves
     /// every other scenario's episodes as they were.
     pub fn id(self) -> u64 {
@@ -181,7 +261,9 @@ impl Scenario {
     /// Which parameter box the objects come from.
     pub fn instance_box(self) -> InstanceBox {
         match self {
-            Scenario::UnseenInstances | Scenario::Combined => InstanceBox::Unseen,
+            Scenario::UnseenInstances | Scenario::UnseenInstancesMesh | Scenario::Combined => {
+                InstanceBox::Unseen
+            }
             _ => InstanceBox::Train,
         }
     }
@@ -470,6 +552,20 @@ pub enum ObjectKind {
     /// An object from OBJ meshes (convex collision parts and a render mesh, carried in the
     /// spec).
     Mesh(crate::objects::mesh::MeshParams),
+    /// A mug from OBJ meshes, with its semantic geometry measured on the mesh
+    /// ([`crate::objects::mesh_mug`]).
+    MeshMug(crate::objects::mesh_mug::MeshMugParams),
+}
+
+impl ObjectKind {
+    /// A mug's semantic geometry (procedural or measured), `None` for every other kind.
+    pub fn mug(&self) -> Option<&dyn MugSemantics> {
+        match self {
+            ObjectKind::Mug(m) => Some(m),
+            ObjectKind::MeshMug(m) => Some(&m.shape),
+            _ => None,
+        }
+    }
 }
 
 /// The role an object plays in the task.
@@ -587,6 +683,7 @@ impl ObjectSpec {
             ObjectKind::Shelf(p) => p.geometry(self.color),
             ObjectKind::Distractor(p) => p.geometry(),
             ObjectKind::Mesh(p) => p.geometry(self.color),
+            ObjectKind::MeshMug(p) => p.geometry(self.color),
         }
     }
 }
@@ -804,7 +901,51 @@ impl EpisodeSpec {
         let mut movers: Vec<(Pending, [f64; 2])> = Vec::new();
         let mut targets: Vec<(Pending, [f64; 2], f64)> = Vec::new(); // nominal yaw
         let mut pairs: Vec<(usize, usize)> = Vec::new();
+        check_available(id.task, id.scenario)?;
         match id.task {
+            Task::MugOnHanger if id.scenario == Scenario::UnseenInstancesMesh => {
+                let base =
+                    crate::objects::mesh_mug::pybullet_mug().map_err(|e| SpecError::BadAsset {
+                        scenario: id.scenario.name().to_owned(),
+                        reason: e.to_string(),
+                    })?;
+                let scale = irng.random_range(MESH_MUG_SCALE[0]..=MESH_MUG_SCALE[1]);
+                let mass = mug::MASS.sample(&mut irng);
+                let m = base.scaled(scale, mass);
+                let collision = m.geometry(mug::COLOR).collision;
+                // As for procedural mugs: the pegs fit the loop, and the mug can hang.
+                let h = (0..crate::objects::MAX_REJECTIONS)
+                    .map(|_| HangerParams::sample(which, &mut irng))
+                    .find(|h| {
+                        2.0 * h.peg_radius + PEG_LOOP_MARGIN <= m.shape.handle_clearance
+                            && mug_hangs(&m.shape, &collision, h)
+                    })
+                    .expect("hanger sampler: no peg fits the mesh mug's handle loop");
+                let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
+                let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
+                movers.push((
+                    Pending::new(
+                        "mug",
+                        ObjectKind::MeshMug(m),
+                        Role::Manipulated,
+                        BodyKind::Dynamic { mass },
+                        mc,
+                    ),
+                    [-0.12, -0.10],
+                ));
+                targets.push((
+                    Pending::new(
+                        "hanger",
+                        ObjectKind::Hanger(h),
+                        Role::Target,
+                        BodyKind::Fixed,
+                        hc,
+                    ),
+                    [0.12, 0.10],
+                    PI,
+                ));
+                pairs.push((0, 0));
+            }
             Task::MugOnHanger => {
                 let m = MugParams::sample(which, &mut irng);
                 // The pegs must fit through the handle loop with 2 mm to spare on each side
@@ -1119,6 +1260,11 @@ pub const HANG_TABLE_CLEARANCE: f64 = 0.03;
 /// of the oracle's hang poses ([`mug::hang_pose`]) leaves the mug clear of the hanger
 /// and at least [`HANG_TABLE_CLEARANCE`] above the table.
 pub fn mug_can_hang(m: &MugParams, h: &HangerParams) -> bool {
+    mug_hangs(m, &m.geometry(mug::COLOR).collision, h)
+}
+
+/// [`mug_can_hang`] for any mug: its semantics `m` and its collision parts `mug`.
+pub fn mug_hangs(m: &(impl MugSemantics + ?Sized), mug: &[Part], h: &HangerParams) -> bool {
     let hanger = h.geometry(hanger::COLOR);
     let Ok(world) = crate::collide::StaticWorld::from_parts(&hanger.collision) else {
         return false;
@@ -1126,16 +1272,15 @@ pub fn mug_can_hang(m: &MugParams, h: &HangerParams) -> bool {
     let crate::objects::Semantics::Hanger { pegs } = &hanger.semantics else {
         return false;
     };
-    let mug = m.geometry(mug::COLOR).collision;
     let swings = [0.0, 20f64.to_radians(), -20f64.to_radians()];
     pegs.iter().any(|s| {
         [0.55, 0.4, 0.7].iter().any(|&ins| {
             [1.0, -1.0].iter().any(|&flip| {
                 swings.iter().any(|&swing| {
                     let at = mug::hang_pose(m, &s.a, &s.b, s.radius, ins, flip, swing);
-                    min_z(&mug, &at) >= HANG_TABLE_CLEARANCE
+                    min_z(mug, &at) >= HANG_TABLE_CLEARANCE
                         && world
-                            .first_hit(&crate::geometry::placed(&mug, &at))
+                            .first_hit(&crate::geometry::placed(mug, &at))
                             .is_ok_and(|hit| hit.is_none())
                 })
             })

@@ -6,8 +6,8 @@
 //! (origin at the centre of the base, z along the axis toward the opening, the handle in the +x
 //! half of the x–z plane), so that the oracle's grasps, its hang poses and the evaluator's hang
 //! relation treat a mesh mug as they treat a procedural one, through [`MugSemantics`]. A mesh
-//! mug's collision parts and render mesh stay the mesh's own ([`MeshMugParams`]); only the
-//! semantics come from the measurement ([`MugShape`]).
+//! mug's collision parts (V-HACD of the mesh) and render mesh stay the mesh's own
+//! ([`MeshMugParams`]); only the semantics come from the measurement ([`MugShape`]).
 //!
 //! The measurement ([`measure_mug`]):
 //! 1. **Axis.** Candidates are the file's three axes, the three principal axes of the vertices'
@@ -38,6 +38,12 @@
 //!    and leaving it: their midpoints, from the top attachment over the outside to the bottom
 //!    one, are the centre line, which is closed at both ends by a point in the middle of the
 //!    body wall (as the procedural centre line starts and ends there).
+//!
+//! 6. **Centre of mass.** That of the collision parts at uniform density (the evaluator's
+//!    mass properties), once [`MeshMugParams::from_obj`] has them; [`measure_mug`] alone puts
+//!    it on the axis at mid-height, as the procedural mugs' hang pose assumes. A mesh handle
+//!    can be heavy: pybullet's puts it 4.7 mm off the axis toward the handle and 5.4 mm below
+//!    mid-height.
 //!
 //! Errors ([`MeshError::NotAMug`]) say which step found no mug (no ring-shaped ends, no bottom,
 //! no handle outside the body, no wall, no handle around the loop centre).
@@ -96,6 +102,9 @@ pub struct MugShape {
     pub loop_center: Point3<f64>,
     /// Handle centre line, top attachment to bottom one, in the x–z plane.
     pub handle_centerline: Vec<Point3<f64>>,
+    /// Centre of mass of the collision parts at uniform density (as the evaluator's mass
+    /// properties; [`MeshMugParams::from_obj`]); the hang pose puts it under the loop.
+    pub center_of_mass: Point3<f64>,
 }
 
 impl MugShape {
@@ -116,6 +125,7 @@ impl MugShape {
             handle_clearance: s * self.handle_clearance,
             loop_center: self.loop_center * s,
             handle_centerline: self.handle_centerline.iter().map(|p| p * s).collect(),
+            center_of_mass: self.center_of_mass * s,
         }
     }
 
@@ -162,7 +172,7 @@ impl MugSemantics for MugShape {
         self.loop_center
     }
     fn mass_centre(&self) -> Point3<f64> {
-        Point3::new(0.0, 0.0, 0.5 * self.height)
+        self.center_of_mass
     }
 }
 
@@ -596,32 +606,31 @@ pub fn measure_mug(
             handle_clearance,
             loop_center: lc,
             handle_centerline: line,
+            // On the axis at mid-height until the collision parts are known (`from_obj`).
+            center_of_mass: Point3::new(0.0, 0.0, 0.5 * height),
         },
     ))
 }
 
 impl MeshMugParams {
-    /// A mesh mug from a visual mesh (measured, [`measure_mug`]) and a collision mesh in the
-    /// same file frame, both put into the mug frame by the measured transform; unscaled, with
-    /// mass `mass`.
+    /// A mesh mug from one mesh: measured ([`measure_mug`]), decomposed into convex parts by
+    /// V-HACD ([`Decomposition::Vhacd`]) and put into the mug frame by the measured
+    /// transform; unscaled, with mass `mass`. Its centre of mass is that of the parts.
     ///
-    /// The collision parts are the collision mesh's `o`/`g` groups, one convex hull each
-    /// ([`Decomposition::PerGroup`]), except a group whose hull fills the cup (contains the
-    /// point on the axis halfway between the inner bottom and the rim): such a body could not
-    /// be pinched by its rim (pybullet's `mug_col.obj` models the body so, one solid
-    /// cylinder). It is replaced by the parts of the visual mesh's V-HACD decomposition
-    /// ([`Decomposition::Vhacd`]) that lie within the body (no point farther from the axis
-    /// than the loop centre), which follow the hollow cup; the handle stays the collision
-    /// mesh's.
+    /// The collision parts come from the visual mesh, not from a collision mesh shipped with
+    /// it: pybullet's `mug_col.obj` models the body as one solid hull (a cup that cannot be
+    /// pinched by its rim: taken as it is, the oracle found no pick in 17 of 20 episodes), and
+    /// with its five box-shaped handle hulls beside a V-HACD body, 4 of 20 hung mugs were still
+    /// rocking on the peg at the end of the settle (`unstable`), against none with V-HACD's
+    /// parts throughout (example `oracle_steps`, episodes 0–19 of `unseen-instances-mesh`).
     ///
     /// # Errors
     /// Those of [`measure_mug`] and [`MeshParams::from_obj`].
-    pub fn from_obj(visual: &ObjMesh, collision: &ObjMesh, mass: f64) -> Result<Self, MeshError> {
+    pub fn from_obj(visual: &ObjMesh, mass: f64) -> Result<Self, MeshError> {
         let (v, t) = visual.merged();
-        let (to_mug, shape) = measure_mug(&v, &t, &visual.source_name)?;
+        let (to_mug, mut shape) = measure_mug(&v, &t, &visual.source_name)?;
         let id = UnitQuaternion::identity();
-        let mut mesh =
-            MeshParams::from_obj(visual, collision, Decomposition::PerGroup, 1.0, &id, mass)?;
+        let mut mesh = MeshParams::from_obj(visual, visual, Decomposition::Vhacd, 1.0, &id, mass)?;
         let tf = |a: &[f64; 3]| {
             let p = to_mug * Point3::new(a[0], a[1], a[2]);
             [p.x, p.y, p.z]
@@ -634,23 +643,57 @@ impl MeshMugParams {
         for p in &mut mesh.render_vertices {
             *p = tf(p);
         }
-        let inside = Point3::new(0.0, 0.0, 0.5 * (shape.bottom + shape.height));
-        let pt = |a: &[f64; 3]| Point3::new(a[0], a[1], a[2]);
-        let (solid, mut hulls): (Vec<_>, Vec<_>) = mesh.hulls.into_iter().partition(|h| {
-            let pts: Vec<Point3<f64>> = h.iter().map(pt).collect();
-            crate::convert::hull_contains(&pts, &inside)
-        });
-        if !solid.is_empty() {
-            let body = MeshParams::from_obj(visual, visual, Decomposition::Vhacd, 1.0, &id, mass)?;
-            let limit = shape.loop_center.x;
-            hulls.extend(
-                body.hulls
-                    .iter()
-                    .map(|h| h.iter().map(tf).collect::<Vec<_>>())
-                    .filter(|h| h.iter().all(|p| p[0].hypot(p[1]) < limit)),
-            );
+        // In the handle plane: the hang pose turns the mug about the loop's normal, and the
+        // measurement takes the mug to be symmetric about that plane.
+        let parts = mesh.geometry([1.0; 3]).collision;
+        if let Some(com) = crate::convert::center_of_mass(&parts) {
+            shape.center_of_mass = Point3::new(com.x, 0.0, com.z);
         }
-        mesh.hulls = hulls;
         Ok(Self { mesh, shape })
     }
+}
+
+/// The file of pybullet's mug in the asset cache's `pybullet/objects/`: its visual mesh
+/// (measured, decomposed, rendered; [`MeshMugParams::from_obj`] says why not `mug_col.obj`).
+pub const PYBULLET_MUG_FILE: &str = "mug.obj";
+
+/// Errors loading a mesh mug from the asset cache.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MeshMugError {
+    /// An asset file is absent.
+    #[error(transparent)]
+    Asset(#[from] crate::assets::AssetError),
+    /// A mesh could not be read or measured.
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+}
+
+/// pybullet's mug ([`PYBULLET_MUG_FILE`] in the asset cache), measured and decomposed
+/// ([`MeshMugParams::from_obj`]), unscaled, mass 0.3 kg. Read once per process and cache
+/// directory (the cache is keyed by the file's path, so a test may point `EDF_ASSETS`
+/// elsewhere).
+///
+/// # Errors
+/// [`MeshMugError::Asset`] naming a missing file, [`MeshMugError::Mesh`] for a file that
+/// cannot be read or measured.
+pub fn pybullet_mug() -> Result<MeshMugParams, MeshMugError> {
+    use std::sync::{Mutex, OnceLock};
+    type Cache = Mutex<Vec<(std::path::PathBuf, MeshMugParams)>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
+    let visual = crate::assets::pybullet_object(PYBULLET_MUG_FILE)?;
+    let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
+    if let Some((_, m)) = cache
+        .lock()
+        .expect("mesh mug cache")
+        .iter()
+        .find(|(p, _)| *p == visual)
+    {
+        return Ok(m.clone());
+    }
+    let m = MeshMugParams::from_obj(&super::mesh::read_obj(&visual)?, 0.3)?;
+    cache
+        .lock()
+        .expect("mesh mug cache")
+        .push((visual, m.clone()));
+    Ok(m)
 }

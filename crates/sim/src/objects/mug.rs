@@ -323,7 +323,7 @@ impl MugSemantics for MugParams {
 /// mug lifted along the peg normal by up to 1 cm while the peg stays 2 mm clear of the loop's
 /// inner boundary (docs/BENCHMARK_DESIGN.md §3.5, "Mug place").
 pub fn hang_pose(
-    m: &impl MugSemantics,
+    m: &(impl MugSemantics + ?Sized),
     a: &Point3<f64>,
     b: &Point3<f64>,
     peg_radius: f64,
