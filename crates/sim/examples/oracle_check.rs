@@ -16,6 +16,10 @@ fn main() {
     let g = Gripper::franka();
     for task in Task::ALL {
         for sc in Scenario::ALL {
+            if let Err(e) = edf_sim::spec::check_available(task, sc) {
+                println!("{task} {sc}: skipped: {e}");
+                continue;
+            }
             let (mut ok, mut total) = (0, 0);
             let mut fails = std::collections::BTreeMap::new();
             let mut modes = std::collections::BTreeMap::new();

@@ -920,7 +920,15 @@ impl EpisodeSpec {
                         2.0 * h.peg_radius + PEG_LOOP_MARGIN <= m.shape.handle_clearance
                             && mug_hangs(&m.shape, &collision, h)
                     })
-                    .expect("hanger sampler: no peg fits the mesh mug's handle loop");
+                    .ok_or_else(|| SpecError::BadAsset {
+                        scenario: id.scenario.name().to_owned(),
+                        reason: format!(
+                            "{}: no hanger of the unseen box fits the mesh mug's handle loop \
+                             ({:.1} mm inside at scale {scale:.3})",
+                            m.mesh.source,
+                            1000.0 * m.shape.handle_clearance
+                        ),
+                    })?;
                 let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
                 let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
                 movers.push((

@@ -309,3 +309,51 @@ fn refuses_other_settings(killed: &Path, run: &dyn Fn(&Path) -> Vec<String>) {
         assert_eq!(std::fs::read(killed).unwrap(), before, "{change:?}");
     }
 }
+
+/// Without the asset cache, the mesh scenario's rows are skipped with the missing file and the
+/// command that fetches it; so is a task that has no mesh asset (no episode runs).
+#[test]
+fn edf_calibrate_skips_the_mesh_scenario_without_its_asset() {
+    let d = scratch("calibrate-no-assets");
+    let o = Command::new(CALIBRATE)
+        .args([
+            "--tasks",
+            "mug-on-hanger,bottles-on-shelf",
+            "--scenarios",
+            "unseen-instances-mesh",
+            "--episodes",
+            "1",
+            "--controls",
+            "0",
+        ])
+        .env("RAYON_NUM_THREADS", "1")
+        .env("EDF_ASSETS", d.join("empty-cache"))
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let mug = out
+        .lines()
+        .find(|l| l.starts_with("mug-on-hanger"))
+        .expect("a mug line");
+    assert!(
+        mug.contains("skipped")
+            && mug.contains("empty-cache/pybullet/objects/mug.obj")
+            && mug.contains("cargo xtask assets"),
+        "{out}"
+    );
+    let bottle = out
+        .lines()
+        .find(|l| l.starts_with("bottles-on-shelf"))
+        .expect("a bottle line");
+    assert!(
+        bottle.contains("skipped") && bottle.contains("no mesh asset ships for bottles-on-shelf"),
+        "{out}"
+    );
+    assert!(!out.contains("pick "), "an episode ran: {out}");
+    let _ = std::fs::remove_dir_all(&d);
+}

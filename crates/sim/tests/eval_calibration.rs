@@ -126,6 +126,9 @@ fn the_oracle_meets_its_calibration_targets() {
     for task in Task::ALL {
         let ev = Evaluator::new(task, EvalParams::default());
         for scenario in Scenario::ALL {
+            if edf_sim::spec::check_available(task, scenario).is_err() {
+                continue;
+            }
             let (s, _) = calibrate_scenario(&ev, scenario, 0, n, &Default::default()).unwrap();
             let line = format!(
                 "{task} {scenario}: pick {}/{} ({:.1} %), place | pick {}/{} ({:.1} %), failed {:?}",

@@ -66,8 +66,9 @@ fn the_original_scenarios_episodes_are_unchanged() {
 #[test]
 fn scenario_ids_are_stable_and_names_parse() {
     let ids = Scenario::ALL.map(Scenario::id);
-    // Report order puts the pedestal kind beside the lying one; the ids keep the original five.
-    assert_eq!(ids, [0, 1, 2, 5, 3, 4]);
+    // Report order puts the mesh instances beside the procedural unseen ones and the pedestal
+    // kind beside the lying one; the ids keep the original five.
+    assert_eq!(ids, [0, 1, 6, 2, 5, 3, 4]);
     for sc in Scenario::ALL {
         assert_eq!(sc.name().parse::<Scenario>().unwrap(), sc);
         let json = serde_json::to_string(&sc).unwrap();

@@ -207,6 +207,10 @@ fn scenarios_have_their_ingredients() {
 fn dynamic_objects_are_convex_compounds_resting_on_the_table() {
     for task in Task::ALL {
         for sc in Scenario::ALL {
+            // The mesh scenario needs its asset (and exists for the mug task only).
+            if edf_sim::spec::check_available(task, sc).is_err() {
+                continue;
+            }
             let s = spec(task, sc, Split::Eval, 1);
             let scene = Scene::build(&s);
             for o in &scene.objects {

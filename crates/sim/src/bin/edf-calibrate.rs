@@ -7,7 +7,9 @@
 //!     [--batch N] [--replay DIR] [--param NAME=VALUE ...] [--noise MM,DEG]
 //! ```
 //!
-//! Prints one line per task × scenario (pick rate, place rate conditional on the pick, legacy
+//! Prints one line per task × scenario (a cell whose episodes cannot exist here, such as
+//! `unseen-instances-mesh` without its asset or for a task with no mesh asset, prints why it is
+//! skipped instead; pick rate, place rate conditional on the pick, legacy
 //! z-drop rate, first-failure-label histogram, wall time, then the failed episodes as
 //! `index:label`) and one per negative control. With `--out`, the [`CalibrationReport`] (JSON)
 //! is written durably after every batch of `--batch` episodes (default: twice the rayon threads)
@@ -33,7 +35,7 @@ use edf_sim::eval::replay::write_replay;
 use edf_sim::eval::{EvalParams, Evaluator, Trace};
 use edf_sim::observe::workspace;
 use edf_sim::scene::Scene;
-use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
+use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task, check_available};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -305,7 +307,19 @@ fn main() -> Result<()> {
         tasks: a.tasks.clone(),
         scenarios: a.scenarios.clone(),
     };
-    let cells = settings.cells();
+    // Cells whose episodes cannot exist here (a mesh scenario without its asset, or for a
+    // task without a mesh asset) are skipped with the reason, decided once at the start.
+    let cells: Vec<(Task, Scenario)> = settings
+        .cells()
+        .into_iter()
+        .filter(|&(task, scenario)| match check_available(task, scenario) {
+            Ok(()) => true,
+            Err(e) => {
+                println!("{task:17} {scenario:18} skipped: {e}");
+                false
+            }
+        })
+        .collect();
     let fresh = CalibrationReport::new(
         settings,
         params.clone(),

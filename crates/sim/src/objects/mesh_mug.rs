@@ -6,8 +6,9 @@
 //! (origin at the centre of the base, z along the axis toward the opening, the handle in the +x
 //! half of the x–z plane), so that the oracle's grasps, its hang poses and the evaluator's hang
 //! relation treat a mesh mug as they treat a procedural one, through [`MugSemantics`]. A mesh
-//! mug's collision parts (V-HACD of the mesh) and render mesh stay the mesh's own
-//! ([`MeshMugParams`]); only the semantics come from the measurement ([`MugShape`]).
+//! mug's render mesh is the mesh itself, its collision parts are the mesh's body decomposed by
+//! V-HACD and its handle tube cut into short convex sectors where the measurement crossed it
+//! ([`MeshMugParams::from_obj`]); the semantics come from the measurement ([`MugShape`]).
 //!
 //! The measurement ([`measure_mug`]):
 //! 1. **Axis.** Candidates are the file's three axes, the three principal axes of the vertices'
@@ -17,7 +18,7 @@
 //!    through the end slab's centroid; the axis is the candidate whose two end slabs are both
 //!    closest to circles (the larger of the two relative median absolute deviations of the
 //!    radii is the smallest, among ends whose points go all round, with no azimuth gap over
-//!    90°): a mug's base and rim are rings, its handle and its side are not.
+//!    45°): a mug's base and rim are rings, its handle and its side are not.
 //!    The handle tilts the principal axes a little, so the axis is then refined (until it moves by less than 1e-12, at most 50 times) to
 //!    the line through the centroids of the two end slabs (the centres of the rings).
 //! 2. **Up.** A ray along the axis (10 % of the base radius off it) is cast into the mesh from
@@ -35,7 +36,7 @@
 //!    [`MugShape::handle_radius`]), their height range its span. The ray from the body wall
 //!    outward at mid-span meets the handle's inner side (the clearance); from the loop centre,
 //!    halfway across that gap, rays in the handle plane every 5° meet the handle tube, entering
-//!    and leaving it: their midpoints, from the top attachment over the outside to the bottom
+//!    and leaving it (both outside the body): their midpoints, from the top attachment over the outside to the bottom
 //!    one, are the centre line, which is closed at both ends by a point in the middle of the
 //!    body wall (as the procedural centre line starts and ends there).
 //!
@@ -313,8 +314,9 @@ fn ring_score(v: &[Point3<f64>], a: &Vector3<f64>) -> f64 {
             return f64::INFINITY;
         }
         let mad = median(r.iter().map(|x| (x - m).abs()).collect()).unwrap_or(0.0);
-        // A ring goes all round: no gap of more than 90° between the points' azimuths (seen
-        // from the side, a cylinder's end has two clusters at one distance).
+        // A ring goes all round: no gap of more than 45° between the points' azimuths (seen
+        // from the side, a cylinder's end has two clusters at one distance; a box's end is a
+        // square, four points 90° apart).
         let (e1, e2) = orthonormal_pair(a);
         let mut az: Vec<f64> = pts
             .iter()
@@ -329,7 +331,7 @@ fn ring_score(v: &[Point3<f64>], a: &Vector3<f64>) -> f64 {
                 .fold(f + 2.0 * PI - l, f64::max),
             _ => 2.0 * PI,
         };
-        if gap > 0.5 * PI {
+        if gap > 0.25 * PI {
             return f64::INFINITY;
         }
         worst = worst.max(mad / m);
@@ -337,9 +339,22 @@ fn ring_score(v: &[Point3<f64>], a: &Vector3<f64>) -> f64 {
     worst
 }
 
-/// Measures a mug on its mesh (vertices and triangles in the file's frame, metres): returns the
-/// transform from the file's frame into the mug frame and the [`MugShape`] there. See the
-/// module documentation for the steps.
+/// What [`measure_mug`] measures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MugMeasurement {
+    /// From the file's frame into the mug frame.
+    pub to_mug: Isometry3<f64>,
+    /// The semantic geometry (mug frame).
+    pub shape: MugShape,
+    /// The handle tube where the rays from the loop centre cross it (entry and exit, x–z
+    /// plane), from the top attachment to the bottom one, continued into the middle of the
+    /// wall at both ends.
+    pub handle_sections: Vec<[Point3<f64>; 2]>,
+}
+
+/// Measures a mug on its mesh (vertices and triangles in the file's frame, metres): the
+/// transform from the file's frame into the mug frame, the [`MugShape`] there and the handle
+/// tube's sections. See the module documentation for the steps.
 ///
 /// # Errors
 /// [`MeshError::NotAMug`] naming the step that failed.
@@ -347,7 +362,7 @@ pub fn measure_mug(
     vertices: &[Point3<f64>],
     triangles: &[[u32; 3]],
     source_name: &str,
-) -> Result<(Isometry3<f64>, MugShape), MeshError> {
+) -> Result<MugMeasurement, MeshError> {
     let fail = |reason: &str| MeshError::NotAMug {
         source_name: source_name.to_owned(),
         reason: reason.to_owned(),
@@ -566,6 +581,7 @@ pub fn measure_mug(
     // body, every 5°; a ray whose first hit is on the body (within 0.5 mm of the outer wall
     // radius) is past an attachment.
     let mut line = Vec::new();
+    let mut sections = Vec::new();
     for k in 0..=72 {
         let th = PI - (k as f64) * 5f64.to_radians(); // 180° (toward the body) → −90° …
         if !(-PI..=PI).contains(&th) {
@@ -576,11 +592,17 @@ pub fn measure_mug(
         if hs.len() < 2 {
             continue;
         }
-        let p_in = lc + d * hs[0];
-        if p_in.x <= outer(p_in.z) + 0.0005 {
+        // Both the entry into the tube and the exit from it outside the body (near an
+        // attachment the ray leaves the tube into the wall).
+        let outside = |s: f64| {
+            let p = lc + d * s;
+            p.x > outer(p.z) + 0.0005
+        };
+        if !outside(hs[0]) || !outside(hs[1]) {
             continue;
         }
         line.push(lc + d * (0.5 * (hs[0] + hs[1])));
+        sections.push([lc + d * hs[0], lc + d * hs[1]]);
     }
     if line.len() < 3 {
         return Err(fail(
@@ -594,9 +616,18 @@ pub fn measure_mug(
     let last = mid_wall(line.last().expect("non-empty"));
     line.insert(0, first);
     line.push(last);
-    Ok((
+    // The tube's sections continue into the middle of the wall at both ends.
+    let into_wall = |s: &[Point3<f64>; 2]| s.map(|p| mid_wall(&p));
+    let (s0, s1) = (
+        into_wall(&sections[0]),
+        into_wall(sections.last().expect("non-empty")),
+    );
+    sections.insert(0, s0);
+    sections.push(s1);
+    Ok(MugMeasurement {
         to_mug,
-        MugShape {
+        handle_sections: sections,
+        shape: MugShape {
             height,
             rim_radius,
             base_radius,
@@ -609,40 +640,79 @@ pub fn measure_mug(
             // On the axis at mid-height until the collision parts are known (`from_obj`).
             center_of_mass: Point3::new(0.0, 0.0, 0.5 * height),
         },
-    ))
+    })
 }
 
 impl MeshMugParams {
-    /// A mesh mug from one mesh: measured ([`measure_mug`]), decomposed into convex parts by
-    /// V-HACD ([`Decomposition::Vhacd`]) and put into the mug frame by the measured
-    /// transform; unscaled, with mass `mass`. Its centre of mass is that of the parts.
+    /// A mesh mug from one mesh, measured ([`measure_mug`]) and put into the mug frame;
+    /// unscaled, with mass `mass`. The render mesh is the whole mesh. The collision parts:
+    /// * the body (every triangle without a handle vertex: one more than 1 mm outside the
+    ///   outer wall within ± 60° of the handle) decomposed by V-HACD
+    ///   ([`Decomposition::Vhacd`]), which follows the hollow cup;
+    /// * the handle as one convex piece per pair of neighbouring measured tube sections (the
+    ///   rays' entry and exit points, ± the handle's half-thickness across its plane), from the
+    ///   middle of the wall at the top attachment round to the bottom one: a chain of
+    ///   5°-sectors that follows the mesh's tube and never spans the loop.
     ///
-    /// The collision parts come from the visual mesh, not from a collision mesh shipped with
-    /// it: pybullet's `mug_col.obj` models the body as one solid hull (a cup that cannot be
-    /// pinched by its rim: taken as it is, the oracle found no pick in 17 of 20 episodes), and
-    /// with its five box-shaped handle hulls beside a V-HACD body, 4 of 20 hung mugs were still
-    /// rocking on the peg at the end of the settle (`unstable`), against none with V-HACD's
-    /// parts throughout (example `oracle_steps`, episodes 0–19 of `unseen-instances-mesh`).
+    /// The centre of mass is that of the parts at uniform density.
+    ///
+    /// Why not the collision mesh shipped with pybullet's mug, or V-HACD throughout:
+    /// `mug_col.obj` models the body as one solid hull (a cup that cannot be pinched by its
+    /// rim: taken as it is, the oracle found no pick in 17 of 20 episodes), and with its five
+    /// box-shaped handle hulls beside a V-HACD body, 4 of 20 hung mugs were still rocking on
+    /// the peg at the end of the settle (`unstable`; example `oracle_steps`, episodes 0–19 of
+    /// `unseen-instances-mesh`). V-HACD of the whole mesh hung all 20 of pybullet's mugs, but
+    /// on the D-handled test mug of `tests/mesh_mug.rs` one of its hulls bridged the two
+    /// handle roots across the loop and no peg could pass; with the sector chain, 19 of the 20
+    /// pybullet mugs hang at rest (one `unstable`).
     ///
     /// # Errors
     /// Those of [`measure_mug`] and [`MeshParams::from_obj`].
     pub fn from_obj(visual: &ObjMesh, mass: f64) -> Result<Self, MeshError> {
         let (v, t) = visual.merged();
-        let (to_mug, mut shape) = measure_mug(&v, &t, &visual.source_name)?;
-        let id = UnitQuaternion::identity();
-        let mut mesh = MeshParams::from_obj(visual, visual, Decomposition::Vhacd, 1.0, &id, mass)?;
-        let tf = |a: &[f64; 3]| {
-            let p = to_mug * Point3::new(a[0], a[1], a[2]);
-            [p.x, p.y, p.z]
+        let MugMeasurement {
+            to_mug,
+            mut shape,
+            handle_sections,
+        } = measure_mug(&v, &t, &visual.source_name)?;
+        let v: Vec<Point3<f64>> = v.iter().map(|p| to_mug * p).collect();
+        let is_handle = |p: &Point3<f64>| {
+            p.y.atan2(p.x).abs() <= PI / 3.0 && p.x.hypot(p.y) > shape.outer_radius(p.z) + 0.001
         };
-        for h in &mut mesh.hulls {
-            for p in h.iter_mut() {
-                *p = tf(p);
-            }
+        let handle_vertex: Vec<bool> = v.iter().map(is_handle).collect();
+        let body = ObjMesh {
+            source_name: format!("{} (body)", visual.source_name),
+            groups: vec![super::mesh::ObjGroup {
+                name: "body".to_owned(),
+                vertices: v.clone(),
+                triangles: t
+                    .iter()
+                    .copied()
+                    .filter(|tri| tri.iter().all(|&i| !handle_vertex[i as usize]))
+                    .collect(),
+            }],
+        };
+        let mut hulls: Vec<Vec<[f64; 3]>> = body
+            .convex_parts(Decomposition::Vhacd)?
+            .into_iter()
+            .map(|h| h.iter().map(|p| [p.x, p.y, p.z]).collect())
+            .collect();
+        let hr = shape.handle_radius;
+        for w in handle_sections.windows(2) {
+            hulls.push(
+                w.iter()
+                    .flatten()
+                    .flat_map(|p| [[p.x, -hr, p.z], [p.x, hr, p.z]])
+                    .collect(),
+            );
         }
-        for p in &mut mesh.render_vertices {
-            *p = tf(p);
-        }
+        let mesh = MeshParams {
+            source: visual.source_name.clone(),
+            hulls,
+            render_vertices: v.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            render_triangles: t,
+            mass,
+        };
         // In the handle plane: the hang pose turns the mug about the loop's normal, and the
         // measurement takes the mug to be symmetric about that plane.
         let parts = mesh.geometry([1.0; 3]).collision;
