@@ -265,7 +265,7 @@ pub fn parse_scenarios(s: &str) -> Result<Vec<Scenario>> {
     for name in s.split(',').map(str::trim) {
         let sc = name.parse::<Scenario>().map_err(|e| {
             anyhow::anyhow!(
-                "--scenario: {e}, or `all` for the six in turn (a comma list runs several)"
+                "--scenario: {e}, or `all` for the seven in turn (a comma list runs several)"
             )
         })?;
         if out.contains(&sc) {
@@ -838,7 +838,19 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
     } else {
         BTreeMap::new()
     };
-    // At most 5 scenarios × 2^32 episodes (check_episode_range): no overflow.
+    // A scenario whose episodes cannot exist here (the mesh scenario without its asset, or for
+    // a task with no mesh asset) is skipped with the reason; the report has no row for it.
+    let scenarios: Vec<Scenario> = scenarios
+        .into_iter()
+        .filter(|&sc| match edf_sim::spec::check_available(task, sc) {
+            Ok(()) => true,
+            Err(e) => {
+                eprintln!("{task} {sc}: skipped: {e}");
+                false
+            }
+        })
+        .collect();
+    // At most 7 scenarios × 2^32 episodes (check_episode_range): no overflow.
     let total = scenarios.len() as u64 * held;
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -974,7 +986,7 @@ mod tests {
         let a = Cli::try_parse_from(["edf", "--scenario", "all", "--langevin-steps", "3"])
             .unwrap()
             .eval;
-        assert_eq!(parse_scenarios(&a.scenario).unwrap().len(), 6);
+        assert_eq!(parse_scenarios(&a.scenario).unwrap().len(), 7);
         assert_eq!(
             parse_scenarios("default, combined").unwrap(),
             vec![Scenario::Default, Scenario::Combined]

@@ -68,6 +68,10 @@ pub const PAPER_SOURCE: &str = "Ryu et al., Diffusion-EDFs: Bi-equivariant Denoi
                                 Modeling on SE(3) for Visual Robotic Manipulation, CVPR 2024, \
                                 Table 1 (Diffusion-EDFs, simulation)";
 
+/// The status of a table row whose scenario's episodes cannot exist on this machine or for its
+/// task (followed by `: ` and the reason).
+pub const SKIPPED: &str = "skipped";
+
 /// Diffusion-EDFs' total success rate per task and scenario in simulation, from the paper
 /// ([`PAPER_SOURCE`]; judged by the z-drop test in SAPIEN, so quoted for scale). The paper's
 /// unseen-poses column stands beside our `unseen-poses-pedestal` scenario, the one built like
@@ -187,7 +191,8 @@ pub struct TableRow {
     pub task: String,
     /// Scenario name.
     pub scenario: String,
-    /// `evaluated`, or [`NO_SHIPPED_POLICY`].
+    /// `evaluated`, [`NO_SHIPPED_POLICY`], or `skipped: REASON` ([`SKIPPED`]: the scenario's
+    /// episodes cannot exist here, e.g. `unseen-instances-mesh` without its asset).
     pub status: String,
     /// The task's merged report, relative to the table's folder (`TASK/report.json`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -271,6 +276,13 @@ impl Table {
                         sc.sampling_s_mean,
                     );
                 }
+                None if r.status.starts_with(SKIPPED) => {
+                    let _ = writeln!(
+                        s,
+                        "| {} | {} | {SKIPPED}² | — | — | — | {paper} | — | — | — |",
+                        r.task, r.scenario
+                    );
+                }
                 None => {
                     let _ = writeln!(
                         s,
@@ -293,7 +305,24 @@ impl Table {
                  number for it.\n",
             );
         }
-        if self.rows.iter().any(|r| r.summary.is_none()) {
+        let skipped: Vec<String> = self
+            .rows
+            .iter()
+            .filter_map(|r| r.status.strip_prefix(SKIPPED))
+            .map(|why| format!("* {}", why.trim_start_matches(':').trim()))
+            .collect();
+        if !skipped.is_empty() {
+            let _ = writeln!(
+                s,
+                "\n² not evaluated, its episodes cannot exist here:\n{}",
+                skipped.join("\n")
+            );
+        }
+        if self
+            .rows
+            .iter()
+            .any(|r| r.summary.is_none() && r.status == NO_SHIPPED_POLICY)
+        {
             let _ = writeln!(
                 s,
                 "\n*{NO_SHIPPED_POLICY}*: no checkpoint ships for the task in {SHIPPED_DIR} \
@@ -606,6 +635,13 @@ pub fn run_table(args: &EvalArgs, jobs: Option<usize>) -> Result<Table> {
         out.display()
     );
 
+    for task in SimTask::ALL {
+        for &scenario in &scenarios {
+            if let Err(e) = edf_sim::spec::check_available(task, scenario) {
+                eprintln!("{task} {scenario}: {SKIPPED}: {e}");
+            }
+        }
+    }
     let started = Instant::now();
     let mut left: Vec<u64> = vec![pieces; evaluated.len()];
     let mut reports: Vec<Option<Report>> = vec![None; evaluated.len()];
@@ -700,6 +736,18 @@ pub fn run_table(args: &EvalArgs, jobs: Option<usize>) -> Result<Table> {
             .position(|&t| t == task)
             .map(|t| reports[t].as_ref().expect("every evaluated task is merged"));
         for &scenario in &scenarios {
+            // The children skipped it too (`evaluate`), so their reports have no row for it.
+            if let Err(e) = edf_sim::spec::check_available(task, scenario) {
+                rows.push(TableRow {
+                    task: task.name().into(),
+                    scenario: scenario.name().into(),
+                    status: format!("{SKIPPED}: {e}"),
+                    report: None,
+                    summary: None,
+                    paper_total: paper_total(task, scenario),
+                });
+                continue;
+            }
             let summary = report.map(|r| {
                 r.scenarios
                     .iter()
@@ -892,5 +940,47 @@ mod tests {
             md.contains("| bowls-on-dishes | unseen-poses | no shipped policy | — | — | — | — |")
         );
         assert!(md.contains("¹ `unseen-poses` is our harder case") && md.contains("CVPR 2024"));
+    }
+
+    /// A row whose scenario cannot run here says so and why, below the table; the footnote
+    /// about missing checkpoints is only for rows without one.
+    #[test]
+    fn skipped_rows_name_their_reason() {
+        let e = edf_sim::spec::SpecError::MissingAsset {
+            scenario: Scenario::UnseenInstancesMesh.name().into(),
+            reason: "asset /c/pybullet/objects/mug.obj is missing (run `cargo xtask assets` to \
+                     fetch it, or set EDF_ASSETS)"
+                .into(),
+        };
+        let t = Table {
+            settings: TableSettings {
+                policy: "trained".into(),
+                scenarios: vec!["unseen-instances-mesh".into()],
+                first_episode: 0,
+                episodes: 50,
+                seed: 0,
+                pieces: 2,
+            },
+            rows: vec![TableRow {
+                task: SimTask::MugOnHanger.name().into(),
+                scenario: Scenario::UnseenInstancesMesh.name().into(),
+                status: format!("{SKIPPED}: {e}"),
+                report: None,
+                summary: None,
+                paper_total: None,
+            }],
+            paper_source: PAPER_SOURCE.into(),
+        };
+        let md = t.markdown();
+        assert!(
+            md.contains("| mug-on-hanger | unseen-instances-mesh | skipped² | — |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("* unseen-instances-mesh: asset /c/pybullet/objects/mug.obj is missing")
+                && md.contains("cargo xtask assets"),
+            "{md}"
+        );
+        assert!(!md.contains("no checkpoint ships"), "{md}");
     }
 }

@@ -43,7 +43,7 @@
 //! 6. **Centre of mass.** That of the collision parts at uniform density (the evaluator's
 //!    mass properties), once [`MeshMugParams::from_obj`] has them; [`measure_mug`] alone puts
 //!    it on the axis at mid-height, as the procedural mugs' hang pose assumes. A mesh handle
-//!    can be heavy: pybullet's puts it 4.7 mm off the axis toward the handle and 5.4 mm below
+//!    can be heavy: pybullet's puts it 2.6 mm off the axis toward the handle and 5.5 mm below
 //!    mid-height.
 //!
 //! Errors ([`MeshError::NotAMug`]) say which step found no mug (no ring-shaped ends, no bottom,
