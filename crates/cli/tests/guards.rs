@@ -178,7 +178,7 @@ fn train_and_eval_refuse_fixtures_and_out_of_range_arguments() {
     assert_eq!(std::fs::read_dir(&fixtures).unwrap().count(), 0);
     let out = tmp.path().join("report");
     // The last index past u64, past 2^32 - 1 (the 32-bit stream of episode_rng), and an
-    // episode count whose product with the 6 scenarios of `all` passes u64.
+    // episode count whose product with the 7 scenarios of `all` passes u64.
     for (first, n) in [
         (u64::MAX, 2),
         (u64::MAX - 5, 10),
