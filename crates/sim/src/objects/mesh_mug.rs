@@ -500,7 +500,7 @@ pub fn measure_mug(
         .filter(|p| azimuth(p).abs() >= PI / 3.0)
         .map(|p| p.z)
         .fold(f64::NEG_INFINITY, f64::max);
-    if !(height > 0.0) {
+    if height.is_nan() || height <= 0.0 {
         return Err(fail("no body vertices away from the handle"));
     }
     let far_out = 2.0 * r_max + 0.01;
