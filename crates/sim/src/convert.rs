@@ -193,6 +193,13 @@ pub(crate) fn convex_decomposition(
         .collect()
 }
 
+/// The centre of mass of the parts at uniform density (parry's mass properties of their
+/// compound, as the evaluator's bodies), `None` if a part cannot be converted.
+pub(crate) fn center_of_mass(parts: &[Part]) -> Option<Point3<f64>> {
+    let com = compound(parts).ok()?.mass_properties(1.0).local_com;
+    Some(Point3::from(from_vector(com)))
+}
+
 /// The parts of one body as a single parry compound (the collider shape of a dynamic object).
 ///
 /// # Errors
