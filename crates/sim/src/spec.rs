@@ -929,30 +929,13 @@ impl EpisodeSpec {
                             1000.0 * m.shape.handle_clearance
                         ),
                     })?;
-                let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
-                let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
-                movers.push((
-                    Pending::new(
-                        "mug",
-                        ObjectKind::MeshMug(m),
-                        Role::Manipulated,
-                        BodyKind::Dynamic { mass },
-                        mc,
-                    ),
-                    [-0.12, -0.10],
-                ));
-                targets.push((
-                    Pending::new(
-                        "hanger",
-                        ObjectKind::Hanger(h),
-                        Role::Target,
-                        BodyKind::Fixed,
-                        hc,
-                    ),
-                    [0.12, 0.10],
-                    PI,
-                ));
-                pairs.push((0, 0));
+                push_mug_and_hanger(
+                    (&mut movers, &mut targets, &mut pairs),
+                    ObjectKind::MeshMug(m),
+                    mass,
+                    h,
+                    &mut irng,
+                );
             }
             Task::MugOnHanger => {
                 let m = MugParams::sample(which, &mut irng);
@@ -970,30 +953,14 @@ impl EpisodeSpec {
                             && mug_can_hang(&m, h)
                     })
                     .expect("hanger sampler: no peg fits the handle loop");
-                let mc = jitter_color(mug::COLOR, 0.1, &mut irng);
-                let hc = jitter_color(hanger::COLOR, 0.1, &mut irng);
-                movers.push((
-                    Pending::new(
-                        "mug",
-                        ObjectKind::Mug(m),
-                        Role::Manipulated,
-                        BodyKind::Dynamic { mass: m.mass },
-                        mc,
-                    ),
-                    [-0.12, -0.10],
-                ));
-                targets.push((
-                    Pending::new(
-                        "hanger",
-                        ObjectKind::Hanger(h),
-                        Role::Target,
-                        BodyKind::Fixed,
-                        hc,
-                    ),
-                    [0.12, 0.10],
-                    PI,
-                ));
-                pairs.push((0, 0));
+                let mass = m.mass;
+                push_mug_and_hanger(
+                    (&mut movers, &mut targets, &mut pairs),
+                    ObjectKind::Mug(m),
+                    mass,
+                    h,
+                    &mut irng,
+                );
             }
             Task::BowlsOnDishes => {
                 let bowls: Vec<BowlParams> = (0..3)
@@ -1105,6 +1072,48 @@ impl EpisodeSpec {
     pub fn find(&self, name: &str) -> Option<usize> {
         self.objects.iter().position(|o| o.name == name)
     }
+}
+
+/// The movers, targets (with nominal yaw) and mover–target pairs an episode spec collects.
+type TaskObjects<'a> = (
+    &'a mut Vec<(Pending, [f64; 2])>,
+    &'a mut Vec<(Pending, [f64; 2], f64)>,
+    &'a mut Vec<(usize, usize)>,
+);
+
+/// The mug-on-hanger objects: the mug `kind` (procedural or mesh) of `mass` at its nominal place
+/// and the hanger `h` facing it, their colours jittered from `irng` (mug first).
+fn push_mug_and_hanger(
+    (movers, targets, pairs): TaskObjects<'_>,
+    kind: ObjectKind,
+    mass: f64,
+    h: HangerParams,
+    irng: &mut impl Rng,
+) {
+    let mc = jitter_color(mug::COLOR, 0.1, irng);
+    let hc = jitter_color(hanger::COLOR, 0.1, irng);
+    movers.push((
+        Pending::new(
+            "mug",
+            kind,
+            Role::Manipulated,
+            BodyKind::Dynamic { mass },
+            mc,
+        ),
+        [-0.12, -0.10],
+    ));
+    targets.push((
+        Pending::new(
+            "hanger",
+            ObjectKind::Hanger(h),
+            Role::Target,
+            BodyKind::Fixed,
+            hc,
+        ),
+        [0.12, 0.10],
+        PI,
+    ));
+    pairs.push((0, 0));
 }
 
 fn shuffled3(rng: &mut impl Rng) -> [usize; 3] {
