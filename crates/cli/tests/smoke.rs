@@ -5,6 +5,8 @@
 
 use std::path::Path;
 
+mod common;
+
 use edf_cli::checkpoint::ModelSet;
 use edf_cli::run::{ModelId, PresetName, RunDir};
 use edf_cli::train::{ExportArgs, TrainArgs, export_run, run};
@@ -92,19 +94,7 @@ fn train_one_step_per_model_then_resume_export_and_reload() {
     ModelSet::load(&RunDir::new(&shipped)).expect("exported models load");
 
     let report = dir.path().join("report");
-    edf_cli::eval::run(&edf_cli::eval::EvalArgs {
-        run: Some(shipped),
-        out: Some(report.clone()),
-        episodes: 1,
-        langevin_steps: Some(2),
-        pick_samples: 3,
-        place_samples: 3,
-        drop_lowest: Some(1),
-        drop_highest: Some(1),
-        quiet: true,
-        ..edf_cli::eval::EvalArgs::defaults()
-    })
-    .expect("one evaluation episode");
+    edf_cli::eval::run(&common::quick_eval(&shipped, &report)).expect("one evaluation episode");
     let json: serde_json::Value = serde_json::from_slice(
         &std::fs::read(report.join(edf_cli::eval::report::REPORT_JSON)).unwrap(),
     )
