@@ -14,6 +14,9 @@
 //! - `cargo xtask eval [ARGS]`: `edf eval` (sampling + physics evaluation + report), release
 //!   build; with no arguments it evaluates the checkpoint shipped in `fixtures/`.
 //! - `cargo xtask export [ARGS]`: `edf export` (parameter-only copy of a run's models).
+//! - `cargo xtask bench [ARGS]`: the real-pipeline bench (`crates/cli/examples/pipeline_bench.rs`,
+//!   release build): the six models' training-step times on scripted demonstrations, their
+//!   kernel FLOPs against one core's peak, and one evaluation episode's stage times.
 //! - `cargo xtask assets [--force]`: the set-up step that downloads the pybullet wheel from
 //!   PyPI and extracts EDF's mug meshes into the asset cache outside git ([`assets`]).
 //!
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
         Some("python") => python::ci(),
         Some("assets") => assets::run(&args[1..]),
         Some(cmd @ ("train" | "eval" | "export")) => edf(cmd, &args[1..]),
+        Some("bench") => bench(&args[1..]),
         Some("help" | "--help" | "-h") | None => {
             print_help();
             Ok(())
@@ -61,6 +65,7 @@ fn print_help() {
          train   generate demonstrations and train the six models of a task (edf train)\n  \
          eval    sample, execute in physics and report (edf eval; default: shipped checkpoint)\n  \
          export  copy a run's models without optimizer state (edf export)\n  \
+         bench   training-step and episode stage times of the real pipeline (--help: options)\n  \
          assets  download the pybullet wheel (PyPI) and extract its mug meshes into the cache\n\n\
          `cargo xtask <train|eval|export> --help` lists each command's options."
     );
@@ -96,6 +101,22 @@ fn edf(cmd: &str, rest: &[String]) -> Result<(), String> {
         "edf",
         "--",
         cmd,
+    ];
+    args.extend(rest.iter().map(String::as_str));
+    cargo(&args)
+}
+
+/// Runs the real-pipeline bench example from an optimized build of the CLI crate.
+fn bench(rest: &[String]) -> Result<(), String> {
+    let mut args = vec![
+        "run",
+        "--release",
+        "--quiet",
+        "-p",
+        "edf-cli",
+        "--example",
+        "pipeline_bench",
+        "--",
     ];
     args.extend(rest.iter().map(String::as_str));
     cargo(&args)

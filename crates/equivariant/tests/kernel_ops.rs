@@ -402,6 +402,24 @@ fn fused_tp_on_graph_matches_reference_and_central_differences() {
                     "f32 gradient, shared={shared}"
                 );
             }
+            // With constant edge attributes (the score models' harmonics) the backward skips
+            // their gradient: the other two come out bitwise the same, in f64 and in f32.
+            for (x1v, x2c, wv, with_x2) in [
+                (&v1, v2.as_tensor().detach(), &v3, &grads),
+                (&u1, u2.as_tensor().detach(), &u3, &g32),
+            ] {
+                let out = fused_tensor_product(x1v, &x2c, wv, &plan, &edges).unwrap();
+                let ct = ct.to_dtype(out.dtype()).unwrap();
+                let g = (out * ct).unwrap().sum_all().unwrap().backward().unwrap();
+                assert!(g.get(&x2c).is_none(), "constant attributes got a gradient");
+                for v in [x1v, wv] {
+                    assert_eq!(
+                        to_vec(g.get(v).unwrap()),
+                        to_vec(with_x2.get(v).unwrap()),
+                        "shared={shared}: gradient changed without the attributes' one"
+                    );
+                }
+            }
             let h = 1e-6;
             for which in 0..3 {
                 let g = to_vec(grads.get([&v1, &v2, &v3][which]).unwrap());

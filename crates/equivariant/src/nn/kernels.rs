@@ -13,6 +13,7 @@
 
 pub mod attn;
 mod common;
+pub mod flops;
 pub(crate) mod gate;
 pub(crate) mod linear;
 pub(crate) mod mlp;

@@ -82,8 +82,17 @@ impl LinearPlan {
         ws
     }
 
+    /// Multiply-adds of one row of the map (each weight once per component).
+    fn macs_per_row(&self) -> u64 {
+        self.paths
+            .iter()
+            .map(|p| (p.mul_in * p.mul_out * p.d) as u64)
+            .sum()
+    }
+
     fn forward<T: Real>(&self, x: &[T], w: &[T], b: Option<&[T]>) -> Vec<T> {
         let n = x.len().checked_div(self.dim_in).unwrap_or(0);
+        super::flops::add(2 * n as u64 * self.macs_per_row());
         let mut out = vec![T::zero(); n * self.dim_out];
         if self.dim_out == 0 || n == 0 {
             return out;
@@ -137,6 +146,7 @@ impl LinearPlan {
     }
 
     fn backward_x<T: Real>(&self, g: &[T], w: &[T]) -> Vec<T> {
+        // Counted by the transposed plan's forward below.
         let n = g.len().checked_div(self.dim_out).unwrap_or(0);
         if self.dim_in == 0 || n == 0 || self.dim_out == 0 {
             return vec![T::zero(); n * self.dim_in];
@@ -246,6 +256,7 @@ impl LinearPlan {
     fn backward_w<T: Real>(&self, x: &[T], g: &[T]) -> Vec<T> {
         let len = self.n_weight + self.n_bias;
         let n = g.len().checked_div(self.dim_out).unwrap_or(0);
+        super::flops::add(2 * n as u64 * self.macs_per_row());
         if n == 0 || len == 0 {
             return vec![T::zero(); len];
         }

@@ -170,9 +170,15 @@ impl MlpSpec {
         (1..self.dims.len() - 1).map(|l| 3 * self.dims[l]).sum()
     }
 
+    /// Multiply-adds of one row through the linear layers.
+    fn macs_per_row(&self) -> u64 {
+        self.dims.windows(2).map(|w| (w[0] * w[1]) as u64).sum()
+    }
+
     fn forward<T: Real>(&self, x: &[T], p: &[T]) -> Vec<T> {
         let (di, dout) = (self.d_in(), self.d_out());
         let n = x.len().checked_div(di).unwrap_or(0);
+        super::flops::add(2 * n as u64 * self.macs_per_row());
         let mut out = vec![T::zero(); n * dout];
         if n == 0 || dout == 0 {
             return out;
@@ -351,6 +357,8 @@ impl MlpSpec {
     fn backward<T: Real>(&self, x: &[T], p: &[T], gy: &[T]) -> Vec<T> {
         let (di, dout) = (self.d_in(), self.d_out());
         let n = x.len().checked_div(di).unwrap_or(0);
+        // The input and the weight gradients, each one pass of the layers' multiply-adds.
+        super::flops::add(4 * n as u64 * self.macs_per_row());
         let np = self.n_params();
         let mut out = vec![T::zero(); n * di + np];
         if n == 0 {

@@ -305,13 +305,14 @@ pub(crate) unsafe fn uvu_forward(
 /// `ga[i·m+u] += Σ_k s[i·dout+k] · w[u] · g[k·m+u]`; and
 /// `dd[i·dout+k] = Σ_u a[i·m+u] · w[u] · g[k·m+u]` (overwritten), from which the caller forms the
 /// gradient of the edge attributes through the Clebsch–Gordan entries.
+/// Without `GB` (the edge attributes need no gradient) `dd` is neither computed nor written.
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn uvu_backward(
+pub(crate) unsafe fn uvu_backward<const GB: bool>(
     s: &[f32],
     d1: usize,
     dout: usize,
@@ -349,7 +350,9 @@ pub(crate) unsafe fn uvu_backward(
                     let b = $bc(&*sp.add(i * dout + k));
                     let dst = gap.add(i * m + u0);
                     $st(dst, $fma(b, gk, $ld(dst)));
-                    dacc[i * dout + k] += $hs($mul($ld(ap.add(i * m + u0)), gk));
+                    if GB {
+                        dacc[i * dout + k] += $hs($mul($ld(ap.add(i * m + u0)), gk));
+                    }
                 }
             }
             $st(gwp.add(u0), gwv);
@@ -371,7 +374,9 @@ pub(crate) unsafe fn uvu_backward(
                 _mm_fmadd_ps, _mm_mul_ps, hsum4, u0);
         }
     }
-    dd[..d1 * dout].copy_from_slice(&dacc[..d1 * dout]);
+    if GB {
+        dd[..d1 * dout].copy_from_slice(&dacc[..d1 * dout]);
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -387,13 +392,14 @@ fn hsum4(s: __m128) -> f32 {
 /// `ga[i·m + u] += Σ_k s[i·dout + k] · gt[k·m + u]` and `dd[i·dout + k] = Σ_u a[i·m + u] ·
 /// gt[k·m + u]` (overwritten), from which the caller forms the gradient of the edge attributes
 /// through the Clebsch–Gordan entries.
+/// Without `GB` only `ga` is computed and `dd` is left as it is.
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn couple_backward(
+pub(crate) unsafe fn couple_backward<const GB: bool>(
     s: &[f32],
     d1: usize,
     dout: usize,
@@ -409,13 +415,13 @@ pub(crate) unsafe fn couple_backward(
     // SAFETY: the sizes are asserted above; AVX2/FMA are guaranteed by the caller.
     unsafe {
         match dout {
-            1 => couple_backward_k::<1>(s, d1, a, m, gt, ga, dd),
-            2 => couple_backward_k::<2>(s, d1, a, m, gt, ga, dd),
-            3 => couple_backward_k::<3>(s, d1, a, m, gt, ga, dd),
-            4 => couple_backward_k::<4>(s, d1, a, m, gt, ga, dd),
-            5 => couple_backward_k::<5>(s, d1, a, m, gt, ga, dd),
-            6 => couple_backward_k::<6>(s, d1, a, m, gt, ga, dd),
-            _ => couple_backward_k::<7>(s, d1, a, m, gt, ga, dd),
+            1 => couple_backward_k::<1, GB>(s, d1, a, m, gt, ga, dd),
+            2 => couple_backward_k::<2, GB>(s, d1, a, m, gt, ga, dd),
+            3 => couple_backward_k::<3, GB>(s, d1, a, m, gt, ga, dd),
+            4 => couple_backward_k::<4, GB>(s, d1, a, m, gt, ga, dd),
+            5 => couple_backward_k::<5, GB>(s, d1, a, m, gt, ga, dd),
+            6 => couple_backward_k::<6, GB>(s, d1, a, m, gt, ga, dd),
+            _ => couple_backward_k::<7, GB>(s, d1, a, m, gt, ga, dd),
         }
     }
 }
@@ -425,7 +431,7 @@ pub(crate) unsafe fn couple_backward(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-unsafe fn couple_backward_k<const K: usize>(
+unsafe fn couple_backward_k<const K: usize, const GB: bool>(
     s: &[f32],
     d1: usize,
     a: &[f32],
@@ -449,10 +455,15 @@ unsafe fn couple_backward_k<const K: usize>(
                 for k in 0..K {
                     let g = _mm256_loadu_ps(gp.add(k * m + u0));
                     gav = _mm256_fmadd_ps(sv[k], g, gav);
-                    acc[k] = _mm256_fmadd_ps(av, g, acc[k]);
+                    if GB {
+                        acc[k] = _mm256_fmadd_ps(av, g, acc[k]);
+                    }
                 }
                 _mm256_storeu_ps(dst, gav);
                 u0 += 8;
+            }
+            if !GB {
+                continue;
             }
             if K == 1 {
                 dd[i] = hsum(acc[0]);

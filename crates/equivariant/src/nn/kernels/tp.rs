@@ -790,6 +790,9 @@ struct Inputs<'a, T> {
     /// Shared weights only, backward only: each `mul2 = 1` `uvw` path's weight block transposed
     /// (`mulo × mul1` at the path's weight offset), for the vectorized `g·Wᵀ`.
     wt: Option<&'a [T]>,
+    /// Backward only: whether the gradient of the edge attributes (`x2`) is wanted. The score
+    /// models' attributes are harmonics of constant positions, so their gradient is skipped.
+    want_gb: bool,
 }
 
 impl<T: Real> Inputs<'_, T> {
@@ -932,6 +935,7 @@ fn bwd_node_impl<T: Real>(
     gw_ptr: &SyncPtr<T>,
     gw_shared: &mut [T],
     stage: &mut Stage<T>,
+    gb_scratch: &mut [T],
 ) {
     let dst = &edges.inner.dst;
     let nw = tp.weight_numel;
@@ -942,9 +946,14 @@ fn bwd_node_impl<T: Real>(
         let d = dst[e] as usize;
         let b_all = &inp.x2[e * tp.dim2..(e + 1) * tp.dim2];
         let g_all = &gt_all[d * tp.dim_out..(d + 1) * tp.dim_out];
-        // SAFETY: edge `e` has exactly one source, so only this call touches row `e` of the x2
-        // and weight gradients; the rows are in bounds (`e < n_edges`).
-        let gb = unsafe { std::slice::from_raw_parts_mut(gb_ptr.get().add(e * tp.dim2), tp.dim2) };
+        let gb: &mut [T] = if inp.want_gb {
+            // SAFETY: edge `e` has exactly one source, so only this call touches row `e` of the
+            // x2 and weight gradients; the rows are in bounds (`e < n_edges`).
+            unsafe { std::slice::from_raw_parts_mut(gb_ptr.get().add(e * tp.dim2), tp.dim2) }
+        } else {
+            &mut *gb_scratch
+        };
+        let want_gb = inp.want_gb;
         let (w_all, gw_all): (&[T], &mut [T]) = if inp.shared {
             (inp.w, &mut *gw_shared)
         } else {
@@ -1026,7 +1035,15 @@ fn bwd_node_impl<T: Real>(
                         {
                             // SAFETY: `simd` is set only after AVX2 and FMA were detected.
                             unsafe {
-                                simd::couple_backward(sf, p.d1, dout, af, mul1, gtf, gaf, ddf)
+                                if want_gb {
+                                    simd::couple_backward::<true>(
+                                        sf, p.d1, dout, af, mul1, gtf, gaf, ddf,
+                                    )
+                                } else {
+                                    simd::couple_backward::<false>(
+                                        sf, p.d1, dout, af, mul1, gtf, gaf, ddf,
+                                    )
+                                }
                             };
                             vectorized = true;
                         }
@@ -1038,10 +1055,14 @@ fn bwd_node_impl<T: Real>(
                                 if sik != T::zero() {
                                     axpy_fixed(&mut ga[i * mul1..(i + 1) * mul1], sik, trow);
                                 }
-                                dd[i * dout + k] = dot(arow, trow);
+                                if want_gb {
+                                    dd[i * dout + k] = dot(arow, trow);
+                                }
                             }
                         }
-                        coupling_backward(p, dense, &dd, gb, inp.simd);
+                        if want_gb {
+                            coupling_backward(p, dense, &dd, gb, inp.simd);
+                        }
                         continue;
                     }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
@@ -1055,7 +1076,9 @@ fn bwd_node_impl<T: Real>(
                                 cc[n] * b[v * p.d2 + j],
                                 trow,
                             );
-                            gb[v * p.d2 + j] += cc[n] * dot(arow, trow);
+                            if want_gb {
+                                gb[v * p.d2 + j] += cc[n] * dot(arow, trow);
+                            }
                         }
                     }
                 }
@@ -1088,7 +1111,15 @@ fn bwd_node_impl<T: Real>(
                         {
                             // SAFETY: `simd` is set only after AVX2 and FMA were detected.
                             unsafe {
-                                simd::uvu_backward(sf, p.d1, dout, af, mul1, wf, gf, gwf, gaf, ddf)
+                                if want_gb {
+                                    simd::uvu_backward::<true>(
+                                        sf, p.d1, dout, af, mul1, wf, gf, gwf, gaf, ddf,
+                                    )
+                                } else {
+                                    simd::uvu_backward::<false>(
+                                        sf, p.d1, dout, af, mul1, wf, gf, gwf, gaf, ddf,
+                                    )
+                                }
                             };
                             vectorized = true;
                         }
@@ -1113,10 +1144,14 @@ fn bwd_node_impl<T: Real>(
                                 if sik != T::zero() {
                                     axpy_fixed(&mut ga[i * mul1..(i + 1) * mul1], sik, gk);
                                 }
-                                dd[i * dout + k] = dot(&a[i * mul1..(i + 1) * mul1], gk);
+                                if want_gb {
+                                    dd[i * dout + k] = dot(&a[i * mul1..(i + 1) * mul1], gk);
+                                }
                             }
                         }
-                        coupling_backward(p, dense, &dd, gb, inp.simd);
+                        if want_gb {
+                            coupling_backward(p, dense, &dd, gb, inp.simd);
+                        }
                         continue;
                     }
                     for (n, &[i, j, k]) in ijk.iter().enumerate() {
@@ -1135,7 +1170,9 @@ fn bwd_node_impl<T: Real>(
                                 garow[u] += cb * w[wi] * grow[u];
                                 acc += w[wi] * ag;
                             }
-                            gb[v * p.d2 + j] += cc[n] * acc;
+                            if want_gb {
+                                gb[v * p.d2 + j] += cc[n] * acc;
+                            }
                         }
                     }
                 }
@@ -1174,9 +1211,10 @@ fn bwd_node_avx2<T: Real>(
     gw_ptr: &SyncPtr<T>,
     gw_shared: &mut [T],
     stage: &mut Stage<T>,
+    gb_scratch: &mut [T],
 ) {
     bwd_node_impl(
-        tp, c, inp, gt_all, edges, node, ga, t, gtt, gb_ptr, gw_ptr, gw_shared, stage,
+        tp, c, inp, gt_all, edges, node, ga, t, gtt, gb_ptr, gw_ptr, gw_shared, stage, gb_scratch,
     )
 }
 
@@ -1268,6 +1306,21 @@ impl FusedTp {
         wt
     }
 
+    /// Multiply-adds per edge of the forward map: per path, the nonzero Clebsch–Gordan
+    /// entries once per input channel pair (`t = C·a·b`), then the weights' contraction of `t`
+    /// into the output channels. Returns `(coupling, contraction)`.
+    fn macs_per_edge(&self) -> (u64, u64) {
+        self.paths.iter().fold((0, 0), |(c, w), p| {
+            let pairs = (p.mul1 * p.mul2) as u64;
+            let nnz = (p.cg.1 - p.cg.0) as u64;
+            let outs = match p.mode {
+                PathMode::Uvw => p.mulo as u64,
+                PathMode::Uvu => 1,
+            };
+            (c + nnz * pairs, w + pairs * outs * p.dout as u64)
+        })
+    }
+
     fn forward<T: Real>(
         &self,
         x1: &[T],
@@ -1276,6 +1329,8 @@ impl FusedTp {
         shared: bool,
         edges: &EdgeIndex,
     ) -> Vec<T> {
+        let (cpl, con) = self.macs_per_edge();
+        super::flops::add(2 * edges.n_edges() as u64 * (cpl + con));
         let x1t = transpose_rows(&self.in1, self.dim1, x1);
         let inp = Inputs {
             x1t: &x1t,
@@ -1284,6 +1339,7 @@ impl FusedTp {
             shared,
             simd: has_avx2() && T::as_f32(&[]).is_some(),
             wt: None,
+            want_gb: false,
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();
@@ -1325,7 +1381,13 @@ impl FusedTp {
         shared: bool,
         g: &[T],
         edges: &EdgeIndex,
+        want_gb: bool,
     ) -> (Vec<T>, Vec<T>, Vec<T>) {
+        // `t` again, the input-1 gradient through the couplings, the output gradient through
+        // the weights and the weight gradient, and the attributes' gradient when wanted.
+        let (cpl, con) = self.macs_per_edge();
+        let macs = 2 * cpl + 2 * con + if want_gb { cpl } else { 0 };
+        super::flops::add(2 * edges.n_edges() as u64 * macs);
         let x1t = transpose_rows(&self.in1, self.dim1, x1);
         let gt = transpose_rows(&self.out, self.dim_out, g);
         let simd = has_avx2() && T::as_f32(&[]).is_some();
@@ -1337,13 +1399,22 @@ impl FusedTp {
             shared,
             simd,
             wt: wt.as_deref(),
+            want_gb,
         };
         let c = self.coefficients::<T>();
         let avx = has_avx2();
         let nw = self.weight_numel;
         let n_src = edges.n_src();
         let mut gx1: Vec<T> = Vec::with_capacity(n_src * self.dim1);
-        let mut gx2 = vec![T::zero(); edges.n_edges() * self.dim2];
+        // Without `want_gb` the x2 gradient stays empty and the kernels write a scratch row.
+        let mut gx2 = vec![
+            T::zero();
+            if want_gb {
+                edges.n_edges() * self.dim2
+            } else {
+                0
+            }
+        ];
         let mut gw = vec![T::zero(); if shared { nw } else { edges.n_edges() * nw }];
         let gb_ptr = SyncPtr(gx2.as_mut_ptr());
         let gw_ptr = SyncPtr(gw.as_mut_ptr());
@@ -1366,9 +1437,10 @@ impl FusedTp {
                         vec![T::zero(); self.scratch],
                         vec![T::zero(); self.scratch],
                         Stage::new(self.paths.len()),
+                        vec![T::zero(); self.dim2],
                     )
                 },
-                |(ga, t, gtt, stage), (blk, rows)| {
+                |(ga, t, gtt, stage, gb_scratch), (blk, rows)| {
                     let mut gws = vec![T::zero(); if shared { nw } else { 0 }];
                     for (r, row) in rows.chunks_mut(dim1).enumerate() {
                         let node = blk * NODE_BLOCK + r;
@@ -1379,13 +1451,13 @@ impl FusedTp {
                             unsafe {
                                 bwd_node_avx2(
                                     self, c, &inp, &gt, edges, node, ga, t, gtt, &gb_ptr, &gw_ptr,
-                                    &mut gws, stage,
+                                    &mut gws, stage, gb_scratch,
                                 )
                             }
                         } else {
                             bwd_node_impl(
                                 self, c, &inp, &gt, edges, node, ga, t, gtt, &gb_ptr, &gw_ptr,
-                                &mut gws, stage,
+                                &mut gws, stage, gb_scratch,
                             );
                         }
                         from_bt(&self.in1, ga, row);
@@ -1518,6 +1590,10 @@ impl CustomOp3 for FusedTpOp {
         );
         let dev = x1.device();
         let dt = float_dtype_of(n, &[c1, c2, c3, cg])?;
+        // The edge attributes' gradient costs about a third of the backward; it is formed only
+        // when they are on the graph (the critic's pose derivative), not for harmonics of
+        // constant positions.
+        let want_gb = x2.track_op();
         let (g1, g2, g3) = with_float!(dt, T, {
             let (a, b, c) = self.plan.backward(
                 cpu_slice::<T>(n, "x1", c1, l1)?,
@@ -1526,13 +1602,18 @@ impl CustomOp3 for FusedTpOp {
                 shared,
                 cpu_slice::<T>(n, "grad", cg, lg)?,
                 &self.edges,
+                want_gb,
             );
             (
                 Tensor::from_vec(a, l1.shape(), dev)?,
-                Tensor::from_vec(b, l2.shape(), dev)?,
+                if want_gb {
+                    Some(Tensor::from_vec(b, l2.shape(), dev)?)
+                } else {
+                    None
+                },
                 Tensor::from_vec(c, l3.shape(), dev)?,
             )
         });
-        Ok((Some(g1), Some(g2), Some(g3)))
+        Ok((Some(g1), g2, Some(g3)))
     }
 }
