@@ -155,6 +155,68 @@ fn fused_linear_matches_composed_ops_and_central_differences() {
 /// The f32 kernel (the AVX2 build where available) against the f64 map: forward and the input
 /// and weight gradients, on row counts that leave partial row chunks.
 #[test]
+fn fused_linear_rows_together_equal_rows_alone_bitwise() {
+    // Output multiplicities 2 … 32 (the fixed-width paths, four rows or two at a time) and 5
+    // (the generic path); 11 rows = two blocks of four and three rows alone. In f32 and f64 the
+    // forward and the input gradient (the transposed plan's forward) of all rows at once are
+    // bitwise those of each row on its own.
+    let irreps_in: Irreps = "6x0e+3x1e+2x2e".parse().unwrap();
+    let irreps_out: Irreps = "2x0e+4x1e+8x0e+12x2e+16x0e+24x1e+28x0e+32x0e+5x1e"
+        .parse()
+        .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    for dtype in [DType::F64, DType::F32] {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F64, &DEV);
+        let lin64 = EquivariantLinear::new(&irreps_in, &irreps_out, true, vb).unwrap();
+        randomize(&vm, &mut rng);
+        let vm32 = VarMap::new();
+        let lin = if dtype == DType::F32 {
+            let vb = VarBuilder::from_varmap(&vm32, DType::F32, &DEV);
+            let l = EquivariantLinear::new(&irreps_in, &irreps_out, true, vb).unwrap();
+            copy_as_f32(&vm, &vm32);
+            l
+        } else {
+            lin64
+        };
+        // f32 values widen to f64 exactly, so comparing them as f64 is still bitwise.
+        let exact = |t: &Tensor| to_vec(&t.to_dtype(DType::F64).unwrap());
+        let rows = 11;
+        let x = randn(&mut rng, (rows, irreps_in.dim()))
+            .to_dtype(dtype)
+            .unwrap();
+        let xv = Var::from_tensor(&x).unwrap();
+        let g = randn(&mut rng, (rows, irreps_out.dim()))
+            .to_dtype(dtype)
+            .unwrap();
+        let y = lin.forward(xv.as_tensor()).unwrap();
+        let gx = (&y * &g).unwrap().sum_all().unwrap().backward().unwrap();
+        let (y, gx) = (exact(&y), exact(gx.get(xv.as_tensor()).unwrap()));
+        let (dout, din) = (irreps_out.dim(), irreps_in.dim());
+        for r in 0..rows {
+            let xr = Var::from_tensor(&x.narrow(0, r, 1).unwrap()).unwrap();
+            let yr = lin.forward(xr.as_tensor()).unwrap();
+            let gr = (&yr * g.narrow(0, r, 1).unwrap())
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            assert_eq!(
+                exact(&yr),
+                y[r * dout..(r + 1) * dout],
+                "{dtype:?} row {r}: forward"
+            );
+            assert_eq!(
+                exact(gr.get(xr.as_tensor()).unwrap()),
+                gx[r * din..(r + 1) * din],
+                "{dtype:?} row {r}: input gradient"
+            );
+        }
+    }
+}
+
+#[test]
 fn fused_linear_f32_matches_f64() {
     let cases = [
         ("16x0e+8x1e+4x2e", "16x0e+8x1e+4x2e", true),

@@ -145,6 +145,58 @@ impl LinearPlan {
         }
     }
 
+    /// [`Self::forward_row`] for [`ROW_BLOCK`] consecutive rows (`xb`, `yb` zeroed): the
+    /// fixed-width paths run the rows together ([`path_fwd_rows`]; two at a time when the
+    /// accumulators of four would not fit the registers), the others row by row. Bitwise the
+    /// same as four calls of `forward_row`.
+    #[inline(always)]
+    fn forward_block<T: Real>(
+        &self,
+        ws: &[T],
+        b: Option<&[T]>,
+        xb: &[T],
+        yb: &mut [T],
+        s: &mut [T],
+    ) {
+        let (di, dout) = (self.dim_in, self.dim_out);
+        let half = 2 * di;
+        let halfo = 2 * dout;
+        for p in &self.paths {
+            match p.mul_out {
+                2 => path_fwd_rows::<T, 2, 4>(p, ws, xb, di, yb, dout),
+                4 => path_fwd_rows::<T, 4, 4>(p, ws, xb, di, yb, dout),
+                8 => path_fwd_rows::<T, 8, 4>(p, ws, xb, di, yb, dout),
+                12 => path_fwd_rows::<T, 12, 4>(p, ws, xb, di, yb, dout),
+                16 => path_fwd_rows::<T, 16, 4>(p, ws, xb, di, yb, dout),
+                24 | 28 | 32 => {
+                    let (x0, x1) = xb.split_at(half);
+                    let (y0, y1) = yb.split_at_mut(halfo);
+                    for (xh, yh) in [(x0, y0), (x1, y1)] {
+                        match p.mul_out {
+                            24 => path_fwd_rows::<T, 24, 2>(p, ws, xh, di, yh, dout),
+                            28 => path_fwd_rows::<T, 28, 2>(p, ws, xh, di, yh, dout),
+                            _ => path_fwd_rows::<T, 32, 2>(p, ws, xh, di, yh, dout),
+                        }
+                    }
+                }
+                _ => {
+                    for (xr, yr) in xb.chunks_exact(di).zip(yb.chunks_exact_mut(dout)) {
+                        path_fwd_dyn(p, ws, xr, yr, s);
+                    }
+                }
+            }
+        }
+        if let Some(b) = b {
+            for yr in yb.chunks_exact_mut(dout) {
+                for &(off, mul, boff) in &self.bias {
+                    for v in 0..mul {
+                        yr[off + v] += b[boff + v];
+                    }
+                }
+            }
+        }
+    }
+
     fn backward_x<T: Real>(&self, g: &[T], w: &[T]) -> Vec<T> {
         // Counted by the transposed plan's forward below.
         let n = g.len().checked_div(self.dim_out).unwrap_or(0);
@@ -361,6 +413,42 @@ fn path_fwd<T: Real, const MO: usize>(p: &LinearPath, ws: &[T], xr: &[T], y: &mu
     }
 }
 
+/// [`path_fwd`] for `R` consecutive rows at once (`x` holds `R` rows of `dim_in`, `y` `R` rows
+/// of `dim_out`): the rows' accumulators are independent, so their additions overlap instead of
+/// waiting on one dependency chain per output row. Every output is the same sum in the same
+/// order as [`path_fwd`]'s, so the result is bitwise the same.
+#[inline(always)]
+fn path_fwd_rows<T: Real, const MO: usize, const R: usize>(
+    p: &LinearPath,
+    ws: &[T],
+    x: &[T],
+    dim_in: usize,
+    y: &mut [T],
+    dim_out: usize,
+) {
+    let w = &ws[p.w_off..p.w_off + p.mul_in * MO];
+    let d = p.d;
+    for m in 0..d {
+        let mut acc = [[T::zero(); MO]; R];
+        for u in 0..p.mul_in {
+            let wr: &[T; MO] = w[u * MO..(u + 1) * MO].try_into().expect("weight row");
+            let col = p.in_off + u * d + m;
+            for (r, a) in acc.iter_mut().enumerate() {
+                let xv = x[r * dim_in + col];
+                for j in 0..MO {
+                    a[j] += xv * wr[j];
+                }
+            }
+        }
+        for (r, a) in acc.iter().enumerate() {
+            let yr = &mut y[r * dim_out..(r + 1) * dim_out];
+            for (j, &v) in a.iter().enumerate() {
+                yr[p.out_off + j * d + m] += v;
+            }
+        }
+    }
+}
+
 /// [`path_fwd`] for any `mul_out` (scratch `s` of `d · mul_out`).
 #[inline(always)]
 fn path_fwd_dyn<T: Real>(p: &LinearPath, ws: &[T], xr: &[T], y: &mut [T], s: &mut [T]) {
@@ -393,13 +481,24 @@ fn forward_rows<T: Real>(
     y: &mut [T],
     s: &mut [T],
 ) {
-    for (xr, yr) in x
-        .chunks_exact(plan.dim_in)
-        .zip(y.chunks_exact_mut(plan.dim_out))
+    let (di, dout) = (plan.dim_in, plan.dim_out);
+    let blocks = x.len().checked_div(ROW_BLOCK * di).unwrap_or(0);
+    for (xb, yb) in x
+        .chunks_exact(ROW_BLOCK * di)
+        .zip(y.chunks_exact_mut(ROW_BLOCK * dout))
+    {
+        plan.forward_block(ws, b, xb, yb, s);
+    }
+    for (xr, yr) in x[blocks * ROW_BLOCK * di..]
+        .chunks_exact(di)
+        .zip(y[blocks * ROW_BLOCK * dout..].chunks_exact_mut(dout))
     {
         plan.forward_row(ws, b, xr, yr, s);
     }
 }
+
+/// Rows the forward map runs together ([`LinearPlan::forward_block`]).
+const ROW_BLOCK: usize = 4;
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
