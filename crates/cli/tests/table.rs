@@ -254,3 +254,95 @@ fn the_whole_table_in_pieces_resumes_and_matches_one_process() {
     );
     assert_eq!(strip(&read_table(&out)), strip(&t1));
 }
+
+/// The processes whose parent is `pid` (Linux: `/proc/*/stat`, field 4), zombies left out.
+#[cfg(target_os = "linux")]
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else {
+            continue;
+        };
+        // `pid (comm) state ppid …`; comm may hold spaces, so split after its last ')'.
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+            continue;
+        };
+        let mut f = rest.split_whitespace();
+        let state = f.next();
+        if f.next().and_then(|p| p.parse::<u32>().ok()) == Some(pid) && state != Some("Z") {
+            out.push(child);
+        }
+    }
+    out
+}
+
+/// Whether process `pid` still runs (not gone, not a zombie).
+#[cfg(target_os = "linux")]
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            s.rsplit_once(')')
+                .and_then(|(_, r)| r.split_whitespace().next().map(|st| st != "Z"))
+        })
+        .unwrap_or(false)
+}
+
+#[test]
+#[cfg(target_os = "linux")]
+fn a_table_killed_outright_leaves_no_evaluation_running() {
+    use std::time::{Duration, Instant};
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    tiny_run_of(
+        &root.join("fixtures/checkpoints/mug-on-hanger-cpu"),
+        Task::MugOnHanger,
+    );
+    let out = root.join("table");
+    // Enough episodes that the children outlive the parent by far.
+    let mut parent = Command::new(EDF)
+        .current_dir(root)
+        .args(["eval", "--task", "all", "--jobs", "2", "--policy", "oracle"])
+        .args([
+            "--episodes",
+            "400",
+            "--scenario",
+            "default",
+            "--no-mcap",
+            "--no-png",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let mut kids = Vec::new();
+    while kids.len() < 2 && start.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(50));
+        kids = children_of(parent.id());
+        if let Some(status) = parent.try_wait().unwrap() {
+            panic!("the table ended before its two children started: {status}");
+        }
+    }
+    assert_eq!(kids.len(), 2, "children of the table: {kids:?}");
+    parent.kill().unwrap();
+    parent.wait().unwrap();
+    let killed = Instant::now();
+    while kids.iter().any(|&k| running(k)) && killed.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let left: Vec<u32> = kids.iter().copied().filter(|&k| running(k)).collect();
+    for &k in &left {
+        // Do not leave them behind when the check fails.
+        let _ = Command::new("kill").arg("-9").arg(k.to_string()).status();
+    }
+    assert!(
+        left.is_empty(),
+        "children still running after the table was killed: {left:?}"
+    );
+}

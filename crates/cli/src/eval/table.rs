@@ -27,7 +27,9 @@
 //!
 //! **Failures.** A child that exits unsuccessfully stops the command: the other children are
 //! killed (their reports keep every finished episode) and the error names the task, the
-//! shard, the exit status, the log file and the child's own error line.
+//! shard, the exit status, the log file and the child's own error line. On Linux a command
+//! killed outright (`kill -9`, the OOM killer) takes its children with it (they get SIGTERM;
+//! their finished episodes stay in their reports for the rerun).
 
 use std::ffi::OsString;
 use std::fmt::Write as _;
@@ -571,14 +573,45 @@ fn start(exe: &Path, args: &EvalArgs, p: &Piece) -> Result<Child> {
     let err = log
         .try_clone()
         .with_context(|| format!("opening the log {}", p.log.display()))?;
-    Command::new(exe)
-        .args(&argv)
+    let mut cmd = Command::new(exe);
+    cmd.args(&argv)
         .env("RAYON_NUM_THREADS", "1")
         .stdin(Stdio::null())
         .stdout(log)
-        .stderr(err)
-        .spawn()
+        .stderr(err);
+    die_with_parent(&mut cmd);
+    cmd.spawn()
         .with_context(|| format!("{} shard {}: starting {}", p.task, p.shard, exe.display()))
+}
+
+/// Makes the child get SIGTERM when this process dies (Linux's parent-death signal), so a parent
+/// killed outright (`kill -9`, the OOM killer) leaves no evaluation running without it; the
+/// children's reports keep every finished episode and a rerun resumes them. The signal follows
+/// the thread that spawned the child: the table spawns every piece from the thread that waits for
+/// them all. Elsewhere a no-op.
+fn die_with_parent(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: getpid is async-signal-safe and runs before the fork.
+        let parent = unsafe { libc::getpid() };
+        // SAFETY: the closure runs in the forked child before exec and calls only prctl,
+        // getppid and _exit, which are async-signal-safe; it allocates nothing.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent may have died before the prctl took effect.
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = cmd;
 }
 
 fn failed(p: &Piece, status: ExitStatus, stopped: &[String]) -> anyhow::Error {
