@@ -91,33 +91,21 @@ fn ci() -> Result<(), String> {
 
 /// Runs `edf <cmd> <rest>` from an optimized build of the CLI crate.
 fn edf(cmd: &str, rest: &[String]) -> Result<(), String> {
-    let mut args = vec![
-        "run",
-        "--release",
-        "--quiet",
-        "-p",
-        "edf-cli",
-        "--bin",
-        "edf",
-        "--",
-        cmd,
-    ];
-    args.extend(rest.iter().map(String::as_str));
-    cargo(&args)
+    let mut args = vec![cmd.to_owned()];
+    args.extend_from_slice(rest);
+    release_run(&["--bin", "edf"], &args)
 }
 
 /// Runs the real-pipeline bench example from an optimized build of the CLI crate.
 fn bench(rest: &[String]) -> Result<(), String> {
-    let mut args = vec![
-        "run",
-        "--release",
-        "--quiet",
-        "-p",
-        "edf-cli",
-        "--example",
-        "pipeline_bench",
-        "--",
-    ];
+    release_run(&["--example", "pipeline_bench"], rest)
+}
+
+/// `cargo run --release --quiet -p edf-cli TARGET -- ARGS`.
+fn release_run(target: &[&str], rest: &[String]) -> Result<(), String> {
+    let mut args = vec!["run", "--release", "--quiet", "-p", "edf-cli"];
+    args.extend_from_slice(target);
+    args.push("--");
     args.extend(rest.iter().map(String::as_str));
     cargo(&args)
 }

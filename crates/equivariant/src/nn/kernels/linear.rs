@@ -123,24 +123,31 @@ impl LinearPlan {
     /// One row of the forward map (`ws` already scaled, `y` zeroed).
     #[inline(always)]
     fn forward_row<T: Real>(&self, ws: &[T], b: Option<&[T]>, xr: &[T], y: &mut [T], s: &mut [T]) {
+        let (di, dout) = (self.dim_in, self.dim_out);
         for p in &self.paths {
             match p.mul_out {
-                2 => path_fwd::<T, 2>(p, ws, xr, y),
-                4 => path_fwd::<T, 4>(p, ws, xr, y),
-                8 => path_fwd::<T, 8>(p, ws, xr, y),
-                12 => path_fwd::<T, 12>(p, ws, xr, y),
-                16 => path_fwd::<T, 16>(p, ws, xr, y),
-                24 => path_fwd::<T, 24>(p, ws, xr, y),
-                28 => path_fwd::<T, 28>(p, ws, xr, y),
-                32 => path_fwd::<T, 32>(p, ws, xr, y),
+                2 => path_fwd_rows::<T, 2, 1>(p, ws, xr, di, y, dout),
+                4 => path_fwd_rows::<T, 4, 1>(p, ws, xr, di, y, dout),
+                8 => path_fwd_rows::<T, 8, 1>(p, ws, xr, di, y, dout),
+                12 => path_fwd_rows::<T, 12, 1>(p, ws, xr, di, y, dout),
+                16 => path_fwd_rows::<T, 16, 1>(p, ws, xr, di, y, dout),
+                24 => path_fwd_rows::<T, 24, 1>(p, ws, xr, di, y, dout),
+                28 => path_fwd_rows::<T, 28, 1>(p, ws, xr, di, y, dout),
+                32 => path_fwd_rows::<T, 32, 1>(p, ws, xr, di, y, dout),
                 _ => path_fwd_dyn(p, ws, xr, y, s),
             }
         }
         if let Some(b) = b {
-            for &(off, mul, boff) in &self.bias {
-                for v in 0..mul {
-                    y[off + v] += b[boff + v];
-                }
+            self.add_bias(b, y);
+        }
+    }
+
+    /// Adds the biases of the `0e` output blocks to one output row.
+    #[inline(always)]
+    fn add_bias<T: Real>(&self, b: &[T], y: &mut [T]) {
+        for &(off, mul, boff) in &self.bias {
+            for v in 0..mul {
+                y[off + v] += b[boff + v];
             }
         }
     }
@@ -188,11 +195,7 @@ impl LinearPlan {
         }
         if let Some(b) = b {
             for yr in yb.chunks_exact_mut(dout) {
-                for &(off, mul, boff) in &self.bias {
-                    for v in 0..mul {
-                        yr[off + v] += b[boff + v];
-                    }
-                }
+                self.add_bias(b, yr);
             }
         }
     }
@@ -392,31 +395,11 @@ fn bw_path<T: Real, const MO: usize>(
 const FWD_ROWS: usize = 16;
 
 /// `y[out, v, m] += Σ_u x[in, u, m] W[u, v]` for one path with `mul_out = MO` known at compile
-/// time (the accumulator row stays in registers), `m` outer and `u` inner as in
-/// [`path_fwd_dyn`].
-#[inline(always)]
-fn path_fwd<T: Real, const MO: usize>(p: &LinearPath, ws: &[T], xr: &[T], y: &mut [T]) {
-    let w = &ws[p.w_off..p.w_off + p.mul_in * MO];
-    let d = p.d;
-    for m in 0..d {
-        let mut acc = [T::zero(); MO];
-        for u in 0..p.mul_in {
-            let xv = xr[p.in_off + u * d + m];
-            let wr: &[T; MO] = w[u * MO..(u + 1) * MO].try_into().expect("weight row");
-            for j in 0..MO {
-                acc[j] += xv * wr[j];
-            }
-        }
-        for (j, &a) in acc.iter().enumerate() {
-            y[p.out_off + j * d + m] += a;
-        }
-    }
-}
-
-/// [`path_fwd`] for `R` consecutive rows at once (`x` holds `R` rows of `dim_in`, `y` `R` rows
-/// of `dim_out`): the rows' accumulators are independent, so their additions overlap instead of
-/// waiting on one dependency chain per output row. Every output is the same sum in the same
-/// order as [`path_fwd`]'s, so the result is bitwise the same.
+/// time (the accumulator rows stay in registers), `m` outer and `u` inner as in
+/// [`path_fwd_dyn`], for `R` consecutive rows at once (`x` holds `R` rows of `dim_in`, `y` `R`
+/// rows of `dim_out`): the rows' accumulators are independent, so their additions overlap
+/// instead of waiting on one dependency chain per output row. Every output is the same sum in
+/// the same order for any `R`, so the result is bitwise the same.
 #[inline(always)]
 fn path_fwd_rows<T: Real, const MO: usize, const R: usize>(
     p: &LinearPath,
@@ -449,7 +432,7 @@ fn path_fwd_rows<T: Real, const MO: usize, const R: usize>(
     }
 }
 
-/// [`path_fwd`] for any `mul_out` (scratch `s` of `d · mul_out`).
+/// [`path_fwd_rows`] of one row for any `mul_out` (scratch `s` of `d · mul_out`).
 #[inline(always)]
 fn path_fwd_dyn<T: Real>(p: &LinearPath, ws: &[T], xr: &[T], y: &mut [T], s: &mut [T]) {
     let (mo, d) = (p.mul_out, p.d);
