@@ -12,7 +12,8 @@
 //! physics as `edf train` does (its cameras, its preprocessing), and each model runs `N` steps
 //! of its `edf train` configuration (preset, learning rate, origins, dropout, contact radii).
 //! Per model it prints the median wall and CPU time (all threads of the process) of steps 2 to
-//! `N` (the first warms the allocator), the peak RSS so far, the first step's loss (a fixed seed:
+//! `N` (the first warms the allocator), the medians of their forward (the loss), backward and
+//! optimizer-update parts (`Trainer::last_step_timing`), the peak RSS so far, the first step's loss (a fixed seed:
 //! equal losses across builds mean equal arithmetic) and the floating-point operations of the
 //! fused tensor-product, linear and MLP kernels per step (`edf_equivariant::nn::kernels::flops`:
 //! the arithmetic those maps need, a lower bound on a step's work) with the rate they imply
@@ -35,7 +36,7 @@ use edf_cli::eval::{EvalArgs, evaluate, shipped_run_dir};
 use edf_cli::run::{ModelId, PresetName, RunDir};
 use edf_cli::train::{examples, generate_episodes, model_configs};
 use edf_equivariant::nn::kernels::flops::flops;
-use edf_model::{TrainEvent, Trainer};
+use edf_model::Trainer;
 use edf_sim::spec::Task as SimTask;
 use serde_json::json;
 
@@ -227,10 +228,13 @@ fn train(args: &Args, peak: f64) -> Result<serde_json::Value> {
         args.steps
     );
     println!(
-        "{:>13} {:>10} {:>10} {:>9} {:>12} {:>11} {:>8} {:>9}",
+        "{:>13} {:>10} {:>10} {:>8} {:>8} {:>8} {:>9} {:>12} {:>11} {:>8} {:>9}",
         "model",
         "wall (s)",
         "CPU (s)",
+        "fwd (s)",
+        "bwd (s)",
+        "upd (s)",
         "RSS (MiB)",
         "first loss",
         "GFLOP/step",
@@ -244,30 +248,43 @@ fn train(args: &Args, peak: f64) -> Result<serde_json::Value> {
         let data = examples(&ds, id, &mcfg)?;
         let mut tr = Trainer::new(&mcfg, tcfg)?;
         let (mut wall, mut cpu, mut work) = (Vec::new(), Vec::new(), Vec::new());
+        let mut parts: [Vec<f64>; 3] = Default::default();
         let mut first_loss = f64::NAN;
-        let mut last = (Instant::now(), cpu_seconds(), flops());
-        tr.run(&data, None, |e| {
-            if let TrainEvent::Step { step, loss, .. } = e {
-                let now = (Instant::now(), cpu_seconds(), flops());
-                if *step == 0 {
-                    first_loss = *loss;
-                } else {
-                    wall.push(now.0.duration_since(last.0).as_secs_f64());
-                    cpu.push(now.1 - last.1);
-                    work.push((now.2 - last.2) as f64);
-                }
-                last = now;
+        // The steps `edf train` takes (`Trainer::run`'s example order), one at a time so that
+        // each step's forward / backward / update split can be read.
+        for k in 0..args.steps {
+            let before = (Instant::now(), cpu_seconds(), flops());
+            let ex = &data[tr.example_index(data.len(), k)];
+            let loss = tr
+                .step(ex)
+                .with_context(|| format!("training {} (step {k})", id.name()))?;
+            if k == 0 {
+                first_loss = loss.loss;
+                continue;
             }
-        })
-        .with_context(|| format!("training {}", id.name()))?;
+            wall.push(before.0.elapsed().as_secs_f64());
+            cpu.push(cpu_seconds() - before.1);
+            work.push((flops() - before.2) as f64);
+            let t = tr.last_step_timing();
+            for (v, x) in parts
+                .iter_mut()
+                .zip([t.forward_s, t.backward_s, t.update_s])
+            {
+                v.push(x);
+            }
+        }
         let (w, c, f) = (median(&wall), median(&cpu), median(&work));
+        let [fw, bw, up] = parts.map(|v| median(&v));
         let rate = f / w;
         let share = rate / (peak * cores as f64);
         println!(
-            "{:>13} {:>10.3} {:>10.3} {:>9.0} {:>12.6} {:>11.3} {:>8.2} {:>8.1} %",
+            "{:>13} {:>10.3} {:>10.3} {:>8.3} {:>8.3} {:>8.3} {:>9.0} {:>12.6} {:>11.3} {:>8.2} {:>8.1} %",
             id.name(),
             w,
             c,
+            fw,
+            bw,
+            up,
             peak_rss_mib(),
             first_loss,
             f * 1e-9,
@@ -278,6 +295,9 @@ fn train(args: &Args, peak: f64) -> Result<serde_json::Value> {
             "model": id.name(),
             "median_wall_s": w,
             "median_cpu_s": c,
+            "median_forward_s": fw,
+            "median_backward_s": bw,
+            "median_update_s": up,
             "peak_rss_mib": peak_rss_mib(),
             "first_loss": first_loss,
             "gflop_per_step": f * 1e-9,

@@ -74,4 +74,4 @@ pub use config::{
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};
 pub use preprocess::{Cloud, preprocess_grasp, preprocess_scene};
-pub use train::{StepLoss, TrainEvent, Trainer, TrainingExample};
+pub use train::{StepLoss, StepTiming, TrainEvent, Trainer, TrainingExample};

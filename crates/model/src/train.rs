@@ -357,6 +357,18 @@ pub struct Trainer {
     adam: Adam,
     cfg: TrainConfig,
     step: u64,
+    timing: StepTiming,
+}
+
+/// Where the wall time of the last [`Trainer::step`] went (seconds).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTiming {
+    /// The loss: encoders, fields and the DSM (or critic) loss terms.
+    pub forward_s: f64,
+    /// The backward pass (candle's autodiff through the fused kernels).
+    pub backward_s: f64,
+    /// The optimizer update.
+    pub update_s: f64,
 }
 
 impl Trainer {
@@ -371,6 +383,7 @@ impl Trainer {
             adam,
             cfg: train,
             step: 0,
+            timing: StepTiming::default(),
         })
     }
 
@@ -414,7 +427,9 @@ impl Trainer {
     /// One optimizer step on `ex`. A non-finite loss or gradient returns
     /// [`TrainError::NonFinite`] naming the step and leaves the parameters untouched.
     pub fn step(&mut self, ex: &TrainingExample) -> Result<StepLoss, TrainError> {
+        let t0 = Instant::now();
         let (loss, parts) = self.loss(ex, self.step, true)?;
+        let t1 = Instant::now();
         if !parts.loss.is_finite() {
             return Err(TrainError::NonFinite {
                 what: "loss".into(),
@@ -422,14 +437,26 @@ impl Trainer {
             });
         }
         let grads = loss.backward()?;
+        let t2 = Instant::now();
         let lr = self.cfg.adam.lr * self.cfg.lr_schedule.factor(self.step, self.cfg.steps);
         self.adam.step(&grads, self.step, lr)?;
         self.step += 1;
+        self.timing = StepTiming {
+            forward_s: (t1 - t0).as_secs_f64(),
+            backward_s: (t2 - t1).as_secs_f64(),
+            update_s: t2.elapsed().as_secs_f64(),
+        };
         Ok(parts)
     }
 
-    /// The demonstration used at step `k` (a seeded permutation per epoch).
-    fn example_index(&self, n: usize, k: u64) -> usize {
+    /// Where the last [`Trainer::step`]'s wall time went (zeros before the first).
+    pub fn last_step_timing(&self) -> StepTiming {
+        self.timing
+    }
+
+    /// The index of the training example [`Trainer::run`] uses at step `k` of `n` examples (a
+    /// seeded permutation per epoch).
+    pub fn example_index(&self, n: usize, k: u64) -> usize {
         let epoch = k / n as u64;
         let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
         rng.set_stream((1u64 << 63) + epoch);

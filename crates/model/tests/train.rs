@@ -3,7 +3,7 @@
 mod common;
 
 use edf_lie::{Se3, So3};
-use edf_model::train::{TrainEvent, Trainer, TrainingExample};
+use edf_model::train::{StepTiming, TrainEvent, Trainer, TrainingExample};
 use edf_model::{Cloud, ModelConfig, Resolution, Task, TrainConfig, TrainError};
 use nalgebra::Vector3;
 
@@ -100,7 +100,14 @@ fn resuming_from_a_checkpoint_reproduces_the_loss_curve() {
     .unwrap();
     let dir = temp_dir("resume");
     let mut first = Trainer::new(&model_cfg(), train_cfg(4)).unwrap();
+    assert_eq!(first.last_step_timing(), StepTiming::default());
     let mut resumed = vec![first.step(&ex).unwrap().loss, first.step(&ex).unwrap().loss];
+    // A step's time split is recorded (the bench's forward / backward / update columns).
+    let t = first.last_step_timing();
+    assert!(
+        t.forward_s > 0.0 && t.backward_s > 0.0 && t.update_s > 0.0,
+        "{t:?}"
+    );
     let manifest = first.save_checkpoint(&dir).unwrap();
     assert!(manifest.exists());
     let mut second = Trainer::resume(&dir).unwrap();
