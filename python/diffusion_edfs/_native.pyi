@@ -80,6 +80,7 @@ def train(
     seed: int = 0,
     steps: Optional[int] = None,
     place_steps: Optional[int] = None,
+    place_width: Optional[int] = None,
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,

@@ -187,6 +187,11 @@ pub struct RunInfo {
     /// existed, which trained them `score_steps` ([`RunInfo::steps_of`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub place_steps: Option<u64>,
+    /// Width multiplier of the place score models over the preset's widths
+    /// ([`edf_model::ModelConfig::preset_widened`]); absent means 1, as in every run written
+    /// before this field existed ([`RunInfo::width_of`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_width: Option<usize>,
     /// Optimizer steps of each critic.
     pub critic_steps: u64,
     /// Width and height (pixels) of every simulated camera, for the demonstrations and for
@@ -221,6 +226,15 @@ impl RunInfo {
         match stage {
             Stage::Pick => self.score_steps,
             Stage::Place => self.place_steps.unwrap_or(self.score_steps),
+        }
+    }
+
+    /// Width multiplier of the score models of `stage`: 1 for the pick, `place_width` (else
+    /// 1) for the place. The critics keep the preset's widths.
+    pub fn width_of(&self, stage: Stage) -> usize {
+        match stage {
+            Stage::Pick => 1,
+            Stage::Place => self.place_width.unwrap_or(1),
         }
     }
 }
@@ -471,6 +485,7 @@ mod tests {
             demos: 10,
             score_steps: 100,
             place_steps: Some(200),
+            place_width: None,
             critic_steps: 50,
             camera: [64, 48],
             lr: 1e-3,

@@ -401,6 +401,7 @@ mod tests {
             demos: 1,
             score_steps: 3,
             place_steps: Some(4),
+            place_width: None,
             critic_steps: 0,
             camera: [64, 48],
             lr: 2e-3,

@@ -60,6 +60,11 @@ pub struct TrainArgs {
     /// preset's, see `default_place_steps`].
     #[arg(long)]
     pub place_steps: Option<u64>,
+    /// Width multiplier of the place score models (place-low, place-high) over the preset's
+    /// widths: features, embeddings, radial MLPs, time and length encodings [default: the
+    /// preset's, see `default_place_width`].
+    #[arg(long)]
+    pub place_width: Option<usize>,
     /// Optimizer steps of each critic [default: half the pick score models' steps].
     #[arg(long)]
     pub critic_steps: Option<u64>,
@@ -158,6 +163,12 @@ pub fn default_place_steps(preset: PresetName) -> u64 {
     default_steps(preset)
 }
 
+/// Width multiplier of the place score models when `--place-width` is not given: 1, the
+/// preset's own widths.
+pub fn default_place_width(_preset: PresetName) -> usize {
+    1
+}
+
 /// Adam learning rate when `--lr` is not given: the reference's for the reference preset; for
 /// the cpu preset the rate chosen by measurement for its shorter schedule (docs/PERFORMANCE.md).
 pub fn default_lr(preset: PresetName) -> f64 {
@@ -203,7 +214,7 @@ pub fn model_configs(
     let seed = model_seed(info.seed, id);
     let (m, mut t) = match id.role.resolution() {
         Some(res) => (
-            ModelConfig::preset(preset, task, res),
+            ModelConfig::preset_widened(preset, task, res, info.width_of(task)),
             TrainConfig::sim(res, info.steps_of(task), seed),
         ),
         None => (
@@ -608,6 +619,10 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
                 .or(args.steps)
                 .unwrap_or(default_place_steps),
         ),
+        place_width: match args.place_width.unwrap_or(default_place_width(args.preset)) {
+            1 => None,
+            w => Some(w),
+        },
         critic_steps: if se3dif {
             0
         } else {
@@ -635,6 +650,9 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     }
     if !(wanted.lr.is_finite() && wanted.lr > 0.0 && wanted.lr < 1.0) {
         bail!("--lr {}: expected a learning rate in (0, 1)", wanted.lr);
+    }
+    if args.place_width == Some(0) || (se3dif && wanted.place_width.is_some()) {
+        bail!("--place-width: expected a width multiplier of at least 1 (EDF models only)");
     }
     if wanted.demos == 0
         || wanted.score_steps == 0
@@ -737,6 +755,14 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         clash.push(format!(
             "--origins {} (run: {})",
             wanted.origins, have.origins
+        ));
+    }
+    if args.place_width.is_some() && wanted.width_of(Stage::Place) != have.width_of(Stage::Place)
+    {
+        clash.push(format!(
+            "--place-width {} (run: {})",
+            wanted.width_of(Stage::Place),
+            have.width_of(Stage::Place)
         ));
     }
     if args.lr.is_some() && wanted.lr != have.lr {
@@ -1336,6 +1362,7 @@ mod tests {
             demos: Some(1),
             steps: Some(2),
             place_steps: None,
+            place_width: None,
             critic_steps: Some(1),
             only: Vec::new(),
             jobs: Some(1),
@@ -1378,6 +1405,59 @@ mod tests {
     }
 
     #[test]
+    fn place_width_widens_the_place_score_models_alone_and_a_resume_must_keep_it() {
+        let tmp = tempfile::tempdir().unwrap();
+        let args = |place_width: Option<usize>| TrainArgs {
+            task: SimTask::MugOnHanger,
+            preset: PresetName::Cpu,
+            out: Some(tmp.path().join("run")),
+            seed: 0,
+            demos: Some(1),
+            steps: Some(2),
+            place_steps: None,
+            place_width,
+            critic_steps: Some(1),
+            only: Vec::new(),
+            jobs: Some(1),
+            lr: None,
+            origins: None,
+            checkpoint_every: 25,
+            camera: None,
+            quiet: true,
+            model: ModelKind::Edf,
+            segmentation: None,
+        };
+        let run = RunDir::new(tmp.path().join("run"));
+        let e = format!("{:#}", resolve_info(&run, &args(Some(0))).unwrap_err());
+        assert!(e.contains("--place-width"), "{e}");
+        let info = resolve_info(&run, &args(Some(2))).unwrap();
+        assert_eq!((info.place_width, info.width_of(Stage::Place)), (Some(2), 2));
+        assert_eq!(info.width_of(Stage::Pick), 1);
+        // Resuming without the flag keeps the stored width; another width is refused.
+        assert_eq!(resolve_info(&run, &args(None)).unwrap(), info);
+        let e = format!("{:#}", resolve_info(&run, &args(Some(3))).unwrap_err());
+        assert!(e.contains("--place-width 3 (run: 2)"), "{e}");
+        let features = |id: ModelId| model_configs(&info, id, 25).0.field.irreps_out;
+        for id in ModelId::all() {
+            let want = match (id.stage, id.role.resolution()) {
+                (Stage::Place, Some(_)) => "32x0e+16x1e+8x2e",
+                _ => "16x0e+8x1e+4x2e",
+            };
+            assert_eq!(features(id), want, "{id}");
+        }
+        // The default writes no `place_width`, so run.json reads as before the field existed.
+        let tmp2 = tempfile::tempdir().unwrap();
+        let plain = RunDir::new(tmp2.path().join("run"));
+        let a = TrainArgs {
+            out: Some(tmp2.path().join("run")),
+            ..args(None)
+        };
+        assert_eq!(resolve_info(&plain, &a).unwrap().place_width, None);
+        let text = std::fs::read_to_string(plain.info_path()).unwrap();
+        assert!(!text.contains("place_width"), "{text}");
+    }
+
+    #[test]
     fn place_models_use_the_reference_simulation_contact_radius_and_the_cpu_recipe() {
         let info = |task, preset| RunInfo {
             task,
@@ -1386,6 +1466,7 @@ mod tests {
             demos: 10,
             score_steps: 500,
             place_steps: Some(1000),
+            place_width: None,
             critic_steps: 250,
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
@@ -1466,6 +1547,7 @@ mod tests {
         );
         let old = RunInfo {
             place_steps: None,
+            place_width: None,
             ..info(SimTask::MugOnHanger, PresetName::Cpu)
         };
         let place_low = ModelId {
@@ -1495,6 +1577,7 @@ mod tests {
                 demos: 1,
                 score_steps: 40,
                 place_steps: None,
+                place_width: None,
                 critic_steps: 20,
                 camera: crate::run::default_camera(),
                 lr: 5e-3,

@@ -20,6 +20,7 @@ fn info() -> RunInfo {
         demos: 1,
         score_steps: 2,
         place_steps: None,
+        place_width: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: 1e-3,

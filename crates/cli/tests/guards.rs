@@ -63,6 +63,7 @@ fn train_args(out: &Path) -> TrainArgs {
         demos: Some(1),
         steps: Some(1),
         place_steps: None,
+        place_width: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: Some(1),

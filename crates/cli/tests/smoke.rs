@@ -21,6 +21,7 @@ fn args(out: &Path) -> TrainArgs {
         demos: Some(1),
         steps: Some(1),
         place_steps: None,
+        place_width: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: None,

@@ -23,6 +23,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         demos: Some(1),
         steps: Some(steps),
         place_steps: None,
+        place_width: None,
         critic_steps: Some(1),
         only: vec!["pick-low".into()],
         jobs: Some(1),

@@ -278,20 +278,36 @@ impl ModelConfig {
     ///   make a training step take well under a second on a 2-core CPU for ~10³-point scenes;
     ///   they were not tuned for accuracy.
     pub fn preset(preset: Preset, task: Task, resolution: Resolution) -> Self {
+        Self::preset_widened(preset, task, resolution, 1)
+    }
+
+    /// [`ModelConfig::preset`] with every width multiplied by `width`: the feature and embedding
+    /// multiplicities, the radial MLPs, the time embedding, the length encoding and the head's
+    /// averaged vectors (the heads, scales, radii and query points stay). `width = 1` is the
+    /// preset itself; `edf train --place-width` widens the place score models of the `cpu`
+    /// preset this way (docs/PERFORMANCE.md, "Training recipe of the cpu preset").
+    ///
+    /// # Panics
+    /// If `width` is 0.
+    pub fn preset_widened(preset: Preset, task: Task, resolution: Resolution, width: usize) -> Self {
+        assert!(width >= 1, "a width multiplier must be at least 1");
+        let k = width;
         let cpu = preset == Preset::Cpu;
         let (f0, f1, f2) = if cpu { (16, 8, 4) } else { (64, 32, 16) };
+        let (f0, f1, f2) = (f0 * k, f1 * k, f2 * k);
         let out = irreps3(f0, f1, f2);
         let fine = if cpu {
-            irreps3(8, 4, 2)
+            irreps3(8 * k, 4 * k, 2 * k)
         } else {
-            irreps3(32, 16, 8)
+            irreps3(32 * k, 16 * k, 8 * k)
         };
         let heads = if cpu { 2 } else { 4 };
         let mlp_mid = if cpu { 2 } else { 3 };
+        let widen = |v: Vec<usize>| v.into_iter().map(|w| w * k).collect::<Vec<_>>();
         let (fc_fine, fc_coarse) = if cpu {
-            (vec![16, 8, 8], vec![16, 16, 16])
+            (widen(vec![16, 8, 8]), widen(vec![16, 16, 16]))
         } else {
-            (vec![32, 16, 16], vec![64, 32, 32])
+            (widen(vec![32, 16, 16]), widen(vec![64, 32, 32]))
         };
         let pool = match (task, resolution) {
             (Task::Pick, Resolution::High) => 0.25,
@@ -317,20 +333,20 @@ impl ModelConfig {
             (Task::Pick, Resolution::High) => vec![Some(3.5), Some(5.0), Some(6.5), Some(8.0)],
             _ => vec![Some(5.0), Some(10.0), Some(20.0), None],
         };
-        let len_dim = if cpu { 16 } else { 64 };
+        let len_dim = if cpu { 16 } else { 64 } * k;
         let time = TimeEmbeddingConfig {
-            widths: if cpu {
+            widths: widen(if cpu {
                 vec![32, 32, 16]
             } else {
                 vec![256, 128, 64]
-            },
+            }),
             max_time: 1.0,
         };
         let field = FieldConfig {
             r_cluster,
             length_emb_dim: len_dim,
             infinite_length_max: 100.0,
-            fc_hidden: if cpu { vec![32, 16] } else { vec![128, 64] },
+            fc_hidden: widen(if cpu { vec![32, 16] } else { vec![128, 64] }),
             time: Some(time),
             r_mincut_nonscalar_sh: 0.3,
             irreps_emb: out.clone(),
@@ -362,7 +378,7 @@ impl ModelConfig {
                     },
                     field: FieldConfig {
                         r_cluster: vec![Some(5.0), Some(10.0), Some(20.0), Some(40.0)],
-                        fc_hidden: if cpu { vec![16, 16] } else { vec![32, 32] },
+                        fc_hidden: widen(if cpu { vec![16, 16] } else { vec![32, 32] }),
                         time: None,
                         ..field.clone()
                     },
@@ -383,7 +399,7 @@ impl ModelConfig {
             field,
             query,
             head: HeadConfig {
-                n_vectors: if cpu { 8 } else { 32 },
+                n_vectors: if cpu { 8 } else { 32 } * k,
                 lever: OrbitalLever::AngMultOverLinMult,
             },
             lin_mult: edf_lie::REFERENCE_LIN_MULT_CM,

@@ -46,6 +46,28 @@ fn cpu_presets_build() {
     }
 }
 
+#[test]
+fn a_widened_preset_multiplies_every_width_and_keeps_the_rest() {
+    for (t, r) in [(Task::Place, Resolution::Low), (Task::Place, Resolution::High)] {
+        let base = ModelConfig::preset(Preset::Cpu, t, r);
+        assert_eq!(ModelConfig::preset_widened(Preset::Cpu, t, r, 1), base);
+        let w = ModelConfig::preset_widened(Preset::Cpu, t, r, 2);
+        w.validate().unwrap();
+        assert_eq!(w.field.irreps_out, "32x0e+16x1e+8x2e");
+        assert_eq!(w.encoder.irreps_emb[0], "16x0e+8x1e+4x2e");
+        assert_eq!(w.encoder.fc_neurons[0], vec![32, 16, 16]);
+        assert_eq!(w.field.fc_hidden, vec![64, 32]);
+        assert_eq!(w.field.length_emb_dim, 2 * base.field.length_emb_dim);
+        assert_eq!(w.head.n_vectors, 2 * base.head.n_vectors);
+        // Heads, scales, radii and the query points are the preset's.
+        assert_eq!(w.encoder.num_heads, base.encoder.num_heads);
+        assert_eq!(w.encoder.radius, base.encoder.radius);
+        assert_eq!(w.field.r_cluster, base.field.r_cluster);
+        let vars = SeededVarMap::new(0);
+        EdfModel::new(&w, vars.var_builder(DType::F32, &Device::Cpu)).unwrap();
+    }
+}
+
 /// A cloud of `n` seeded points in the cube `centre ± h` (internal units).
 fn cloud(n: usize, h: f64, centre: [f64; 3], seed: u64) -> edf_model::Cloud {
     use rand::{Rng, SeedableRng};

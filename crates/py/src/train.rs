@@ -18,7 +18,7 @@ use crate::errors::{Kind, from_anyhow, input};
 #[pyfunction]
 #[pyo3(signature = (
     dataset, out, *, task = None, preset = "cpu", seed = 0, steps = None, place_steps = None,
-    critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
+    place_width = None, critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
     jobs = None, progress = None, verbose = false
 ))]
 pub fn train(
@@ -30,6 +30,7 @@ pub fn train(
     seed: u64,
     steps: Option<u64>,
     place_steps: Option<u64>,
+    place_width: Option<usize>,
     critic_steps: Option<u64>,
     lr: Option<f64>,
     origins: Option<usize>,
@@ -59,6 +60,9 @@ pub fn train(
             "lr: expected a learning rate in (0, 1), got {lr}"
         )));
     }
+    if place_width == Some(0) {
+        return Err(input("place_width: expected at least 1, got 0"));
+    }
     if jobs == Some(0) {
         return Err(input("jobs: expected at least 1, got 0"));
     }
@@ -83,6 +87,7 @@ pub fn train(
         demos: None,
         steps,
         place_steps,
+        place_width,
         critic_steps,
         only: only.unwrap_or_default(),
         jobs,

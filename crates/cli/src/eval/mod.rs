@@ -740,6 +740,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
         preset: info.preset.name().into(),
         score_steps: info.score_steps,
         place_steps: info.place_steps,
+        place_width: info.place_width,
         critic_steps: info.critic_steps,
         schedule: args.schedule.clone(),
         langevin_steps,

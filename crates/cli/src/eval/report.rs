@@ -53,6 +53,10 @@ pub struct EvalSettings {
     /// trained them `score_steps`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub place_steps: Option<u64>,
+    /// Width multiplier of the place score models (from `run.json`; absent for the preset's
+    /// own widths).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_width: Option<usize>,
     /// Optimizer steps of the critics (from `run.json`).
     pub critic_steps: u64,
     /// Sampler schedule preset name.
@@ -494,6 +498,7 @@ mod tests {
             preset: "cpu".into(),
             score_steps: 10,
             place_steps: Some(20),
+            place_width: None,
             critic_steps: 5,
             schedule: "simulation".into(),
             langevin_steps: 1000,

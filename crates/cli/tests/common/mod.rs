@@ -18,6 +18,7 @@ pub fn tiny_info() -> RunInfo {
         demos: 1,
         score_steps: 1,
         place_steps: None,
+        place_width: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
