@@ -81,6 +81,7 @@ def train(
     steps: Optional[int] = None,
     place_steps: Optional[int] = None,
     place_width: Optional[int] = None,
+    place_scale_augment: Optional[Tuple[float, float]] = None,
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, Optional, Sequence, Tuple, Union
 
 from . import _native
 
@@ -23,6 +23,7 @@ def train(
     steps: Optional[int] = None,
     place_steps: Optional[int] = None,
     place_width: Optional[int] = None,
+    place_scale_augment: Optional[Tuple[float, float]] = None,
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,
@@ -41,7 +42,9 @@ def train(
     arguments are ``edf train``'s options: ``task`` (default: the dataset's), ``preset``
     (``cpu`` or ``reference``), ``seed``, the optimizer steps of the pick score models, the
     place score models and the critics (defaults: the preset's, critics half the pick steps),
-    the Adam learning rate, the diffusion origins per time interval, the checkpoint interval,
+    ``place_width`` (the place score models' width multiplier over the preset's),
+    ``place_scale_augment`` (``(lo, hi)``: the place score models' scale augmentation), the
+    Adam learning rate, the diffusion origins per time interval, the checkpoint interval,
     ``only`` (model names such as ``"pick-low"``), ``jobs`` (models trained at once, default
     one per core).
 
@@ -66,6 +69,7 @@ def train(
             steps=steps,
             place_steps=place_steps,
             place_width=place_width,
+            place_scale_augment=place_scale_augment,
             critic_steps=critic_steps,
             lr=lr,
             origins=origins,

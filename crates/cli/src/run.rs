@@ -192,6 +192,11 @@ pub struct RunInfo {
     /// before this field existed ([`RunInfo::width_of`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub place_width: Option<usize>,
+    /// Scale augmentation `[lo, hi]` of the place score models' training
+    /// ([`edf_model::TrainConfig::scale_augment`]); absent: none, as in every run written
+    /// before this field existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_scale_augment: Option<[f64; 2]>,
     /// Optimizer steps of each critic.
     pub critic_steps: u64,
     /// Width and height (pixels) of every simulated camera, for the demonstrations and for
@@ -486,6 +491,7 @@ mod tests {
             score_steps: 100,
             place_steps: Some(200),
             place_width: None,
+            place_scale_augment: None,
             critic_steps: 50,
             camera: [64, 48],
             lr: 1e-3,

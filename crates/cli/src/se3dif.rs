@@ -402,6 +402,7 @@ mod tests {
             score_steps: 3,
             place_steps: Some(4),
             place_width: None,
+            place_scale_augment: None,
             critic_steps: 0,
             camera: [64, 48],
             lr: 2e-3,

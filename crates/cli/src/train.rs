@@ -65,6 +65,11 @@ pub struct TrainArgs {
     /// preset's, see `default_place_width`].
     #[arg(long)]
     pub place_width: Option<usize>,
+    /// Scale augmentation of the place score models: `LO,HI` draws one factor per step
+    /// log-uniformly in [LO, HI] and trains on the demonstration scaled by it (clouds before
+    /// the voxel filter and target translations; not in the reference) [default: none].
+    #[arg(long, value_delimiter = ',')]
+    pub place_scale_augment: Option<Vec<f64>>,
     /// Optimizer steps of each critic [default: half the pick score models' steps].
     #[arg(long)]
     pub critic_steps: Option<u64>,
@@ -228,6 +233,9 @@ pub fn model_configs(
     if id.role.resolution().is_some() {
         t.contact_radius_m = sim_contact_radius_m(info.task, id.stage);
         t.n_origins = info.origins;
+        if id.stage == Stage::Place {
+            t.scale_augment = info.place_scale_augment;
+        }
     } else {
         t.contact_radius_m = critic_contact_radius_m(info.task, id.stage);
     }
@@ -623,6 +631,15 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             1 => None,
             w => Some(w),
         },
+        place_scale_augment: match args.place_scale_augment.as_deref() {
+            None => None,
+            Some(&[lo, hi]) if lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi => {
+                Some([lo, hi])
+            }
+            Some(v) => bail!(
+                "--place-scale-augment {v:?}: expected LO,HI with 0 < LO <= HI (e.g. 0.8,1.25)"
+            ),
+        },
         critic_steps: if se3dif {
             0
         } else {
@@ -757,12 +774,18 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             wanted.origins, have.origins
         ));
     }
-    if args.place_width.is_some() && wanted.width_of(Stage::Place) != have.width_of(Stage::Place)
-    {
+    if args.place_width.is_some() && wanted.width_of(Stage::Place) != have.width_of(Stage::Place) {
         clash.push(format!(
             "--place-width {} (run: {})",
             wanted.width_of(Stage::Place),
             have.width_of(Stage::Place)
+        ));
+    }
+    if args.place_scale_augment.is_some() && wanted.place_scale_augment != have.place_scale_augment
+    {
+        clash.push(format!(
+            "--place-scale-augment {:?} (run: {:?})",
+            wanted.place_scale_augment, have.place_scale_augment
         ));
     }
     if args.lr.is_some() && wanted.lr != have.lr {
@@ -1363,6 +1386,7 @@ mod tests {
             steps: Some(2),
             place_steps: None,
             place_width: None,
+            place_scale_augment: None,
             critic_steps: Some(1),
             only: Vec::new(),
             jobs: Some(1),
@@ -1431,7 +1455,10 @@ mod tests {
         let e = format!("{:#}", resolve_info(&run, &args(Some(0))).unwrap_err());
         assert!(e.contains("--place-width"), "{e}");
         let info = resolve_info(&run, &args(Some(2))).unwrap();
-        assert_eq!((info.place_width, info.width_of(Stage::Place)), (Some(2), 2));
+        assert_eq!(
+            (info.place_width, info.width_of(Stage::Place)),
+            (Some(2), 2)
+        );
         assert_eq!(info.width_of(Stage::Pick), 1);
         // Resuming without the flag keeps the stored width; another width is refused.
         assert_eq!(resolve_info(&run, &args(None)).unwrap(), info);
@@ -1458,6 +1485,58 @@ mod tests {
     }
 
     #[test]
+    fn place_scale_augment_reaches_the_place_score_models_alone() {
+        let tmp = tempfile::tempdir().unwrap();
+        let args = |aug: Option<Vec<f64>>| TrainArgs {
+            task: SimTask::MugOnHanger,
+            preset: PresetName::Cpu,
+            out: Some(tmp.path().join("run")),
+            seed: 0,
+            demos: Some(1),
+            steps: Some(2),
+            place_steps: None,
+            place_width: None,
+            place_scale_augment: aug,
+            critic_steps: Some(1),
+            only: Vec::new(),
+            jobs: Some(1),
+            lr: None,
+            origins: None,
+            checkpoint_every: 25,
+            camera: None,
+            quiet: true,
+            model: ModelKind::Edf,
+            segmentation: None,
+        };
+        let run = RunDir::new(tmp.path().join("run"));
+        for bad in [
+            vec![1.25, 0.8],
+            vec![0.8],
+            vec![0.0, 1.0],
+            vec![0.8, f64::NAN],
+        ] {
+            let e = format!(
+                "{:#}",
+                resolve_info(&run, &args(Some(bad.clone()))).unwrap_err()
+            );
+            assert!(e.contains("--place-scale-augment"), "{bad:?}: {e}");
+        }
+        let info = resolve_info(&run, &args(Some(vec![0.8, 1.25]))).unwrap();
+        assert_eq!(info.place_scale_augment, Some([0.8, 1.25]));
+        for id in ModelId::all() {
+            let want =
+                (id.stage == Stage::Place && id.role.resolution().is_some()).then_some([0.8, 1.25]);
+            assert_eq!(model_configs(&info, id, 25).1.scale_augment, want, "{id}");
+        }
+        let e = format!(
+            "{:#}",
+            resolve_info(&run, &args(Some(vec![0.9, 1.1]))).unwrap_err()
+        );
+        assert!(e.contains("--place-scale-augment"), "{e}");
+        assert_eq!(resolve_info(&run, &args(None)).unwrap(), info);
+    }
+
+    #[test]
     fn place_models_use_the_reference_simulation_contact_radius_and_the_cpu_recipe() {
         let info = |task, preset| RunInfo {
             task,
@@ -1467,6 +1546,7 @@ mod tests {
             score_steps: 500,
             place_steps: Some(1000),
             place_width: None,
+            place_scale_augment: None,
             critic_steps: 250,
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
@@ -1548,6 +1628,7 @@ mod tests {
         let old = RunInfo {
             place_steps: None,
             place_width: None,
+            place_scale_augment: None,
             ..info(SimTask::MugOnHanger, PresetName::Cpu)
         };
         let place_low = ModelId {
@@ -1578,6 +1659,7 @@ mod tests {
                 score_steps: 40,
                 place_steps: None,
                 place_width: None,
+                place_scale_augment: None,
                 critic_steps: 20,
                 camera: crate::run::default_camera(),
                 lr: 5e-3,

@@ -21,6 +21,7 @@ fn info() -> RunInfo {
         score_steps: 2,
         place_steps: None,
         place_width: None,
+        place_scale_augment: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: 1e-3,

@@ -64,6 +64,7 @@ fn train_args(out: &Path) -> TrainArgs {
         steps: Some(1),
         place_steps: None,
         place_width: None,
+        place_scale_augment: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: Some(1),

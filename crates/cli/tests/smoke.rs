@@ -22,6 +22,7 @@ fn args(out: &Path) -> TrainArgs {
         steps: Some(1),
         place_steps: None,
         place_width: None,
+        place_scale_augment: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: None,

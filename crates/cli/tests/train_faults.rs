@@ -24,6 +24,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         steps: Some(steps),
         place_steps: None,
         place_width: None,
+        place_scale_augment: None,
         critic_steps: Some(1),
         only: vec!["pick-low".into()],
         jobs: Some(1),

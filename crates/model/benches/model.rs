@@ -83,6 +83,7 @@ fn bench(c: &mut Criterion) {
                     So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
                     Vector3::new(0.0, 0.0, 22.0),
                 )],
+                raw: None,
             };
             g.bench_function(format!("train_step/{name}/{task:?}"), |b| {
                 b.iter(|| black_box(tr.step(&ex).unwrap()))

@@ -99,6 +99,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         scene: scene.clone(),
         grasp: grasp.clone(),
         targets: vec![target],
+        raw: None,
     };
     println!(
         "{preset:?} preset, {} scene points, {} grasp points; RAYON_NUM_THREADS={}",

@@ -58,6 +58,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             So3::exp(&Vector3::new(std::f64::consts::PI, 0.0, 0.0)),
             Vector3::new(0.0, 0.0, 22.0),
         )],
+        raw: None,
     };
     let rss0 = peak_rss_mib().unwrap_or(f64::NAN);
     let mut tr = Trainer::new(&cfg, tc)?;

@@ -289,7 +289,12 @@ impl ModelConfig {
     ///
     /// # Panics
     /// If `width` is 0.
-    pub fn preset_widened(preset: Preset, task: Task, resolution: Resolution, width: usize) -> Self {
+    pub fn preset_widened(
+        preset: Preset,
+        task: Task,
+        resolution: Resolution,
+        width: usize,
+    ) -> Self {
         assert!(width >= 1, "a width multiplier must be at least 1");
         let k = width;
         let cpu = preset == Preset::Cpu;
@@ -740,6 +745,14 @@ pub struct TrainConfig {
     /// constant, the reference's.
     #[serde(default)]
     pub lr_schedule: LrSchedule,
+    /// Scale augmentation `[lo, hi]`: each step multiplies the demonstration's scene and grasp
+    /// clouds (before the voxel filter) and its target translations by one factor drawn
+    /// log-uniformly in the range, about the world origin, so the demonstrated relation is
+    /// seen at other object and target sizes (a uniform scale keeps a hang or a placement
+    /// valid: rigid statics do not depend on size). Not in the reference. Absent (the
+    /// default, and in older checkpoints): no augmentation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale_augment: Option<[f64; 2]>,
 }
 
 /// How a training step draws its diffusion time `t` in an interval `[t_min, t_max]`.
@@ -847,6 +860,7 @@ impl TrainConfig {
             proj_drop: 0.1,
             time_sampling: TimeSampling::Uniform,
             lr_schedule: LrSchedule::Constant,
+            scale_augment: None,
         }
     }
 
@@ -909,6 +923,11 @@ impl TrainConfig {
             if !(0.0..1.0).contains(&p) {
                 return bad(field, "a dropout rate in [0, 1)");
             }
+        }
+        if let Some([lo, hi]) = self.scale_augment
+            && !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi)
+        {
+            return bad("scale_augment", "[lo, hi] with 0 < lo <= hi");
         }
         self.lr_schedule.validate()
     }

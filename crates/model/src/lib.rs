@@ -73,5 +73,5 @@ pub use config::{
 };
 pub use error::{ModelError, TrainError};
 pub use model::{EdfModel, EncodedGrasp, EncodedScene, ModelEnergyField, ModelScoreField};
-pub use preprocess::{Cloud, preprocess_grasp, preprocess_scene};
+pub use preprocess::{Cloud, RawCloud, preprocess_grasp, preprocess_scene};
 pub use train::{StepLoss, StepTiming, TrainEvent, Trainer, TrainingExample};

@@ -143,20 +143,72 @@ fn finish(
 /// The scene cloud (world frame, metres) cropped to `cfg.scene_crop_m`, voxel-downsampled and
 /// scaled to internal units.
 pub fn preprocess_scene(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
-    let (mut p, mut c) = to_f64(cloud);
-    let n = p.len();
-    if let Some(b) = &cfg.scene_crop_m {
-        let keep: Vec<bool> = p.iter().map(|x| b.contains(x)).collect();
-        let mut k = keep.iter();
-        p.retain(|_| *k.next().expect("one flag per point"));
-        let mut k = keep.iter();
-        c.retain(|_| *k.next().expect("one flag per point"));
-    }
-    finish("scene cloud", n, p, c, cfg)
+    RawCloud::scene(cloud, cfg).preprocess(1.0, cfg)
 }
 
 /// The grasp cloud (end-effector frame, metres) voxel-downsampled and scaled to internal units.
 pub fn preprocess_grasp(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
-    let (p, c) = to_f64(cloud);
-    finish("grasp cloud", p.len(), p, c, cfg)
+    RawCloud::grasp(cloud).preprocess(1.0, cfg)
+}
+
+/// A cloud in metres before the voxel filter (a scene cloud after its crop), kept so that
+/// training can preprocess it again at another physical scale
+/// ([`crate::TrainConfig::scale_augment`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawCloud {
+    what: &'static str,
+    input_len: usize,
+    positions: Vec<[f64; 3]>,
+    colors: Vec<[f64; 3]>,
+}
+
+impl RawCloud {
+    /// A scene cloud (world frame, metres), cropped to `cfg.scene_crop_m`.
+    pub fn scene(cloud: &PointCloud, cfg: &PreprocessConfig) -> Self {
+        let (mut p, mut c) = to_f64(cloud);
+        let n = p.len();
+        if let Some(b) = &cfg.scene_crop_m {
+            let keep: Vec<bool> = p.iter().map(|x| b.contains(x)).collect();
+            let mut k = keep.iter();
+            p.retain(|_| *k.next().expect("one flag per point"));
+            let mut k = keep.iter();
+            c.retain(|_| *k.next().expect("one flag per point"));
+        }
+        Self {
+            what: "scene cloud",
+            input_len: n,
+            positions: p,
+            colors: c,
+        }
+    }
+
+    /// A grasp cloud (end-effector frame, metres).
+    pub fn grasp(cloud: &PointCloud) -> Self {
+        let (p, c) = to_f64(cloud);
+        Self {
+            what: "grasp cloud",
+            input_len: p.len(),
+            positions: p,
+            colors: c,
+        }
+    }
+
+    /// The cloud with every position multiplied by `scale` (about the frame's origin), then
+    /// voxel-downsampled and converted to internal units as `cfg` says: the preprocessed
+    /// observation of the same scene `scale` times the size. `scale = 1` is
+    /// [`preprocess_scene`] / [`preprocess_grasp`] exactly.
+    ///
+    /// # Errors
+    /// An empty cloud (none left after the crop), or a voxel size the filter refuses.
+    pub fn preprocess(&self, scale: f64, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
+        let mut p = self.positions.clone();
+        if scale != 1.0 {
+            for x in &mut p {
+                for a in x.iter_mut() {
+                    *a *= scale;
+                }
+            }
+        }
+        finish(self.what, self.input_len, p, self.colors.clone(), cfg)
+    }
 }

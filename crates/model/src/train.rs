@@ -62,7 +62,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{AdamConfig, ModelConfig, TrainConfig};
 use crate::error::{ModelError, TrainError};
 use crate::model::EdfModel;
-use crate::preprocess::{Cloud, preprocess_grasp, preprocess_scene};
+use crate::preprocess::{Cloud, RawCloud};
 
 /// One training demonstration step, preprocessed into internal units.
 #[derive(Debug, Clone)]
@@ -77,14 +77,32 @@ pub struct TrainingExample {
     /// demonstrator gave several valid modes. Training draws each sample's target uniformly
     /// among them.
     pub targets: Vec<Se3>,
+    /// The scene and grasp clouds before the voxel filter, which scale augmentation
+    /// ([`TrainConfig::scale_augment`]) preprocesses again at each step's scale;
+    /// [`TrainingExample::from_step`] keeps them, an example built from preprocessed clouds
+    /// has none (and cannot train with scale augmentation).
+    pub raw: Option<std::sync::Arc<RawClouds>>,
+}
+
+/// A demonstration step's clouds before the voxel filter (metres).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawClouds {
+    /// The scene cloud (world frame), after the preset's crop.
+    pub scene: RawCloud,
+    /// The grasp cloud (end-effector frame).
+    pub grasp: RawCloud,
 }
 
 impl TrainingExample {
     /// Preprocesses a demonstration step with the model's [`crate::PreprocessConfig`], keeping
     /// all of its target poses.
     pub fn from_step(name: &str, step: &DemoStep, cfg: &ModelConfig) -> Result<Self, ModelError> {
-        let scene = preprocess_scene(step.scene_cloud(), &cfg.preprocess)?;
-        let grasp = preprocess_grasp(step.grasp_cloud(), &cfg.preprocess)?;
+        let raw = RawClouds {
+            scene: RawCloud::scene(step.scene_cloud(), &cfg.preprocess),
+            grasp: RawCloud::grasp(step.grasp_cloud()),
+        };
+        let scene = raw.scene.preprocess(1.0, &cfg.preprocess)?;
+        let grasp = raw.grasp.preprocess(1.0, &cfg.preprocess)?;
         let targets = step
             .target_poses()
             .iter()
@@ -101,6 +119,38 @@ impl TrainingExample {
             scene,
             grasp,
             targets,
+            raw: Some(std::sync::Arc::new(raw)),
+        })
+    }
+
+    /// This demonstration `scale` times the size: its raw clouds scaled about their frames'
+    /// origins and preprocessed again with `cfg`, its target translations scaled (rotations
+    /// kept), so every target still maps the grasp cloud onto the scene as before.
+    ///
+    /// # Errors
+    /// [`TrainError::Config`] for an example without raw clouds; a preprocessing error.
+    pub fn scaled(
+        &self,
+        scale: f64,
+        cfg: &crate::PreprocessConfig,
+    ) -> Result<TrainingExample, TrainError> {
+        let raw = self.raw.as_ref().ok_or_else(|| TrainError::Config {
+            field: "scale_augment".into(),
+            expected: format!(
+                "examples that keep their raw clouds (TrainingExample::from_step); {} has none",
+                self.name
+            ),
+        })?;
+        Ok(Self {
+            name: self.name.clone(),
+            scene: raw.scene.preprocess(scale, cfg)?,
+            grasp: raw.grasp.preprocess(scale, cfg)?,
+            targets: self
+                .targets
+                .iter()
+                .map(|g| Se3::new(*g.rotation(), g.translation() * scale))
+                .collect(),
+            raw: None,
         })
     }
 }
@@ -621,9 +671,26 @@ fn dsm_loss(
             demo: ex.name.clone(),
         });
     }
+    let mcfg = model.config();
+    // The scale comes from a stream of its own, so runs without augmentation draw as before;
+    // evaluations see the demonstration as it is.
+    let scaled;
+    let ex = match cfg.scale_augment {
+        Some([lo, hi]) if training => {
+            let mut scale_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+            scale_rng.set_stream((1u64 << 61) + step);
+            let s = if hi > lo {
+                scale_rng.random_range(lo.ln()..hi.ln()).exp()
+            } else {
+                lo
+            };
+            scaled = ex.scaled(s, &mcfg.preprocess)?;
+            &scaled
+        }
+        _ => ex,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(step);
-    let mcfg = model.config();
     let radius = cfg.contact_radius_m * mcfg.preprocess.unit_per_metre;
     let counts: Vec<Vec<usize>> = ex
         .targets

@@ -191,6 +191,7 @@ fn a_diverging_run_stops_with_the_step_and_keeps_the_last_checkpoint() {
         grasp: Cloud::try_new("grasp cloud", vec![[0.0, 0.0, 10.0]], vec![[0.5; 3]]).unwrap(),
         scene,
         targets: vec![Se3::from_translation(Vector3::new(0.0, 0.0, -10.0))],
+        raw: None,
     };
     let mut tc = TrainConfig::reference(Resolution::Low, 5, 1);
     tc.contact_radius_m = 0.05;
@@ -244,4 +245,67 @@ fn a_demonstration_step_becomes_a_training_example_in_model_units() {
     let ex = TrainingExample::from_step("demo/1/place", &two, &cfg).unwrap();
     assert_eq!(ex.targets.len(), 2);
     assert!((ex.targets[1].translation() - Vector3::new(-10.0, 0.0, 20.0)).norm() < 1e-9);
+}
+
+#[test]
+fn scale_augmentation_scales_the_raw_clouds_and_the_targets_and_is_seeded() {
+    use edf_data::DemoStep;
+    use nalgebra::Isometry3;
+    // Points 2 cm apart on a line: each keeps a voxel of its own above scale 0.5.
+    let cloud = |n: usize| {
+        let p = (0..n)
+            .map(|i| Point3::new(0.02 * i as f32, 0.01, 0.0))
+            .collect();
+        PointCloud::try_new(p, vec![[0.5; 3]; n], None).unwrap()
+    };
+    let pose = Isometry3::translation(0.0, 0.0, 0.001);
+    let step = DemoStep::try_new(cloud(40), cloud(6), vec![pose]).unwrap();
+    let cfg = common::tiny(Task::Place);
+    let ex = TrainingExample::from_step("demo/0/place", &step, &cfg).unwrap();
+    let same = ex.scaled(1.0, &cfg.preprocess).unwrap();
+    assert_eq!(same.scene.positions(), ex.scene.positions());
+    assert_eq!(same.grasp.positions(), ex.grasp.positions());
+    assert_eq!(same.targets, ex.targets);
+    let big = ex.scaled(1.5, &cfg.preprocess).unwrap();
+    assert_eq!(big.scene.len(), ex.scene.len());
+    for (b, a) in big.scene.positions().iter().zip(ex.scene.positions()) {
+        for k in 0..3 {
+            assert!(
+                (b[k] - 1.5 * a[k]).abs() < 1e-6,
+                "{b:?} against 1.5 × {a:?}"
+            );
+        }
+    }
+    assert!((big.targets[0].translation() - 1.5 * ex.targets[0].translation()).norm() < 1e-9);
+    assert_eq!(big.targets[0].rotation(), ex.targets[0].rotation());
+    // Shrunk below the voxel size the points merge: the clouds are filtered again, not scaled
+    // after the filter.
+    assert!(ex.scaled(0.3, &cfg.preprocess).unwrap().scene.len() < ex.scene.len());
+
+    let loss = |aug: Option<[f64; 2]>, data: &TrainingExample| {
+        let mut tc = TrainConfig::reference(Resolution::Low, 1, 7);
+        tc.contact_radius_m = 0.05;
+        tc.n_origins = 2;
+        tc.scale_augment = aug;
+        let mut tr = Trainer::new(&cfg, tc).unwrap();
+        tr.step(data).map(|l| l.loss)
+    };
+    let a = loss(Some([0.6, 1.6]), &ex).unwrap();
+    assert_eq!(
+        a,
+        loss(Some([0.6, 1.6]), &ex).unwrap(),
+        "seeded by the step"
+    );
+    assert_ne!(
+        a,
+        loss(None, &ex).unwrap(),
+        "the augmentation changes the step"
+    );
+    // An example without raw clouds cannot be scaled, and the error says why.
+    let bare = TrainingExample { raw: None, ..ex };
+    let e = loss(Some([0.6, 1.6]), &bare).unwrap_err().to_string();
+    assert!(
+        e.contains("scale_augment") && e.contains("demo/0/place"),
+        "{e}"
+    );
 }

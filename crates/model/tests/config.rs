@@ -48,7 +48,10 @@ fn cpu_presets_build() {
 
 #[test]
 fn a_widened_preset_multiplies_every_width_and_keeps_the_rest() {
-    for (t, r) in [(Task::Place, Resolution::Low), (Task::Place, Resolution::High)] {
+    for (t, r) in [
+        (Task::Place, Resolution::Low),
+        (Task::Place, Resolution::High),
+    ] {
         let base = ModelConfig::preset(Preset::Cpu, t, r);
         assert_eq!(ModelConfig::preset_widened(Preset::Cpu, t, r, 1), base);
         let w = ModelConfig::preset_widened(Preset::Cpu, t, r, 2);

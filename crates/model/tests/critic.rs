@@ -192,6 +192,7 @@ fn a_critic_trains_with_the_dsm_loss_at_a_fixed_time() {
         scene: common::random_cloud(160, 10.0, 1),
         grasp: common::random_cloud(20, 2.0, 3),
         targets: vec![Se3::identity()],
+        raw: None,
     };
     let mut tr = Trainer::new(&cfg, tc).unwrap();
     let before = tr.evaluate(&ex, 50).unwrap().loss;

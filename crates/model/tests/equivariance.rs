@@ -38,6 +38,7 @@ fn trained(task: Task) -> edf_model::Trainer {
         scene: common::random_cloud(160, 10.0, 1),
         grasp: common::random_cloud(120, 6.0, 2),
         targets: vec![Se3::identity()],
+        raw: None,
     };
     let mut tr = edf_model::Trainer::new(&common::tiny(task), tc).unwrap();
     tr.run(&[ex], None, |_| {}).unwrap();

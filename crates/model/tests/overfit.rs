@@ -34,6 +34,7 @@ fn overfit_score_points_back_to_the_demonstration() {
             So3::exp(&Vector3::new(0.3, -0.2, 0.1)),
             Vector3::new(0.0, 0.0, -10.0),
         )],
+        raw: None,
     };
     let steps: u64 = std::env::var("EDF_OVERFIT_STEPS")
         .ok()

@@ -30,6 +30,7 @@ fn example(name: &str) -> TrainingExample {
             So3::exp(&Vector3::new(0.3, -0.2, 0.1)),
             Vector3::new(0.0, 0.0, -10.0),
         )],
+        raw: None,
     }
 }
 

@@ -18,7 +18,7 @@ use crate::errors::{Kind, from_anyhow, input};
 #[pyfunction]
 #[pyo3(signature = (
     dataset, out, *, task = None, preset = "cpu", seed = 0, steps = None, place_steps = None,
-    place_width = None, critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
+    place_width = None, place_scale_augment = None, critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
     jobs = None, progress = None, verbose = false
 ))]
 pub fn train(
@@ -31,6 +31,7 @@ pub fn train(
     steps: Option<u64>,
     place_steps: Option<u64>,
     place_width: Option<usize>,
+    place_scale_augment: Option<(f64, f64)>,
     critic_steps: Option<u64>,
     lr: Option<f64>,
     origins: Option<usize>,
@@ -88,6 +89,7 @@ pub fn train(
         steps,
         place_steps,
         place_width,
+        place_scale_augment: place_scale_augment.map(|(lo, hi)| vec![lo, hi]),
         critic_steps,
         only: only.unwrap_or_default(),
         jobs,

@@ -741,6 +741,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
         score_steps: info.score_steps,
         place_steps: info.place_steps,
         place_width: info.place_width,
+        place_scale_augment: info.place_scale_augment,
         critic_steps: info.critic_steps,
         schedule: args.schedule.clone(),
         langevin_steps,

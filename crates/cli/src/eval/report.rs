@@ -57,6 +57,10 @@ pub struct EvalSettings {
     /// own widths).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub place_width: Option<usize>,
+    /// Scale augmentation of the place score models' training (from `run.json`; absent for
+    /// none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_scale_augment: Option<[f64; 2]>,
     /// Optimizer steps of the critics (from `run.json`).
     pub critic_steps: u64,
     /// Sampler schedule preset name.
@@ -499,6 +503,7 @@ mod tests {
             score_steps: 10,
             place_steps: Some(20),
             place_width: None,
+            place_scale_augment: None,
             critic_steps: 5,
             schedule: "simulation".into(),
             langevin_steps: 1000,

@@ -19,6 +19,7 @@ pub fn tiny_info() -> RunInfo {
         score_steps: 1,
         place_steps: None,
         place_width: None,
+        place_scale_augment: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
