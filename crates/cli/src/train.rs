@@ -1440,6 +1440,7 @@ mod tests {
             steps: Some(2),
             place_steps: None,
             place_width,
+            place_scale_augment: None,
             critic_steps: Some(1),
             only: Vec::new(),
             jobs: Some(1),
