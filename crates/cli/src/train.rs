@@ -1374,14 +1374,13 @@ pub fn export_run(args: &ExportArgs) -> Result<()> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn processes_starting_one_run_at_once_agree_on_its_description() {
-        let tmp = tempfile::tempdir().unwrap();
-        let args = |seed: u64| TrainArgs {
+    /// A one-demonstration, two-step mug run in `dir/run` with the defaults otherwise.
+    fn tiny_args(dir: &Path) -> TrainArgs {
+        TrainArgs {
             task: SimTask::MugOnHanger,
             preset: PresetName::Cpu,
-            out: Some(tmp.path().join("run")),
-            seed,
+            out: Some(dir.join("run")),
+            seed: 0,
             demos: Some(1),
             steps: Some(2),
             place_steps: None,
@@ -1397,6 +1396,15 @@ mod tests {
             quiet: true,
             model: ModelKind::Edf,
             segmentation: None,
+        }
+    }
+
+    #[test]
+    fn processes_starting_one_run_at_once_agree_on_its_description() {
+        let tmp = tempfile::tempdir().unwrap();
+        let args = |seed: u64| TrainArgs {
+            seed,
+            ..tiny_args(tmp.path())
         };
         let run = RunDir::new(tmp.path().join("run"));
         // Eight starts at once with two different seeds: one `run.json` is written, the
@@ -1432,25 +1440,8 @@ mod tests {
     fn place_width_widens_the_place_score_models_alone_and_a_resume_must_keep_it() {
         let tmp = tempfile::tempdir().unwrap();
         let args = |place_width: Option<usize>| TrainArgs {
-            task: SimTask::MugOnHanger,
-            preset: PresetName::Cpu,
-            out: Some(tmp.path().join("run")),
-            seed: 0,
-            demos: Some(1),
-            steps: Some(2),
-            place_steps: None,
             place_width,
-            place_scale_augment: None,
-            critic_steps: Some(1),
-            only: Vec::new(),
-            jobs: Some(1),
-            lr: None,
-            origins: None,
-            checkpoint_every: 25,
-            camera: None,
-            quiet: true,
-            model: ModelKind::Edf,
-            segmentation: None,
+            ..tiny_args(tmp.path())
         };
         let run = RunDir::new(tmp.path().join("run"));
         let e = format!("{:#}", resolve_info(&run, &args(Some(0))).unwrap_err());
@@ -1473,41 +1464,24 @@ mod tests {
             };
             assert_eq!(features(id), want, "{id}");
         }
-        // The default writes no `place_width`, so run.json reads as before the field existed.
+        // The defaults write neither field, so run.json reads as before they existed.
         let tmp2 = tempfile::tempdir().unwrap();
         let plain = RunDir::new(tmp2.path().join("run"));
-        let a = TrainArgs {
-            out: Some(tmp2.path().join("run")),
-            ..args(None)
-        };
-        assert_eq!(resolve_info(&plain, &a).unwrap().place_width, None);
+        let info = resolve_info(&plain, &tiny_args(tmp2.path())).unwrap();
+        assert_eq!((info.place_width, info.place_scale_augment), (None, None));
         let text = std::fs::read_to_string(plain.info_path()).unwrap();
-        assert!(!text.contains("place_width"), "{text}");
+        assert!(
+            !text.contains("place_width") && !text.contains("place_scale_augment"),
+            "{text}"
+        );
     }
 
     #[test]
     fn place_scale_augment_reaches_the_place_score_models_alone() {
         let tmp = tempfile::tempdir().unwrap();
         let args = |aug: Option<Vec<f64>>| TrainArgs {
-            task: SimTask::MugOnHanger,
-            preset: PresetName::Cpu,
-            out: Some(tmp.path().join("run")),
-            seed: 0,
-            demos: Some(1),
-            steps: Some(2),
-            place_steps: None,
-            place_width: None,
             place_scale_augment: aug,
-            critic_steps: Some(1),
-            only: Vec::new(),
-            jobs: Some(1),
-            lr: None,
-            origins: None,
-            checkpoint_every: 25,
-            camera: None,
-            quiet: true,
-            model: ModelKind::Edf,
-            segmentation: None,
+            ..tiny_args(tmp.path())
         };
         let run = RunDir::new(tmp.path().join("run"));
         for bad in [
