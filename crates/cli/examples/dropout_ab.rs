@@ -36,7 +36,7 @@ fn main() -> Result<()> {
     let (mcfg, mut tcfg) = model_configs(&info, id, 0);
     tcfg.steps = steps;
     (tcfg.alpha_drop, tcfg.proj_drop) = (alpha, proj);
-    let all = examples(&ds, id, &mcfg)?;
+    let all = examples(&ds, id, &mcfg, tcfg.scale_augment.is_some())?;
     let per_episode = all.len() / info.demos.max(1) as usize;
     let held: usize = a
         .get(5)

@@ -245,7 +245,7 @@ fn train(args: &Args, peak: f64) -> Result<serde_json::Value> {
     for id in ids {
         let (mcfg, mut tcfg) = model_configs(&info, id, 0);
         tcfg.steps = args.steps;
-        let data = examples(&ds, id, &mcfg)?;
+        let data = examples(&ds, id, &mcfg, tcfg.scale_augment.is_some())?;
         let mut tr = Trainer::new(&mcfg, tcfg)?;
         let (mut wall, mut cpu, mut work) = (Vec::new(), Vec::new(), Vec::new());
         let mut parts: [Vec<f64>; 3] = Default::default();

@@ -958,8 +958,14 @@ pub fn generate_episodes(
     })
 }
 
-/// The training examples of one stage, preprocessed for `cfg`.
-pub fn examples(ds: &Dataset, id: ModelId, cfg: &ModelConfig) -> Result<Vec<TrainingExample>> {
+/// The training examples of one stage, preprocessed for `cfg`; with `rescalable`, each keeps
+/// its raw clouds for scale augmentation ([`TrainingExample::from_step_rescalable`]).
+pub fn examples(
+    ds: &Dataset,
+    id: ModelId,
+    cfg: &ModelConfig,
+    rescalable: bool,
+) -> Result<Vec<TrainingExample>> {
     let kind = id.stage;
     ds.demos
         .iter()
@@ -972,8 +978,13 @@ pub fn examples(ds: &Dataset, id: ModelId, cfg: &ModelConfig) -> Result<Vec<Trai
                 d.meta.extra.get("step").map_or("0", String::as_str),
                 id.stage.name()
             );
-            TrainingExample::from_step(&name, d.step(kind), cfg)
-                .with_context(|| format!("preprocessing demonstration {k} ({name})"))
+            let step = d.step(kind);
+            if rescalable {
+                TrainingExample::from_step_rescalable(&name, step, cfg)
+            } else {
+                TrainingExample::from_step(&name, step, cfg)
+            }
+            .with_context(|| format!("preprocessing demonstration {k} ({name})"))
         })
         .collect()
 }
@@ -1156,7 +1167,7 @@ fn train_model(
         say(multi, format!("{id}: already trained ({done} steps)"));
         return Ok(());
     }
-    let data = examples(ds, id, &mcfg)?;
+    let data = examples(ds, id, &mcfg, tcfg.scale_augment.is_some())?;
     // The history up to the checkpoint (lines of steps after it, written before a kill, and a
     // torn last line are dropped); each step's line is then appended as the step finishes and
     // synced before the checkpoint that includes it, so the history never has a gap.

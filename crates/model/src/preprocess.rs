@@ -143,12 +143,12 @@ fn finish(
 /// The scene cloud (world frame, metres) cropped to `cfg.scene_crop_m`, voxel-downsampled and
 /// scaled to internal units.
 pub fn preprocess_scene(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
-    RawCloud::scene(cloud, cfg).preprocess(1.0, cfg)
+    RawCloud::scene(cloud, cfg).into_cloud(cfg)
 }
 
 /// The grasp cloud (end-effector frame, metres) voxel-downsampled and scaled to internal units.
 pub fn preprocess_grasp(cloud: &PointCloud, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
-    RawCloud::grasp(cloud).preprocess(1.0, cfg)
+    RawCloud::grasp(cloud).into_cloud(cfg)
 }
 
 /// A cloud in metres before the voxel filter (a scene cloud after its crop), kept so that
@@ -210,5 +210,13 @@ impl RawCloud {
             }
         }
         finish(self.what, self.input_len, p, self.colors.clone(), cfg)
+    }
+
+    /// [`RawCloud::preprocess`] at scale 1, consuming the cloud (no copy).
+    ///
+    /// # Errors
+    /// As [`RawCloud::preprocess`].
+    pub fn into_cloud(self, cfg: &PreprocessConfig) -> Result<Cloud, ModelError> {
+        finish(self.what, self.input_len, self.positions, self.colors, cfg)
     }
 }

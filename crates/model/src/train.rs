@@ -79,8 +79,9 @@ pub struct TrainingExample {
     pub targets: Vec<Se3>,
     /// The scene and grasp clouds before the voxel filter, which scale augmentation
     /// ([`TrainConfig::scale_augment`]) preprocesses again at each step's scale;
-    /// [`TrainingExample::from_step`] keeps them, an example built from preprocessed clouds
-    /// has none (and cannot train with scale augmentation).
+    /// [`TrainingExample::from_step_rescalable`] keeps them; [`TrainingExample::from_step`]
+    /// and an example built from preprocessed clouds have none (and cannot train with scale
+    /// augmentation).
     pub raw: Option<std::sync::Arc<RawClouds>>,
 }
 
@@ -95,14 +96,40 @@ pub struct RawClouds {
 
 impl TrainingExample {
     /// Preprocesses a demonstration step with the model's [`crate::PreprocessConfig`], keeping
-    /// all of its target poses.
+    /// all of its target poses (and not its raw clouds).
     pub fn from_step(name: &str, step: &DemoStep, cfg: &ModelConfig) -> Result<Self, ModelError> {
+        Self::build(name, step, cfg, false)
+    }
+
+    /// [`TrainingExample::from_step`], also keeping the raw clouds that scale augmentation
+    /// ([`TrainConfig::scale_augment`]) preprocesses again at every step.
+    pub fn from_step_rescalable(
+        name: &str,
+        step: &DemoStep,
+        cfg: &ModelConfig,
+    ) -> Result<Self, ModelError> {
+        Self::build(name, step, cfg, true)
+    }
+
+    fn build(
+        name: &str,
+        step: &DemoStep,
+        cfg: &ModelConfig,
+        keep_raw: bool,
+    ) -> Result<Self, ModelError> {
         let raw = RawClouds {
             scene: RawCloud::scene(step.scene_cloud(), &cfg.preprocess),
             grasp: RawCloud::grasp(step.grasp_cloud()),
         };
-        let scene = raw.scene.preprocess(1.0, &cfg.preprocess)?;
-        let grasp = raw.grasp.preprocess(1.0, &cfg.preprocess)?;
+        let (scene, grasp, raw) = if keep_raw {
+            let scene = raw.scene.preprocess(1.0, &cfg.preprocess)?;
+            let grasp = raw.grasp.preprocess(1.0, &cfg.preprocess)?;
+            (scene, grasp, Some(std::sync::Arc::new(raw)))
+        } else {
+            let scene = raw.scene.into_cloud(&cfg.preprocess)?;
+            let grasp = raw.grasp.into_cloud(&cfg.preprocess)?;
+            (scene, grasp, None)
+        };
         let targets = step
             .target_poses()
             .iter()
@@ -119,7 +146,7 @@ impl TrainingExample {
             scene,
             grasp,
             targets,
-            raw: Some(std::sync::Arc::new(raw)),
+            raw,
         })
     }
 
@@ -137,7 +164,8 @@ impl TrainingExample {
         let raw = self.raw.as_ref().ok_or_else(|| TrainError::Config {
             field: "scale_augment".into(),
             expected: format!(
-                "examples that keep their raw clouds (TrainingExample::from_step); {} has none",
+                "examples that keep their raw clouds (TrainingExample::from_step_rescalable); {} \
+                 has none",
                 self.name
             ),
         })?;

@@ -261,7 +261,13 @@ fn scale_augmentation_scales_the_raw_clouds_and_the_targets_and_is_seeded() {
     let pose = Isometry3::translation(0.0, 0.0, 0.001);
     let step = DemoStep::try_new(cloud(40), cloud(6), vec![pose]).unwrap();
     let cfg = common::tiny(Task::Place);
-    let ex = TrainingExample::from_step("demo/0/place", &step, &cfg).unwrap();
+    assert!(
+        TrainingExample::from_step("demo/0/place", &step, &cfg)
+            .unwrap()
+            .raw
+            .is_none()
+    );
+    let ex = TrainingExample::from_step_rescalable("demo/0/place", &step, &cfg).unwrap();
     let same = ex.scaled(1.0, &cfg.preprocess).unwrap();
     assert_eq!(same.scene.positions(), ex.scene.positions());
     assert_eq!(same.grasp.positions(), ex.grasp.positions());
