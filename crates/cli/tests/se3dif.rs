@@ -250,3 +250,82 @@ fn arguments_that_do_not_apply_to_the_model_are_refused() {
     let e = run_err(missing);
     assert!(e.contains("pick-se3dif"), "{e}");
 }
+
+/// Segmentation as the SE(3)-DiF policy applies it, on a rendered scene with distractors:
+/// the whole cloud shows every distractor, and the pick's segmented cloud keeps points of the
+/// target mug alone (checked against its exact geometry, not the labels); the
+/// place's keeps the hanger.
+#[test]
+fn segmentation_by_label_keeps_the_target_alone_in_a_scene_with_distractors() {
+    use edf_cli::se3dif::scene_points;
+    use edf_sim::camera::RenderConfig;
+    use edf_sim::observe::{Observer, grasp_render_config};
+    use edf_sim::scene::Scene;
+    use edf_sim::sdf::ObjectSdf;
+    use edf_sim::spec::{EpisodeId, EpisodeSpec, Role, Scenario, Split, Task};
+    use nalgebra::Point3;
+
+    let task = Task::MugOnHanger;
+    let id = EpisodeId::try_new(task, Scenario::UnseenDistractors, Split::Eval, 0).unwrap();
+    let spec = EpisodeSpec::generate(id).unwrap();
+    let scene = Scene::build(&spec);
+    let cfg = RenderConfig {
+        width: 128,
+        height: 96,
+        ..RenderConfig::default()
+    };
+    let observer = Observer::new(task, &cfg, &grasp_render_config());
+    let gripper = edf_sim::gripper::Gripper::franka();
+    let obs = observer.observe(&gripper, &spec, &scene, 0, None);
+    let cloud = obs.scene_cloud().unwrap();
+    let all: Vec<Point3<f64>> = cloud.points().iter().map(|p| p.cast()).collect();
+    let step = obs.task_step();
+    let near = |sdf: &ObjectSdf, p: &Point3<f64>| sdf.distance_and_closest(p).0 < 4e-3;
+
+    let distractors: Vec<usize> = (0..spec.objects.len())
+        .filter(|&i| spec.objects[i].role == Role::Distractor)
+        .collect();
+    assert!(distractors.len() >= 2, "{distractors:?}");
+    let target = ObjectSdf::of_object(&scene.objects[step.object]).unwrap();
+    for &d in &distractors {
+        let sdf = ObjectSdf::of_object(&scene.objects[d]).unwrap();
+        let seen = all
+            .iter()
+            .filter(|p| near(&sdf, p) && !near(&target, p))
+            .count();
+        assert!(
+            seen >= 20,
+            "distractor {d}: {seen} points in the whole cloud"
+        );
+    }
+
+    let kept = scene_points(cloud, true, step.object).unwrap();
+    assert!(kept.len() >= 100, "{} target points", kept.len());
+    assert!(
+        kept.len() < all.len() / 2,
+        "{} of {}",
+        kept.len(),
+        all.len()
+    );
+    for p in &kept {
+        let p = Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let d = target.distance_and_closest(&p).0;
+        // The rendered surface and the convex collision parts differ by a few millimetres at
+        // the handle (measured: 99 % of the points within 0.5 mm, all within 9 mm); every
+        // distractor of this episode is more than 15 cm from the mug.
+        assert!(
+            d.abs() < 1e-2,
+            "kept point {p} is {d} m from the target mug"
+        );
+    }
+    assert_eq!(
+        scene_points(cloud, false, step.object).unwrap().len(),
+        all.len()
+    );
+
+    // The place keeps the hanger's points (the held mug is not in the place scene cloud).
+    let place = observer.place_scene_cloud(&spec, &scene, 0).unwrap();
+    let hanger = scene_points(&place, true, step.target).unwrap();
+    assert!(hanger.len() >= 100, "{} hanger points", hanger.len());
+    assert!(hanger.len() < place.len() / 2);
+}
