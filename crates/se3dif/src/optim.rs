@@ -88,8 +88,10 @@ impl Adam {
             let v_hat = (&v / bc2)?;
             let delta = ((m_hat / (v_hat.sqrt()? + p.eps)?)? * p.lr)?;
             var.set(&var.as_tensor().sub(&delta)?)?;
-            self.m[k] = m;
-            self.v[k] = v;
+            // Detached: `g` carries the step's graph, and moments that kept it would chain
+            // every step's graph to the next (the memory grew ~0.3 GB a second).
+            self.m[k] = m.detach();
+            self.v[k] = v.detach();
         }
         Ok(())
     }
@@ -177,6 +179,25 @@ mod tests {
             .unwrap();
         assert!(d < 1e-12, "{d}");
         assert_ne!(a.as_tensor().to_vec2::<f64>().unwrap()[0][0], 0.3);
+    }
+
+    /// The moments hold values, not graphs: a gradient of a loss of the parameters carries
+    /// its graph, and moments that kept it would chain every step's graph to the next one's
+    /// (memory growing without bound over a run).
+    #[test]
+    fn moments_keep_no_graph() {
+        let w =
+            Var::from_tensor(&Tensor::new(&[1.0f32, -2.0, 0.5], &Device::Cpu).unwrap()).unwrap();
+        let mut opt = Adam::new(vec![("w".into(), w.clone())], AdamParams::new(0.1)).unwrap();
+        for _ in 0..3 {
+            let l = w.as_tensor().sqr().unwrap().sum_all().unwrap();
+            let grads = l.backward().unwrap();
+            assert!(grads.get(w.as_tensor()).unwrap().track_op());
+            opt.step(&grads).unwrap();
+        }
+        for (name, t) in opt.state("adam.") {
+            assert!(!t.track_op(), "{name} keeps a graph");
+        }
     }
 
     /// Saving and restoring the state continues the same trajectory.
