@@ -163,6 +163,14 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
     assert!(episode["result"]["success"].is_boolean());
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("SE(3)-DiF baseline"), "{md}");
+    assert!(
+        md.contains("SE(3)-DiF's annealed Langevin (4 steps"),
+        "{md}"
+    );
+    assert!(
+        !md.contains("critic ranking drops") && !md.contains("cascade"),
+        "{md}"
+    );
     let dir = out.join("default");
     assert!(dir.join("episode_0000.mcap").exists());
     assert!(dir.join("episode_0000_step_0_pick.png").exists());

@@ -324,24 +324,37 @@ impl Report {
                  interrupted).\n"
             );
         }
+        let sampling = if st.policy == "se3dif" {
+            // SE(3)-DiF: one model per stage, its own annealed Langevin, no critic.
+            format!(
+                "sampler: SE(3)-DiF's annealed Langevin ({} steps per pick or place, annealed \
+                 then noise-free, 2 updates each, from the scene centroid), {} pick / {} place \
+                 samples, the lowest energy executed",
+                st.langevin_steps, st.pick_samples, st.place_samples,
+            )
+        } else {
+            format!(
+                "sampler `{}` ({} Langevin steps per pick or place, both cascade stages, from {} \
+                 m above the table), {} pick / {} place samples, critic ranking drops the {} \
+                 lowest and {} highest",
+                st.schedule,
+                st.langevin_steps,
+                st.initial_height_m,
+                st.pick_samples,
+                st.place_samples,
+                st.drop_lowest,
+                st.drop_highest,
+            )
+        };
         let _ = writeln!(
             s,
-            "Run `{}` ({} preset, {} pick / {} place score-model steps, {} critic steps); sampler `{}` \
-             ({} Langevin steps per pick or place, both cascade stages, from {} m above the table), {} pick / {} place samples, critic ranking drops \
-             the {} lowest and {} highest; seed {}, episodes {}..{} of the eval split; cameras \
-             {}×{}; {}.\n",
+            "Run `{}` ({} preset, {} pick / {} place score-model steps, {} critic steps); \
+             {sampling}; seed {}, episodes {}..{} of the eval split; cameras {}×{}; {}.\n",
             st.run,
             st.preset,
             st.score_steps,
             st.place_steps.unwrap_or(st.score_steps),
             st.critic_steps,
-            st.schedule,
-            st.langevin_steps,
-            st.initial_height_m,
-            st.pick_samples,
-            st.place_samples,
-            st.drop_lowest,
-            st.drop_highest,
             st.seed,
             st.first_episode,
             st.first_episode + st.episodes,
