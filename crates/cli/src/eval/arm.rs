@@ -97,6 +97,42 @@ impl GraspEnergy for CriticEnergy<'_> {
     }
 }
 
+/// An SE(3)-DiF model on one encoded observation, as a [`GraspEnergy`] at diffusion time `t`
+/// (its sampler ends at `LangevinConfig::eps`, 1e-3): the energies of TCP poses and their exact
+/// body-frame gradient, from the model's score (`Se3DifModel::energy_and_score`: `∂E/∂δ_ω` of
+/// `R exp(δ_ω)`, already body-frame, and `∂E/∂δ_ν` of a world-frame translation, turned into the
+/// body frame by `Rᵀ`, since `H exp(ξ)` moves the TCP by `R ν` to first order).
+pub struct Se3DifEnergy<'a> {
+    /// The model.
+    pub model: &'a edf_se3dif::Se3DifModel,
+    /// The encoded observation.
+    pub cond: &'a edf_se3dif::Conditioning,
+    /// The diffusion time the energy is read at.
+    pub t: f64,
+}
+
+impl GraspEnergy for Se3DifEnergy<'_> {
+    fn energies(&self, poses: &[Se3]) -> edf_motion::Result<Vec<f64>> {
+        self.model
+            .energy(self.cond, poses, self.t)
+            .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))
+    }
+
+    fn energy_and_gradient(&self, pose: &Se3) -> edf_motion::Result<(f64, edf_lie::Twist)> {
+        let (e, s) = self
+            .model
+            .energy_and_score(self.cond, std::slice::from_ref(pose), self.t)
+            .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))?;
+        let s = s[0];
+        let nu_world = Vector3::new(s[3], s[4], s[5]);
+        let nu_body = pose.rotation().matrix().transpose() * nu_world;
+        Ok((
+            e[0],
+            edf_lie::Twist::new(Vector3::new(s[0], s[1], s[2]), nu_body),
+        ))
+    }
+}
+
 /// The trained policy with its pick planned for an arm.
 pub struct ArmPlanned<'p, 'a> {
     /// The trained policy (its place is used unchanged).
@@ -209,6 +245,57 @@ impl SimPolicy for ArmPlanned<'_, '_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The SE(3)-DiF energy's exact body-frame gradient equals central differences of its
+    /// energies along `H exp(ξ)`, at a tilted pose away from the scene centroid (so that a
+    /// frame mix-up between world and body translation would show).
+    #[test]
+    fn se3dif_energy_gradient_matches_central_differences_in_the_body_frame() {
+        use candle_core::DType;
+        let cfg = edf_se3dif::Se3DifConfig::cpu(false);
+        let (model, _) = edf_se3dif::Se3DifModel::init(&cfg, 5, DType::F64).unwrap();
+        let scene: Vec<[f32; 3]> = (0..200)
+            .map(|i| {
+                let a = i as f32 * 0.7;
+                [
+                    0.5 + 0.04 * a.cos(),
+                    0.1 + 0.04 * a.sin(),
+                    0.02 + 0.0005 * i as f32,
+                ]
+            })
+            .collect();
+        let cond = model.encode(&scene, None).unwrap();
+        let energy = Se3DifEnergy {
+            model: &model,
+            cond: &cond,
+            t: 0.3,
+        };
+        let pose = Se3::new(
+            So3::exp(&Vector3::new(2.6, 0.7, -0.4)),
+            Vector3::new(0.53, 0.06, 0.15),
+        );
+        let (e, g) = energy.energy_and_gradient(&pose).unwrap();
+        assert!((e - energy.energies(&[pose]).unwrap()[0]).abs() < 1e-12);
+        // Steps of 1e-6 (rad, m) in f64: the feature net is piecewise linear (ReLU), and the
+        // trait's default steps (1 mrad, 0.5 mm) already cross enough kinks here to move the
+        // translation part by a third (measured).
+        let h = 1e-6;
+        let mut fd = nalgebra::Vector6::zeros();
+        for k in 0..6 {
+            let mut v = nalgebra::Vector6::zeros();
+            v[k] = h;
+            let p = pose * Se3::exp(&edf_lie::Twist::from_rot_first(&v));
+            let m = pose * Se3::exp(&edf_lie::Twist::from_rot_first(&-v));
+            let e = energy.energies(&[p, m]).unwrap();
+            fd[k] = (e[0] - e[1]) / (2.0 * h);
+        }
+        let exact = g.to_rot_first();
+        assert!(fd.norm() > 1e-3, "a flat energy tests nothing: {fd}");
+        assert!(
+            (exact - fd).norm() < 1e-6 * fd.norm(),
+            "exact {exact} vs differences {fd}"
+        );
+    }
 
     #[test]
     fn the_base_parses_and_the_defaults_agree() {
