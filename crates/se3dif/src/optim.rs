@@ -82,16 +82,19 @@ impl Adam {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let m = ((&self.m[k] * p.beta1)? + (g * (1.0 - p.beta1))?)?;
+            // Detached, as in `edf_model::train`: `g` carries the step's graph, and moments
+            // computed from it would chain every step's graph to the next (the memory grew
+            // ~0.3 GB a second); the update then records no ops at all.
+            let g = g.detach();
+            let theta = var.as_tensor().detach();
+            let m = ((&self.m[k] * p.beta1)? + (&g * (1.0 - p.beta1))?)?;
             let v = ((&self.v[k] * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
             let m_hat = (&m / bc1)?;
             let v_hat = (&v / bc2)?;
             let delta = ((m_hat / (v_hat.sqrt()? + p.eps)?)? * p.lr)?;
-            var.set(&var.as_tensor().sub(&delta)?)?;
-            // Detached: `g` carries the step's graph, and moments that kept it would chain
-            // every step's graph to the next (the memory grew ~0.3 GB a second).
-            self.m[k] = m.detach();
-            self.v[k] = v.detach();
+            var.set(&theta.sub(&delta)?)?;
+            self.m[k] = m;
+            self.v[k] = v;
         }
         Ok(())
     }
