@@ -52,5 +52,8 @@ pub use distance::{Closest, PointGrid};
 pub use energy::{GraspEnergy, PoseSetEnergy};
 pub use error::{MotionError, Result};
 pub use ik::{IkConfig, IkSolution, solve_ik};
-pub use plan::{Assessment, Plan, PlanConfig, PlanFailure, assess, plan_decoupled, plan_joint};
+pub use plan::{
+    Assessment, Plan, PlanConfig, PlanFailure, SweptCapsule, assess, plan_decoupled, plan_joint,
+    swept_capsules,
+};
 pub use trajectory::{Goal, Problem, Trajectory, TrajectoryConfig};

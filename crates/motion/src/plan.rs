@@ -114,8 +114,57 @@ pub struct Assessment {
 /// The clearance query radius of [`assess`] (m).
 pub const CLEARANCE_QUERY_RADIUS: f64 = 0.3;
 
+/// One capsule of the arm at one sample of a trajectory ([`swept_capsules`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SweptCapsule {
+    /// The capsule's index in [`Arm::capsules`].
+    pub capsule: usize,
+    /// One end of its segment in the world.
+    pub a: Vector3<f64>,
+    /// The other end.
+    pub b: Vector3<f64>,
+}
+
+/// The capsules the planners check, in the world, along a trajectory: `substeps` joint-space
+/// sub-steps per segment (the segment's end included, so `q_1 … q_T`), per sub-step the capsules
+/// of every link but the base and the first link (they stand on the table); on the last segment,
+/// the approach, the palm and fingers close in on the object by design and the grasp-exempt
+/// links ([`TrajectoryConfig::grasp_exempt_links`]) are left out. What [`assess`] measures and
+/// what an evaluator checks against the true scene.
+pub fn swept_capsules(
+    arm: &Arm,
+    waypoints: &[Vec<f64>],
+    cfg: &TrajectoryConfig,
+    substeps: usize,
+) -> Vec<Vec<SweptCapsule>> {
+    let tt = waypoints.len().saturating_sub(1);
+    let sub = substeps.max(1);
+    let mut out = Vec::with_capacity(tt * sub);
+    for t in 1..=tt {
+        let (a, b) = (&waypoints[t - 1], &waypoints[t]);
+        let approach = t == tt;
+        for s in 1..=sub {
+            let q = lerp(a, b, s as f64 / sub as f64);
+            let k = arm.kinematics(&q);
+            out.push(
+                arm.capsules
+                    .iter()
+                    .zip(arm.capsules_world(&k))
+                    .enumerate()
+                    .filter(|(_, (cap, _))| {
+                        cap.frame >= 2 && !(approach && cfg.grasp_exempt_links.contains(&cap.link))
+                    })
+                    .map(|(capsule, (_, (a, b)))| SweptCapsule { capsule, a, b })
+                    .collect(),
+            );
+        }
+    }
+    out
+}
+
 /// Measures a trajectory: clearance (with `substeps` joint-space sub-steps per segment, the same
-/// links checked as in the optimizer), limits, velocities, the approach and path lengths.
+/// links checked as in the optimizer; [`swept_capsules`]), limits, velocities, the approach and
+/// path lengths.
 pub fn assess(
     arm: &Arm,
     scene: &PointGrid,
@@ -132,7 +181,6 @@ pub fn assess(
     let mut joint_path_length = 0.0;
     let within_limits = w.iter().all(|q| arm.within_limits(q, 0.0));
     let tcp: Vec<Se3> = w.iter().map(|q| arm.tcp(q)).collect();
-    let sub = substeps.max(1);
     for t in 1..=tt {
         let (a, b) = (&w[t - 1], &w[t]);
         for (j, jt) in arm.joints.iter().enumerate() {
@@ -145,23 +193,11 @@ pub fn assess(
             .sum::<f64>()
             .sqrt();
         tcp_path_length += (tcp[t].translation() - tcp[t - 1].translation()).norm();
-        for s in 1..=sub {
-            let u = s as f64 / sub as f64;
-            let q = lerp(a, b, u);
-            // The last segment is the approach: the palm and fingers close in on the object along
-            // it by design, so only the rest of the arm is checked there.
-            let approach = t == tt;
-            let k = arm.kinematics(&q);
-            for (cap, (p0, p1)) in arm.capsules.iter().zip(arm.capsules_world(&k)) {
-                if cap.frame < 2 || (approach && cfg.grasp_exempt_links.contains(&cap.link)) {
-                    continue;
-                }
-                if let Some(hit) =
-                    scene.closest_to_segment(&p0, &p1, cap.radius + CLEARANCE_QUERY_RADIUS)
-                {
-                    min_clearance = min_clearance.min(hit.distance - cap.radius);
-                }
-            }
+    }
+    for c in swept_capsules(arm, w, cfg, substeps).iter().flatten() {
+        let r = arm.capsules[c.capsule].radius;
+        if let Some(hit) = scene.closest_to_segment(&c.a, &c.b, r + CLEARANCE_QUERY_RADIUS) {
+            min_clearance = min_clearance.min(hit.distance - r);
         }
     }
     let s = Se3::from_translation(Vector3::new(0.0, 0.0, cfg.approach));

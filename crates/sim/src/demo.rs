@@ -223,10 +223,7 @@ impl<R: Rng> Policy for ScriptedOracle<R> {
             e => PolicyError::failed(e),
         })?;
         self.planned = Some(s.clone());
-        Ok(Decision {
-            tcp: s.pick_tcp,
-            record: s,
-        })
+        Ok(Decision::new(s.pick_tcp, s))
     }
 
     fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<ScriptedStep>, PolicyError> {
@@ -237,10 +234,7 @@ impl<R: Rng> Policy for ScriptedOracle<R> {
         };
         s.tcp_obj = g.tcp_obj;
         s.place_tcp = s.placed_obj * g.tcp_obj.inverse();
-        Ok(Decision {
-            tcp: s.place_tcp,
-            record: s,
-        })
+        Ok(Decision::new(s.place_tcp, s))
     }
 }
 

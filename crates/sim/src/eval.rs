@@ -59,7 +59,7 @@ pub use outcome::{
     ArmFailure, EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,
     ZDropOutcome,
 };
-pub use policy::{Decision, Policy, PolicyError};
+pub use policy::{ArmCapsule, ArmSweep, Decision, Policy, PolicyError};
 pub use world::{EvalParams, Frame, SUPPORT_FRICTION, Trace};
 
 use crate::ConvertError;

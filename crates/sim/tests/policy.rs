@@ -2,11 +2,14 @@
 //! errors surface, and that the scripted oracle through the runner is the oracle episode.
 
 use edf_sim::demo::{DemoNoise, ScriptedOracle};
-use edf_sim::eval::{Decision, EvalError, EvalParams, Evaluator, Policy, PolicyError, RunOptions};
+use edf_sim::eval::{
+    ArmCapsule, ArmFailure, ArmSweep, Decision, EvalError, EvalParams, Evaluator, Policy,
+    PolicyError, RunOptions,
+};
 use edf_sim::observe::{Observation, Observer};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3};
 
 fn spec(task: Task, index: u64) -> EpisodeSpec {
     EpisodeSpec::generate(EpisodeId::try_new(task, Scenario::Default, Split::Eval, index).unwrap())
@@ -25,20 +28,14 @@ impl Policy for Watching {
     fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<&'static str>, PolicyError> {
         self.seen.push((obs.grasp().is_some(), None));
         let d = self.oracle.pick(obs)?;
-        Ok(Decision {
-            tcp: d.tcp,
-            record: "pick",
-        })
+        Ok(Decision::new(d.tcp, "pick"))
     }
 
     fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<&'static str>, PolicyError> {
         let g = obs.grasp().expect("the place is shown the measured grasp");
         self.seen.push((true, g.finger_opening));
         let d = self.oracle.place(obs)?;
-        Ok(Decision {
-            tcp: d.tcp,
-            record: "place",
-        })
+        Ok(Decision::new(d.tcp, "place"))
     }
 }
 
@@ -95,10 +92,7 @@ impl Policy for Failing {
         if self.no_pose {
             return Err(PolicyError::NoPose("nothing fits".into()));
         }
-        Ok(Decision {
-            tcp: self.pick,
-            record: (),
-        })
+        Ok(Decision::new(self.pick, ()))
     }
 
     fn place(&mut self, _: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
@@ -188,4 +182,109 @@ fn kept_observations_are_the_demonstrations_observations() {
     assert_eq!(clouds.opening, opening);
     assert_eq!(place.grasp_opening, Some(opening));
     assert_eq!(clouds.scene, seen.place_scene);
+}
+
+/// The oracle's poses with an arm's motion attached to the pick.
+struct WithArm {
+    oracle: ScriptedOracle<rand_chacha::ChaCha12Rng>,
+    sweep: ArmSweep,
+}
+
+impl Policy for WithArm {
+    type Record = ();
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        let d = self.oracle.pick(obs)?;
+        Ok(Decision {
+            arm: Some(self.sweep.clone()),
+            ..Decision::new(d.tcp, ())
+        })
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        Ok(Decision::new(self.oracle.place(obs)?.tcp, ()))
+    }
+}
+
+fn capsule(a: [f64; 3], b: [f64; 3], radius: f64) -> ArmCapsule {
+    ArmCapsule {
+        link: "panda_link4".into(),
+        a: Point3::from(a),
+        b: Point3::from(b),
+        radius,
+    }
+}
+
+/// An arm's motion is measured against the scene's true shapes: a clear one gives its exact
+/// clearance and the pick runs; one through the table ends the episode as `arm_contact`,
+/// naming the link, the body and the depth.
+#[test]
+fn an_arm_sweep_is_measured_against_the_true_scene() {
+    let task = Task::MugOnHanger;
+    let s = spec(task, 0);
+    let ev = Evaluator::new(task, EvalParams::default());
+    let observer = Observer::demonstrations(task);
+    // Beside the table (y half-width 0.4 m, top at z = 0, 5 cm thick) and below its top: the
+    // closest body is the table's lower edge, sqrt(0.15² + 0.15²) − 0.02 m away.
+    let clear = ArmSweep {
+        samples: vec![
+            vec![capsule([-0.1, -0.55, -0.2], [0.1, -0.55, -0.2], 0.02)],
+            vec![capsule([-0.1, -0.7, -0.2], [0.1, -0.7, -0.2], 0.02)],
+        ],
+    };
+    let mut p = WithArm {
+        oracle: ScriptedOracle::for_episode(&s, DemoNoise::default()),
+        sweep: clear,
+    };
+    let run = ev
+        .run_episode(&s, &observer, &mut p, &RunOptions::default())
+        .unwrap();
+    assert_eq!(run.arm_failure, None);
+    let pick = &run.steps[0].outcome.pick;
+    let c = pick
+        .arm_clearance
+        .expect("an arm-mode pick records its clearance");
+    let want = (2.0f64 * 0.15 * 0.15).sqrt() - 0.02;
+    assert!((c - want).abs() < 1e-4, "clearance {c}, expected {want}");
+    // The same episode as the oracle's alone: the check moves nothing.
+    assert_eq!(
+        run.outcome().steps[0].place,
+        ev.oracle_episode(&s, &DemoNoise::default()).unwrap().steps[0].place
+    );
+
+    // Through the table, 2 cm under its top: 3 cm deep with the 1 cm radius.
+    p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
+    p.sweep = ArmSweep {
+        samples: vec![
+            vec![capsule([-0.1, -0.55, -0.2], [0.1, -0.55, -0.2], 0.02)],
+            vec![capsule([-0.1, -0.3, -0.02], [0.1, -0.3, -0.02], 0.01)],
+        ],
+    };
+    let scene = Scene::build(&s);
+    let err = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        matches!(
+            err,
+            EvalError::Policy(PolicyError::Arm {
+                failure: ArmFailure::ArmContact,
+                ..
+            })
+        ),
+        "{err:?}"
+    );
+    assert!(
+        msg.starts_with(
+            "arm_contact: the arm's panda_link4 penetrates table by 30.0 mm at sample 2 of 2"
+        ),
+        "{msg}"
+    );
+    p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
+    let run = ev
+        .run_episode(&s, &observer, &mut p, &RunOptions::default())
+        .unwrap();
+    assert!(run.steps.is_empty());
+    assert_eq!(run.outcome().failure_label(), Some("arm_contact"));
 }

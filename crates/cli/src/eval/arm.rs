@@ -9,10 +9,13 @@
 //!   energy on the observed scene one cost term (`edf_motion::plan_joint`; the critic's
 //!   exact gradient by autodiff, [`CriticEnergy`]).
 //!
-//! Collisions are checked against the observed scene cloud, the arm's start is Franka's ready
-//! configuration. When no trajectory passes, the episode ends with the planner's label
-//! (`ik_infeasible`, `arm_collision`, `joint_limit`). What is executed is still the floating
-//! gripper at the planned grasp: the arm's own motion is not simulated (docs/MOTION.md). The
+//! The planners check collisions against the observed scene cloud; the arm's start is Franka's
+//! ready configuration. When no trajectory passes, the episode ends with the planner's label
+//! (`ik_infeasible`, `arm_collision`, `joint_limit`). The executed trajectory then goes to the
+//! evaluator as an [`ArmSweep`] (the capsules the planners check, at the planners' sub-steps):
+//! it is measured against the scene's true geometry, and a penetration ends the episode as
+//! `arm_contact`. What grasps is still the floating gripper at the planned grasp: the arm moves
+//! kinematically, not as a simulated body, and does not push anything (docs/MOTION.md). The
 //! place is the trained policy's, unchanged.
 
 use std::cell::RefCell;
@@ -21,9 +24,9 @@ use std::time::Instant;
 use edf_lie::{Se3, So3};
 use edf_motion::{Arm, GraspEnergy, PANDA_READY, PlanConfig, PlanFailure, PointGrid};
 use edf_sampler::EnergyField;
-use edf_sim::eval::{ArmFailure, Decision, Policy as SimPolicy, PolicyError};
+use edf_sim::eval::{ArmCapsule, ArmFailure, ArmSweep, Decision, Policy as SimPolicy, PolicyError};
 use edf_sim::observe::Observation;
-use nalgebra::Vector3;
+use nalgebra::{Point3, Vector3};
 
 use super::policies::{Decided, Trained};
 use super::policy::{ArmRecord, encode};
@@ -145,6 +148,28 @@ pub struct ArmPlanned<'p, 'a> {
     pub config: &'p PlanConfig,
 }
 
+/// The arm's motion along `waypoints` as the evaluator checks it: the planners' checked
+/// capsules at their sub-steps (`edf_motion::swept_capsules`).
+pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep {
+    let samples = edf_motion::swept_capsules(arm, waypoints, &config.trajectory, config.substeps)
+        .into_iter()
+        .map(|caps| {
+            caps.into_iter()
+                .map(|c| {
+                    let cap = &arm.capsules[c.capsule];
+                    ArmCapsule {
+                        link: cap.link.clone(),
+                        a: Point3::from(c.a),
+                        b: Point3::from(c.b),
+                        radius: cap.radius,
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    ArmSweep { samples }
+}
+
 fn label(f: PlanFailure) -> ArmFailure {
     match f {
         PlanFailure::IkInfeasible => ArmFailure::IkInfeasible,
@@ -211,6 +236,7 @@ impl SimPolicy for ArmPlanned<'_, '_> {
                 });
             }
         };
+        let arm_sweep = sweep(self.arm, &traj.waypoints, self.config);
         let candidate = plan.candidate.unwrap_or(0);
         // The joint planner's grasp is scored by the critic on its own encoding; the decoupled
         // planner executes a kept sample (within the planner's tolerance), scored by the ranking.
@@ -234,6 +260,7 @@ impl SimPolicy for ArmPlanned<'_, '_> {
             waypoints: traj.waypoints,
         });
         d.tcp = sample.best;
+        d.arm = Some(arm_sweep);
         Ok(d)
     }
 

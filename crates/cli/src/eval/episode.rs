@@ -152,6 +152,10 @@ pub struct StepVerdict {
     pub zdrop_success: Option<bool>,
     /// Height of the object after the z-drop (m).
     pub zdrop_final_z: Option<f64>,
+    /// Arm mode: the smallest clearance of the arm's motion to the pick from the scene's true
+    /// geometry (m; absent with a floating gripper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_clearance: Option<f64>,
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -176,6 +180,7 @@ impl StepVerdict {
             final_pose: p.map(|p| p.final_pose),
             zdrop_success: p.map(|p| p.zdrop.success),
             zdrop_final_z: p.and_then(|p| finite(p.zdrop.final_z)),
+            arm_clearance: o.pick.arm_clearance,
         }
     }
 }

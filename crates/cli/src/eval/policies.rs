@@ -71,13 +71,13 @@ impl Trained<'_, '_> {
             .policy
             .sample(stage, scene, grasp, &mut self.rng)
             .map_err(PolicyError::failed)?;
-        Ok(Decision {
-            tcp: sample.best,
-            record: Decided {
+        Ok(Decision::new(
+            sample.best,
+            Decided {
                 sample,
                 observe_time,
             },
-        })
+        ))
     }
 }
 
@@ -105,13 +105,13 @@ impl Oracle {
 }
 
 fn scripted<R>(d: Decision<R>) -> Decision<Decided> {
-    Decision {
-        tcp: d.tcp,
-        record: Decided {
+    Decision::new(
+        d.tcp,
+        Decided {
             sample: StageSample::scripted(d.tcp),
             observe_time: Duration::ZERO,
         },
-    }
+    )
 }
 
 impl SimPolicy for Oracle {

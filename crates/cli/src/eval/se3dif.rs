@@ -196,13 +196,13 @@ impl Se3DifPolicy<'_> {
             .models
             .sample(stage, obs, &mut self.rng)
             .map_err(|e| PolicyError::failed(format!("{e:#}")))?;
-        Ok(Decision {
-            tcp: sample.best,
-            record: Decided {
+        Ok(Decision::new(
+            sample.best,
+            Decided {
                 sample,
                 observe_time,
             },
-        })
+        ))
     }
 }
 

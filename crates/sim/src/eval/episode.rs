@@ -362,7 +362,30 @@ impl Evaluator {
         if opts.trace {
             sim.record(((1.0 / (30.0 * self.params.dt)).round() as usize).max(1));
         }
-        let (pick, held) = self.pick(&mut sim, obj, &pick_tcp);
+        let arm_clearance = match &pick_decision.arm {
+            Some(sweep) => {
+                let c = sweep_clearance(&sim, sweep)?;
+                if c.clearance < 0.0 {
+                    return Err(EvalError::Policy(PolicyError::Arm {
+                        failure: ArmFailure::ArmContact,
+                        source: format!(
+                            "the arm's {} penetrates {} by {:.1} mm at sample {} of {} of its \
+                             motion to the grasp",
+                            c.link,
+                            scene.objects[c.object].name,
+                            -1e3 * c.clearance,
+                            c.sample + 1,
+                            sweep.samples.len()
+                        )
+                        .into(),
+                    }));
+                }
+                Some(c.clearance)
+            }
+            None => None,
+        };
+        let (mut pick, held) = self.pick(&mut sim, obj, &pick_tcp);
+        pick.arm_clearance = arm_clearance;
         let mut place_run = None;
         let mut place_obs = None;
         let place = match held {
@@ -547,6 +570,7 @@ impl Evaluator {
             approach_penetration: 0.0,
             slip_translation: f64::NAN,
             slip_rotation: f64::NAN,
+            arm_clearance: None,
         };
         // 1. Pre-grasp.
         sim.phase = "pregrasp";
@@ -848,6 +872,77 @@ fn snapshot(sim: &SimWorld, scene: &Scene) -> Vec<Isometry3<f64>> {
 
 /// The deepest penetration of `parts` (at `frame`) into the fixed environment, by exact
 /// parry contact queries (unsupported pairs count as 0).
+/// The closest approach of an arm's motion to the scene ([`sweep_clearance`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct SweepClearance {
+    /// Signed clearance (m): the distance when clear, minus the penetration depth otherwise.
+    pub clearance: f64,
+    /// The sample of the motion where it is smallest.
+    pub sample: usize,
+    /// The link.
+    pub link: String,
+    /// The scene object (index in the scene).
+    pub object: usize,
+}
+
+/// Distances beyond this are not resolved ([`sweep_clearance`] reports at most it, m).
+const SWEEP_CLEARANCE_RANGE: f64 = 0.5;
+
+/// The smallest signed clearance between the capsules of `sweep` and every body of the scene as
+/// `sim` holds it (fixed and dynamic objects, the gripper left out), by parry's exact distance
+/// and contact queries on the true shapes. An empty sweep is
+/// [`SWEEP_CLEARANCE_RANGE`] away.
+pub(crate) fn sweep_clearance(
+    sim: &SimWorld,
+    sweep: &super::policy::ArmSweep,
+) -> Result<SweepClearance, EvalError> {
+    let scene = sim.object_shapes();
+    let mut best = SweepClearance {
+        clearance: SWEEP_CLEARANCE_RANGE,
+        sample: 0,
+        link: String::new(),
+        object: 0,
+    };
+    let margin = SWEEP_CLEARANCE_RANGE as f32;
+    for (k, capsules) in sweep.samples.iter().enumerate() {
+        for c in capsules {
+            let part = crate::geometry::Part::at_origin(crate::geometry::Shape::Capsule {
+                a: c.a,
+                b: c.b,
+                radius: c.radius,
+            });
+            let (pose, shape) = convert::part(&part)?;
+            let aabb = parry3d::bounding_volume::BoundingVolume::loosened(
+                &shape.compute_aabb(&pose),
+                margin.min(best.clearance.max(0.0) as f32),
+            );
+            for (obj, spose, sshape) in &scene {
+                if !parry3d::bounding_volume::BoundingVolume::intersects(
+                    &aabb,
+                    &sshape.compute_aabb(spose),
+                ) {
+                    continue;
+                }
+                // The scene's shape goes first (a slab or a compound; see `static_depth`).
+                let d = match query::contact(spose, sshape.as_ref(), &pose, shape.as_ref(), 0.0) {
+                    Ok(Some(contact)) => f64::from(contact.dist),
+                    _ => query::distance(spose, sshape.as_ref(), &pose, shape.as_ref())
+                        .map_or(SWEEP_CLEARANCE_RANGE, |d| f64::from(d.distance)),
+                };
+                if d < best.clearance {
+                    best = SweepClearance {
+                        clearance: d,
+                        sample: k,
+                        link: c.link.clone(),
+                        object: *obj,
+                    };
+                }
+            }
+        }
+    }
+    Ok(best)
+}
+
 fn static_depth(
     sim: &SimWorld,
     parts: &[crate::geometry::Part],

@@ -105,6 +105,10 @@ pub struct PickOutcome {
     pub slip_translation: f64,
     /// In-hand slip (rad; NaN when the test stopped earlier).
     pub slip_rotation: f64,
+    /// Arm mode: the smallest clearance of the arm's motion from the scene's true geometry
+    /// (m; [`ArmSweep`](super::ArmSweep); absent with a floating gripper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_clearance: Option<f64>,
 }
 
 impl PickOutcome {
@@ -204,6 +208,9 @@ pub enum ArmFailure {
     ArmCollision,
     /// Every trajectory found leaves the joint position or velocity limits.
     JointLimit,
+    /// The executed trajectory's arm penetrates a body of the scene's true geometry (the
+    /// planner, which sees only the observed cloud, found it clear).
+    ArmContact,
 }
 
 impl ArmFailure {
@@ -213,6 +220,7 @@ impl ArmFailure {
             ArmFailure::IkInfeasible => "ik_infeasible",
             ArmFailure::ArmCollision => "arm_collision",
             ArmFailure::JointLimit => "joint_limit",
+            ArmFailure::ArmContact => "arm_contact",
         }
     }
 }

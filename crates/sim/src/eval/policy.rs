@@ -7,7 +7,7 @@
 
 use crate::eval::outcome::ArmFailure;
 use crate::observe::Observation;
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3};
 use thiserror::Error;
 
 /// Why a policy gave no pose.
@@ -47,6 +47,45 @@ pub struct Decision<R> {
     pub tcp: Isometry3<f64>,
     /// The policy's record of the decision.
     pub record: R,
+    /// An arm-mode pick's motion to the pose, which the evaluator checks against the scene's
+    /// true geometry before the pick test (`None`: a floating gripper).
+    pub arm: Option<ArmSweep>,
+}
+
+impl<R> Decision<R> {
+    /// A floating-gripper decision: `tcp` with its record, no arm.
+    pub fn new(tcp: Isometry3<f64>, record: R) -> Self {
+        Self {
+            tcp,
+            record,
+            arm: None,
+        }
+    }
+}
+
+/// One capsule of an arm link in the world frame: the segment `a`–`b` and its radius (m).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmCapsule {
+    /// The link it belongs to (for the failure's account).
+    pub link: String,
+    /// One end of the segment.
+    pub a: Point3<f64>,
+    /// The other end.
+    pub b: Point3<f64>,
+    /// The radius (m).
+    pub radius: f64,
+}
+
+/// An arm's motion to a pick: the capsules of the links it moves, at each sample of the
+/// trajectory from the start to the grasp. The evaluator measures it against every body of the
+/// scene as the physics holds it before the pick test (fixed and dynamic, the object to grasp
+/// included) and ends the episode with `arm_contact` when a capsule penetrates one
+/// ([`ArmFailure::ArmContact`]). The planner leaves out what the pick test itself moves (the
+/// hand on its final approach) and what stands on the table (the base).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ArmSweep {
+    /// Capsules per sample, in time order.
+    pub samples: Vec<Vec<ArmCapsule>>,
 }
 
 /// A pick-and-place policy: the scripted oracle (`edf_sim::demo::ScriptedOracle`), the learned
@@ -110,17 +149,11 @@ impl Policy for Given<'_> {
     type Record = ();
 
     fn pick(&mut self, _: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
-        Ok(Decision {
-            tcp: self.pick,
-            record: (),
-        })
+        Ok(Decision::new(self.pick, ()))
     }
 
     fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
         let g = obs.grasp().expect("the runner sets the grasp at the place");
-        Ok(Decision {
-            tcp: (self.place_of)(&g.tcp_obj),
-            record: (),
-        })
+        Ok(Decision::new((self.place_of)(&g.tcp_obj), ()))
     }
 }

@@ -848,6 +848,19 @@ impl SimWorld {
         (vertical, other)
     }
 
+    /// World poses and shapes of every collider of the scene's objects, fixed and dynamic, with
+    /// the object's index in the scene (the gripper's left out).
+    pub fn object_shapes(&self) -> Vec<(usize, Pose, SharedShape)> {
+        let mut out = Vec::new();
+        for (i, ob) in self.objects.iter().enumerate() {
+            for c in ob.iter().flat_map(|ob| &ob.colliders) {
+                let col = &self.w.colliders[*c];
+                out.push((i, *col.position(), col.shared_shape().clone()));
+            }
+        }
+        out
+    }
+
     /// World poses and shapes of every fixed collider (for sweeps and static gates).
     pub fn fixed_shapes(&self) -> Vec<(Pose, SharedShape)> {
         let mut out = Vec::new();
