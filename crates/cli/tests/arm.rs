@@ -67,6 +67,12 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
                     edf_motion::PANDA_READY
                 );
                 assert!(arm.min_clearance_m >= 0.0 && arm.energy.is_finite());
+                // The evaluator measured the executed motion against the true scene.
+                let true_clearance = step
+                    .outcome
+                    .arm_clearance
+                    .expect("an arm-mode pick records its true clearance");
+                assert!(true_clearance >= 0.0, "{true_clearance}");
                 let arm_panda = edf_motion::Arm::panda()
                     .with_base(edf_cli::eval::arm::base_pose([-0.6, 0.0, 0.0]));
                 let tcp = arm_panda.tcp(arm.waypoints.last().unwrap()).to_vec7();
@@ -83,7 +89,13 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
             None => {
                 let f = ep.result.failure.as_deref().unwrap();
                 assert!(
-                    ["ik_infeasible", "arm_collision", "joint_limit"].contains(&f),
+                    [
+                        "ik_infeasible",
+                        "arm_collision",
+                        "joint_limit",
+                        "arm_contact"
+                    ]
+                    .contains(&f),
                     "{f}"
                 );
             }

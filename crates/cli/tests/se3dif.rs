@@ -174,6 +174,54 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
     let dir = out.join("default");
     assert!(dir.join("episode_0000.mcap").exists());
     assert!(dir.join("episode_0000_step_0_pick.png").exists());
+
+    // Arm mode: the joint planner optimizes with the SE(3)-DiF pick model's energy; the pick
+    // either executes a planned grasp, its motion measured against the true scene, or ends
+    // with an arm label.
+    let out = tmp.path().join("arm");
+    let mut eval = Command::new(EDF);
+    eval.args(["eval", "--episodes", "1", "--langevin-steps", "2"])
+        .args(["--pick-samples", "2", "--place-samples", "2", "--quiet"])
+        .args([
+            "--arm",
+            "joint",
+            "--arm-base=-0.6,0,0",
+            "--no-mcap",
+            "--no-png",
+        ])
+        .arg("--run")
+        .arg(whole.root())
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    run_ok(eval);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["settings"]["policy"], "se3dif");
+    assert_eq!(report["settings"]["arm"], "joint base -0.6,0,0");
+    let episode = &report["episodes"][0][0];
+    match episode["steps"].as_array().unwrap().first() {
+        Some(step) => {
+            let arm = &step["pick"]["arm"];
+            assert_eq!(arm["planner"], "joint");
+            assert!(arm["energy"].as_f64().unwrap().is_finite());
+            assert!(step["outcome"]["arm_clearance"].as_f64().unwrap() >= 0.0);
+        }
+        None => {
+            let f = episode["result"]["failure"].as_str().unwrap();
+            assert!(
+                [
+                    "ik_infeasible",
+                    "arm_collision",
+                    "joint_limit",
+                    "arm_contact"
+                ]
+                .contains(&f),
+                "{f}"
+            );
+        }
+    }
 }
 
 #[test]

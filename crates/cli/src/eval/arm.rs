@@ -30,6 +30,7 @@ use nalgebra::{Point3, Vector3};
 
 use super::policies::{Decided, Trained};
 use super::policy::{ArmRecord, encode};
+use super::se3dif::Se3DifPolicy;
 
 /// Which planner the arm mode runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -109,7 +110,7 @@ pub struct Se3DifEnergy<'a> {
     /// The model.
     pub model: &'a edf_se3dif::Se3DifModel,
     /// The encoded observation.
-    pub cond: &'a edf_se3dif::Conditioning,
+    pub cond: edf_se3dif::Conditioning,
     /// The diffusion time the energy is read at.
     pub t: f64,
 }
@@ -117,14 +118,14 @@ pub struct Se3DifEnergy<'a> {
 impl GraspEnergy for Se3DifEnergy<'_> {
     fn energies(&self, poses: &[Se3]) -> edf_motion::Result<Vec<f64>> {
         self.model
-            .energy(self.cond, poses, self.t)
+            .energy(&self.cond, poses, self.t)
             .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))
     }
 
     fn energy_and_gradient(&self, pose: &Se3) -> edf_motion::Result<(f64, edf_lie::Twist)> {
         let (e, s) = self
             .model
-            .energy_and_score(self.cond, std::slice::from_ref(pose), self.t)
+            .energy_and_score(&self.cond, std::slice::from_ref(pose), self.t)
             .map_err(|e| edf_motion::MotionError::Energy(e.to_string()))?;
         let s = s[0];
         let nu_world = Vector3::new(s[3], s[4], s[5]);
@@ -136,38 +137,63 @@ impl GraspEnergy for Se3DifEnergy<'_> {
     }
 }
 
-/// The trained policy with its pick planned for an arm.
-pub struct ArmPlanned<'p, 'a> {
-    /// The trained policy (its place is used unchanged).
-    pub inner: Trained<'p, 'a>,
+/// A policy whose picks the arm can plan: its own pick decision (the candidates, ranked,
+/// in [`StageSample::kept`](super::policy::StageSample::kept)) and its learned grasp energy on
+/// the pick observation, the joint planner's cost.
+pub trait ArmPlannable: SimPolicy<Record = Decided> {
+    /// The energy of TCP poses on `obs`. Any draws come from a copy of the episode's stream,
+    /// so that the place stage sees the same stream as without the arm.
+    ///
+    /// # Errors
+    /// A render, an encoding or the model failing.
+    fn pick_energy<'s>(
+        &'s self,
+        obs: &Observation<'_>,
+    ) -> Result<Box<dyn GraspEnergy + 's>, PolicyError>;
+}
+
+impl ArmPlannable for Trained<'_, '_> {
+    fn pick_energy<'s>(
+        &'s self,
+        obs: &Observation<'_>,
+    ) -> Result<Box<dyn GraspEnergy + 's>, PolicyError> {
+        let scene = obs.scene_cloud().map_err(PolicyError::failed)?;
+        let grasp = obs.grasp_cloud().map_err(PolicyError::failed)?;
+        let models = &self.policy.pick;
+        let mut rng = self.rng.clone();
+        let (es, eg) =
+            encode(models.critic, scene, grasp, "pick", &mut rng).map_err(PolicyError::failed)?;
+        Ok(Box::new(CriticEnergy {
+            field: RefCell::new(models.critic.energy_field(es, eg, models.critic_t)),
+        }))
+    }
+}
+
+impl ArmPlannable for Se3DifPolicy<'_> {
+    fn pick_energy<'s>(
+        &'s self,
+        obs: &Observation<'_>,
+    ) -> Result<Box<dyn GraspEnergy + 's>, PolicyError> {
+        let mut rng = self.rng.clone();
+        let e = self
+            .models
+            .pick_energy(obs, &mut rng)
+            .map_err(|e| PolicyError::failed(format!("{e:#}")))?;
+        Ok(Box::new(e))
+    }
+}
+
+/// A policy with its pick planned for an arm: the trained EDF policy ([`Trained`], the
+/// critic's energy) or the SE(3)-DiF baseline ([`Se3DifPolicy`], its pick model's energy).
+pub struct ArmPlanned<'p, P> {
+    /// The policy (its place is used unchanged).
+    pub inner: P,
     /// The arm, its base placed.
     pub arm: &'p Arm,
     /// Which planner.
     pub planner: ArmPlanner,
     /// The planners' settings.
     pub config: &'p PlanConfig,
-}
-
-/// The arm's motion along `waypoints` as the evaluator checks it: the planners' checked
-/// capsules at their sub-steps (`edf_motion::swept_capsules`).
-pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep {
-    let samples = edf_motion::swept_capsules(arm, waypoints, &config.trajectory, config.substeps)
-        .into_iter()
-        .map(|caps| {
-            caps.into_iter()
-                .map(|c| {
-                    let cap = &arm.capsules[c.capsule];
-                    ArmCapsule {
-                        link: cap.link.clone(),
-                        a: Point3::from(c.a),
-                        b: Point3::from(c.b),
-                        radius: cap.radius,
-                    }
-                })
-                .collect()
-        })
-        .collect();
-    ArmSweep { samples }
 }
 
 fn label(f: PlanFailure) -> ArmFailure {
@@ -178,14 +204,13 @@ fn label(f: PlanFailure) -> ArmFailure {
     }
 }
 
-impl SimPolicy for ArmPlanned<'_, '_> {
+impl<P: ArmPlannable> SimPolicy for ArmPlanned<'_, P> {
     type Record = Decided;
 
     fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
         let mut d = self.inner.pick(obs)?;
         let sample = &mut d.record.sample;
         let scene = obs.scene_cloud().map_err(PolicyError::failed)?;
-        let grasp = obs.grasp_cloud().map_err(PolicyError::failed)?;
         let pts: Vec<[f64; 3]> = scene
             .points()
             .iter()
@@ -193,7 +218,6 @@ impl SimPolicy for ArmPlanned<'_, '_> {
             .collect();
         let grid = PointGrid::new(&pts, 0.05).map_err(PolicyError::failed)?;
         let candidates: Vec<Se3> = sample.kept.iter().map(|k| k.pose).collect();
-        let models = &self.inner.policy.pick;
         let t = Instant::now();
         let (plan, energy) = match self.planner {
             ArmPlanner::Decoupled => (
@@ -201,20 +225,13 @@ impl SimPolicy for ArmPlanned<'_, '_> {
                 None,
             ),
             ArmPlanner::Joint => {
-                // The critic's encodings draw from a copy of the episode's stream, so the place
-                // stage sees the same stream as without the arm.
-                let mut rng = self.inner.rng.clone();
-                let (es, eg) = encode(models.critic, scene, grasp, "pick", &mut rng)
-                    .map_err(PolicyError::failed)?;
-                let energy = CriticEnergy {
-                    field: RefCell::new(models.critic.energy_field(es, eg, models.critic_t)),
-                };
+                let energy = self.inner.pick_energy(obs)?;
                 let plan = edf_motion::plan_joint(
                     self.arm,
                     &grid,
                     &PANDA_READY,
                     &candidates,
-                    &energy,
+                    energy.as_ref(),
                     self.config,
                 );
                 (plan, Some(energy))
@@ -238,8 +255,9 @@ impl SimPolicy for ArmPlanned<'_, '_> {
         };
         let arm_sweep = sweep(self.arm, &traj.waypoints, self.config);
         let candidate = plan.candidate.unwrap_or(0);
-        // The joint planner's grasp is scored by the critic on its own encoding; the decoupled
-        // planner executes a kept sample (within the planner's tolerance), scored by the ranking.
+        // The joint planner's grasp is scored by the energy it optimized; the decoupled
+        // planner executes a kept sample (within the planner's tolerance), scored by the
+        // ranking.
         let e = match &energy {
             Some(energy) => energy
                 .energies(&[traj.grasp])
@@ -269,6 +287,28 @@ impl SimPolicy for ArmPlanned<'_, '_> {
     }
 }
 
+/// The arm's motion along `waypoints` as the evaluator checks it: the planners' checked
+/// capsules at their sub-steps (`edf_motion::swept_capsules`).
+pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep {
+    let samples = edf_motion::swept_capsules(arm, waypoints, &config.trajectory, config.substeps)
+        .into_iter()
+        .map(|caps| {
+            caps.into_iter()
+                .map(|c| {
+                    let cap = &arm.capsules[c.capsule];
+                    ArmCapsule {
+                        link: cap.link.clone(),
+                        a: Point3::from(c.a),
+                        b: Point3::from(c.b),
+                        radius: cap.radius,
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    ArmSweep { samples }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -294,7 +334,7 @@ mod tests {
         let cond = model.encode(&scene, None).unwrap();
         let energy = Se3DifEnergy {
             model: &model,
-            cond: &cond,
+            cond,
             t: 0.3,
         };
         let pose = Se3::new(

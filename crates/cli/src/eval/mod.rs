@@ -181,9 +181,11 @@ pub struct EvalArgs {
     pub scripted_pick: bool,
     /// Arm mode: plan each pick for a Franka Panda beside the table and execute only a grasp
     /// the arm reaches without collision: `decoupled` (the best kept sample with a feasible
-    /// trajectory) or `joint` (grasp and trajectory optimized together with the critic's energy
-    /// as a cost; docs/MOTION.md). The floating gripper executes the planned grasp; the arm's
-    /// motion is not simulated. Trained EDF policy only.
+    /// trajectory) or `joint` (grasp and trajectory optimized together with the learned energy
+    /// as a cost: the Diffusion-EDFs critic's, or an SE(3)-DiF run's pick model's;
+    /// docs/MOTION.md). The executed motion is checked against the scene's true geometry
+    /// (`arm_contact`); the floating gripper executes the planned grasp, the arm moves
+    /// kinematically. Trained policies only (not with the oracle or --scripted-pick).
     #[arg(long, value_enum)]
     pub arm: Option<arm::ArmPlanner>,
     /// The arm's base on the table top, `X,Y,YAW` (metres, metres, degrees).
@@ -776,9 +778,10 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
         camera: info.camera,
         hardware: report::hardware(),
     };
-    if args.arm.is_some() && (se3dif || args.policy != PolicyKind::Trained || args.scripted_pick) {
+    if args.arm.is_some() && (args.policy == PolicyKind::Oracle || args.scripted_pick) {
         bail!(
-            "--arm plans the trained EDF policy's picks; it cannot run with --policy {} {}",
+            "--arm plans a trained policy's picks (Diffusion-EDFs or SE(3)-DiF); it cannot run \
+             with --policy {} {}",
             settings.policy,
             if args.scripted_pick {
                 "and --scripted-pick"
@@ -919,11 +922,19 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
                             Trained { policy, rng: rng() },
                         ),
                     },
-                    (_, None, Some(models)) => ScriptedPick::boxed_if(
-                        args.scripted_pick,
-                        &spec,
-                        Se3DifPolicy { models, rng: rng() },
-                    ),
+                    (_, None, Some(models)) => match (&arm_model, args.arm) {
+                        (Some(arm), Some(planner)) => Box::new(arm::ArmPlanned {
+                            inner: Se3DifPolicy { models, rng: rng() },
+                            arm,
+                            planner,
+                            config: &arm_config,
+                        }),
+                        _ => ScriptedPick::boxed_if(
+                            args.scripted_pick,
+                            &spec,
+                            Se3DifPolicy { models, rng: rng() },
+                        ),
+                    },
                     (_, None, None) => unreachable!("a non-oracle policy has its models"),
                 };
             let rec = run_episode(&ctx, &spec, episode_policy.as_mut())

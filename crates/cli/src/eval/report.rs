@@ -638,6 +638,7 @@ mod tests {
                 final_pose: None,
                 zdrop_success: place,
                 zdrop_final_z: None,
+                arm_clearance: None,
             },
         }
     }

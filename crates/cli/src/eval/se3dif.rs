@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use edf_sampler::RankedPose;
 use edf_se3dif::checkpoint;
-use edf_se3dif::{LangevinConfig, LangevinSampler, Se3DifModel};
+use edf_se3dif::{Conditioning, LangevinConfig, LangevinSampler, Se3DifModel};
 use edf_sim::eval::{Decision, Policy as SimPolicy, PolicyError};
 use edf_sim::observe::Observation;
 use rand::Rng;
@@ -120,13 +120,7 @@ impl Se3DifModels {
             Stage::Pick => (&self.pick, self.pick_samples, ts.object),
             Stage::Place => (&self.place, self.place_samples, ts.target),
         };
-        let pts = scene_points(scene, self.segmentation, label)
-            .with_context(|| format!("{what}: the scene cloud"))?;
-        let pts = subsample(pts, self.cloud_points, rng);
-        let grasp = grasp.map(|g| subsample(g, self.cloud_points, rng));
-        let cond = model
-            .encode(&pts, grasp.as_deref())
-            .with_context(|| format!("{what}: encoding the observation"))?;
+        let cond = self.encode(stage, scene, grasp, label, rng)?;
         let encode_time = t1.elapsed();
         let t2 = Instant::now();
         let out = self
@@ -164,6 +158,54 @@ impl Se3DifModels {
             },
             observe_time,
         ))
+    }
+
+    /// Encodes one stage's observation as the sampler sees it: the scene cloud segmented to
+    /// the stage's object (`label`: the picked object, or the place target; the run's
+    /// segmentation setting) and `cloud_points` of it drawn from `rng`, and for the place the
+    /// grasp cloud's positions, drawn the same way.
+    ///
+    /// # Errors
+    /// Segmentation that leaves no point, or the model failing; the message names the stage.
+    pub fn encode(
+        &self,
+        stage: Stage,
+        scene: &edf_data::PointCloud,
+        grasp: Option<Vec<[f32; 3]>>,
+        label: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Conditioning> {
+        let what = stage.name();
+        let model = match stage {
+            Stage::Pick => &self.pick,
+            Stage::Place => &self.place,
+        };
+        let pts = scene_points(scene, self.segmentation, label)
+            .with_context(|| format!("{what}: the scene cloud"))?;
+        let pts = subsample(pts, self.cloud_points, rng);
+        let grasp = grasp.map(|g| subsample(g, self.cloud_points, rng));
+        model
+            .encode(&pts, grasp.as_deref())
+            .with_context(|| format!("{what}: encoding the observation"))
+    }
+
+    /// The pick model on the pick observation `obs` as a grasp energy at the sampler's final
+    /// time (`LangevinConfig::eps`), encoded with draws from `rng`.
+    ///
+    /// # Errors
+    /// As [`Se3DifModels::encode`], and a render failing.
+    pub fn pick_energy(
+        &self,
+        obs: &Observation<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<super::arm::Se3DifEnergy<'_>> {
+        let scene = obs.scene_cloud().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let cond = self.encode(Stage::Pick, scene, None, obs.task_step().object, rng)?;
+        Ok(super::arm::Se3DifEnergy {
+            model: &self.pick,
+            cond,
+            t: self.sampler.config().eps,
+        })
     }
 }
 
