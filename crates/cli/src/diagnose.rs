@@ -262,6 +262,13 @@ pub fn recall(args: &RecallArgs) -> Result<Vec<RecallRow>> {
     }
     let run = RunDir::new(&args.run);
     let info = run.read_info()?;
+    if info.model == crate::run::ModelKind::Se3dif {
+        bail!(
+            "--run {}: an SE(3)-DiF run (`edf train --model se3dif`); recall measures the \
+             Diffusion-EDFs score models of a run and has no SE(3)-DiF counterpart",
+            args.run.display()
+        );
+    }
     let limit = edf_sim::spec::EVAL_SEED_OFFSET;
     let Some(held_end) = info
         .demos

@@ -296,6 +296,11 @@ fn arguments_that_do_not_apply_to_the_model_are_refused() {
         e.contains("--drop-lowest") && e.contains("no critic"),
         "{e}"
     );
+    // Recall measures Diffusion-EDFs score models: an SE(3)-DiF run is named as such.
+    let mut recall = Command::new(EDF);
+    recall.args(["diagnose", "recall", "--run"]).arg(dif.root());
+    let e = run_err(recall);
+    assert!(e.contains("an SE(3)-DiF run"), "{e}");
     // No trained models: the message names the missing checkpoint.
     let mut missing = Command::new(EDF);
     missing
