@@ -10,6 +10,7 @@ use common::tiny_run;
 use edf_cli::eval::arm::ArmPlanner;
 use edf_cli::eval::report::{REPORT_JSON, Report};
 use edf_cli::eval::{EvalArgs, run};
+use edf_sim::eval::ArmFailure;
 
 fn quick(run: &Path, out: &Path, planner: ArmPlanner, base: [f64; 3]) -> EvalArgs {
     EvalArgs {
@@ -88,16 +89,7 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
             }
             None => {
                 let f = ep.result.failure.as_deref().unwrap();
-                assert!(
-                    [
-                        "ik_infeasible",
-                        "arm_collision",
-                        "joint_limit",
-                        "arm_contact"
-                    ]
-                    .contains(&f),
-                    "{f}"
-                );
+                assert!(ArmFailure::ALL.iter().any(|a| a.label() == f), "{f}");
             }
         }
     }

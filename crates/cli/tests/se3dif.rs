@@ -27,6 +27,22 @@ fn train(out: &Path) -> Command {
     c
 }
 
+/// One episode of `edf eval` on `run` with two samples per stage and two Langevin steps per
+/// schedule piece, plus `extra`.
+fn quick_eval(run: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(EDF);
+    c.args(["eval", "--episodes", "1", "--langevin-steps", "2"])
+        .args(["--pick-samples", "2", "--place-samples", "2", "--quiet"])
+        .args(extra)
+        .arg("--run")
+        .arg(run)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    c
+}
+
 fn run_ok(mut c: Command) -> String {
     let o = c.output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
@@ -139,16 +155,7 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
 
     // One episode through `edf eval`, with renders and the MCAP log.
     let out = tmp.path().join("eval");
-    let mut eval = Command::new(EDF);
-    eval.args(["eval", "--episodes", "1", "--langevin-steps", "2"])
-        .args(["--pick-samples", "2", "--place-samples", "2", "--quiet"])
-        .arg("--run")
-        .arg(whole.root())
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    run_ok(eval);
+    run_ok(quick_eval(whole.root(), &out, &[]));
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["settings"]["policy"], "se3dif");
@@ -179,23 +186,14 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
     // either executes a planned grasp, its motion measured against the true scene, or ends
     // with an arm label.
     let out = tmp.path().join("arm");
-    let mut eval = Command::new(EDF);
-    eval.args(["eval", "--episodes", "1", "--langevin-steps", "2"])
-        .args(["--pick-samples", "2", "--place-samples", "2", "--quiet"])
-        .args([
-            "--arm",
-            "joint",
-            "--arm-base=-0.6,0,0",
-            "--no-mcap",
-            "--no-png",
-        ])
-        .arg("--run")
-        .arg(whole.root())
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    run_ok(eval);
+    let arm = [
+        "--arm",
+        "joint",
+        "--arm-base=-0.6,0,0",
+        "--no-mcap",
+        "--no-png",
+    ];
+    run_ok(quick_eval(whole.root(), &out, &arm));
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["settings"]["policy"], "se3dif");
@@ -211,13 +209,9 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
         None => {
             let f = episode["result"]["failure"].as_str().unwrap();
             assert!(
-                [
-                    "ik_infeasible",
-                    "arm_collision",
-                    "joint_limit",
-                    "arm_contact"
-                ]
-                .contains(&f),
+                edf_sim::eval::ArmFailure::ALL
+                    .iter()
+                    .any(|a| a.label() == f),
                 "{f}"
             );
         }

@@ -613,6 +613,27 @@ fn previous_episodes(
         .collect())
 }
 
+/// A trained policy as the episode runs it: with its picks planned for `arm` in arm mode
+/// (`--arm`), behind the oracle's picks with `--scripted-pick` (the two are refused together),
+/// or as it is.
+fn planned<'a, P: arm::ArmPlannable + 'a>(
+    inner: P,
+    arm: Option<(&'a edf_motion::Arm, arm::ArmPlanner)>,
+    config: &'a edf_motion::PlanConfig,
+    scripted_pick: bool,
+    spec: &EpisodeSpec,
+) -> Box<dyn edf_sim::eval::Policy<Record = Decided> + 'a> {
+    match arm {
+        Some((arm, planner)) => Box::new(arm::ArmPlanned {
+            inner,
+            arm,
+            planner,
+            config,
+        }),
+        None => ScriptedPick::boxed_if(scripted_pick, spec, inner),
+    }
+}
+
 /// Runs `edf eval`: [`evaluate`], then the report's table on stdout.
 ///
 /// # Errors
@@ -909,32 +930,20 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
             let mut episode_policy: Box<dyn edf_sim::eval::Policy<Record = Decided>> =
                 match (args.policy, &policy, &dif) {
                     (PolicyKind::Oracle, _, _) => Box::new(Oracle::for_episode(&spec)),
-                    (_, Some(policy), _) => match (&arm_model, args.arm) {
-                        (Some(arm), Some(planner)) => Box::new(arm::ArmPlanned {
-                            inner: Trained { policy, rng: rng() },
-                            arm,
-                            planner,
-                            config: &arm_config,
-                        }),
-                        _ => ScriptedPick::boxed_if(
-                            args.scripted_pick,
-                            &spec,
-                            Trained { policy, rng: rng() },
-                        ),
-                    },
-                    (_, None, Some(models)) => match (&arm_model, args.arm) {
-                        (Some(arm), Some(planner)) => Box::new(arm::ArmPlanned {
-                            inner: Se3DifPolicy { models, rng: rng() },
-                            arm,
-                            planner,
-                            config: &arm_config,
-                        }),
-                        _ => ScriptedPick::boxed_if(
-                            args.scripted_pick,
-                            &spec,
-                            Se3DifPolicy { models, rng: rng() },
-                        ),
-                    },
+                    (_, Some(policy), _) => planned(
+                        Trained { policy, rng: rng() },
+                        arm_model.as_ref().zip(args.arm),
+                        &arm_config,
+                        args.scripted_pick,
+                        &spec,
+                    ),
+                    (_, None, Some(models)) => planned(
+                        Se3DifPolicy { models, rng: rng() },
+                        arm_model.as_ref().zip(args.arm),
+                        &arm_config,
+                        args.scripted_pick,
+                        &spec,
+                    ),
                     (_, None, None) => unreachable!("a non-oracle policy has its models"),
                 };
             let rec = run_episode(&ctx, &spec, episode_policy.as_mut())

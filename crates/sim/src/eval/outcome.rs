@@ -214,6 +214,14 @@ pub enum ArmFailure {
 }
 
 impl ArmFailure {
+    /// Every arm failure, in declaration order.
+    pub const ALL: [ArmFailure; 4] = [
+        ArmFailure::IkInfeasible,
+        ArmFailure::ArmCollision,
+        ArmFailure::JointLimit,
+        ArmFailure::ArmContact,
+    ];
+
     /// The failure label of the report.
     pub fn label(self) -> &'static str {
         match self {
