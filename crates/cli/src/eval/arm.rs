@@ -31,6 +31,7 @@ use nalgebra::{Point3, Vector3};
 use super::policies::{Decided, Trained};
 use super::policy::{ArmRecord, encode};
 use super::se3dif::Se3DifPolicy;
+use crate::run::Stage;
 
 /// Which planner the arm mode runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -175,11 +176,17 @@ impl ArmPlannable for Se3DifPolicy<'_> {
         obs: &Observation<'_>,
     ) -> Result<Box<dyn GraspEnergy + 's>, PolicyError> {
         let mut rng = self.rng.clone();
-        let e = self
-            .models
-            .pick_energy(obs, &mut rng)
+        let scene = obs.scene_cloud().map_err(PolicyError::failed)?;
+        let models = self.models;
+        let cond = models
+            .encode(Stage::Pick, scene, None, obs.task_step().object, &mut rng)
             .map_err(|e| PolicyError::failed(format!("{e:#}")))?;
-        Ok(Box::new(e))
+        // The energy at the sampler's final time.
+        Ok(Box::new(Se3DifEnergy {
+            model: &models.pick,
+            cond,
+            t: models.sampler.config().eps,
+        }))
     }
 }
 

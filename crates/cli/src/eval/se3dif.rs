@@ -188,25 +188,6 @@ impl Se3DifModels {
             .encode(&pts, grasp.as_deref())
             .with_context(|| format!("{what}: encoding the observation"))
     }
-
-    /// The pick model on the pick observation `obs` as a grasp energy at the sampler's final
-    /// time (`LangevinConfig::eps`), encoded with draws from `rng`.
-    ///
-    /// # Errors
-    /// As [`Se3DifModels::encode`], and a render failing.
-    pub fn pick_energy(
-        &self,
-        obs: &Observation<'_>,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<super::arm::Se3DifEnergy<'_>> {
-        let scene = obs.scene_cloud().map_err(|e| anyhow::anyhow!("{e}"))?;
-        let cond = self.encode(Stage::Pick, scene, None, obs.task_step().object, rng)?;
-        Ok(super::arm::Se3DifEnergy {
-            model: &self.pick,
-            cond,
-            t: self.sampler.config().eps,
-        })
-    }
 }
 
 /// At most `n` of `pts`, drawn without replacement (all, in order, when there are fewer).
