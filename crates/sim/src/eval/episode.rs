@@ -870,8 +870,6 @@ fn snapshot(sim: &SimWorld, scene: &Scene) -> Vec<Isometry3<f64>> {
         .collect()
 }
 
-/// The deepest penetration of `parts` (at `frame`) into the fixed environment, by exact
-/// parry contact queries (unsupported pairs count as 0).
 /// The closest approach of an arm's motion to the scene ([`sweep_clearance`]).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct SweepClearance {
@@ -890,8 +888,8 @@ const SWEEP_CLEARANCE_RANGE: f64 = 0.5;
 
 /// The smallest signed clearance between the capsules of `sweep` and every body of the scene as
 /// `sim` holds it (fixed and dynamic objects, the gripper left out), by parry's exact distance
-/// and contact queries on the true shapes. An empty sweep is
-/// [`SWEEP_CLEARANCE_RANGE`] away.
+/// and contact queries on the true shapes (a pair parry cannot query counts as out of range). An
+/// empty sweep is [`SWEEP_CLEARANCE_RANGE`] away.
 pub(crate) fn sweep_clearance(
     sim: &SimWorld,
     sweep: &super::policy::ArmSweep,
@@ -943,6 +941,8 @@ pub(crate) fn sweep_clearance(
     Ok(best)
 }
 
+/// The deepest penetration of `parts` (at `frame`) into the fixed environment, by exact
+/// parry contact queries (unsupported pairs count as 0).
 fn static_depth(
     sim: &SimWorld,
     parts: &[crate::geometry::Part],

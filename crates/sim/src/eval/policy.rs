@@ -48,7 +48,8 @@ pub struct Decision<R> {
     /// The policy's record of the decision.
     pub record: R,
     /// An arm-mode pick's motion to the pose, which the evaluator checks against the scene's
-    /// true geometry before the pick test (`None`: a floating gripper).
+    /// true geometry before the pick test (`None`: a floating gripper; a place decision's is
+    /// not read, the place has no arm yet).
     pub arm: Option<ArmSweep>,
 }
 
