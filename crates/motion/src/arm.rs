@@ -50,6 +50,8 @@ pub struct Joint {
     pub upper: f64,
     /// Velocity limit (rad/s).
     pub velocity: f64,
+    /// Torque limit (N·m; the URDF limit's `effort`).
+    pub effort: f64,
 }
 
 /// A capsule: the segment `a`–`b` swept by a ball of `radius`, in the frame of the actuated
@@ -82,6 +84,9 @@ pub struct Arm {
     /// The link of each actuated frame: `frames[0]` the root link, `frames[i + 1]` joint `i`'s
     /// child (what [`Kinematics::frames`] and [`Capsule::frame`] index).
     pub frames: Vec<String>,
+    /// The mass riding with each actuated frame (kg): the URDF `<inertial>` masses of the
+    /// links on it, summed (0 where the description gives none).
+    pub frame_masses: Vec<f64>,
 }
 
 /// The world poses of every actuated frame and the TCP for one configuration.
@@ -165,7 +170,12 @@ impl Arm {
                     let a = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
                     let axis = Unit::try_new(a, 1e-9)
                         .ok_or_else(|| bad(format!("joint {:?}: axis must be non-zero", j.name)))?;
-                    let (lower, upper, velocity) = (j.limit.lower, j.limit.upper, j.limit.velocity);
+                    let (lower, upper, velocity, effort) = (
+                        j.limit.lower,
+                        j.limit.upper,
+                        j.limit.velocity,
+                        j.limit.effort,
+                    );
                     if !(lower.is_finite() && upper.is_finite() && lower < upper) {
                         return Err(bad(format!(
                             "joint {:?}: limit lower {lower} must be below upper {upper}",
@@ -178,6 +188,12 @@ impl Arm {
                             j.name
                         )));
                     }
+                    if !(effort.is_finite() && effort >= 0.0) {
+                        return Err(bad(format!(
+                            "joint {:?}: limit effort must be non-negative, got {effort}",
+                            j.name
+                        )));
+                    }
                     joints.push(Joint {
                         name: j.name.clone(),
                         origin: pending * origin,
@@ -185,6 +201,7 @@ impl Arm {
                         lower,
                         upper,
                         velocity,
+                        effort,
                     });
                     pending = Se3::identity();
                     frame_of.insert(j.child.link.clone(), (joints.len(), Se3::identity()));
@@ -226,10 +243,18 @@ impl Arm {
         }
 
         let mut capsules = Vec::new();
+        let mut frame_masses = vec![0.0; joints.len() + 1];
         for (name, l) in &links {
             let Some((frame, off)) = frame_of.get(*name) else {
                 continue;
             };
+            let mass = l.inertial.mass.value;
+            if !(mass.is_finite() && mass >= 0.0) {
+                return Err(bad(format!(
+                    "link {name:?}: inertial mass must be non-negative, got {mass}"
+                )));
+            }
+            frame_masses[*frame] += mass;
             for c in &l.collision {
                 let at = *off * pose(&c.origin);
                 let (radius, half) = match c.geometry {
@@ -263,6 +288,7 @@ impl Arm {
             capsules,
             base: Se3::identity(),
             frames,
+            frame_masses,
         })
     }
 

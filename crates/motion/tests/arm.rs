@@ -51,6 +51,14 @@ fn panda_matches_published_poses() {
         .collect();
     assert_eq!(lims[3], (-3.0718, -0.0698, 2.175));
     assert_eq!(lims[6], (-2.8973, 2.8973, 2.61));
+    // Published torque limits and the identified masses (the hand and fingers ride with the
+    // last frame).
+    let efforts: Vec<f64> = arm.joints.iter().map(|j| j.effort).collect();
+    assert_eq!(efforts, [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]);
+    assert_eq!(arm.frame_masses.len(), 8);
+    assert_eq!(arm.frame_masses[0], 0.0);
+    assert!((arm.frame_masses[1] - 4.970684).abs() < 1e-12);
+    assert!((arm.frame_masses[7] - (0.735522 + 0.73 + 0.03)).abs() < 1e-12);
 }
 
 #[test]

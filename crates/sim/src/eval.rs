@@ -43,6 +43,7 @@
 //! # let _ = Scene::build(&spec);
 //! ```
 
+pub mod arm;
 mod checks;
 mod dispatch;
 mod episode;
@@ -51,6 +52,7 @@ mod policy;
 pub mod replay;
 mod world;
 
+pub use arm::{ArmChain, ArmController, ArmFrame, ArmJoint, ArmMotion, ArmTracking};
 pub use episode::{
     EpisodeRun, Evaluator, PickRun, PlaceRun, RunOptions, StepObservations, StepRun, validate_pose,
     zdrop,
@@ -129,6 +131,9 @@ pub enum EvalError {
     /// An observation could not be rendered.
     #[error(transparent)]
     Camera(#[from] crate::camera::CameraError),
+    /// An arm motion whose chain or trajectory does not fit together.
+    #[error("arm motion: {0}")]
+    Arm(String),
     /// The replay file could not be written.
     #[error("replay {path}: {message}")]
     Replay {

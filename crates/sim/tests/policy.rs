@@ -3,13 +3,13 @@
 
 use edf_sim::demo::{DemoNoise, ScriptedOracle};
 use edf_sim::eval::{
-    ArmCapsule, ArmFailure, ArmSweep, Decision, EvalError, EvalParams, Evaluator, Policy,
-    PolicyError, RunOptions,
+    ArmCapsule, ArmChain, ArmFailure, ArmFrame, ArmJoint, ArmMotion, ArmSweep, Decision, EvalError,
+    EvalParams, Evaluator, Policy, PolicyError, RunOptions,
 };
 use edf_sim::observe::{Observation, Observer};
 use edf_sim::scene::Scene;
 use edf_sim::spec::{EpisodeId, EpisodeSpec, Scenario, Split, Task};
-use nalgebra::{Isometry3, Point3};
+use nalgebra::{Isometry3, Point3, Unit, Vector3};
 
 fn spec(task: Task, index: u64) -> EpisodeSpec {
     EpisodeSpec::generate(EpisodeId::try_new(task, Scenario::Default, Split::Eval, index).unwrap())
@@ -227,6 +227,7 @@ fn an_arm_sweep_is_measured_against_the_true_scene() {
     // Beside the table (y half-width 0.4 m, top at z = 0, 5 cm thick) and below its top: the
     // closest body is the table's lower edge, sqrt(0.15² + 0.15²) − 0.02 m away.
     let clear = ArmSweep {
+        motion: None,
         samples: vec![
             vec![capsule([-0.1, -0.55, -0.2], [0.1, -0.55, -0.2], 0.02)],
             vec![capsule([-0.1, -0.7, -0.2], [0.1, -0.7, -0.2], 0.02)],
@@ -255,6 +256,7 @@ fn an_arm_sweep_is_measured_against_the_true_scene() {
     // Through the table, 2 cm under its top: 3 cm deep with the 1 cm radius.
     p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
     p.sweep = ArmSweep {
+        motion: None,
         samples: vec![
             vec![capsule([-0.1, -0.55, -0.2], [0.1, -0.55, -0.2], 0.02)],
             vec![capsule([-0.1, -0.3, -0.02], [0.1, -0.3, -0.02], 0.01)],
@@ -287,4 +289,177 @@ fn an_arm_sweep_is_measured_against_the_true_scene() {
         .unwrap();
     assert!(run.steps.is_empty());
     assert_eq!(run.outcome().failure_label(), Some("arm_contact"));
+}
+
+/// The oracle's poses with a simulated arm's motion to the pick's pre-grasp, built from the
+/// pick pose by `motion_of`.
+struct SimulatedArm {
+    oracle: ScriptedOracle<rand_chacha::ChaCha12Rng>,
+    motion_of: fn(&Isometry3<f64>) -> ArmMotion,
+}
+
+impl Policy for SimulatedArm {
+    type Record = ();
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        let d = self.oracle.pick(obs)?;
+        Ok(Decision {
+            arm: Some(ArmSweep {
+                samples: Vec::new(),
+                motion: Some((self.motion_of)(&d.tcp)),
+            }),
+            ..Decision::new(d.tcp, ())
+        })
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        Ok(Decision::new(self.oracle.place(obs)?.tcp, ()))
+    }
+}
+
+fn revolute(name: &str, origin: Isometry3<f64>, axis: Vector3<f64>) -> ArmJoint {
+    ArmJoint {
+        name: name.into(),
+        origin,
+        axis: Unit::new_normalize(axis),
+        lower: -3.0,
+        upper: 3.0,
+        velocity: 2.0,
+        effort: 50.0,
+    }
+}
+
+/// A two-joint arm on a post at `base`: a vertical axis, then a horizontal one (about the
+/// first frame's y) 0.1 m up, and a 0.3 m link along the second frame's x. Its TCP is placed so
+/// that at `q_end` it is exactly `pre`.
+fn two_joint_arm(base: Isometry3<f64>, q_end: &[f64], pre: &Isometry3<f64>) -> ArmChain {
+    let link = |name: &str, mass: f64, caps: Vec<ArmCapsule>| ArmFrame {
+        mass,
+        capsules: caps
+            .into_iter()
+            .map(|c| ArmCapsule {
+                link: name.into(),
+                ..c
+            })
+            .collect(),
+    };
+    let mut chain = ArmChain {
+        base,
+        joints: vec![
+            revolute("j1", Isometry3::identity(), Vector3::z()),
+            revolute("j2", Isometry3::translation(0.0, 0.0, 0.1), Vector3::y()),
+        ],
+        frames: vec![
+            link("base", 0.0, vec![]),
+            link("post", 1.0, vec![]),
+            link(
+                "boom",
+                1.0,
+                vec![capsule([0.05, 0.0, 0.0], [0.3, 0.0, 0.0], 0.01)],
+            ),
+        ],
+        tcp: Isometry3::identity(),
+    };
+    let tip = *chain.frames_at(q_end).last().unwrap();
+    chain.tcp = tip.inverse() * pre;
+    chain
+}
+
+fn pregrasp(tcp: &Isometry3<f64>) -> Isometry3<f64> {
+    tcp * Isometry3::translation(0.0, 0.0, -EvalParams::default().approach)
+}
+
+/// A simulated arm that swings clear of the scene follows its trajectory, records its
+/// tracking, and the pick runs from where it stopped; one whose boom swings through the mug
+/// ends the episode as `arm_contact`, named by link and body; a trajectory that does not end at
+/// the pre-grasp is refused.
+#[test]
+fn a_simulated_arm_tracks_its_trajectory_and_its_contacts_end_the_episode() {
+    let task = Task::MugOnHanger;
+    let s = spec(task, 0);
+    let ev = Evaluator::new(task, EvalParams::default());
+    let observer = Observer::demonstrations(task);
+    let scene = Scene::build(&s);
+
+    // High above the table (post top at 0.45 m), turning 0.6 rad and lifting the boom.
+    fn clear(tcp: &Isometry3<f64>) -> ArmMotion {
+        let waypoints = vec![vec![0.0, 0.0], vec![0.3, -0.2], vec![0.6, -0.4]];
+        let base = Isometry3::translation(-0.3, -0.5, 0.35);
+        ArmMotion {
+            chain: two_joint_arm(base, &waypoints[2], &pregrasp(tcp)),
+            waypoints,
+            segment_time: 0.4,
+        }
+    }
+    let mut p = SimulatedArm {
+        oracle: ScriptedOracle::for_episode(&s, DemoNoise::default()),
+        motion_of: clear,
+    };
+    let run = ev
+        .run_episode(&s, &observer, &mut p, &RunOptions::default())
+        .unwrap();
+    assert_eq!(run.arm_failure, None);
+    let pick = &run.steps[0].outcome.pick;
+    let t = pick
+        .arm_tracking
+        .expect("a simulated arm records its tracking");
+    assert!(pick.success(), "{pick:?}");
+    eprintln!("tracking {t:?}");
+    // It moved (the boom's tip travels about 0.2 m) and followed within a few millimetres,
+    // settling at the pre-grasp during the hold.
+    assert!(t.max_position > 1e-5 && t.max_position < 0.01, "{t:?}");
+    assert!(t.end_position < 5e-4 && t.end_rotation < 5e-3, "{t:?}");
+    assert!((t.duration - 1.0).abs() < 0.01, "{t:?}");
+
+    // A boom at the mug's height, on a post 0.25 m behind it, swinging from sideways to
+    // straight through it.
+    fn through_the_mug(tcp: &Isometry3<f64>) -> ArmMotion {
+        let s = spec(Task::MugOnHanger, 0);
+        let scene = Scene::build(&s);
+        let m = scene.objects[s.steps[0].object].pose.translation.vector;
+        // The mug's origin is its base on the table: the boom passes 3 cm above it.
+        let base = Isometry3::translation(m.x - 0.25, m.y, m.z - 0.07);
+        let waypoints = vec![vec![1.5, 0.0], vec![0.0, 0.0]];
+        ArmMotion {
+            chain: two_joint_arm(base, &waypoints[1], &pregrasp(tcp)),
+            waypoints,
+            segment_time: 0.5,
+        }
+    }
+    p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
+    p.motion_of = through_the_mug;
+    let err = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        matches!(
+            err,
+            EvalError::Policy(PolicyError::Arm {
+                failure: ArmFailure::ArmContact,
+                ..
+            })
+        ),
+        "{err:?}"
+    );
+    assert!(
+        msg.starts_with("arm_contact: the simulated arm's boom touches mug"),
+        "{msg}"
+    );
+
+    // A trajectory that stops 5 cm short of the pre-grasp.
+    fn short(tcp: &Isometry3<f64>) -> ArmMotion {
+        let mut m = clear(tcp);
+        m.chain.tcp *= Isometry3::translation(0.05, 0.0, 0.0);
+        m
+    }
+    p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
+    p.motion_of = short;
+    let err = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap_err();
+    assert!(
+        matches!(err, EvalError::Arm(ref m) if m.contains("ends 50.0 mm")),
+        "{err}"
+    );
 }

@@ -24,7 +24,10 @@ use std::time::Instant;
 use edf_lie::{Se3, So3};
 use edf_motion::{Arm, GraspEnergy, PANDA_READY, PlanConfig, PlanFailure, PointGrid};
 use edf_sampler::EnergyField;
-use edf_sim::eval::{ArmCapsule, ArmFailure, ArmSweep, Decision, Policy as SimPolicy, PolicyError};
+use edf_sim::eval::{
+    ArmCapsule, ArmChain, ArmFailure, ArmFrame, ArmJoint, ArmMotion, ArmSweep, Decision,
+    Policy as SimPolicy, PolicyError,
+};
 use edf_sim::observe::Observation;
 use nalgebra::{Point3, Vector3};
 
@@ -294,8 +297,10 @@ impl<P: ArmPlannable> SimPolicy for ArmPlanned<'_, P> {
     }
 }
 
-/// The arm's motion along `waypoints` as the evaluator checks it: the planners' checked
-/// capsules at their sub-steps (`edf_motion::swept_capsules`).
+/// The arm's motion along `waypoints` as the evaluator checks and executes it: the planners'
+/// checked capsules at their sub-steps (`edf_motion::swept_capsules`), and the trajectory from
+/// the start to the pre-grasp (every waypoint but the last, the grasp: the approach is the
+/// pick test's) for the evaluator's simulated arm, each segment in the planner's time.
 pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep {
     let samples = edf_motion::swept_capsules(arm, waypoints, &config.trajectory, config.substeps)
         .into_iter()
@@ -313,7 +318,54 @@ pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep
                 .collect()
         })
         .collect();
-    ArmSweep { samples }
+    let segments = waypoints.len().saturating_sub(1).max(1);
+    ArmSweep {
+        samples,
+        motion: Some(ArmMotion {
+            chain: chain(arm),
+            waypoints: waypoints[..waypoints.len().saturating_sub(1).max(1)].to_vec(),
+            segment_time: config.trajectory.duration / segments as f64,
+        }),
+    }
+}
+
+/// The arm as the evaluator simulates it: its joints with their limits and torques, the
+/// capsules and masses of each actuated frame, the TCP offset.
+pub fn chain(arm: &Arm) -> ArmChain {
+    let mut frames: Vec<ArmFrame> = arm
+        .frame_masses
+        .iter()
+        .map(|&mass| ArmFrame {
+            mass,
+            capsules: Vec::new(),
+        })
+        .collect();
+    for c in &arm.capsules {
+        frames[c.frame].capsules.push(ArmCapsule {
+            link: c.link.clone(),
+            a: Point3::from(c.a),
+            b: Point3::from(c.b),
+            radius: c.radius,
+        });
+    }
+    ArmChain {
+        base: arm.base.to_isometry(),
+        joints: arm
+            .joints
+            .iter()
+            .map(|j| ArmJoint {
+                name: j.name.clone(),
+                origin: j.origin.to_isometry(),
+                axis: j.axis,
+                lower: j.lower,
+                upper: j.upper,
+                velocity: j.velocity,
+                effort: j.effort,
+            })
+            .collect(),
+        frames,
+        tcp: arm.tcp_offset.to_isometry(),
+    }
 }
 
 #[cfg(test)]
@@ -369,6 +421,41 @@ mod tests {
             (exact - fd).norm() < 1e-6 * fd.norm(),
             "exact {exact} vs differences {fd}"
         );
+    }
+
+    /// The evaluator's chain is the planner's arm: the same frames and TCP at any
+    /// configuration, the same capsules and masses per frame, the trajectory but its last
+    /// waypoint.
+    #[test]
+    fn the_simulated_chain_is_the_planned_arm() {
+        let arm = Arm::panda().with_base(base_pose([-0.85, 0.1, 30.0]));
+        let c = chain(&arm);
+        for q in [
+            PANDA_READY.to_vec(),
+            vec![0.3, -0.4, 0.5, -2.0, 0.2, 1.9, -0.6],
+            vec![-1.0, 1.0, -2.0, -0.5, 2.0, 0.5, 2.5],
+        ] {
+            let k = arm.kinematics(&q);
+            for (a, b) in c.frames_at(&q).iter().zip(&k.frames) {
+                assert!((a.to_homogeneous() - b.to_isometry().to_homogeneous()).norm() < 1e-12);
+            }
+            let d = c.tcp_at(&q).to_homogeneous() - k.tcp.to_isometry().to_homogeneous();
+            assert!(d.norm() < 1e-12, "{d}");
+        }
+        assert_eq!(c.frames.len(), arm.frame_masses.len());
+        let caps: usize = c.frames.iter().map(|f| f.capsules.len()).sum();
+        assert_eq!(caps, arm.capsules.len());
+        assert!(
+            c.frames[7]
+                .capsules
+                .iter()
+                .any(|k| k.link == "panda_fingers")
+        );
+        let waypoints = vec![PANDA_READY.to_vec(); 5];
+        let s = sweep(&arm, &waypoints, &PlanConfig::default());
+        let m = s.motion.expect("a planned sweep carries its motion");
+        assert_eq!(m.waypoints.len(), 4);
+        assert!((m.segment_time - PlanConfig::default().trajectory.duration / 4.0).abs() < 1e-12);
     }
 
     #[test]

@@ -156,6 +156,10 @@ pub struct StepVerdict {
     /// geometry (m; absent with a floating gripper).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arm_clearance: Option<f64>,
+    /// Arm mode: how the simulated arm followed its trajectory to the pre-grasp (absent with
+    /// a floating gripper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_tracking: Option<edf_sim::eval::ArmTracking>,
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -181,6 +185,7 @@ impl StepVerdict {
             zdrop_success: p.map(|p| p.zdrop.success),
             zdrop_final_z: p.and_then(|p| finite(p.zdrop.final_z)),
             arm_clearance: o.pick.arm_clearance,
+            arm_tracking: o.pick.arm_tracking,
         }
     }
 }

@@ -20,7 +20,8 @@
 //! | `/scene`, `/scene/collision` | `foxglove.SceneUpdate`: every body's render (resp. collision) geometry, one frame-locked entity per object and gripper link in its `/tf` frame ([`edf_sim::foxglove`]) | once, at 0 |
 //! | `/arm` | `foxglove.SceneUpdate`: the arm's capsules, one entity per actuated link frame (`panda_link0 … panda_link7`; `edf_motion::Arm::frames`) (arm mode only) | once, at 0 |
 //! | `/arm/joint_states` | JSON `{name, position}` (rad) at each waypoint of the planned trajectory (arm mode only) | spread over `[T_k + 2 s, T_k + 2 s + ARM_SPAN)`, before the physics replay |
-//! | `/tf` | `foxglove.FrameTransform`: `world → panda_link0 … panda_link7` at each waypoint (arm mode only) | as the joint states |
+//! | `/tf` | `foxglove.FrameTransform`: `world → panda_link0 … panda_link7` as the evaluator simulated the arm (arm mode only; `Frame::arm`) | over the physics replay's `arm` phase |
+//! | `/tf` | the same frames at each planned waypoint, for a replay without a simulated arm | as the joint states |
 
 use std::io::{Cursor, Seek, Write};
 use std::path::Path;
@@ -229,6 +230,10 @@ pub fn encode_episode_log<W: Write + Seek>(
         if let Some((p, g)) = &s.place {
             t = log.stage("place", t, p, g)?;
         }
+        // The simulated arm's links move on /tf over the physics replay; the planned
+        // trajectory moves them beforehand only when the replay has no arm (a log written from
+        // a plan the evaluator did not simulate).
+        let simulated = s.trace.frames.iter().any(|f| f.arm.is_some());
         if let (Some(arm), Some(plan)) = (arm, &s.pick.arm) {
             let n = plan.waypoints.len().max(1) as f64;
             for (i, q) in plan.waypoints.iter().enumerate() {
@@ -239,8 +244,10 @@ pub fn encode_episode_log<W: Write + Seek>(
                     tw,
                     &json!({ "name": names, "position": q }),
                 )?;
-                for (k, f) in arm.kinematics(q).frames.iter().enumerate() {
-                    log.write("/tf", tw, &transform(tw, &arm.frames[k], &f.to_isometry()))?;
+                if !simulated {
+                    for (k, f) in arm.kinematics(q).frames.iter().enumerate() {
+                        log.write("/tf", tw, &transform(tw, &arm.frames[k], &f.to_isometry()))?;
+                    }
                 }
             }
             t += ARM_SPAN;
@@ -259,6 +266,11 @@ pub fn encode_episode_log<W: Write + Seek>(
             }
             if let Some(g) = &f.gripper {
                 for (name, p) in GRIPPER_FRAMES.iter().zip(g) {
+                    log.write("/tf", ft, &transform(ft, name, p))?;
+                }
+            }
+            if let (Some(arm), Some(frames)) = (arm, &f.arm) {
+                for (name, p) in arm.frames.iter().zip(frames) {
                     log.write("/tf", ft, &transform(ft, name, p))?;
                 }
             }
@@ -350,6 +362,7 @@ mod tests {
             phase: if gripper { "grasp" } else { "setup" },
             objects: poses.clone(),
             gripper: gripper.then(|| [Isometry3::translation(0.0, 0.0, 0.3); 3]),
+            arm: None,
         };
         let tcp = Isometry3::translation(0.0, 0.0, 0.2);
         let steps = [StepLog {
@@ -499,5 +512,36 @@ mod tests {
         let expect = *arm.kinematics(&q1).frames[7].translation();
         assert_eq!(link7.len(), 2);
         assert!((nalgebra::Vector3::from(link7[1]) - expect).norm() < 1e-9);
+
+        // With the arm simulated, its links move as the replay's frames say, not as planned.
+        let poses: Vec<Isometry3<f64>> = scene.objects.iter().map(|o| o.pose).collect();
+        let sim: Vec<Isometry3<f64>> = (0..8)
+            .map(|k| Isometry3::translation(0.01 * k as f64, 0.5, 0.0))
+            .collect();
+        let mut steps = steps;
+        steps[0].trace = Trace {
+            frames: [0.0, 0.1, 0.2]
+                .into_iter()
+                .map(|time| Frame {
+                    time,
+                    phase: "arm",
+                    objects: poses.clone(),
+                    gripper: None,
+                    arm: Some(sim.clone()),
+                })
+                .collect(),
+        };
+        let mut buf = Cursor::new(Vec::new());
+        encode_episode_log(&mut buf, &scene, &gripper, Some(&arm), &steps).unwrap();
+        let bytes = buf.into_inner();
+        let mut link7 = Vec::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let v: Value = serde_json::from_slice(&m.data).unwrap();
+            if m.channel.topic == "/tf" && v["child_frame_id"] == "panda_link7" {
+                link7.push(v["translation"]["x"].as_f64().unwrap());
+            }
+        }
+        assert_eq!(link7, vec![0.01 * 7.0; 3]);
     }
 }

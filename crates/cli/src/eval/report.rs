@@ -639,6 +639,7 @@ mod tests {
                 zdrop_success: place,
                 zdrop_final_z: None,
                 arm_clearance: None,
+                arm_tracking: None,
             },
         }
     }

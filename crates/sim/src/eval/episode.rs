@@ -1,6 +1,7 @@
 //! The pick test, the place test, the object-only place check and the legacy z-drop test.
 
 use super::EvalError;
+use super::arm::ArmController;
 use super::checks;
 use super::outcome::{
     ArmFailure, EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,
@@ -384,8 +385,48 @@ impl Evaluator {
             }
             None => None,
         };
-        let (mut pick, held) = self.pick(&mut sim, obj, &pick_tcp);
+        // The arm executes its motion as a simulated body; the pick starts where it stopped.
+        let mut pre = pick_tcp * shift(Vector3::new(0.0, 0.0, -self.params.approach));
+        let mut arm_tracking = None;
+        if let Some(motion) = pick_decision.arm.as_ref().and_then(|a| a.motion.as_ref()) {
+            if let Some(last) = motion.waypoints.last() {
+                let end = motion.chain.tcp_at(last);
+                let (dp, dr) = (
+                    (end.translation.vector - pre.translation.vector).norm(),
+                    end.rotation.angle_to(&pre.rotation),
+                );
+                if dp > ARM_PREGRASP_TOLERANCE.0 || dr > ARM_PREGRASP_TOLERANCE.1 {
+                    return Err(EvalError::Arm(format!(
+                        "the trajectory ends {:.1} mm and {:.3} rad from the pick's pre-grasp \
+                         (expected within {} mm and {} rad)",
+                        1e3 * dp,
+                        dr,
+                        1e3 * ARM_PREGRASP_TOLERANCE.0,
+                        ARM_PREGRASP_TOLERANCE.1
+                    )));
+                }
+            }
+            let run = sim.execute_arm(motion, &ArmController::default())?;
+            if let Some(t) = run.touch {
+                return Err(EvalError::Policy(PolicyError::Arm {
+                    failure: ArmFailure::ArmContact,
+                    source: format!(
+                        "the simulated arm's {} touches {} ({:.1} mm deep) {:.2} s into its \
+                         motion to the pre-grasp",
+                        t.link,
+                        scene.objects[t.object].name,
+                        1e3 * t.depth,
+                        t.time
+                    )
+                    .into(),
+                }));
+            }
+            pre = run.tcp;
+            arm_tracking = Some(run.tracking);
+        }
+        let (mut pick, held) = self.pick_from(&mut sim, obj, &pick_tcp, &pre);
         pick.arm_clearance = arm_clearance;
+        pick.arm_tracking = arm_tracking;
         let mut place_run = None;
         let mut place_obs = None;
         let place = match held {
@@ -555,14 +596,18 @@ impl Evaluator {
         })
     }
 
-    /// The pick test (docs/BENCHMARK_DESIGN.md §3.6 "Pick").
-    pub(crate) fn pick(
+    /// The pick test (docs/BENCHMARK_DESIGN.md §3.6 "Pick"), the gripper starting at `pre`
+    /// (the pre-grasp `approach` behind `tcp`, or where a simulated arm brought it) and
+    /// approaching `tcp`.
+    pub(crate) fn pick_from(
         &self,
         sim: &mut SimWorld,
         obj: usize,
         tcp: &Isometry3<f64>,
+        pre: &Isometry3<f64>,
     ) -> (PickOutcome, Option<Held>) {
         let p = self.params.clone();
+        let pre = *pre;
         let open = self.gripper.left.limits.1;
         let mut out = PickOutcome {
             failure: None,
@@ -571,10 +616,10 @@ impl Evaluator {
             slip_translation: f64::NAN,
             slip_rotation: f64::NAN,
             arm_clearance: None,
+            arm_tracking: None,
         };
         // 1. Pre-grasp.
         sim.phase = "pregrasp";
-        let pre = tcp * shift(Vector3::new(0.0, 0.0, -p.approach));
         sim.add_gripper(&pre, open);
         // One step computes the contacts (rapier registers bodies in its islands on the
         // first physics step, so a collision-only pass must not come first).
@@ -835,7 +880,7 @@ impl Evaluator {
             .iter()
             .filter_map(|o| match o {
                 Owner::Object { index, .. } => Some(*index),
-                Owner::Gripper(_) => None,
+                Owner::Gripper(_) | Owner::Arm(_) => None,
             })
             .collect();
         let fell = fall_through
@@ -882,6 +927,10 @@ pub(crate) struct SweepClearance {
     /// The scene object (index in the scene).
     pub object: usize,
 }
+
+/// How far an arm motion's last commanded TCP may be from the pick's pre-grasp (m, rad): a
+/// plan's approach tolerance is 2 mm and 0.02 rad.
+const ARM_PREGRASP_TOLERANCE: (f64, f64) = (0.005, 0.05);
 
 /// Distances beyond this are not resolved ([`sweep_clearance`] reports at most it, m).
 const SWEEP_CLEARANCE_RANGE: f64 = 0.5;

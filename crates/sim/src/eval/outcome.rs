@@ -109,6 +109,10 @@ pub struct PickOutcome {
     /// (m; [`ArmSweep`](super::ArmSweep); absent with a floating gripper).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arm_clearance: Option<f64>,
+    /// Arm mode: how the simulated arm followed its trajectory to the pre-grasp
+    /// ([`ArmMotion`](super::ArmMotion); absent with a floating gripper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm_tracking: Option<super::ArmTracking>,
 }
 
 impl PickOutcome {

@@ -83,10 +83,18 @@ pub struct ArmCapsule {
 /// included) and ends the episode with `arm_contact` when a capsule penetrates one
 /// ([`ArmFailure::ArmContact`]). The planner leaves out what the pick test itself moves (the
 /// hand on its final approach) and what stands on the table (the base).
+///
+/// With a [`motion`](Self::motion) the arm is also simulated: the evaluator builds it as a
+/// rapier multibody, drives it to the pre-grasp under joint position control, ends the episode
+/// with `arm_contact` when it touches the scene, and starts the pick where it stopped
+/// ([`super::arm`]).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ArmSweep {
     /// Capsules per sample, in time order.
     pub samples: Vec<Vec<ArmCapsule>>,
+    /// The arm and its joint trajectory from the start to the pre-grasp, to execute in the
+    /// physics (`None`: the sweep is measured only).
+    pub motion: Option<super::ArmMotion>,
 }
 
 /// A pick-and-place policy: the scripted oracle (`edf_sim::demo::ScriptedOracle`), the learned

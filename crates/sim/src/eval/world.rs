@@ -166,12 +166,16 @@ pub(crate) enum Owner {
     Object { index: usize, part: usize },
     /// A gripper link.
     Gripper(GripperLink),
+    /// Capsule `k` of a simulated arm (in the order the arm's colliders were added).
+    Arm(usize),
 }
 
 const GRIPPER_TAG: u128 = 1 << 100;
+const ARM_TAG: u128 = 1 << 101;
 
-fn encode(o: Owner) -> u128 {
+pub(super) fn encode(o: Owner) -> u128 {
     match o {
+        Owner::Arm(k) => ARM_TAG | k as u128,
         Owner::Object { index, part } => (index as u128) | ((part as u128) << 32),
         Owner::Gripper(l) => {
             GRIPPER_TAG
@@ -185,7 +189,9 @@ fn encode(o: Owner) -> u128 {
 }
 
 fn decode(u: u128) -> Owner {
-    if u & GRIPPER_TAG != 0 {
+    if u & ARM_TAG != 0 {
+        Owner::Arm((u & 0xffff_ffff) as usize)
+    } else if u & GRIPPER_TAG != 0 {
         Owner::Gripper(match u & 3 {
             0 => GripperLink::Palm,
             1 => GripperLink::LeftFinger,
@@ -200,11 +206,13 @@ fn decode(u: u128) -> Owner {
 }
 
 /// Fixed scene bodies.
-const G_ENV: Group = Group::GROUP_1;
+pub(super) const G_ENV: Group = Group::GROUP_1;
 /// Gripper links.
 const G_GRIP: Group = Group::GROUP_2;
 /// Dynamic objects.
-const G_OBJ: Group = Group::GROUP_3;
+pub(super) const G_OBJ: Group = Group::GROUP_3;
+/// The links of a simulated arm ([`super::arm`]).
+pub(super) const G_ARM: Group = Group::GROUP_4;
 
 /// A recorded instant: poses of every scene object and of the gripper links.
 #[derive(Debug, Clone, PartialEq)]
@@ -217,6 +225,9 @@ pub struct Frame {
     pub objects: Vec<Isometry3<f64>>,
     /// Palm, left finger, right finger poses (`None` when the gripper is not in the world).
     pub gripper: Option<[Isometry3<f64>; 3]>,
+    /// A simulated arm's frame poses, base first (`None` when no arm is in the world;
+    /// [`super::arm`]).
+    pub arm: Option<Vec<Isometry3<f64>>>,
 }
 
 /// Poses over time, for replays.
@@ -256,6 +267,8 @@ pub(crate) struct SimWorld {
     record_every: usize,
     steps: usize,
     pub trace: Option<Trace>,
+    /// The bodies of a simulated arm while it is in the world, base first.
+    pub arm_bodies: Option<Vec<RigidBodyHandle>>,
 }
 
 /// The physics shapes of a scene's objects, converted once and shared by every world built
@@ -372,12 +385,12 @@ impl SimWorld {
                             .user_data(encode(Owner::Object { index: i, part: k }))
                             .collision_groups(InteractionGroups::new(
                                 G_ENV,
-                                G_GRIP | G_OBJ,
+                                G_GRIP | G_OBJ | G_ARM,
                                 InteractionTestMode::And,
                             ))
                             .solver_groups(InteractionGroups::new(
                                 G_ENV,
-                                G_OBJ,
+                                G_OBJ | G_ARM,
                                 InteractionTestMode::And,
                             ))
                             .active_collision_types(
@@ -435,6 +448,7 @@ impl SimWorld {
             record_every: 8,
             steps: 0,
             trace: None,
+            arm_bodies: None,
         })
     }
 
@@ -456,11 +470,17 @@ impl SimWorld {
                 convert::from_pose(self.w.bodies[g.fingers[1]].position()),
             ]
         });
+        let arm = self.arm_bodies.as_ref().map(|b| {
+            b.iter()
+                .map(|h| convert::from_pose(self.w.bodies[*h].position()))
+                .collect()
+        });
         let f = Frame {
             time: self.time,
             phase: self.phase,
             objects,
             gripper,
+            arm,
         };
         if let Some(t) = &mut self.trace {
             t.frames.push(f);
@@ -739,7 +759,11 @@ impl SimWorld {
 
     /// Calls `f(other owner, deepest penetration, manifolds)` for every contact pair of the
     /// colliders in `set`.
-    fn for_pairs(&self, set: &[ColliderHandle], mut f: impl FnMut(Owner, f64, &ContactPair)) {
+    pub(crate) fn for_pairs(
+        &self,
+        set: &[ColliderHandle],
+        mut f: impl FnMut(Owner, f64, &ContactPair),
+    ) {
         for &c in set {
             for pair in self.w.narrow_phase.contact_pairs_with(c) {
                 let other = if pair.collider1 == c {
@@ -789,7 +813,7 @@ impl SimWorld {
     pub fn is_fixed(&self, o: Owner) -> bool {
         match o {
             Owner::Object { index, .. } => self.objects[index].as_ref().is_some_and(|b| !b.dynamic),
-            Owner::Gripper(_) => false,
+            Owner::Gripper(_) | Owner::Arm(_) => false,
         }
     }
 

@@ -1,0 +1,440 @@
+//! An arm as a simulated body: a serial chain of revolute joints built as a rapier multibody in
+//! the episode's world, its joints under position control along a planned joint trajectory.
+//!
+//! **What it models.** Each moving frame of the chain is one dynamic rigid body carrying its
+//! links' capsules; consecutive frames are joined by multibody revolute joints with the
+//! description's position limits and a position motor per joint (target position and
+//! velocity from the trajectory, rapier's acceleration-based model, capped at the joint's
+//! effort). The links have no weight: the gravity scale is 0, as under Franka's
+//! gravity-compensating controller. The base frame is fixed and carries no collider (it is
+//! mounted on the table, which its description overlaps by design). The arm's capsules collide
+//! with, and are solved against, every scene body: a fixed one (the table, the hanger) stops
+//! the arm, a dynamic one (a mug, a distractor) is pushed; arm links never collide with each
+//! other.
+//!
+//! **What the evaluator takes from it** ([`SimWorld::execute_arm`]): the deepest contact of the
+//! arm with the scene over the motion (any touch within the evaluator's touch tolerance ends the
+//! episode as `arm_contact`), the tracking error of the TCP against the commanded
+//! trajectory, and the TCP the arm reached, from which the floating gripper's approach starts.
+//! The arm is removed from the world before the pick test: the final approach, the closing,
+//! the lift and the shake are the floating gripper's.
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::EvalError;
+use super::policy::ArmCapsule;
+use super::world::{G_ARM, G_ENV, G_OBJ, Owner, SimWorld, encode};
+use crate::convert;
+
+/// One revolute joint of an [`ArmChain`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmJoint {
+    /// The joint's name (for messages and replays).
+    pub name: String,
+    /// The joint frame in the previous moving frame (its zero position).
+    pub origin: Isometry3<f64>,
+    /// The rotation axis in the joint frame.
+    pub axis: Unit<Vector3<f64>>,
+    /// Lower position limit (rad).
+    pub lower: f64,
+    /// Upper position limit (rad).
+    pub upper: f64,
+    /// Velocity limit (rad/s).
+    pub velocity: f64,
+    /// Torque limit (N·m): the cap of the joint's motor.
+    pub effort: f64,
+}
+
+/// One moving frame of an [`ArmChain`]: its mass and its links' capsules in its coordinates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmFrame {
+    /// Mass of everything that rides with the frame (kg; the base frame's is not read).
+    pub mass: f64,
+    /// Collision capsules, `a` and `b` in the frame's coordinates.
+    pub capsules: Vec<ArmCapsule>,
+}
+
+/// A serial arm as the evaluator simulates it: frame `i + 1` is frame `i` composed with
+/// `joints[i].origin` and the rotation by the joint's position about its axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmChain {
+    /// The base frame in the world.
+    pub base: Isometry3<f64>,
+    /// The joints, base to tip.
+    pub joints: Vec<ArmJoint>,
+    /// `frames[0]` is the base (fixed, no collider), `frames[i + 1]` the frame after joint `i`.
+    pub frames: Vec<ArmFrame>,
+    /// The TCP in the last frame.
+    pub tcp: Isometry3<f64>,
+}
+
+impl ArmChain {
+    /// World poses of every frame at joint positions `q`.
+    pub fn frames_at(&self, q: &[f64]) -> Vec<Isometry3<f64>> {
+        let mut out = Vec::with_capacity(self.joints.len() + 1);
+        let mut t = self.base;
+        out.push(t);
+        for (j, &v) in self.joints.iter().zip(q) {
+            t = t * j.origin * UnitQuaternion::from_axis_angle(&j.axis, v);
+            out.push(t);
+        }
+        out
+    }
+
+    /// The TCP in the world at `q`.
+    pub fn tcp_at(&self, q: &[f64]) -> Isometry3<f64> {
+        self.frames_at(q).last().copied().unwrap_or(self.base) * self.tcp
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        if self.joints.is_empty() || self.frames.len() != self.joints.len() + 1 {
+            return Err(format!(
+                "{} joints need {} frames (the base and one per joint), got {}",
+                self.joints.len(),
+                self.joints.len() + 1,
+                self.frames.len()
+            ));
+        }
+        for j in &self.joints {
+            if !(j.lower.is_finite() && j.upper.is_finite() && j.lower < j.upper) {
+                return Err(format!(
+                    "joint {:?}: limits {}..{} must be finite and increasing",
+                    j.name, j.lower, j.upper
+                ));
+            }
+            if !(j.effort.is_finite() && j.effort > 0.0) {
+                return Err(format!(
+                    "joint {:?}: effort must be positive, got {}",
+                    j.name, j.effort
+                ));
+            }
+        }
+        for (i, f) in self.frames.iter().enumerate().skip(1) {
+            if !(f.mass.is_finite() && f.mass > 0.0) {
+                return Err(format!(
+                    "frame {i} (after joint {:?}): mass must be positive, got {}",
+                    self.joints[i - 1].name,
+                    f.mass
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// An arm motion for the evaluator to execute: the chain and a joint trajectory through
+/// `waypoints` (each one position per joint, the first the arm's start), each segment
+/// traversed at constant joint velocity in `segment_time` seconds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmMotion {
+    /// The arm.
+    pub chain: ArmChain,
+    /// Joint positions, in time order; the last is where the arm stops (a pick's pre-grasp).
+    pub waypoints: Vec<Vec<f64>>,
+    /// Seconds per segment.
+    pub segment_time: f64,
+}
+
+/// The joint position controller of a simulated arm (rapier's acceleration-based motor:
+/// the gains act on each joint's acceleration, independent of the links' inertia).
+///
+/// The default, 40 Hz critically damped, was chosen by measurement on the Panda's mug picks
+/// (docs/MOTION.md, "The simulated arm"): at 10 Hz the arm still lagged 3 mm at the end of the
+/// 0.2 s hold, at 40 Hz it ends within 0.05 mm and lags at most about 3 mm during the motion
+/// (where the trajectory's joint velocities step at its waypoints).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmController {
+    /// Stiffness (1/s²): `(2π · 40 Hz)²` by default.
+    pub stiffness: f64,
+    /// Damping (1/s): critical for the stiffness by default.
+    pub damping: f64,
+    /// Time the arm holds the last waypoint before the pick starts (s).
+    pub hold: f64,
+}
+
+impl Default for ArmController {
+    fn default() -> Self {
+        let w = 2.0 * std::f64::consts::PI * 40.0;
+        Self {
+            stiffness: w * w,
+            damping: 2.0 * w,
+            hold: 0.2,
+        }
+    }
+}
+
+/// What the simulated arm did ([`PickOutcome::arm_tracking`](super::PickOutcome)).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ArmTracking {
+    /// Largest TCP position error against the commanded trajectory over the motion (m).
+    pub max_position: f64,
+    /// Largest TCP rotation error over the motion (rad).
+    pub max_rotation: f64,
+    /// TCP position error at the end of the hold, where the pick starts (m).
+    pub end_position: f64,
+    /// TCP rotation error there (rad).
+    pub end_rotation: f64,
+    /// Simulated time of the motion and the hold (s).
+    pub duration: f64,
+}
+
+/// The arm's deepest contact with a scene body.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct ArmTouch {
+    /// The link whose capsule touched.
+    pub link: String,
+    /// The scene object.
+    pub object: usize,
+    /// Penetration depth (m; negative: a gap within the touch tolerance).
+    pub depth: f64,
+    /// Time since the motion started (s).
+    pub time: f64,
+}
+
+/// What [`SimWorld::execute_arm`] measured.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct ArmExecution {
+    /// The TCP the arm holds at the end.
+    pub tcp: Isometry3<f64>,
+    /// Tracking errors.
+    pub tracking: ArmTracking,
+    /// The deepest touch of the scene, if any capsule came within the touch tolerance.
+    pub touch: Option<ArmTouch>,
+}
+
+/// The rotation taking the joint frame's x axis (rapier's revolute axis) to `axis`.
+fn x_to(axis: &Unit<Vector3<f64>>) -> UnitQuaternion<f64> {
+    UnitQuaternion::rotation_between(&Vector3::x(), axis).unwrap_or_else(|| {
+        // Antiparallel: half a turn about z.
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+    })
+}
+
+fn lerp(a: &[f64], b: &[f64], u: f64) -> Vec<f64> {
+    a.iter().zip(b).map(|(x, y)| x + (y - x) * u).collect()
+}
+
+fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
+    (
+        (a.translation.vector - b.translation.vector).norm(),
+        a.rotation.angle_to(&b.rotation),
+    )
+}
+
+impl SimWorld {
+    /// Builds `motion`'s arm in this world at its first waypoint, drives it along the
+    /// waypoints under `controller`, holds the last one, measures contacts and tracking, and
+    /// removes the arm again. Scene objects move with the physics meanwhile (time passes).
+    ///
+    /// # Errors
+    /// [`EvalError::Arm`] for a chain or trajectory that does not fit together.
+    pub(crate) fn execute_arm(
+        &mut self,
+        motion: &ArmMotion,
+        controller: &ArmController,
+    ) -> Result<ArmExecution, EvalError> {
+        let chain = &motion.chain;
+        chain.validate().map_err(EvalError::Arm)?;
+        let n = chain.joints.len();
+        if motion.waypoints.is_empty() {
+            return Err(EvalError::Arm("the trajectory has no waypoint".into()));
+        }
+        for (k, w) in motion.waypoints.iter().enumerate() {
+            if w.len() != n || w.iter().any(|v| !v.is_finite()) {
+                return Err(EvalError::Arm(format!(
+                    "waypoint {k} has {} values (expected {n} finite joint positions)",
+                    w.len()
+                )));
+            }
+        }
+        if !(motion.segment_time.is_finite() && motion.segment_time > 0.0) {
+            return Err(EvalError::Arm(format!(
+                "segment_time must be positive, got {}",
+                motion.segment_time
+            )));
+        }
+        let q0 = &motion.waypoints[0];
+        let start = chain.frames_at(q0);
+        let friction = self.params.env_friction as f32;
+        let groups = InteractionGroups::new(G_ARM, G_ENV | G_OBJ, InteractionTestMode::And);
+        let root = self
+            .w
+            .bodies
+            .insert(RigidBodyBuilder::fixed().pose(convert::pose(&start[0])));
+        let mut bodies = vec![root];
+        let mut colliders: Vec<(ColliderHandle, String)> = Vec::new();
+        let mut joints = Vec::with_capacity(n);
+        for i in 1..=n {
+            let frame = &chain.frames[i];
+            let body = self.w.bodies.insert(
+                RigidBodyBuilder::dynamic()
+                    .pose(convert::pose(&start[i]))
+                    .gravity_scale(0.0)
+                    .can_sleep(false),
+            );
+            let m = frame.mass / frame.capsules.len().max(1) as f64;
+            for c in &frame.capsules {
+                let collider = ColliderBuilder::capsule_from_endpoints(
+                    convert::point(&c.a),
+                    convert::point(&c.b),
+                    c.radius as f32,
+                )
+                .mass(m as f32)
+                .friction(friction)
+                .restitution(0.0)
+                .user_data(encode(Owner::Arm(colliders.len())))
+                .collision_groups(groups)
+                .solver_groups(groups);
+                let h = self
+                    .w
+                    .colliders
+                    .insert_with_parent(collider, body, &mut self.w.bodies);
+                colliders.push((h, c.link.clone()));
+            }
+            if frame.capsules.is_empty() {
+                // A frame without geometry still needs mass to be a dynamic link.
+                let collider = ColliderBuilder::ball(0.01)
+                    .mass(frame.mass as f32)
+                    .collision_groups(InteractionGroups::none())
+                    .solver_groups(InteractionGroups::none());
+                self.w
+                    .colliders
+                    .insert_with_parent(collider, body, &mut self.w.bodies);
+            }
+            let j = &chain.joints[i - 1];
+            let a = Isometry3::from_parts(Translation3::identity(), x_to(&j.axis));
+            let joint = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                .local_frame1(convert::pose(&(j.origin * a)))
+                .local_frame2(convert::pose(&a))
+                .limits(JointAxis::AngX, [j.lower as f32, j.upper as f32])
+                .motor_model(JointAxis::AngX, MotorModel::AccelerationBased)
+                .set_motor(
+                    JointAxis::AngX,
+                    q0[i - 1] as f32,
+                    0.0,
+                    controller.stiffness as f32,
+                    controller.damping as f32,
+                )
+                .motor_max_force(JointAxis::AngX, j.effort as f32)
+                .contacts_enabled(false);
+            let h = self
+                .w
+                .multibody_joints
+                .insert(bodies[i - 1], body, joint, true)
+                .ok_or_else(|| {
+                    EvalError::Arm(format!("joint {:?} does not make a chain", j.name))
+                })?;
+            joints.push(h);
+            bodies.push(body);
+        }
+        // The multibody's coordinates start at zero: move them to the first waypoint.
+        {
+            let (mb, _) = self
+                .w
+                .multibody_joints
+                .get_mut(joints[0])
+                .expect("just inserted");
+            let mut disp = vec![0.0f32; mb.ndofs()];
+            for link in mb.links() {
+                if let Some(k) = bodies[1..]
+                    .iter()
+                    .position(|b| *b == link.rigid_body_handle())
+                {
+                    disp[link.assembly_id()] = q0[k] as f32;
+                }
+            }
+            mb.apply_displacements(&disp);
+            mb.forward_kinematics(&self.w.bodies, true);
+            mb.update_rigid_bodies(&mut self.w.bodies, false);
+        }
+
+        self.arm_bodies = Some(bodies.clone());
+        let phase = std::mem::replace(&mut self.phase, "arm");
+        let seg = motion.segment_time;
+        let moving = seg * (motion.waypoints.len() - 1) as f64;
+        let total = moving + controller.hold.max(0.0);
+        let steps = self.n_steps(total);
+        let tol = self.params.touch_tolerance;
+        let last = motion.waypoints.last().expect("checked non-empty");
+        let mut tracking = ArmTracking {
+            max_position: 0.0,
+            max_rotation: 0.0,
+            end_position: 0.0,
+            end_rotation: 0.0,
+            duration: steps as f64 * self.params.dt,
+        };
+        let mut touch: Option<ArmTouch> = None;
+        let handles: Vec<ColliderHandle> = colliders.iter().map(|(h, _)| *h).collect();
+        let tip = *bodies.last().expect("at least one joint");
+        for s in 1..=steps {
+            let t = s as f64 * self.params.dt;
+            let (q, qd) = if t >= moving {
+                (last.clone(), vec![0.0; n])
+            } else {
+                let k = ((t / seg).floor() as usize).min(motion.waypoints.len() - 2);
+                let (a, b) = (&motion.waypoints[k], &motion.waypoints[k + 1]);
+                let u = (t - k as f64 * seg) / seg;
+                (
+                    lerp(a, b, u),
+                    a.iter().zip(b).map(|(x, y)| (y - x) / seg).collect(),
+                )
+            };
+            for (k, h) in joints.iter().enumerate() {
+                if let Some((mb, id)) = self.w.multibody_joints.get_mut(*h)
+                    && let Some(link) = mb.link_mut(id)
+                {
+                    link.joint.data.set_motor(
+                        JointAxis::AngX,
+                        q[k] as f32,
+                        qd[k] as f32,
+                        controller.stiffness as f32,
+                        controller.damping as f32,
+                    );
+                }
+            }
+            self.step_to(None);
+            let actual = convert::from_pose(self.w.bodies[tip].position()) * chain.tcp;
+            let (dp, dr) = pose_error(&actual, &chain.tcp_at(&q));
+            tracking.max_position = tracking.max_position.max(dp);
+            tracking.max_rotation = tracking.max_rotation.max(dr);
+            tracking.end_position = dp;
+            tracking.end_rotation = dr;
+            self.for_pairs(&handles, |other, depth, pair| {
+                let Owner::Object { index, .. } = other else {
+                    return;
+                };
+                if depth < -tol || touch.as_ref().is_some_and(|t| t.depth >= depth) {
+                    return;
+                }
+                let mine = if handles.contains(&pair.collider1) {
+                    pair.collider1
+                } else {
+                    pair.collider2
+                };
+                let link = colliders
+                    .iter()
+                    .find(|(h, _)| *h == mine)
+                    .map_or_else(String::new, |(_, l)| l.clone());
+                touch = Some(ArmTouch {
+                    link,
+                    object: index,
+                    depth,
+                    time: t,
+                });
+            });
+        }
+        let tcp = convert::from_pose(self.w.bodies[tip].position()) * chain.tcp;
+        self.arm_bodies = None;
+        self.phase = phase;
+        for b in bodies.iter().rev() {
+            self.w.remove_body_with_colliders(*b, true);
+        }
+        Ok(ArmExecution {
+            tcp,
+            tracking,
+            touch,
+        })
+    }
+}
