@@ -74,6 +74,15 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
                     .arm_clearance
                     .expect("an arm-mode pick records its true clearance");
                 assert!(true_clearance >= 0.0, "{true_clearance}");
+                // ... and simulated it: the arm reached the pre-grasp it was sent to.
+                let tracking = step
+                    .outcome
+                    .arm_tracking
+                    .expect("an arm-mode pick records the simulated arm's tracking");
+                assert!(
+                    tracking.end_position < 1e-3 && tracking.duration > 3.0,
+                    "{tracking:?}"
+                );
                 let arm_panda = edf_motion::Arm::panda()
                     .with_base(edf_cli::eval::arm::base_pose([-0.6, 0.0, 0.0]));
                 let tcp = arm_panda.tcp(arm.waypoints.last().unwrap()).to_vec7();
@@ -92,6 +101,28 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
                 assert!(ArmFailure::ALL.iter().any(|a| a.label() == f), "{f}");
             }
         }
+    }
+
+    // A trust region keeps the joint planner's grasp near the sample it started from.
+    let out = tmp.path().join("joint-trust");
+    run(&EvalArgs {
+        arm_trust_mm: Some(10.0),
+        ..quick(&run_dir, &out, ArmPlanner::Joint, [-0.6, 0.0, 0.0])
+    })
+    .unwrap();
+    let r = report(&out);
+    assert_eq!(
+        r.settings.arm.as_deref(),
+        Some("joint base -0.6,0,0 trust 10 mm")
+    );
+    if let Some(step) = r.episodes[0][0].steps.first() {
+        let arm = step.pick.arm.as_ref().unwrap();
+        let start = step.pick.samples[step.pick.kept[arm.candidate].0];
+        let moved: f64 = (4..7)
+            .map(|i| (start[i] - step.pick.chosen[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(moved < 0.0105, "the grasp moved {moved} m from its sample");
     }
 
     // The arm plans the trained EDF policy only.
@@ -117,4 +148,16 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
     })
     .unwrap_err();
     assert!(format!("{e:#}").contains("--scripted-pick"), "{e:#}");
+    // The trust region bounds the joint planner only.
+    let e = run(&EvalArgs {
+        arm_trust_mm: Some(10.0),
+        ..quick(
+            &run_dir,
+            &tmp.path().join("trust"),
+            ArmPlanner::Decoupled,
+            [-0.6, 0.0, 0.0],
+        )
+    })
+    .unwrap_err();
+    assert!(format!("{e:#}").contains("--arm joint"), "{e:#}");
 }

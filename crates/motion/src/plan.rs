@@ -12,7 +12,8 @@
 //! [`PlanConfig::joint_starts`] candidates, but where IK does not converge the damped
 //! least-squares descent's last configuration (the closest it reached within the limits) is
 //! kept; each is optimized with the energy as the goal, so the grasp moves to where the energy
-//! is low *and* the arm can reach without collision; of those that pass [`assess`], the lowest
+//! is low *and* the arm can reach without collision (optionally within a trust region around
+//! its candidate, [`PlanConfig::joint_trust_radius`]); of those that pass [`assess`], the lowest
 //! final energy is executed.
 
 use std::time::Instant;
@@ -60,6 +61,11 @@ pub struct PlanConfig {
     pub max_candidates: usize,
     /// Candidates the joint planner starts from.
     pub joint_starts: usize,
+    /// A trust region for the joint planner (m, in the trajectory's weighted pose metric,
+    /// rotations at [`TrajectoryConfig::rotation_weight`] metres per radian): each grasp stays
+    /// within it of the candidate it starts from ([`Goal::EnergyNear`]). `None`, the default, is
+    /// SE(3)-DiF's formulation: the energy alone decides how far the grasp moves.
+    pub joint_trust_radius: Option<f64>,
     /// Joint-space sub-steps per segment in [`assess`]'s clearance check.
     pub substeps: usize,
     /// Heights (m) by which the initial trajectories after the first lift the midpoint of the
@@ -83,6 +89,7 @@ impl Default for PlanConfig {
             trajectory: TrajectoryConfig::default(),
             max_candidates: 20,
             joint_starts: 4,
+            joint_trust_radius: None,
             substeps: 4,
             via_lifts: vec![0.15, 0.3],
             goal_position_tolerance: 2e-3,
@@ -416,7 +423,14 @@ pub fn plan_joint(
             arm,
             scene,
             start: start.to_vec(),
-            goal: Goal::Energy(energy),
+            goal: match cfg.joint_trust_radius {
+                Some(radius) => Goal::EnergyNear {
+                    energy,
+                    anchor: *grasp,
+                    radius,
+                },
+                None => Goal::Energy(energy),
+            },
             config: cfg.trajectory.clone(),
         };
         for init in initializations(arm, start, &qp, &qg, cfg)? {

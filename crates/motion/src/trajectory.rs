@@ -119,6 +119,17 @@ pub enum Goal<'a> {
     Pose(Se3),
     /// The learned grasp energy at the final TCP pose (joint optimization).
     Energy(&'a dyn GraspEnergy),
+    /// The energy, with the final TCP pose kept within `radius` of `anchor` (a trust region
+    /// around the sample the optimization starts from): the hinge residual
+    /// `w_g max(0, |W log(tcp(q_T)⁻¹ anchor)| − radius)` joins the energy.
+    EnergyNear {
+        /// The energy.
+        energy: &'a dyn GraspEnergy,
+        /// The pose the grasp stays near.
+        anchor: Se3,
+        /// The radius in the weighted metric `W` (m; rotations at ρ metres per radian).
+        radius: f64,
+    },
 }
 
 /// One optimization problem.
@@ -341,7 +352,29 @@ impl Problem<'_> {
                     );
                 }
             }
-            Goal::Energy(model) => {
+            Goal::Energy(model) | Goal::EnergyNear { energy: model, .. } => {
+                if let Goal::EnergyNear { anchor, radius, .. } = self.goal {
+                    let e = (kin[tt].tcp.inverse() * anchor).log();
+                    let ev = e.to_rot_first().component_mul(&wv);
+                    let norm = ev.norm();
+                    let w = penalty * c.goal_weight;
+                    if norm > radius && norm > 1e-12 {
+                        let jb = self.arm.tcp_jacobian(&kin[tt]);
+                        let de: Matrix6xX<f64> = -(se3_left_jacobian_inv(&e) * jb);
+                        let u = ev / norm;
+                        push(
+                            w * (norm - radius),
+                            (0..d)
+                                .map(|j| {
+                                    let g: f64 = (0..6).map(|r| u[r] * wv[r] * de[(r, j)]).sum();
+                                    (col(tt, j), w * g)
+                                })
+                                .collect(),
+                        );
+                    } else {
+                        push(0.0, vec![]);
+                    }
+                }
                 let (e, g) = model.energy_and_gradient(&kin[tt].tcp)?;
                 let jb = self.arm.tcp_jacobian(&kin[tt]);
                 let gq = jb.transpose() * g.to_rot_first();

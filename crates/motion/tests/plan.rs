@@ -63,7 +63,17 @@ fn residual_jacobian_matches_finite_differences() {
             x.push(q + 0.15 * (t as f64) * ((j as f64) * 0.7).sin());
         }
     }
-    for goal in [Goal::Pose(goal), Goal::Energy(&energy)] {
+    // An anchor 5 cm from the trajectory's final TCP: the trust region's hinge is active.
+    let anchor = Se3::from_translation(Vector3::new(0.05, 0.0, 0.0)) * arm.tcp(&x[x.len() - 7..]);
+    for goal in [
+        Goal::Pose(goal),
+        Goal::Energy(&energy),
+        Goal::EnergyNear {
+            energy: &energy,
+            anchor,
+            radius: 0.01,
+        },
+    ] {
         let p = Problem {
             arm: &arm,
             scene: &scene,
@@ -195,5 +205,48 @@ fn joint_optimization_reaches_grasps_that_decoupled_planning_cannot() {
         e < on_rim + 0.5,
         "grasp energy {e} against {on_rim} on the rim; grasp {:?}",
         traj.grasp.translation()
+    );
+}
+
+#[test]
+fn a_trust_region_keeps_the_joint_grasp_near_its_candidate() {
+    // A reachable rim; the candidate 3 cm outside it. Unbounded, the energy pulls the grasp
+    // onto the rim; with a 1 cm trust region it stays within 1 cm of the candidate.
+    let arm = Arm::panda();
+    let centre = Vector3::new(0.5, 0.0, 0.1);
+    let energy = rim_energy(centre, 0.1, 36);
+    let scene = PointGrid::new(&plane((0.1, 1.0), (-0.5, 0.5), 0.0, 0.03), 0.05).unwrap();
+    let candidate = rim_grasp(centre, 0.13, 0.2);
+    let w = TrajectoryConfig::default().rotation_weight;
+    let gap = |g: &Se3| {
+        let v = (g.inverse() * candidate).log().to_rot_first();
+        (w * w * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            + v[3] * v[3]
+            + v[4] * v[4]
+            + v[5] * v[5])
+            .sqrt()
+    };
+    let mut cfg = PlanConfig::default();
+    let free = plan_joint(&arm, &scene, &PANDA_READY, &[candidate], &energy, &cfg).unwrap();
+    let (free, _) = free.outcome.expect("reachable");
+    cfg.joint_trust_radius = Some(0.01);
+    let held = plan_joint(&arm, &scene, &PANDA_READY, &[candidate], &energy, &cfg).unwrap();
+    let (held, a) = held.outcome.expect("reachable");
+    assert!(a.min_clearance >= 0.0 && a.within_limits, "{a:?}");
+    assert!(
+        gap(&free.grasp) > 0.02,
+        "unbounded: moved {}",
+        gap(&free.grasp)
+    );
+    assert!(
+        gap(&held.grasp) < 0.0105,
+        "trust region: moved {}",
+        gap(&held.grasp)
+    );
+    // It still moved toward the rim, as far as the region lets it.
+    assert!(
+        gap(&held.grasp) > 0.008,
+        "trust region: moved {}",
+        gap(&held.grasp)
     );
 }

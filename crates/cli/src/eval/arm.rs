@@ -71,6 +71,19 @@ pub fn parse_base(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
+/// Parses `--arm-trust-mm` (a positive, finite number of millimetres).
+///
+/// # Errors
+/// When it is not one.
+pub fn parse_trust_mm(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "expected a positive number of millimetres, got {s:?}"
+        )),
+    }
+}
+
 /// The arm's base pose from `[x, y, yaw°]`.
 pub fn base_pose(b: [f64; 3]) -> Se3 {
     Se3::new(
@@ -465,6 +478,13 @@ mod tests {
             super::super::EvalArgs::defaults().arm_base
         );
         assert_eq!(parse_base(" 0.1, -0.2 ,90").unwrap(), [0.1, -0.2, 90.0]);
+        assert_eq!(parse_trust_mm(" 10 ").unwrap(), 10.0);
+        for bad in ["0", "-1", "inf", "x"] {
+            assert!(
+                parse_trust_mm(bad).unwrap_err().contains("millimetres"),
+                "{bad}"
+            );
+        }
         for bad in ["1,2", "1,2,3,4", "a,b,c", "1,nan,0", ""] {
             let e = parse_base(bad).unwrap_err();
             assert!(e.contains("X,Y,YAW"), "{bad}: {e}");

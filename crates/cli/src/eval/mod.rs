@@ -183,14 +183,21 @@ pub struct EvalArgs {
     /// the arm reaches without collision: `decoupled` (the best kept sample with a feasible
     /// trajectory) or `joint` (grasp and trajectory optimized together with the learned energy
     /// as a cost: the Diffusion-EDFs critic's, or an SE(3)-DiF run's pick model's;
-    /// docs/MOTION.md). The executed motion is checked against the scene's true geometry
-    /// (`arm_contact`); the floating gripper executes the planned grasp, the arm moves
-    /// kinematically. Trained policies only (not with the oracle or --scripted-pick).
+    /// docs/MOTION.md). The executed motion is checked against the scene's true geometry and
+    /// simulated (the arm as a rapier multibody under joint position control drives to the
+    /// pre-grasp; any touch of the scene is `arm_contact`); the floating gripper then executes
+    /// the grasp from where the arm stopped. Trained policies only (not with the oracle or
+    /// --scripted-pick).
     #[arg(long, value_enum)]
     pub arm: Option<arm::ArmPlanner>,
     /// The arm's base on the table top, `X,Y,YAW` (metres, metres, degrees).
     #[arg(long, value_name = "X,Y,YAW", value_parser = arm::parse_base, default_value = "-0.6,0,0")]
     pub arm_base: [f64; 3],
+    /// With `--arm joint`: keep each optimized grasp within this many millimetres of the sample
+    /// it starts from (rotations at 0.2 m per radian: 10 mm is 2.9°). Unset, the learned
+    /// energy alone decides how far the grasp moves (SE(3)-DiF's formulation).
+    #[arg(long, value_name = "MM", value_parser = arm::parse_trust_mm)]
+    pub arm_trust_mm: Option<f64>,
     /// The policy to evaluate: `trained` (the models of --run, EDF or SE(3)-DiF as the run
     /// records), `se3dif` (the same for an SE(3)-DiF run, refused for an EDF one) or `oracle`
     /// (the scripted oracle, which reads the scene's ground truth; --run still gives the task
@@ -243,6 +250,7 @@ impl EvalArgs {
             policy: PolicyKind::Trained,
             arm: None,
             arm_base: [-0.6, 0.0, 0.0],
+            arm_trust_mm: None,
             resume: false,
             force: false,
             no_mcap: false,
@@ -789,11 +797,13 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
         segmentation: if se3dif { info.segmentation } else { None },
         arm: args.arm.map(|p| {
             format!(
-                "{} base {},{},{}",
+                "{} base {},{},{}{}",
                 p.name(),
                 args.arm_base[0],
                 args.arm_base[1],
-                args.arm_base[2]
+                args.arm_base[2],
+                args.arm_trust_mm
+                    .map_or_else(String::new, |mm| format!(" trust {mm} mm"))
             )
         }),
         camera: info.camera,
@@ -814,7 +824,13 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
     let arm_model = args
         .arm
         .map(|_| edf_motion::Arm::panda().with_base(arm::base_pose(args.arm_base)));
-    let arm_config = edf_motion::PlanConfig::default();
+    if args.arm_trust_mm.is_some() && args.arm != Some(arm::ArmPlanner::Joint) {
+        bail!("--arm-trust-mm bounds the joint planner's grasps; it needs --arm joint");
+    }
+    let arm_config = edf_motion::PlanConfig {
+        joint_trust_radius: args.arm_trust_mm.map(|mm| 1e-3 * mm),
+        ..edf_motion::PlanConfig::default()
+    };
     let report_dir = out;
     let held = settings.episodes_held();
     eprintln!(

@@ -434,6 +434,7 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
         policy,
         arm,
         arm_base,
+        arm_trust_mm,
         resume: _,
         force: _,
         no_mcap,
@@ -483,6 +484,9 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
             "--arm-base".to_owned(),
             format!("{},{},{}", arm_base[0], arm_base[1], arm_base[2]),
         ]);
+    }
+    if let Some(mm) = arm_trust_mm {
+        v.extend(["--arm-trust-mm".to_owned(), mm.to_string()]);
     }
     for (flag, value) in [
         ("--langevin-steps", langevin_steps),
