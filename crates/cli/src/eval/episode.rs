@@ -10,9 +10,9 @@ use edf_data::PointCloud;
 use edf_data::pose;
 use edf_model::{PreprocessConfig, preprocess_grasp, preprocess_scene};
 use edf_sim::eval::{
-    EvalError, Evaluator, Policy as SimPolicy, PolicyError, RunOptions, StepOutcome,
+    Decision, EvalError, Evaluator, Policy as SimPolicy, PolicyError, RunOptions, StepOutcome,
 };
-use edf_sim::observe::Observer;
+use edf_sim::observe::{Observation, Observer};
 use edf_sim::scene::Scene;
 use edf_sim::spec::EpisodeSpec;
 use serde::{Deserialize, Serialize};
@@ -210,6 +210,30 @@ fn policy_error(e: EvalError) -> anyhow::Error {
     }
 }
 
+/// A policy with the wall time spent in its calls summed.
+struct Timed<'p> {
+    inner: &'p mut dyn SimPolicy<Record = Decided>,
+    spent: Duration,
+}
+
+impl SimPolicy for Timed<'_> {
+    type Record = Decided;
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        let t = Instant::now();
+        let d = self.inner.pick(obs);
+        self.spent += t.elapsed();
+        d
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<Decided>, PolicyError> {
+        let t = Instant::now();
+        let d = self.inner.place(obs);
+        self.spent += t.elapsed();
+        d
+    }
+}
+
 /// Runs every step of one episode with `policy` ([`Evaluator::run_episode`]).
 ///
 /// # Errors
@@ -227,32 +251,31 @@ pub fn run_episode(
         trace: ctx.mcap,
         keep_observations: ctx.mcap,
     };
+    let mut timed = Timed {
+        inner: policy,
+        spent: Duration::ZERO,
+    };
     let run = ctx
         .evaluator
-        .run_episode(spec, &ctx.observer, policy, &opts)
+        .run_episode(spec, &ctx.observer, &mut timed, &opts)
         .map_err(policy_error)
         .with_context(|| format!("episode {ep}"))?;
     let total = start.elapsed();
+    // Everything the policy did (observing, encoding, sampling, ranking, planning an arm) is
+    // its time, also in a decision the runner drops (an arm failure).
+    let policy_time = timed.spent;
     let outcome = run.outcome();
     let mut scene = Scene::build(spec);
     let mut steps = Vec::new();
     let mut logs = Vec::new();
-    let (mut sampling, mut policy_time) = (Duration::ZERO, Duration::ZERO);
+    let mut sampling = Duration::ZERO;
     for (k, step) in run.steps.into_iter().enumerate() {
         let ts = spec.steps[k];
         let obj = ts.object;
         let pick = &step.pick.record;
         sampling += pick.sample.total_time();
-        // Arm mode plans inside the policy's pick: its time is the policy's, not the physics'.
-        let plan = pick
-            .sample
-            .arm
-            .as_ref()
-            .map_or(Duration::ZERO, |a| Duration::from_secs_f64(a.plan_s));
-        policy_time += pick.sample.total_time() + pick.observe_time + plan;
         if let Some(p) = &step.place {
             sampling += p.record.sample.total_time();
-            policy_time += p.record.sample.total_time() + p.record.observe_time;
         }
         let object = &scene.objects[obj];
         // The opening the place grasp cloud was rendered with (when the policy looked at it).

@@ -79,7 +79,8 @@ pub struct EpisodeResult {
     pub failure: Option<String>,
     /// Wall-clock time of the pose sampling (pick and place, all steps; s).
     pub sampling_s: f64,
-    /// Wall-clock time of the physics evaluation (all steps; s).
+    /// Wall-clock time of the physics evaluation (all steps; s): the episode's time less the
+    /// time spent inside the policy's calls (observing, sampling, ranking, arm planning).
     pub simulation_s: f64,
     /// Wall-clock time of the whole episode, observation, renders and logs included (s).
     pub total_s: f64,
