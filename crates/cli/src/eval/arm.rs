@@ -14,9 +14,11 @@
 //! (`ik_infeasible`, `arm_collision`, `joint_limit`). The executed trajectory then goes to the
 //! evaluator as an [`ArmSweep`] (the capsules the planners check, at the planners' sub-steps):
 //! it is measured against the scene's true geometry, and a penetration ends the episode as
-//! `arm_contact`. What grasps is still the floating gripper at the planned grasp: the arm moves
-//! kinematically, not as a simulated body, and does not push anything (docs/MOTION.md). The
-//! place is the trained policy's, unchanged.
+//! `arm_contact`. The sweep carries the motion to the pre-grasp too ([`chain`], an
+//! `ArmMotion`): the evaluator simulates the arm along it as a rapier multibody under joint
+//! position control (a touch of the scene is `arm_contact`), then the floating gripper grasps
+//! from where the arm stopped (docs/MOTION.md). The place is the trained policy's, unchanged.
+//! `--arm-trust-mm` bounds how far `joint` moves each grasp from its sample.
 
 use std::cell::RefCell;
 use std::time::Instant;
