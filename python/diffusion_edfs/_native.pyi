@@ -118,6 +118,7 @@ def evaluate(
     policy: str = "trained",
     arm: Optional[str] = None,
     arm_base: Sequence[float] = ...,
+    arm_trust_mm: Optional[float] = None,
     resume: bool = False,
     force: bool = False,
     mcap: bool = True,

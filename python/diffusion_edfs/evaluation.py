@@ -140,6 +140,7 @@ def evaluate(
     policy: str = "trained",
     arm: Optional[str] = None,
     arm_base: Tuple[float, float, float] = (-0.6, 0.0, 0.0),
+    arm_trust_mm: Optional[float] = None,
     resume: bool = False,
     force: bool = False,
     mcap: bool = True,
@@ -151,8 +152,9 @@ def evaluate(
 
     The keyword arguments are ``edf eval``'s options (same names without the dashes, same
     defaults); ``shard`` is ``"I/N"`` or ``(I, N)`` (``--shard``: the episodes at positions
-    ``I, I + N, ...`` of the range); ``arm`` is ``"decoupled"`` or ``"joint"`` (``--arm``) and
-    ``arm_base`` its ``(x, y, yaw_deg)``; ``mcap=False`` / ``png=False`` write no per-episode MCAP
+    ``I, I + N, ...`` of the range); ``arm`` is ``"decoupled"`` or ``"joint"`` (``--arm``),
+    ``arm_base`` its ``(x, y, yaw_deg)`` and ``arm_trust_mm`` the joint planner's trust region
+    (``--arm-trust-mm``); ``mcap=False`` / ``png=False`` write no per-episode MCAP
     logs / PNG renders; ``quiet`` prints one line per episode on stderr (``False``: a progress
     bar on a terminal). The work runs in this process without the GIL and without an ``edf``
     binary.
@@ -190,6 +192,7 @@ def evaluate(
         policy=policy,
         arm=arm,
         arm_base=list(arm_base),
+        arm_trust_mm=arm_trust_mm,
         resume=resume,
         force=force,
         mcap=mcap,

@@ -188,3 +188,7 @@ def test_evaluate_in_arm_mode_labels_what_the_arm_cannot_reach(tmp_path) -> None
         edf.evaluate(SHIPPED, tmp_path / "bad", episodes=1, arm="teleport", **FAST)
     with pytest.raises(edf.InputError, match="arm_base"):
         edf.evaluate(SHIPPED, tmp_path / "bad2", episodes=1, arm="joint", arm_base=(0.0, float("nan"), 0.0), **FAST)
+    with pytest.raises(edf.InputError, match="arm_trust_mm"):
+        edf.evaluate(SHIPPED, tmp_path / "bad3", episodes=1, arm="joint", arm_trust_mm=-1.0, **FAST)
+    with pytest.raises(edf.InputError, match="--arm joint"):
+        edf.evaluate(SHIPPED, tmp_path / "bad4", episodes=1, arm="decoupled", arm_trust_mm=3.0, **FAST)

@@ -45,7 +45,7 @@ fn report_json(report: &Report) -> PyResult<String> {
     langevin_steps = None, refine_steps = 0, initial_height = 0.3, pick_samples = 20,
     place_samples = 10, drop_lowest = None, drop_highest = None, collision_radius_mm = 1.5,
     push_out_mm = 15.0, record_every = 10, scripted_pick = false, policy = "trained",
-    arm = None, arm_base = [-0.6, 0.0, 0.0], resume = false, force = false, mcap = true,
+    arm = None, arm_base = [-0.6, 0.0, 0.0], arm_trust_mm = None, resume = false, force = false, mcap = true,
     png = true, quiet = true
 ))]
 pub fn evaluate(
@@ -73,6 +73,7 @@ pub fn evaluate(
     policy: &str,
     arm: Option<&str>,
     arm_base: [f64; 3],
+    arm_trust_mm: Option<f64>,
     resume: bool,
     force: bool,
     mcap: bool,
@@ -122,6 +123,13 @@ pub fn evaluate(
             arm_base[i]
         )));
     }
+    if let Some(mm) = arm_trust_mm
+        && !(mm.is_finite() && mm > 0.0)
+    {
+        return Err(input(format!(
+            "arm_trust_mm: expected a positive number of millimetres, got {mm}"
+        )));
+    }
     let args = EvalArgs {
         task,
         scenario,
@@ -146,6 +154,7 @@ pub fn evaluate(
         policy,
         arm,
         arm_base,
+        arm_trust_mm,
         resume,
         force,
         no_mcap: !mcap,

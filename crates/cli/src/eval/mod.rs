@@ -653,7 +653,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 }
 
 /// The checks `edf eval` makes of its arguments before reading anything: the scenarios, the
-/// sampler settings, the episode range and the sampling limits.
+/// sampler settings, the episode range, the sampling limits and the arm options.
 ///
 /// # Errors
 /// The first bad argument, named, with what was expected.
@@ -661,7 +661,15 @@ pub fn check_args(args: &EvalArgs) -> Result<()> {
     parse_scenarios(&args.scenario)?;
     sampler_config(args)?;
     check_episode_range(args.first_episode, args.episodes)?;
-    check_sampling_limits(args)
+    check_sampling_limits(args)?;
+    check_arm(args)
+}
+
+fn check_arm(args: &EvalArgs) -> Result<()> {
+    if args.arm_trust_mm.is_some() && args.arm != Some(arm::ArmPlanner::Joint) {
+        bail!("--arm-trust-mm bounds the joint planner's grasps; it needs --arm joint");
+    }
+    Ok(())
 }
 
 /// Evaluates as `edf eval` does (progress on stderr) and returns the report written, with the
@@ -676,6 +684,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
     let sampler_cfg = sampler_config(args)?;
     check_episode_range(args.first_episode, args.episodes)?;
     check_sampling_limits(args)?;
+    check_arm(args)?;
     let (r, push) = (args.collision_radius_mm, args.push_out_mm);
     let (run, out, shipped) = resolve_dirs(args)?;
     let info = run.read_info()?;
@@ -824,9 +833,6 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
     let arm_model = args
         .arm
         .map(|_| edf_motion::Arm::panda().with_base(arm::base_pose(args.arm_base)));
-    if args.arm_trust_mm.is_some() && args.arm != Some(arm::ArmPlanner::Joint) {
-        bail!("--arm-trust-mm bounds the joint planner's grasps; it needs --arm joint");
-    }
     let arm_config = edf_motion::PlanConfig {
         joint_trust_radius: args.arm_trust_mm.map(|mm| 1e-3 * mm),
         ..edf_motion::PlanConfig::default()
