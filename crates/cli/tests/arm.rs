@@ -125,39 +125,46 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
         assert!(moved < 0.0105, "the grasp moved {moved} m from its sample");
     }
 
-    // The arm plans the trained EDF policy only.
-    let e = run(&EvalArgs {
-        policy: edf_cli::eval::policies::PolicyKind::Oracle,
-        ..quick(
-            &run_dir,
-            &tmp.path().join("oracle"),
+    // Refused: the arm with the oracle or the scripted pick (it plans a trained policy's
+    // picks), and a trust region without the joint planner.
+    type Change = Box<dyn Fn(EvalArgs) -> EvalArgs>;
+    let refusals: [(&str, Change, ArmPlanner, &str); 3] = [
+        (
+            "oracle",
+            Box::new(|a| EvalArgs {
+                policy: edf_cli::eval::policies::PolicyKind::Oracle,
+                ..a
+            }),
             ArmPlanner::Joint,
-            [-0.6, 0.0, 0.0],
-        )
-    })
-    .unwrap_err();
-    assert!(format!("{e:#}").contains("--arm"), "{e:#}");
-    let e = run(&EvalArgs {
-        scripted_pick: true,
-        ..quick(
-            &run_dir,
-            &tmp.path().join("scripted"),
+            "--arm",
+        ),
+        (
+            "scripted",
+            Box::new(|a| EvalArgs {
+                scripted_pick: true,
+                ..a
+            }),
             ArmPlanner::Joint,
-            [-0.6, 0.0, 0.0],
-        )
-    })
-    .unwrap_err();
-    assert!(format!("{e:#}").contains("--scripted-pick"), "{e:#}");
-    // The trust region bounds the joint planner only.
-    let e = run(&EvalArgs {
-        arm_trust_mm: Some(10.0),
-        ..quick(
-            &run_dir,
-            &tmp.path().join("trust"),
+            "--scripted-pick",
+        ),
+        (
+            "trust",
+            Box::new(|a| EvalArgs {
+                arm_trust_mm: Some(10.0),
+                ..a
+            }),
             ArmPlanner::Decoupled,
+            "--arm joint",
+        ),
+    ];
+    for (dir, with, planner, expect) in refusals {
+        let args = with(quick(
+            &run_dir,
+            &tmp.path().join(dir),
+            planner,
             [-0.6, 0.0, 0.0],
-        )
-    })
-    .unwrap_err();
-    assert!(format!("{e:#}").contains("--arm joint"), "{e:#}");
+        ));
+        let e = run(&args).unwrap_err();
+        assert!(format!("{e:#}").contains(expect), "{dir}: {e:#}");
+    }
 }

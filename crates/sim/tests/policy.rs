@@ -206,6 +206,22 @@ impl Policy for WithArm {
     }
 }
 
+/// `err` ends the episode as `arm_contact` with a message starting `prefix`.
+fn assert_arm_contact(err: &EvalError, prefix: &str) {
+    assert!(
+        matches!(
+            err,
+            EvalError::Policy(PolicyError::Arm {
+                failure: ArmFailure::ArmContact,
+                ..
+            })
+        ),
+        "{err:?}"
+    );
+    let msg = err.to_string();
+    assert!(msg.starts_with(prefix), "{msg}");
+}
+
 fn capsule(a: [f64; 3], b: [f64; 3], radius: f64) -> ArmCapsule {
     ArmCapsule {
         link: "panda_link4".into(),
@@ -266,22 +282,9 @@ fn an_arm_sweep_is_measured_against_the_true_scene() {
     let err = ev
         .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
         .unwrap_err();
-    let msg = err.to_string();
-    assert!(
-        matches!(
-            err,
-            EvalError::Policy(PolicyError::Arm {
-                failure: ArmFailure::ArmContact,
-                ..
-            })
-        ),
-        "{err:?}"
-    );
-    assert!(
-        msg.starts_with(
-            "arm_contact: the arm's panda_link4 penetrates table by 30.0 mm at sample 2 of 2"
-        ),
-        "{msg}"
+    assert_arm_contact(
+        &err,
+        "arm_contact: the arm's panda_link4 penetrates table by 30.0 mm at sample 2 of 2",
     );
     p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
     let run = ev
@@ -431,21 +434,7 @@ fn a_simulated_arm_tracks_its_trajectory_and_its_contacts_end_the_episode() {
     let err = ev
         .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
         .unwrap_err();
-    let msg = err.to_string();
-    assert!(
-        matches!(
-            err,
-            EvalError::Policy(PolicyError::Arm {
-                failure: ArmFailure::ArmContact,
-                ..
-            })
-        ),
-        "{err:?}"
-    );
-    assert!(
-        msg.starts_with("arm_contact: the simulated arm's boom touches mug"),
-        "{msg}"
-    );
+    assert_arm_contact(&err, "arm_contact: the simulated arm's boom touches mug");
 
     // A trajectory that stops 5 cm short of the pre-grasp.
     fn short(tcp: &Isometry3<f64>) -> ArmMotion {
