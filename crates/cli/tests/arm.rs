@@ -46,6 +46,11 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
     assert_eq!(r.settings.arm.as_deref(), Some("decoupled base 10,0,0"));
     let ep = &r.episodes[0][0];
     assert_eq!(ep.result.failure.as_deref(), Some("ik_infeasible"));
+    let account = ep.result.failure_account.as_deref().unwrap_or_default();
+    assert!(
+        account.contains("decoupled planning found no trajectory"),
+        "{account}"
+    );
     assert!(!ep.result.pick_success && ep.steps.is_empty());
 
     // Beside the table, each planner either executes a planned grasp (recorded with its

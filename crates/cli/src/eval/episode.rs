@@ -265,6 +265,7 @@ pub fn run_episode(
     // its time, also in a decision the runner drops (an arm failure).
     let policy_time = timed.spent;
     let outcome = run.outcome();
+    let failure_account = run.arm_account.clone();
     let mut scene = Scene::build(spec);
     let mut steps = Vec::new();
     let mut logs = Vec::new();
@@ -367,6 +368,7 @@ pub fn run_episode(
             success: outcome.place_success(),
             zdrop_success: outcome.zdrop_success(),
             failure: outcome.failure_label().map(str::to_owned),
+            failure_account,
             sampling_s: sampling.as_secs_f64(),
             simulation_s: total.saturating_sub(policy_time).as_secs_f64(),
             total_s: start.elapsed().as_secs_f64(),

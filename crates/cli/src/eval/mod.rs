@@ -972,12 +972,15 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
                 .with_context(|| format!("{task} {scenario} episode {index}"))?;
             let r = &rec.result;
             let line = format!(
-                "{scenario} #{index}: {} (sampling {:.1} s, physics {:.1} s)",
+                "{scenario} #{index}: {}{} (sampling {:.1} s, physics {:.1} s)",
                 if r.success {
                     "success"
                 } else {
                     r.failure.as_deref().unwrap_or("failure")
                 },
+                r.failure_account
+                    .as_deref()
+                    .map_or_else(String::new, |a| format!(": {a}")),
                 r.sampling_s,
                 r.simulation_s
             );

@@ -549,6 +549,7 @@ mod tests {
                 success: ok,
                 zdrop_success: true,
                 failure: (!ok).then(|| "not_by_handle".to_owned()),
+                failure_account: None,
                 sampling_s: 3.0,
                 simulation_s: 1.0,
                 total_s: 5.0,

@@ -77,6 +77,11 @@ pub struct EpisodeResult {
     pub zdrop_success: bool,
     /// The first failure label (`None` on success).
     pub failure: Option<String>,
+    /// What the arm's failure label stands for in this episode (arm mode: the planner's account
+    /// of `ik_infeasible`, `arm_collision`, `joint_limit`, or the evaluator's of `arm_contact`,
+    /// naming the link, the body, the depth and when).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure_account: Option<String>,
     /// Wall-clock time of the pose sampling (pick and place, all steps; s).
     pub sampling_s: f64,
     /// Wall-clock time of the physics evaluation (all steps; s): the episode's time less the
@@ -204,6 +209,7 @@ mod tests {
             success,
             zdrop_success: zdrop,
             failure: failure.map(str::to_owned),
+            failure_account: None,
             sampling_s: 2.0,
             simulation_s: 1.0,
             total_s: 4.0,

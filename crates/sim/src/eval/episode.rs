@@ -124,9 +124,11 @@ pub struct EpisodeRun<R> {
     /// The policy had no pose for the step after the last one run
     /// ([`PolicyError::NoPose`]).
     pub no_pose: bool,
-    /// An arm-mode policy had no trajectory for the step after the last one run
-    /// ([`PolicyError::Arm`]).
+    /// An arm-mode policy had no trajectory for the step after the last one run, or the
+    /// evaluator found its motion in contact with the scene ([`PolicyError::Arm`]).
     pub arm_failure: Option<ArmFailure>,
+    /// The account of that failure (the planner's, or the evaluator's: link, body, depth).
+    pub arm_account: Option<String>,
     /// The steps that ran (a failed step ends the episode).
     pub steps: Vec<StepRun<R>>,
 }
@@ -561,15 +563,16 @@ impl Evaluator {
         let shapes = SceneShapes::new(&scene)?;
         let mut steps = Vec::new();
         let mut no_pose = false;
-        let mut arm_failure = None;
+        let (mut arm_failure, mut arm_account) = (None, None);
         for k in 0..spec.steps.len() {
             let run = match self.run_step_with(observer, spec, &scene, &shapes, k, policy, opts) {
                 Err(EvalError::Policy(PolicyError::NoPose(_))) => {
                     no_pose = true;
                     break;
                 }
-                Err(EvalError::Policy(PolicyError::Arm { failure, .. })) => {
+                Err(EvalError::Policy(PolicyError::Arm { failure, source })) => {
                     arm_failure = Some(failure);
+                    arm_account = Some(source.to_string());
                     break;
                 }
                 r => r?,
@@ -592,6 +595,7 @@ impl Evaluator {
             n_steps: spec.steps.len(),
             no_pose,
             arm_failure,
+            arm_account,
             steps,
         })
     }
