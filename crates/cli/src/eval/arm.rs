@@ -333,12 +333,13 @@ pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep
                 .collect()
         })
         .collect();
+    // Every waypoint but the grasp, one per segment.
     let segments = waypoints.len().saturating_sub(1).max(1);
     ArmSweep {
         samples,
         motion: Some(ArmMotion {
             chain: chain(arm),
-            waypoints: waypoints[..waypoints.len().saturating_sub(1).max(1)].to_vec(),
+            waypoints: waypoints[..segments].to_vec(),
             segment_time: config.trajectory.duration / segments as f64,
         }),
     }

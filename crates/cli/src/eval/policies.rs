@@ -4,8 +4,6 @@
 //! oracle's pick ([`ScriptedPick`], `--scripted-pick`). A new baseline is one more
 //! implementation here and one more [`PolicyKind`]; the runner does not change.
 
-use std::time::{Duration, Instant};
-
 use edf_sim::demo::{DemoNoise, ScriptedOracle};
 use edf_sim::eval::{Decision, Policy as SimPolicy, PolicyError};
 use edf_sim::observe::Observation;
@@ -40,13 +38,12 @@ impl PolicyKind {
     }
 }
 
-/// One decided stage: the samples and timings, and the time spent rendering the observation.
+/// One decided stage: the samples and timings (the episode times the policy's calls as a
+/// whole, observation rendering included).
 #[derive(Debug, Clone)]
 pub struct Decided {
     /// The stage's samples and the chosen pose (a scripted pose has no samples).
     pub sample: StageSample,
-    /// Rendering the clouds the decision read.
-    pub observe_time: Duration,
 }
 
 /// The trained policy of one episode, drawing from the episode's stream.
@@ -63,21 +60,13 @@ impl Trained<'_, '_> {
         stage: Stage,
         obs: &Observation<'_>,
     ) -> Result<Decision<Decided>, PolicyError> {
-        let t = Instant::now();
         let scene = obs.scene_cloud().map_err(PolicyError::failed)?;
         let grasp = obs.grasp_cloud().map_err(PolicyError::failed)?;
-        let observe_time = t.elapsed();
         let sample = self
             .policy
             .sample(stage, scene, grasp, &mut self.rng)
             .map_err(PolicyError::failed)?;
-        Ok(Decision::new(
-            sample.best,
-            Decided {
-                sample,
-                observe_time,
-            },
-        ))
+        Ok(Decision::new(sample.best, Decided { sample }))
     }
 }
 
@@ -109,7 +98,6 @@ fn scripted<R>(d: Decision<R>) -> Decision<Decided> {
         d.tcp,
         Decided {
             sample: StageSample::scripted(d.tcp),
-            observe_time: Duration::ZERO,
         },
     )
 }

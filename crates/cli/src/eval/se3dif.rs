@@ -103,9 +103,8 @@ impl Se3DifModels {
         stage: Stage,
         obs: &Observation<'_>,
         rng: &mut ChaCha8Rng,
-    ) -> Result<(StageSample, Duration)> {
+    ) -> Result<StageSample> {
         let what = stage.name();
-        let t0 = Instant::now();
         let scene = obs.scene_cloud().map_err(|e| anyhow::anyhow!("{e}"))?;
         let grasp = match stage {
             Stage::Pick => None,
@@ -113,7 +112,6 @@ impl Se3DifModels {
                 obs.grasp_cloud().map_err(|e| anyhow::anyhow!("{e}"))?,
             )),
         };
-        let observe_time = t0.elapsed();
         let t1 = Instant::now();
         let ts = obs.task_step();
         let (model, n, label) = match stage {
@@ -142,22 +140,19 @@ impl Se3DifModels {
                 index,
             })
             .collect();
-        Ok((
-            StageSample {
-                poses: out.iter().map(|(p, _)| *p).collect(),
-                kept,
-                collisions: Vec::new(),
-                chosen: 0,
-                best,
-                pushed: None,
-                trajectory: None,
-                encode_time,
-                sample_time,
-                rank_time: Duration::ZERO,
-                arm: None,
-            },
-            observe_time,
-        ))
+        Ok(StageSample {
+            poses: out.iter().map(|(p, _)| *p).collect(),
+            kept,
+            collisions: Vec::new(),
+            chosen: 0,
+            best,
+            pushed: None,
+            trajectory: None,
+            encode_time,
+            sample_time,
+            rank_time: Duration::ZERO,
+            arm: None,
+        })
     }
 
     /// Encodes one stage's observation as the sampler sees it: the scene cloud segmented to
@@ -215,17 +210,11 @@ impl Se3DifPolicy<'_> {
         stage: Stage,
         obs: &Observation<'_>,
     ) -> Result<Decision<Decided>, PolicyError> {
-        let (sample, observe_time) = self
+        let sample = self
             .models
             .sample(stage, obs, &mut self.rng)
             .map_err(|e| PolicyError::failed(format!("{e:#}")))?;
-        Ok(Decision::new(
-            sample.best,
-            Decided {
-                sample,
-                observe_time,
-            },
-        ))
+        Ok(Decision::new(sample.best, Decided { sample }))
     }
 }
 

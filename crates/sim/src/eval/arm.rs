@@ -408,15 +408,13 @@ impl SimWorld {
                 if depth < -tol || touch.as_ref().is_some_and(|t| t.depth >= depth) {
                     return;
                 }
-                let mine = if handles.contains(&pair.collider1) {
-                    pair.collider1
-                } else {
-                    pair.collider2
-                };
-                let link = colliders
-                    .iter()
-                    .find(|(h, _)| *h == mine)
-                    .map_or_else(String::new, |(_, l)| l.clone());
+                let link = [pair.collider1, pair.collider2]
+                    .into_iter()
+                    .find_map(|c| match self.owner(c) {
+                        Owner::Arm(k) => Some(colliders[k].1.clone()),
+                        _ => None,
+                    })
+                    .unwrap_or_default();
                 touch = Some(ArmTouch {
                     link,
                     object: index,
