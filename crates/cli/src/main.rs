@@ -70,7 +70,28 @@ fn main() {
         unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "50") };
     }
     let cli = Cli::parse();
-    let res = match cli.command {
+    // Run the command on a worker of rayon's pool rather than on the main thread. The fused
+    // kernels are rayon parallel loops; called from outside the pool, each one hands its work
+    // to a worker and parks the caller, two context switches per kernel call even with one
+    // thread (about a sixth of a one-thread evaluation episode, docs/PERFORMANCE.md,
+    // "Sampling in the real pipeline"). Called from a worker, a one-thread pool runs them
+    // inline and a larger one shares them with the other workers as before.
+    let pool = match rayon::ThreadPoolBuilder::new().stack_size(16 << 20).build() {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: starting the thread pool: {e}");
+            std::process::exit(1);
+        }
+    };
+    let res = pool.install(|| run(cli));
+    if let Err(e) = res {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
         Command::Train(a) => edf_cli::train::run(&a),
         Command::Eval(a) => edf_cli::eval::table::run(&a),
         Command::MergeReports(a) => edf_cli::eval::merge::run(&a),
@@ -79,9 +100,5 @@ fn main() {
         Command::Infer(a) => edf_cli::infer::run(&a),
         Command::Serve(a) => edf_cli::serve::run(&a),
         Command::ExampleClouds(a) => edf_cli::infer::example::run(&a),
-    };
-    if let Err(e) = res {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
     }
 }
