@@ -158,6 +158,11 @@ fn main() -> Result<()> {
         }
     }
     let args = Args::parse();
+    // On a rayon worker, as the `edf` binary runs its commands (`edf_cli::pool`).
+    edf_cli::pool::install(|| bench(&args))?
+}
+
+fn bench(args: &Args) -> Result<()> {
     if args.steps < 2 {
         bail!(
             "--steps {}: expected at least 2 (step 1 is not timed)",
@@ -178,10 +183,10 @@ fn main() -> Result<()> {
         "peak_gflops_per_core": peak * 1e-9,
     });
     if !args.no_train {
-        out["train"] = train(&args, peak)?;
+        out["train"] = train(args, peak)?;
     }
     if !args.no_episode {
-        out["episode"] = episode(&args)?;
+        out["episode"] = episode(args)?;
     }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&out)?;

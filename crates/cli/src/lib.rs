@@ -26,6 +26,7 @@ pub mod diagnose;
 pub mod eval;
 pub mod infer;
 pub mod plot;
+pub mod pool;
 mod progress;
 pub mod run;
 pub mod se3dif;

@@ -70,20 +70,8 @@ fn main() {
         unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "50") };
     }
     let cli = Cli::parse();
-    // Run the command on a worker of rayon's pool rather than on the main thread. The fused
-    // kernels are rayon parallel loops; called from outside the pool, each one hands its work
-    // to a worker and parks the caller, two context switches per kernel call even with one
-    // thread (about a sixth of a one-thread evaluation episode, docs/PERFORMANCE.md,
-    // "Sampling in the real pipeline"). Called from a worker, a one-thread pool runs them
-    // inline and a larger one shares them with the other workers as before.
-    let pool = match rayon::ThreadPoolBuilder::new().stack_size(16 << 20).build() {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: starting the thread pool: {e}");
-            std::process::exit(1);
-        }
-    };
-    let res = pool.install(|| run(cli));
+    // On a rayon worker, so that the kernels of a one-thread pool run inline (`edf_cli::pool`).
+    let res = edf_cli::pool::install(|| run(cli)).and_then(|r| r);
     if let Err(e) = res {
         eprintln!("error: {e:#}");
         std::process::exit(1);

@@ -172,7 +172,15 @@ fn worker(
     while let Some(job) = jobs.blocking_recv() {
         queued.fetch_sub(1, Ordering::SeqCst);
         let queue_s = job.queued_at.elapsed().as_secs_f64();
-        let answer = run_job(&engine, &mut cache, &job, queue_s);
+        // On a pool worker, as every pipeline (`crate::pool`).
+        let answer = crate::pool::install(|| run_job(&engine, &mut cache, &job, queue_s))
+            .unwrap_or_else(|e| {
+                Err(ApiError::new(
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "failed",
+                    format!("{e:#}"),
+                ))
+            });
         // The client may have gone; the answer is then dropped.
         let _ = job.reply.send(answer);
     }

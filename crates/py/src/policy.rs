@@ -174,10 +174,14 @@ impl Policy {
         };
         let out = py
             .detach(|| {
-                let mut encodings = SceneEncodings::new(scene);
-                self.engine
-                    .infer(stage, &mut encodings, &grasp, seed, samples)
-                    .map(|inf| inf.sample)
+                // On a pool worker, as every pipeline (`edf_cli::pool`).
+                edf_cli::pool::install(|| {
+                    let mut encodings = SceneEncodings::new(scene);
+                    self.engine
+                        .infer(stage, &mut encodings, &grasp, seed, samples)
+                        .map(|inf| inf.sample)
+                })
+                .and_then(|r| r)
             })
             .map_err(|e| from_anyhow(Kind::Sampling, &e))?;
         let d = PyDict::new(py);
