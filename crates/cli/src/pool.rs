@@ -17,6 +17,13 @@ const STACK_BYTES: usize = 16 << 20;
 
 static POOL: OnceLock<Result<rayon::ThreadPool, String>> = OnceLock::new();
 
+/// A pool builder with the pipeline pool's settings (thread stack size), for a long-lived
+/// service that needs workers of its own: a closure given to [`install`] that waits for other
+/// [`install`] calls (a server loop feeding jobs to them) would hold a worker they need.
+pub fn builder() -> rayon::ThreadPoolBuilder {
+    rayon::ThreadPoolBuilder::new().stack_size(STACK_BYTES)
+}
+
 /// Runs `f` on a worker of this process's pipeline pool (rayon's default thread count:
 /// `RAYON_NUM_THREADS`, else one per core), or in place when the caller already is a worker
 /// of some rayon pool.
@@ -28,9 +35,8 @@ pub fn install<R: Send>(f: impl FnOnce() -> R + Send) -> anyhow::Result<R> {
         return Ok(f());
     }
     let pool = POOL.get_or_init(|| {
-        rayon::ThreadPoolBuilder::new()
+        builder()
             .thread_name(|i| format!("edf-{i}"))
-            .stack_size(STACK_BYTES)
             .build()
             .map_err(|e| e.to_string())
     });

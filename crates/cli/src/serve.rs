@@ -172,15 +172,7 @@ fn worker(
     while let Some(job) = jobs.blocking_recv() {
         queued.fetch_sub(1, Ordering::SeqCst);
         let queue_s = job.queued_at.elapsed().as_secs_f64();
-        // On a pool worker, as every pipeline (`crate::pool`).
-        let answer = crate::pool::install(|| run_job(&engine, &mut cache, &job, queue_s))
-            .unwrap_or_else(|e| {
-                Err(ApiError::new(
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    "failed",
-                    format!("{e:#}"),
-                ))
-            });
+        let answer = run_job(&engine, &mut cache, &job, queue_s);
         // The client may have gone; the answer is then dropped.
         let _ = job.reply.send(answer);
     }
@@ -411,9 +403,17 @@ pub fn router(engine: Engine, queue: usize, cache: usize, max_body: usize) -> Re
     let queued = Arc::new(AtomicUsize::new(0));
     {
         let (engine, queued) = (engine.clone(), queued.clone());
+        // The worker's loop runs on its own pool (`crate::pool`: kernels called from a pool
+        // worker run inline). Not the process's pipeline pool: `edf serve` itself holds a
+        // worker of that one for as long as it serves, which with one thread would leave
+        // none for the jobs. Its thread count is rayon's default, as the pipeline pool's.
+        let pool = crate::pool::builder()
+            .thread_name(|i| format!("edf-serve-worker-{i}"))
+            .build()
+            .context("starting the worker thread")?;
         std::thread::Builder::new()
-            .name("edf-serve-worker".into())
-            .spawn(move || worker(engine, rx, queued, cache))
+            .name("edf-serve-queue".into())
+            .spawn(move || pool.install(|| worker(engine, rx, queued, cache)))
             .context("starting the worker thread")?;
     }
     let state = Arc::new(AppState {
@@ -490,7 +490,8 @@ pub fn run(args: &ServeArgs) -> Result<()> {
 /// the load-test tool: returns the status and the body.
 ///
 /// # Errors
-/// Connecting, writing or reading failing, or an answer that is not HTTP.
+/// Connecting, writing or reading failing (no answer within 10 minutes), or an answer that
+/// is not HTTP.
 pub fn http_request(
     addr: SocketAddr,
     method: &str,
@@ -507,6 +508,8 @@ pub fn http_request(
         body.len()
     )?;
     s.write_all(body)?;
+    // A server that never answers is an error, not a hang.
+    s.set_read_timeout(Some(std::time::Duration::from_secs(600)))?;
     let mut out = Vec::new();
     s.read_to_end(&mut out)
         .with_context(|| format!("reading the answer to {method} {path}"))?;

@@ -36,6 +36,9 @@ fn start(run: &std::path::Path, queue: usize) -> Server {
         ])
         .args(["--queue", &queue.to_string(), "--langevin-steps", "2"])
         .args(["--drop-lowest", "1", "--drop-highest", "1"])
+        // One thread, as docs/SERVE.md runs it: the serve worker must not wait for a worker
+        // of the pool that `edf serve` itself occupies (`edf_cli::pool`).
+        .env("RAYON_NUM_THREADS", "1")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
