@@ -331,9 +331,10 @@ fn sq_dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     dx * dx + dy * dy + dz * dz
 }
 
-/// A spatial hash over a fixed point set: points sorted by cell, cells sorted by key.
-struct CellGrid<'a> {
-    points: &'a [[f64; 3]],
+/// A spatial hash over a fixed point set: points sorted by cell, cells sorted by key. The
+/// points themselves are passed to each query.
+#[derive(Debug, Clone)]
+struct CellTable {
     cell: f64,
     /// Occupied cells (sorted) with the range of `order` they own.
     cells: Vec<(CellKey, u32, u32)>,
@@ -341,10 +342,10 @@ struct CellGrid<'a> {
     order: Vec<u32>,
 }
 
-impl<'a> CellGrid<'a> {
+impl CellTable {
     fn new(
         argument: &'static str,
-        points: &'a [[f64; 3]],
+        points: &[[f64; 3]],
         cell: f64,
     ) -> Result<Self, PointCloudError> {
         let mut keyed = points
@@ -361,17 +362,12 @@ impl<'a> CellGrid<'a> {
             }
         }
         let order = keyed.into_iter().map(|(_, i)| i).collect();
-        Ok(Self {
-            points,
-            cell,
-            cells,
-            order,
-        })
+        Ok(Self { cell, cells, order })
     }
 
-    /// Pushes `(squared distance, index)` of every point strictly within `radius` of `q` into
-    /// `out` (unsorted).
-    fn query(&self, q: &[f64; 3], radius: f64, out: &mut Vec<(f64, u32)>) {
+    /// Pushes `(squared distance, index)` of every one of `points` (the table's) strictly
+    /// within `radius` of `q` into `out` (unsorted).
+    fn query(&self, points: &[[f64; 3]], q: &[f64; 3], radius: f64, out: &mut Vec<(f64, u32)>) {
         let r2 = radius * radius;
         // The query point is finite and was checked for overflow by the caller.
         let k = [0, 1, 2].map(|a| (q[a] / self.cell).floor() as i64);
@@ -384,7 +380,7 @@ impl<'a> CellGrid<'a> {
                 while c < self.cells.len() && self.cells[c].0 <= hi {
                     let (_, s, e) = self.cells[c];
                     for &j in &self.order[s as usize..e as usize] {
-                        let d2 = sq_dist(q, &self.points[j as usize]);
+                        let d2 = sq_dist(q, &points[j as usize]);
                         if d2 < r2 {
                             out.push((d2, j));
                         }
@@ -427,16 +423,28 @@ fn search(
     if sources.is_empty() || targets.is_empty() {
         return Ok(Edges::default());
     }
+    let table = CellTable::new("sources", sources, radius)?;
+    grid_search(&table, sources, targets, radius, max_neighbors, skip_self)
+}
+
+/// The search of [`search`] over a built grid of the sources (cell size `radius`).
+fn grid_search(
+    table: &CellTable,
+    sources: &[[f64; 3]],
+    targets: &[[f64; 3]],
+    radius: f64,
+    max_neighbors: Option<usize>,
+    skip_self: bool,
+) -> Result<Edges, PointCloudError> {
     for (i, t) in targets.iter().enumerate() {
         cell_key("targets", i, t, radius)?;
     }
-    let grid = CellGrid::new("sources", sources, radius)?;
     let per_target: Vec<Vec<(f64, u32)>> = targets
         .par_iter()
         .enumerate()
         .map(|(i, t)| {
             let mut c = Vec::new();
-            grid.query(t, radius, &mut c);
+            table.query(sources, t, radius, &mut c);
             if skip_self {
                 c.retain(|&(_, j)| j as usize != i);
             }
@@ -483,6 +491,68 @@ pub fn radius_bipartite(
     max_neighbors: Option<usize>,
 ) -> Result<Edges, PointCloudError> {
     search(sources, targets, radius, max_neighbors, false)
+}
+
+/// A fixed source point set indexed for repeated [`radius_bipartite`] searches at one radius:
+/// the spatial hash is built once, and every search gives exactly the edges
+/// `radius_bipartite(sources, targets, radius, max_neighbors)` gives. The tensor field's
+/// scene keypoints are searched once per score call (a thousand times per sampling stage).
+#[derive(Debug, Clone)]
+pub struct RadiusIndex {
+    points: Vec<[f64; 3]>,
+    radius: f64,
+    table: CellTable,
+}
+
+impl RadiusIndex {
+    /// Indexes `sources` for searches within `radius`.
+    ///
+    /// # Errors
+    /// As [`radius_bipartite`] for the sources and the radius.
+    pub fn new(sources: &[[f64; 3]], radius: f64) -> Result<Self, PointCloudError> {
+        check_length("radius", radius)?;
+        check_finite("sources", sources)?;
+        check_count("sources", sources.len())?;
+        Ok(Self {
+            points: sources.to_vec(),
+            radius,
+            table: CellTable::new("sources", sources, radius)?,
+        })
+    }
+
+    /// The radius the index searches within.
+    pub fn radius(&self) -> f64 {
+        self.radius
+    }
+
+    /// The indexed source points.
+    pub fn points(&self) -> &[[f64; 3]] {
+        &self.points
+    }
+
+    /// [`radius_bipartite`] of the indexed sources and `targets`.
+    ///
+    /// # Errors
+    /// As [`radius_bipartite`] for the targets.
+    pub fn bipartite(
+        &self,
+        targets: &[[f64; 3]],
+        max_neighbors: Option<usize>,
+    ) -> Result<Edges, PointCloudError> {
+        check_finite("targets", targets)?;
+        check_count("targets", targets.len())?;
+        if self.points.is_empty() || targets.is_empty() {
+            return Ok(Edges::default());
+        }
+        grid_search(
+            &self.table,
+            &self.points,
+            targets,
+            self.radius,
+            max_neighbors,
+            false,
+        )
+    }
 }
 
 /// Dense bipartite graph: every source connects to every target (Diffusion-EDFs'

@@ -1,7 +1,7 @@
 //! Point-cloud ops against brute force on random clouds, plus edge cases.
 
 use edf_equivariant::pointcloud::{
-    Edges, PointCloudError, complete_bipartite, farthest_point_sampling,
+    Edges, PointCloudError, RadiusIndex, complete_bipartite, farthest_point_sampling,
     farthest_point_sampling_from, fps_count, radius_bipartite, radius_graph, voxel_downsample,
 };
 use rand::{Rng, SeedableRng};
@@ -93,6 +93,40 @@ fn bipartite_matches_brute_force() {
             .zip(&got.dst)
             .any(|(&s, &d)| s == 3 && d as usize == dst.len() - 1)
     );
+}
+
+#[test]
+fn a_radius_index_searches_as_radius_bipartite() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let src = cloud(&mut rng, 500, 1.0);
+    let index = RadiusIndex::new(&src, 0.2).unwrap();
+    assert_eq!((index.radius(), index.points()), (0.2, &src[..]));
+    // Several query sets against one index, as the sampler's score calls are.
+    for k in 0..4 {
+        let dst = cloud(&mut rng, 40 + 30 * k, 1.3);
+        for cap in [None, Some(3), Some(0)] {
+            let got = index.bipartite(&dst, cap).unwrap();
+            assert_eq!(
+                got,
+                radius_bipartite(&src, &dst, 0.2, cap).unwrap(),
+                "k={k} cap={cap:?}"
+            );
+            assert_eq!(got, brute(&src, &dst, 0.2, cap, false), "k={k} cap={cap:?}");
+        }
+    }
+    assert!(index.bipartite(&[], None).unwrap().is_empty());
+    assert!(
+        RadiusIndex::new(&[], 0.2)
+            .unwrap()
+            .bipartite(&src, None)
+            .unwrap()
+            .is_empty()
+    );
+    assert!(matches!(
+        index.bipartite(&[[f64::NAN, 0.0, 0.0]], None),
+        Err(PointCloudError::NonFinite { .. })
+    ));
+    assert!(RadiusIndex::new(&src, -1.0).is_err());
 }
 
 #[test]

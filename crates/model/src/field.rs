@@ -21,7 +21,8 @@ use edf_equivariant::nn::{
     EdgeGraph, EquiformerBlock, EquiformerBlockConfig, GaussianRadialBasis, RadialBasisConfig,
     ScalarLinear, SinusoidalEmbedding, TimeEmbedding, edge_geometry,
 };
-use edf_equivariant::pointcloud::{Edges, complete_bipartite, radius_bipartite};
+use edf_equivariant::pointcloud::{Edges, RadiusIndex, complete_bipartite};
+use std::sync::{Arc, OnceLock};
 
 use crate::config::FieldConfig;
 use crate::encoder::{FeaturedPoints, parse_irreps, positions_tensor, sh_irreps};
@@ -47,6 +48,9 @@ pub struct FieldSources {
     positions: Tensor,
     features: Tensor,
     point_weights: Option<Tensor>,
+    /// Per scale, the radius index of the first field radius it was searched with (a field
+    /// evaluated at many query sets, as in sampling, searches the same sources each time).
+    indices: Arc<[OnceLock<RadiusIndex>]>,
 }
 
 impl FieldSources {
@@ -67,7 +71,33 @@ impl FieldSources {
             positions,
             features: Tensor::cat(&feats, 0)?,
             point_weights: None,
+            indices: (0..scales.len()).map(|_| OnceLock::new()).collect(),
         })
+    }
+
+    /// The edges from scale `n`'s points to `queries` within `radius` (at most `cap` nearest
+    /// per query): `radius_bipartite` over an index of the scale built once per radius.
+    fn radius_edges(
+        &self,
+        n: usize,
+        queries: &[[f64; 3]],
+        radius: f64,
+        cap: usize,
+    ) -> std::result::Result<Edges, edf_equivariant::pointcloud::PointCloudError> {
+        let pts = &self.scales[n];
+        let index = match self.indices[n].get() {
+            Some(ix) => ix,
+            None => {
+                let ix = RadiusIndex::new(pts, radius)?;
+                self.indices[n].get_or_init(|| ix)
+            }
+        };
+        if index.radius() == radius {
+            index.bipartite(queries, Some(cap))
+        } else {
+            // The scale was indexed at another radius first (another field on these sources).
+            RadiusIndex::new(pts, radius)?.bipartite(queries, Some(cap))
+        }
     }
 
     /// The same sources with per-point weights `(ΣN,)` that multiply every edge's attention
@@ -230,7 +260,7 @@ impl TensorField {
         for (n, s) in self.scales.iter().enumerate() {
             let pts = &src.scales[n];
             let edges = match s.radius {
-                Some(r) => radius_bipartite(pts, queries, r, Some(self.max_neighbors)),
+                Some(r) => src.radius_edges(n, queries, r, self.max_neighbors),
                 None => complete_bipartite(pts.len(), m),
             }
             .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
