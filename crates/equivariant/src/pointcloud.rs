@@ -408,26 +408,26 @@ fn keep_nearest(cands: &mut Vec<(f64, u32)>, cap: Option<usize>) {
     cands.sort_unstable_by(by);
 }
 
-fn search(
+/// The spatial hash of `sources` for a search of `targets` within `radius`, after checking
+/// the inputs; `None` when either set is empty (no edges).
+fn checked_table(
     sources: &[[f64; 3]],
     targets: &[[f64; 3]],
     radius: f64,
-    max_neighbors: Option<usize>,
-    skip_self: bool,
-) -> Result<Edges, PointCloudError> {
+) -> Result<Option<CellTable>, PointCloudError> {
     check_length("radius", radius)?;
     check_finite("sources", sources)?;
     check_finite("targets", targets)?;
     check_count("sources", sources.len())?;
     check_count("targets", targets.len())?;
     if sources.is_empty() || targets.is_empty() {
-        return Ok(Edges::default());
+        return Ok(None);
     }
-    let table = CellTable::new("sources", sources, radius)?;
-    grid_search(&table, sources, targets, radius, max_neighbors, skip_self)
+    CellTable::new("sources", sources, radius).map(Some)
 }
 
-/// The search of [`search`] over a built grid of the sources (cell size `radius`).
+/// Every target's sources within `radius` over the grid of the sources (cell size `radius`),
+/// at most `max_neighbors` nearest by (distance, index), grouped by target.
 fn grid_search(
     table: &CellTable,
     sources: &[[f64; 3]],
@@ -477,7 +477,10 @@ pub fn radius_graph(
     radius: f64,
     max_neighbors: Option<usize>,
 ) -> Result<Edges, PointCloudError> {
-    search(positions, positions, radius, max_neighbors, true)
+    match checked_table(positions, positions, radius)? {
+        Some(t) => grid_search(&t, positions, positions, radius, max_neighbors, true),
+        None => Ok(Edges::default()),
+    }
 }
 
 /// Bipartite radius search: an edge `j → i` from source point `sources[j]` to target (query)
@@ -490,7 +493,10 @@ pub fn radius_bipartite(
     radius: f64,
     max_neighbors: Option<usize>,
 ) -> Result<Edges, PointCloudError> {
-    search(sources, targets, radius, max_neighbors, false)
+    match checked_table(sources, targets, radius)? {
+        Some(t) => grid_search(&t, sources, targets, radius, max_neighbors, false),
+        None => Ok(Edges::default()),
+    }
 }
 
 /// A fixed source point set indexed for repeated [`radius_bipartite`] searches at one radius:
