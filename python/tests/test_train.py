@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 
 import numpy as np
 import pytest
@@ -59,6 +60,31 @@ def test_callback_exception_stops_training(tmp_path, dataset) -> None:
     with pytest.raises(Stop, match="stop at pick-low 1"):
         edf.train(dataset, tmp_path / "run", progress=progress, **TINY)
     assert seen == ["pick-low"]
+
+
+def test_ctrl_c_stops_training_and_raises(tmp_path, dataset) -> None:
+    # SIGINT after the first step, as Ctrl-C would send it. Two jobs, so that every step and
+    # this callback run on threads other than the main one, and only the main thread can take
+    # a signal: the training must stop soon after, not at its 400th step.
+    seen = []
+
+    def progress(model, step, total, loss):
+        if not seen:
+            signal.raise_signal(signal.SIGINT)
+        seen.append((model, step))
+
+    with pytest.raises(KeyboardInterrupt):
+        edf.train(
+            dataset,
+            tmp_path / "run",
+            progress=progress,
+            steps=400,
+            origins=2,
+            only=["pick-low", "pick-high"],
+            jobs=2,
+        )
+    steps = [s for _, s in seen]
+    assert steps and max(steps) < 50, f"training went on after the interrupt: {max(steps)} steps"
 
 
 def test_train_checks_its_arguments(tmp_path, dataset) -> None:

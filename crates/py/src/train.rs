@@ -1,9 +1,11 @@
 //! `diffusion_edfs.train`: `edf train` on an MCAP dataset file
 //! (`edf_cli::train::run_on_dataset`), with the GIL released while the models train and taken
-//! back for each call of the progress callback.
+//! back for each call of the progress callback; Ctrl-C stops it.
 
 use std::path::PathBuf;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use edf_cli::run::{ModelId, PresetName};
 use edf_cli::train::TrainArgs;
@@ -14,7 +16,8 @@ use crate::errors::{Kind, from_anyhow, input};
 
 /// Trains the six models of a run in `out` on the demonstrations of the MCAP file `dataset`;
 /// returns the run directory. `progress(model, step, total, loss)` is called after every
-/// optimizer step; an exception it raises stops the training and is re-raised.
+/// optimizer step; an exception it raises stops the training and is re-raised, as is Ctrl-C
+/// (`KeyboardInterrupt`, checked every 50 ms whatever `jobs` is).
 #[pyfunction]
 #[pyo3(signature = (
     dataset, out, *, task = None, preset = "cpu", seed = 0, steps = None, place_steps = None,
@@ -103,27 +106,67 @@ pub fn train(
         model: edf_cli::run::ModelKind::Edf,
         segmentation: None,
     };
-    // The callback's own exception, re-raised as it is.
+    // The callback's own exception, or the main thread's KeyboardInterrupt, re-raised as it is.
     let raised: Mutex<Option<PyErr>> = Mutex::new(None);
+    let interrupted = AtomicBool::new(false);
     let hook = |id: ModelId, step: u64, total: u64, loss: f64| -> anyhow::Result<()> {
+        if interrupted.load(Ordering::SeqCst) {
+            anyhow::bail!("interrupted");
+        }
+        let Some(cb) = &progress else {
+            return Ok(());
+        };
         Python::attach(|py| {
-            let r = py.check_signals().and_then(|()| match &progress {
-                Some(cb) => cb.call1(py, (id.name(), step, total, loss)).map(drop),
-                None => Ok(()),
-            });
-            r.map_err(|e| {
-                let text = e.to_string();
-                *raised.lock().expect("callback error lock") = Some(e);
-                anyhow::anyhow!("the progress callback raised {text}")
-            })
+            cb.call1(py, (id.name(), step, total, loss))
+                .map(drop)
+                .map_err(|e| {
+                    let text = e.to_string();
+                    *raised.lock().expect("callback error lock") = Some(e);
+                    anyhow::anyhow!("the progress callback raised {text}")
+                })
         })
     };
-    let res = py.detach(|| edf_cli::train::run_on_dataset(&args, &dataset, Some(&hook)));
+    // The models train on a pool worker (`edf_cli::pool`) of a thread of their own, whatever
+    // `jobs` is; this (Python's) thread waits with the GIL released and checks for signals
+    // every 50 ms, which only the main thread can, so that Ctrl-C stops the training at the
+    // next step of each model (each keeps its last checkpoint) and raises KeyboardInterrupt.
+    let done = AtomicBool::new(false);
+    let res = std::thread::scope(|scope| {
+        let worker = scope.spawn(|| {
+            let r = edf_cli::pool::install(|| {
+                edf_cli::train::run_on_dataset(&args, &dataset, Some(&hook))
+            })
+            .and_then(|r| r);
+            done.store(true, Ordering::SeqCst);
+            r
+        });
+        while !py.detach(|| wait_for(&done, Duration::from_millis(50))) {
+            if let Err(e) = py.check_signals() {
+                interrupted.store(true, Ordering::SeqCst);
+                raised.lock().expect("callback error lock").get_or_insert(e);
+            }
+        }
+        worker
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the training thread panicked")))
+    });
     if let Some(e) = raised.lock().expect("callback error lock").take() {
         return Err(e);
     }
     let run = res.map_err(|e| from_anyhow(Kind::Training, &e))?;
     Ok(run.root().to_path_buf())
+}
+
+/// Whether `flag` was set within `timeout` (polled every 5 ms).
+fn wait_for(flag: &AtomicBool, timeout: Duration) -> bool {
+    let start = Instant::now();
+    while !flag.load(Ordering::SeqCst) {
+        if start.elapsed() >= timeout {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    true
 }
 
 /// The benchmark task of the first demonstration of `dataset` whose task name is one.
