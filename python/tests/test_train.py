@@ -73,16 +73,21 @@ def test_ctrl_c_stops_training_and_raises(tmp_path, dataset) -> None:
             signal.raise_signal(signal.SIGINT)
         seen.append((model, step))
 
-    with pytest.raises(KeyboardInterrupt):
-        edf.train(
-            dataset,
-            tmp_path / "run",
-            progress=progress,
-            steps=400,
-            origins=2,
-            only=["pick-low", "pick-high"],
-            jobs=2,
-        )
+    # Python's own Ctrl-C handler, whatever an earlier test (Ray's driver) installed.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            edf.train(
+                dataset,
+                tmp_path / "run",
+                progress=progress,
+                steps=400,
+                origins=2,
+                only=["pick-low", "pick-high"],
+                jobs=2,
+            )
+    finally:
+        signal.signal(signal.SIGINT, previous)
     steps = [s for _, s in seen]
     assert steps and max(steps) < 50, f"training went on after the interrupt: {max(steps)} steps"
 
