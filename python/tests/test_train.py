@@ -73,7 +73,8 @@ def test_ctrl_c_stops_training_and_raises(tmp_path, dataset) -> None:
             signal.raise_signal(signal.SIGINT)
         seen.append((model, step))
 
-    # Python's own Ctrl-C handler, whatever an earlier test (Ray's driver) installed.
+    # Python's own Ctrl-C handler: a process started in the background from a non-interactive
+    # shell ignores SIGINT, and Python then leaves it ignored.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):

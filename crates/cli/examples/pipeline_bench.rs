@@ -159,7 +159,7 @@ fn main() -> Result<()> {
     }
     let args = Args::parse();
     // On a rayon worker, as the `edf` binary runs its commands (`edf_cli::pool`).
-    edf_cli::pool::install(|| bench(&args))?
+    edf_cli::pool::install(|| bench(&args))
 }
 
 fn bench(args: &Args) -> Result<()> {

@@ -71,7 +71,7 @@ fn main() {
     }
     let cli = Cli::parse();
     // On a rayon worker, so that the kernels of a one-thread pool run inline (`edf_cli::pool`).
-    let res = edf_cli::pool::install(|| run(cli)).and_then(|r| r);
+    let res = edf_cli::pool::install(|| run(cli));
     if let Err(e) = res {
         eprintln!("error: {e:#}");
         std::process::exit(1);

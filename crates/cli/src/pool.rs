@@ -26,13 +26,13 @@ pub fn builder() -> rayon::ThreadPoolBuilder {
 
 /// Runs `f` on a worker of this process's pipeline pool (rayon's default thread count:
 /// `RAYON_NUM_THREADS`, else one per core), or in place when the caller already is a worker
-/// of some rayon pool.
+/// of some rayon pool, and returns its result.
 ///
 /// # Errors
-/// The pool's threads cannot be started (the message says so).
-pub fn install<R: Send>(f: impl FnOnce() -> R + Send) -> anyhow::Result<R> {
+/// `f`'s error, or the pool's threads cannot be started (the message says so).
+pub fn install<R: Send>(f: impl FnOnce() -> anyhow::Result<R> + Send) -> anyhow::Result<R> {
     if rayon::current_thread_index().is_some() {
-        return Ok(f());
+        return f();
     }
     let pool = POOL.get_or_init(|| {
         builder()
@@ -41,7 +41,7 @@ pub fn install<R: Send>(f: impl FnOnce() -> R + Send) -> anyhow::Result<R> {
             .map_err(|e| e.to_string())
     });
     match pool {
-        Ok(p) => Ok(p.install(f)),
+        Ok(p) => p.install(f),
         Err(e) => anyhow::bail!("starting the thread pool: {e}"),
     }
 }
@@ -55,13 +55,15 @@ mod tests {
         assert!(rayon::current_thread_index().is_none());
         let (outer, inner) = install(|| {
             let outer = rayon::current_thread_index();
-            let inner = install(rayon::current_thread_index).expect("nested install");
-            (outer, inner)
+            let inner = install(|| Ok(rayon::current_thread_index()))?;
+            Ok((outer, inner))
         })
         .expect("install");
         assert!(outer.is_some(), "the closure ran outside the pool");
         assert_eq!(outer, inner, "a nested install left its worker");
-        // The results are those of the closure.
-        assert_eq!(install(|| 2 + 3).expect("install"), 5);
+        // The results are those of the closure, its errors included.
+        assert_eq!(install(|| Ok(2 + 3)).expect("install"), 5);
+        let err = install(|| -> anyhow::Result<()> { anyhow::bail!("inner failure") });
+        assert_eq!(err.unwrap_err().to_string(), "inner failure");
     }
 }

@@ -163,7 +163,7 @@ pub fn evaluate(
     };
     check_args(&args).map_err(|e| from_anyhow(Kind::Input, &e))?;
     let (report, dir) = py
-        .detach(|| edf_cli::pool::install(|| edf_cli::eval::evaluate(&args)).and_then(|r| r))
+        .detach(|| edf_cli::pool::install(|| edf_cli::eval::evaluate(&args)))
         .map_err(|e| from_anyhow(Kind::Evaluation, &e))?;
     Ok((report_json(&report)?, dir))
 }

@@ -181,7 +181,6 @@ impl Policy {
                         .infer(stage, &mut encodings, &grasp, seed, samples)
                         .map(|inf| inf.sample)
                 })
-                .and_then(|r| r)
             })
             .map_err(|e| from_anyhow(Kind::Sampling, &e))?;
         let d = PyDict::new(py);

@@ -135,8 +135,7 @@ pub fn train(
         let worker = scope.spawn(|| {
             let r = edf_cli::pool::install(|| {
                 edf_cli::train::run_on_dataset(&args, &dataset, Some(&hook))
-            })
-            .and_then(|r| r);
+            });
             done.store(true, Ordering::SeqCst);
             r
         });
