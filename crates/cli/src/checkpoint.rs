@@ -2,8 +2,10 @@
 //!
 //! A checkpoint directory holds `checkpoint.json` ([`CheckpointManifest`]: the full model and
 //! training configuration, the step count and the name of the tensor file) and a safetensors
-//! file. Training checkpoints carry the parameters as `model.<path>` plus the Adam state;
-//! [`export`] writes the parameters alone, which is what `fixtures/checkpoints/` ships.
+//! file. Training checkpoints carry the parameters as `model.<path>` plus the Adam state, and,
+//! when the training keeps a moving average of the parameters (`TrainConfig::ema_decay`), that
+//! average as `ema.<path>`: a loaded model runs on the average. [`export`] writes the weights a
+//! loaded model runs on alone, as `model.<path>`, which is what `fixtures/checkpoints/` ships.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -90,9 +92,14 @@ pub fn verify_tensors(
     })?;
     let shapes = parameter_shapes(&manifest.model)?;
     let has_adam = tensors.keys().any(|k| k.starts_with("adam."));
+    let has_ema = tensors.keys().any(|k| k.starts_with("ema."))
+        || (contents == Contents::Training && manifest.train.ema_decay.is_some());
     let mut expected: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     for (name, shape) in &shapes {
         expected.insert(format!("model.{name}"), shape.clone());
+        if has_ema {
+            expected.insert(format!("ema.{name}"), shape.clone());
+        }
         if contents == Contents::Training || has_adam {
             for part in ["m", "v", "vmax"] {
                 expected.insert(format!("adam.{part}.{name}"), shape.clone());
@@ -169,11 +176,12 @@ pub fn load_model(dir: &Path, expect: Option<&ModelConfig>) -> Result<LoadedMode
     }
     let tpath = dir.join(&manifest.tensors);
     let tensors = verify_tensors(dir, &manifest, Contents::Parameters)?;
+    let prefix = weights_prefix(&tensors);
     let vars = SeededVarMap::new(0);
     {
         let mut data = vars.varmap.data().lock().expect("varmap lock");
         for (k, t) in &tensors {
-            if let Some(name) = k.strip_prefix("model.") {
+            if let Some(name) = k.strip_prefix(prefix) {
                 data.insert(name.to_owned(), Var::from_tensor(t)?);
             }
         }
@@ -185,6 +193,16 @@ pub fn load_model(dir: &Path, expect: Option<&ModelConfig>) -> Result<LoadedMode
         manifest,
         dir: dir.to_owned(),
     })
+}
+
+/// The prefix of the weights a loaded model runs on: the parameters' moving average `ema.`
+/// when the file holds one, else the parameters `model.`.
+fn weights_prefix(tensors: &std::collections::HashMap<String, Tensor>) -> &'static str {
+    if tensors.keys().any(|k| k.starts_with("ema.")) {
+        "ema."
+    } else {
+        "model."
+    }
 }
 
 /// All six models of a run, loaded.
@@ -213,8 +231,9 @@ impl ModelSet {
     }
 }
 
-/// Copies the checkpoint in `src` to `dst` with the parameters only (no optimizer state), as
-/// `weights.safetensors` plus its manifest; returns the bytes written.
+/// Copies the checkpoint in `src` to `dst` with the weights a loaded model runs on only (the
+/// parameters, or their moving average when the checkpoint has one; no optimizer state), as
+/// `model.<path>` in `weights.safetensors` plus its manifest; returns the bytes written.
 ///
 /// # Errors
 /// As [`load_model`], or on I/O failure.
@@ -223,9 +242,10 @@ pub fn export(src: &Path, dst: &Path) -> Result<u64> {
     let tpath = src.join(&manifest.tensors);
     let tensors = candle_core::safetensors::load(&tpath, &Device::Cpu)
         .with_context(|| format!("reading {}", tpath.display()))?;
+    let prefix = weights_prefix(&tensors);
     let params: std::collections::HashMap<String, Tensor> = tensors
         .into_iter()
-        .filter(|(k, _)| k.starts_with("model."))
+        .filter_map(|(k, t)| Some((format!("model.{}", k.strip_prefix(prefix)?), t)))
         .collect();
     if params.is_empty() {
         bail!("{}: holds no `model.*` parameters", tpath.display());
@@ -295,5 +315,71 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("cargo xtask train"), "{err}");
+    }
+
+    /// A checkpoint with a moving average of the parameters loads and exports the average; a
+    /// training checkpoint of such a run without it is refused by name.
+    #[test]
+    fn a_checkpoint_with_a_moving_average_runs_on_the_average() {
+        let cfg = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
+        let mut tcfg = TrainConfig::sim(Resolution::Low, 1, 5);
+        tcfg.ema_decay = Some(0.99);
+        let tr = Trainer::new(&cfg, tcfg).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let (ck, ex) = (dir.path().join("ck"), dir.path().join("ex"));
+        tr.save_checkpoint(&ck).unwrap();
+        // Make the average differ from the parameters (a fresh trainer's average is them).
+        let manifest = read_manifest(&ck).unwrap();
+        let tpath = ck.join(&manifest.tensors);
+        let mut tensors = candle_core::safetensors::load(&tpath, &Device::Cpu).unwrap();
+        for (k, t) in tensors.iter_mut() {
+            if k.starts_with("ema.") {
+                *t = ((&*t * 0.5).unwrap() + 0.25).unwrap();
+            }
+        }
+        candle_core::safetensors::save(&tensors, &tpath).unwrap();
+        export(&ck, &ex).unwrap();
+        let exported =
+            candle_core::safetensors::load(ex.join("weights.safetensors"), &Device::Cpu).unwrap();
+        assert_eq!(exported.len(), tr.averaged_parameters().unwrap().len());
+        for (k, t) in &exported {
+            let name = k
+                .strip_prefix("model.")
+                .expect("only parameters are exported");
+            let want = &tensors[&format!("ema.{name}")];
+            let diff = (t - want).unwrap().abs().unwrap().flatten_all().unwrap();
+            assert_eq!(diff.max(0).unwrap().to_scalar::<f32>().unwrap(), 0.0, "{k}");
+        }
+        // Loaded from the training checkpoint or from the export: the same (averaged) model,
+        // not the trainer's parameters.
+        let scene = edf_model::Cloud::try_new(
+            "scene",
+            (0..40)
+                .map(|i| [i as f64 * 0.7, (i % 5) as f64, 0.0])
+                .collect(),
+            vec![[0.5; 3]; 40],
+        )
+        .unwrap();
+        let score = |m: &EdfModel| {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let es = m.encode_scene(&scene, &mut rng).unwrap();
+            let eg = m.encode_grasp(&scene, &mut rng).unwrap();
+            let pose = edf_lie::Se3::from_translation(nalgebra::Vector3::new(3.0, 1.0, 2.0));
+            m.score_twists(&es, &eg, &[pose], 0.3).unwrap()[0].to_rot_first()
+        };
+        let (from_ck, from_ex) = (
+            score(&load_model(&ck, Some(&cfg)).unwrap().model),
+            score(&load_model(&ex, Some(&cfg)).unwrap().model),
+        );
+        assert_eq!(from_ck, from_ex);
+        assert_ne!(from_ck, score(tr.model()));
+        // Without its average, the training checkpoint is incomplete.
+        tensors.retain(|k, _| !k.starts_with("ema."));
+        candle_core::safetensors::save(&tensors, &tpath).unwrap();
+        let err = verify_tensors(&ck, &manifest, Contents::Training)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("`ema."), "{err}");
     }
 }

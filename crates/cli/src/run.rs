@@ -197,6 +197,11 @@ pub struct RunInfo {
     /// before this field existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub place_scale_augment: Option<[f64; 2]>,
+    /// Decay of the moving average of the parameters that every model of the run keeps and
+    /// runs on ([`edf_model::TrainConfig::ema_decay`]); absent: none, as in every run written
+    /// before this field existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<f64>,
     /// Optimizer steps of each critic.
     pub critic_steps: u64,
     /// Width and height (pixels) of every simulated camera, for the demonstrations and for
@@ -492,6 +497,7 @@ mod tests {
             place_steps: Some(200),
             place_width: None,
             place_scale_augment: None,
+            ema: None,
             critic_steps: 50,
             camera: [64, 48],
             lr: 1e-3,

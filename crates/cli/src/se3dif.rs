@@ -403,6 +403,7 @@ mod tests {
             place_steps: Some(4),
             place_width: None,
             place_scale_augment: None,
+            ema: None,
             critic_steps: 0,
             camera: [64, 48],
             lr: 2e-3,

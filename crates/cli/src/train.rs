@@ -70,6 +70,10 @@ pub struct TrainArgs {
     /// the voxel filter and target translations; not in the reference) [default: none].
     #[arg(long, value_delimiter = ',')]
     pub place_scale_augment: Option<Vec<f64>>,
+    /// Keep an exponential moving average of every model's parameters with this decay (for
+    /// example 0.99) and run the trained models on it; not in the reference [default: none].
+    #[arg(long)]
+    pub ema: Option<f64>,
     /// Optimizer steps of each critic [default: half the pick score models' steps].
     #[arg(long)]
     pub critic_steps: Option<u64>,
@@ -229,6 +233,7 @@ pub fn model_configs(
     };
     t.checkpoint_every = checkpoint_every;
     t.adam.lr = info.lr;
+    t.ema_decay = info.ema;
     (t.alpha_drop, t.proj_drop) = default_dropout(info.preset);
     if id.role.resolution().is_some() {
         t.contact_radius_m = sim_contact_radius_m(info.task, id.stage);
@@ -640,6 +645,7 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
                 "--place-scale-augment {v:?}: expected LO,HI with 0 < LO <= HI (e.g. 0.8,1.25)"
             ),
         },
+        ema: args.ema,
         critic_steps: if se3dif {
             0
         } else {
@@ -667,6 +673,11 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
     }
     if !(wanted.lr.is_finite() && wanted.lr > 0.0 && wanted.lr < 1.0) {
         bail!("--lr {}: expected a learning rate in (0, 1)", wanted.lr);
+    }
+    if let Some(d) = wanted.ema
+        && (se3dif || !(d > 0.0 && d < 1.0))
+    {
+        bail!("--ema {d}: expected a decay in (0, 1), for example 0.99 (EDF models only)");
     }
     if args.place_width == Some(0) || (se3dif && wanted.place_width.is_some()) {
         bail!("--place-width: expected a width multiplier of at least 1 (EDF models only)");
@@ -787,6 +798,9 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
             "--place-scale-augment {:?} (run: {:?})",
             wanted.place_scale_augment, have.place_scale_augment
         ));
+    }
+    if args.ema.is_some() && wanted.ema != have.ema {
+        clash.push(format!("--ema {:?} (run: {:?})", wanted.ema, have.ema));
     }
     if args.lr.is_some() && wanted.lr != have.lr {
         clash.push(format!("--lr {} (run: {})", wanted.lr, have.lr));
@@ -1397,6 +1411,7 @@ mod tests {
             place_steps: None,
             place_width: None,
             place_scale_augment: None,
+            ema: None,
             critic_steps: Some(1),
             only: Vec::new(),
             jobs: Some(1),
@@ -1523,6 +1538,38 @@ mod tests {
     }
 
     #[test]
+    fn ema_reaches_every_model_and_a_resume_must_keep_it() {
+        let tmp = tempfile::tempdir().unwrap();
+        let args = |ema: Option<f64>| TrainArgs {
+            ema,
+            ..tiny_args(tmp.path())
+        };
+        let run = RunDir::new(tmp.path().join("run"));
+        for bad in [0.0, 1.0, -0.5, f64::NAN] {
+            let e = format!("{:#}", resolve_info(&run, &args(Some(bad))).unwrap_err());
+            assert!(e.contains("--ema"), "{bad}: {e}");
+        }
+        let info = resolve_info(&run, &args(Some(0.99))).unwrap();
+        assert_eq!(info.ema, Some(0.99));
+        for id in ModelId::all() {
+            assert_eq!(model_configs(&info, id, 25).1.ema_decay, Some(0.99), "{id}");
+        }
+        let e = format!("{:#}", resolve_info(&run, &args(Some(0.9))).unwrap_err());
+        assert!(e.contains("--ema Some(0.9) (run: Some(0.99))"), "{e}");
+        assert_eq!(resolve_info(&run, &args(None)).unwrap(), info);
+        // Without it, run.json has no such field and the models keep no average.
+        let tmp2 = tempfile::tempdir().unwrap();
+        let plain = RunDir::new(tmp2.path().join("run"));
+        let info = resolve_info(&plain, &tiny_args(tmp2.path())).unwrap();
+        assert_eq!(
+            model_configs(&info, ModelId::all()[0], 25).1.ema_decay,
+            None
+        );
+        let text = std::fs::read_to_string(plain.info_path()).unwrap();
+        assert!(!text.contains("ema"), "{text}");
+    }
+
+    #[test]
     fn place_models_use_the_reference_simulation_contact_radius_and_the_cpu_recipe() {
         let info = |task, preset| RunInfo {
             task,
@@ -1533,6 +1580,7 @@ mod tests {
             place_steps: Some(1000),
             place_width: None,
             place_scale_augment: None,
+            ema: None,
             critic_steps: 250,
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
@@ -1615,6 +1663,7 @@ mod tests {
             place_steps: None,
             place_width: None,
             place_scale_augment: None,
+            ema: None,
             ..info(SimTask::MugOnHanger, PresetName::Cpu)
         };
         let place_low = ModelId {
@@ -1646,6 +1695,7 @@ mod tests {
                 place_steps: None,
                 place_width: None,
                 place_scale_augment: None,
+                ema: None,
                 critic_steps: 20,
                 camera: crate::run::default_camera(),
                 lr: 5e-3,

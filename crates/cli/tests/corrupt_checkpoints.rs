@@ -22,6 +22,7 @@ fn info() -> RunInfo {
         place_steps: None,
         place_width: None,
         place_scale_augment: None,
+        ema: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: 1e-3,

@@ -65,6 +65,7 @@ fn train_args(out: &Path) -> TrainArgs {
         place_steps: None,
         place_width: None,
         place_scale_augment: None,
+        ema: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: Some(1),

@@ -23,6 +23,7 @@ fn args(out: &Path) -> TrainArgs {
         place_steps: None,
         place_width: None,
         place_scale_augment: None,
+        ema: None,
         critic_steps: Some(1),
         only: Vec::new(),
         jobs: None,

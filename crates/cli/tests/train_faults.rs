@@ -25,6 +25,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         place_steps: None,
         place_width: None,
         place_scale_augment: None,
+        ema: None,
         critic_steps: Some(1),
         only: vec!["pick-low".into()],
         jobs: Some(1),

@@ -753,6 +753,13 @@ pub struct TrainConfig {
     /// default, and in older checkpoints): no augmentation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scale_augment: Option<[f64; 2]>,
+    /// An exponential moving average of the parameters with this decay: after each step the
+    /// average moves to `d·avg + (1 − d)·θ` with `d = min(decay, (1 + k) / (10 + k))` at `k`
+    /// steps done, and checkpoints carry it as `ema.<path>` beside the parameters; a loaded
+    /// model uses the average (the optimizer keeps training the parameters themselves). Not in
+    /// the reference. Absent (the default, and in older checkpoints): no average.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema_decay: Option<f64>,
 }
 
 /// How a training step draws its diffusion time `t` in an interval `[t_min, t_max]`.
@@ -861,6 +868,7 @@ impl TrainConfig {
             time_sampling: TimeSampling::Uniform,
             lr_schedule: LrSchedule::Constant,
             scale_augment: None,
+            ema_decay: None,
         }
     }
 
@@ -928,6 +936,11 @@ impl TrainConfig {
             && !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi)
         {
             return bad("scale_augment", "[lo, hi] with 0 < lo <= hi");
+        }
+        if let Some(d) = self.ema_decay
+            && !(d > 0.0 && d < 1.0)
+        {
+            return bad("ema_decay", "a decay in (0, 1)");
         }
         self.lr_schedule.validate()
     }

@@ -433,6 +433,9 @@ pub const MANIFEST: &str = "checkpoint.json";
 pub struct Trainer {
     model: EdfModel,
     adam: Adam,
+    /// The moving average of the parameters, in the optimizer's variable order
+    /// ([`TrainConfig::ema_decay`]).
+    ema: Option<Vec<Tensor>>,
     cfg: TrainConfig,
     step: u64,
     timing: StepTiming,
@@ -456,9 +459,19 @@ impl Trainer {
         let vars = SeededVarMap::new(train.seed);
         let m = EdfModel::new(model, vars.var_builder(DType::F32, &Device::Cpu))?;
         let adam = Adam::new(train.adam.clone(), &vars)?;
+        let ema = match train.ema_decay {
+            None => None,
+            Some(_) => Some(
+                adam.vars
+                    .iter()
+                    .map(|(_, v)| v.as_tensor().detach().copy())
+                    .collect::<candle_core::Result<_>>()?,
+            ),
+        };
         Ok(Self {
             model: m,
             adam,
+            ema,
             cfg: train,
             step: 0,
             timing: StepTiming::default(),
@@ -519,12 +532,41 @@ impl Trainer {
         let lr = self.cfg.adam.lr * self.cfg.lr_schedule.factor(self.step, self.cfg.steps);
         self.adam.step(&grads, self.step, lr)?;
         self.step += 1;
+        self.update_average()?;
         self.timing = StepTiming {
             forward_s: (t1 - t0).as_secs_f64(),
             backward_s: (t2 - t1).as_secs_f64(),
             update_s: t2.elapsed().as_secs_f64(),
         };
         Ok(parts)
+    }
+
+    /// Moves the parameters' moving average towards the parameters (nothing without
+    /// [`TrainConfig::ema_decay`]); `self.step` is the number of steps done.
+    fn update_average(&mut self) -> candle_core::Result<()> {
+        let (Some(ema), Some(decay)) = (self.ema.as_mut(), self.cfg.ema_decay) else {
+            return Ok(());
+        };
+        let k = self.step as f64;
+        let d = decay.min((1.0 + k) / (10.0 + k));
+        for (avg, (_, var)) in ema.iter_mut().zip(&self.adam.vars) {
+            *avg = ((&*avg * d)? + (var.as_tensor().detach() * (1.0 - d))?)?;
+        }
+        Ok(())
+    }
+
+    /// The parameters' moving average by variable path, when the configuration keeps one
+    /// ([`TrainConfig::ema_decay`]): the weights a loaded checkpoint of this trainer runs on.
+    pub fn averaged_parameters(&self) -> Option<BTreeMap<String, Tensor>> {
+        let ema = self.ema.as_ref()?;
+        Some(
+            self.adam
+                .vars
+                .iter()
+                .zip(ema)
+                .map(|((name, _), t)| (name.clone(), t.clone()))
+                .collect(),
+        )
     }
 
     /// Where the last [`Trainer::step`]'s wall time went (zeros before the first).
@@ -583,9 +625,9 @@ impl Trainer {
         Ok(())
     }
 
-    /// Writes parameters and Adam state (`model.*`, `adam.{m,v,vmax}.*`, `adam.t`) as
-    /// safetensors, then the manifest with the full configs, both atomically; returns the
-    /// manifest path.
+    /// Writes parameters and Adam state (`model.*`, `adam.{m,v,vmax}.*`, `adam.t`), and the
+    /// parameters' moving average (`ema.*`) when there is one, as safetensors, then the
+    /// manifest with the full configs, both atomically; returns the manifest path.
     pub fn save_checkpoint(&self, dir: &Path) -> Result<PathBuf, TrainError> {
         let err = |path: &Path, problem: String| TrainError::Checkpoint {
             path: path.display().to_string(),
@@ -598,6 +640,9 @@ impl Trainer {
             map.insert(format!("adam.m.{name}"), self.adam.m[k].clone());
             map.insert(format!("adam.v.{name}"), self.adam.v[k].clone());
             map.insert(format!("adam.vmax.{name}"), self.adam.vmax[k].clone());
+            if let Some(ema) = &self.ema {
+                map.insert(format!("ema.{name}"), ema[k].clone());
+            }
         }
         map.insert(
             "adam.t".into(),
@@ -650,6 +695,9 @@ impl Trainer {
             tr.adam.m[k] = get(&format!("adam.m.{name}"))?;
             tr.adam.v[k] = get(&format!("adam.v.{name}"))?;
             tr.adam.vmax[k] = get(&format!("adam.vmax.{name}"))?;
+            if let Some(ema) = tr.ema.as_mut() {
+                ema[k] = get(&format!("ema.{name}"))?;
+            }
         }
         let t = get("adam.t")?.to_vec1::<i64>()?;
         tr.adam.t = t[0] as u64;

@@ -2,10 +2,12 @@
 
 mod common;
 
+use candle_core::{Device, Tensor};
 use edf_lie::{Se3, So3};
 use edf_model::train::{StepTiming, TrainEvent, Trainer, TrainingExample};
 use edf_model::{Cloud, ModelConfig, Resolution, Task, TrainConfig, TrainError};
 use nalgebra::Vector3;
+use std::collections::BTreeMap;
 
 /// A scene of 160 random points in a 20 cm cube and a gripper-like grasp cloud around
 /// `(0, 0, 10)` cm in the end-effector frame; the demonstrated pose puts the grasp cloud at the
@@ -121,6 +123,100 @@ fn resuming_from_a_checkpoint_reproduces_the_loss_curve() {
         })
         .unwrap();
     assert_eq!(curve, resumed);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The parameters (`model.*`) of the checkpoint `tr` writes into `dir`, by variable path.
+fn saved_parameters(tr: &Trainer, dir: &std::path::Path) -> BTreeMap<String, Tensor> {
+    let manifest = tr.save_checkpoint(dir).unwrap();
+    let m: edf_model::train::CheckpointManifest =
+        serde_json::from_slice(&std::fs::read(manifest).unwrap()).unwrap();
+    candle_core::safetensors::load(dir.join(m.tensors), &Device::Cpu)
+        .unwrap()
+        .into_iter()
+        .filter_map(|(k, t)| Some((k.strip_prefix("model.")?.to_owned(), t)))
+        .collect()
+}
+
+fn max_abs_diff(a: &BTreeMap<String, Tensor>, b: &BTreeMap<String, Tensor>) -> f32 {
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    a.iter()
+        .map(|(k, x)| {
+            (x - &b[k])
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        })
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_moving_average_of_the_parameters_follows_its_recurrence_and_survives_a_resume() {
+    let ex = example("tiny/0/pick");
+    let dir = temp_dir("ema");
+    let mut cfg = train_cfg(4);
+    cfg.adam.lr = 3e-2;
+    let mut plain = Trainer::new(&model_cfg(), cfg.clone()).unwrap();
+    cfg.ema_decay = Some(0.2);
+    assert!(plain.averaged_parameters().is_none());
+    let mut tr = Trainer::new(&model_cfg(), cfg.clone()).unwrap();
+    let mut expect = saved_parameters(&tr, &dir);
+    assert_eq!(
+        max_abs_diff(&tr.averaged_parameters().unwrap(), &expect),
+        0.0
+    );
+    for k in 1..=3u32 {
+        let (a, b) = (tr.step(&ex).unwrap(), plain.step(&ex).unwrap());
+        // The average does not change the training itself.
+        assert_eq!(a.loss, b.loss, "step {k}");
+        let theta = saved_parameters(&tr, &dir);
+        assert_eq!(max_abs_diff(&theta, &saved_parameters(&plain, &dir)), 0.0);
+        // Decay min(0.2, (1 + k) / (10 + k)): 0.18 after the first step, then 0.2.
+        let d = 0.2f64.min(f64::from(1 + k) / f64::from(10 + k));
+        for (name, avg) in expect.iter_mut() {
+            *avg = ((&*avg * d).unwrap() + (&theta[name] * (1.0 - d)).unwrap()).unwrap();
+        }
+        let got = tr.averaged_parameters().unwrap();
+        assert!(max_abs_diff(&got, &expect) < 1e-6, "step {k}");
+        assert!(
+            max_abs_diff(&got, &theta) > 1e-5,
+            "step {k}: the average is the parameters"
+        );
+    }
+    // A resumed trainer continues the same average.
+    tr.save_checkpoint(&dir).unwrap();
+    let mut resumed = Trainer::resume(&dir).unwrap();
+    assert_eq!(
+        max_abs_diff(
+            &resumed.averaged_parameters().unwrap(),
+            &tr.averaged_parameters().unwrap()
+        ),
+        0.0
+    );
+    tr.step(&ex).unwrap();
+    resumed.step(&ex).unwrap();
+    assert_eq!(
+        max_abs_diff(
+            &resumed.averaged_parameters().unwrap(),
+            &tr.averaged_parameters().unwrap()
+        ),
+        0.0
+    );
+    // Bad decays are refused by name.
+    for bad in [0.0, 1.0, f64::NAN] {
+        cfg.ema_decay = Some(bad);
+        let err = Trainer::new(&model_cfg(), cfg.clone())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("ema_decay"), "{err}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -93,6 +93,7 @@ pub fn train(
         place_steps,
         place_width,
         place_scale_augment: place_scale_augment.map(|(lo, hi)| vec![lo, hi]),
+        ema: None,
         critic_steps,
         only: only.unwrap_or_default(),
         jobs,

@@ -782,6 +782,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
         place_steps: info.place_steps,
         place_width: info.place_width,
         place_scale_augment: info.place_scale_augment,
+        ema: info.ema,
         critic_steps: info.critic_steps,
         schedule: args.schedule.clone(),
         langevin_steps,

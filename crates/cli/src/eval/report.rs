@@ -61,6 +61,10 @@ pub struct EvalSettings {
     /// none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub place_scale_augment: Option<[f64; 2]>,
+    /// Decay of the parameters' moving average the models run on (from `run.json`; absent for
+    /// none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<f64>,
     /// Optimizer steps of the critics (from `run.json`).
     pub critic_steps: u64,
     /// Sampler schedule preset name.
@@ -517,6 +521,7 @@ mod tests {
             place_steps: Some(20),
             place_width: None,
             place_scale_augment: None,
+            ema: None,
             critic_steps: 5,
             schedule: "simulation".into(),
             langevin_steps: 1000,

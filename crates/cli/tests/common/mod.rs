@@ -20,6 +20,7 @@ pub fn tiny_info() -> RunInfo {
         place_steps: None,
         place_width: None,
         place_scale_augment: None,
+        ema: None,
         critic_steps: 1,
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
