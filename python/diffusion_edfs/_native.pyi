@@ -82,6 +82,7 @@ def train(
     place_steps: Optional[int] = None,
     place_width: Optional[int] = None,
     place_scale_augment: Optional[Tuple[float, float]] = None,
+    ema: Optional[float] = None,
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,

@@ -24,6 +24,7 @@ def train(
     place_steps: Optional[int] = None,
     place_width: Optional[int] = None,
     place_scale_augment: Optional[Tuple[float, float]] = None,
+    ema: Optional[float] = None,
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,
@@ -43,7 +44,9 @@ def train(
     (``cpu`` or ``reference``), ``seed``, the optimizer steps of the pick score models, the
     place score models and the critics (defaults: the preset's, critics half the pick steps),
     ``place_width`` (the place score models' width multiplier over the preset's),
-    ``place_scale_augment`` (``(lo, hi)``: the place score models' scale augmentation), the
+    ``place_scale_augment`` (``(lo, hi)``: the place score models' scale augmentation),
+    ``ema`` (the decay of a moving average of every model's parameters, which the trained
+    models then run on; default none), the
     Adam learning rate, the diffusion origins per time interval, the checkpoint interval,
     ``only`` (model names such as ``"pick-low"``), ``jobs`` (models trained at once, default
     one per core).
@@ -70,6 +73,7 @@ def train(
             place_steps=place_steps,
             place_width=place_width,
             place_scale_augment=place_scale_augment,
+            ema=ema,
             critic_steps=critic_steps,
             lr=lr,
             origins=origins,

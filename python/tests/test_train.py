@@ -98,6 +98,8 @@ def test_train_checks_its_arguments(tmp_path, dataset) -> None:
         edf.train(dataset, tmp_path / "r", steps=0)
     with pytest.raises(edf.InputError, match="lr"):
         edf.train(dataset, tmp_path / "r", lr=2.0)
+    with pytest.raises(edf.InputError, match="ema: expected a decay in"):
+        edf.train(dataset, tmp_path / "r", ema=1.0)
     with pytest.raises(edf.InputError, match="preset"):
         edf.train(dataset, tmp_path / "r", preset="huge")
     with pytest.raises(edf.InputError, match="progress"):

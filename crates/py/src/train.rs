@@ -21,7 +21,7 @@ use crate::errors::{Kind, from_anyhow, input};
 #[pyfunction]
 #[pyo3(signature = (
     dataset, out, *, task = None, preset = "cpu", seed = 0, steps = None, place_steps = None,
-    place_width = None, place_scale_augment = None, critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
+    place_width = None, place_scale_augment = None, ema = None, critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
     jobs = None, progress = None, verbose = false
 ))]
 pub fn train(
@@ -35,6 +35,7 @@ pub fn train(
     place_steps: Option<u64>,
     place_width: Option<usize>,
     place_scale_augment: Option<(f64, f64)>,
+    ema: Option<f64>,
     critic_steps: Option<u64>,
     lr: Option<f64>,
     origins: Option<usize>,
@@ -62,6 +63,13 @@ pub fn train(
     {
         return Err(input(format!(
             "lr: expected a learning rate in (0, 1), got {lr}"
+        )));
+    }
+    if let Some(d) = ema
+        && !(d > 0.0 && d < 1.0)
+    {
+        return Err(input(format!(
+            "ema: expected a decay in (0, 1), for example 0.99, got {d}"
         )));
     }
     if place_width == Some(0) {
@@ -93,7 +101,7 @@ pub fn train(
         place_steps,
         place_width,
         place_scale_augment: place_scale_augment.map(|(lo, hi)| vec![lo, hi]),
-        ema: None,
+        ema,
         critic_steps,
         only: only.unwrap_or_default(),
         jobs,
