@@ -86,6 +86,7 @@ def train(
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,
+    place_origins: Optional[int] = None,
     checkpoint_every: int = 25,
     only: Optional[List[str]] = None,
     jobs: Optional[int] = None,

@@ -28,6 +28,7 @@ def train(
     critic_steps: Optional[int] = None,
     lr: Optional[float] = None,
     origins: Optional[int] = None,
+    place_origins: Optional[int] = None,
     checkpoint_every: int = 25,
     only: Optional[Sequence[str]] = None,
     jobs: Optional[int] = None,
@@ -47,7 +48,9 @@ def train(
     ``place_scale_augment`` (``(lo, hi)``: the place score models' scale augmentation),
     ``ema`` (the decay of a moving average of every model's parameters, which the trained
     models then run on; default none), the
-    Adam learning rate, the diffusion origins per time interval, the checkpoint interval,
+    Adam learning rate, the diffusion origins per time interval (``origins``; the place score
+    models' ``place_origins``, default ``origins`` when given, else the preset's), the
+    checkpoint interval,
     ``only`` (model names such as ``"pick-low"``), ``jobs`` (models trained at once, default
     one per core).
 
@@ -77,6 +80,7 @@ def train(
             critic_steps=critic_steps,
             lr=lr,
             origins=origins,
+            place_origins=place_origins,
             checkpoint_every=checkpoint_every,
             only=list(only) if only is not None else None,
             jobs=jobs,

@@ -216,6 +216,11 @@ pub struct RunInfo {
     /// (runs written before this field existed used the reference's 10).
     #[serde(default = "reference_origins")]
     pub origins: usize,
+    /// Diffusion origins per time interval in each place score model's step; absent in runs
+    /// written before this field existed, whose place models took `origins`
+    /// ([`RunInfo::origins_of`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_origins: Option<usize>,
     /// The models of the run (absent in EDF runs, which every run before this field was).
     /// In an SE(3)-DiF run `score_steps` and `place_steps` are the pick and place models'
     /// steps, `critic_steps` is 0, `lr` the feature net's and energy head's Adam rate (the
@@ -236,6 +241,15 @@ impl RunInfo {
         match stage {
             Stage::Pick => self.score_steps,
             Stage::Place => self.place_steps.unwrap_or(self.score_steps),
+        }
+    }
+
+    /// Diffusion origins per time interval of the score models of `stage`: `origins` for the
+    /// pick, `place_origins` (else `origins`) for the place.
+    pub fn origins_of(&self, stage: Stage) -> usize {
+        match stage {
+            Stage::Pick => self.origins,
+            Stage::Place => self.place_origins.unwrap_or(self.origins),
         }
     }
 
@@ -502,6 +516,7 @@ mod tests {
             camera: [64, 48],
             lr: 1e-3,
             origins: 40,
+            place_origins: Some(100),
             model: Default::default(),
             segmentation: None,
         };

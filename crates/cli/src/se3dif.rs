@@ -408,6 +408,7 @@ mod tests {
             camera: [64, 48],
             lr: 2e-3,
             origins: 16,
+            place_origins: None,
             model: crate::run::ModelKind::Se3dif,
             segmentation: Some(true),
         };

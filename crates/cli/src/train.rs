@@ -95,6 +95,10 @@ pub struct TrainArgs {
     /// [default: the preset's, 64 for cpu, 200 for reference].
     #[arg(long)]
     pub origins: Option<usize>,
+    /// Diffusion origins per time interval in each place score model's step [default:
+    /// `--origins` when given, else the preset's, see `default_place_origins`].
+    #[arg(long)]
+    pub place_origins: Option<usize>,
     /// Write a checkpoint every this many steps (and at the end).
     #[arg(long, default_value_t = 25)]
     pub checkpoint_every: u64,
@@ -202,6 +206,16 @@ pub fn default_origins(preset: PresetName) -> usize {
     }
 }
 
+/// Diffusion origins per time interval of the place score models when neither
+/// `--place-origins` nor `--origins` is given: the reference's 10 for the reference preset,
+/// and for the cpu preset the pick models' 40.
+pub fn default_place_origins(preset: PresetName) -> usize {
+    match preset {
+        PresetName::Reference => 10,
+        PresetName::Cpu => 40,
+    }
+}
+
 /// Training-time dropout `(alpha_drop, proj_drop)`: the reference's 0.1 and 0.1 for the
 /// reference preset; none for the cpu preset, whose short schedule gave a 7 % higher held-out
 /// loss with dropout (docs/PERFORMANCE.md, "Dropout in the cpu preset").
@@ -237,7 +251,7 @@ pub fn model_configs(
     (t.alpha_drop, t.proj_drop) = default_dropout(info.preset);
     if id.role.resolution().is_some() {
         t.contact_radius_m = sim_contact_radius_m(info.task, id.stage);
-        t.n_origins = info.origins;
+        t.n_origins = info.origins_of(id.stage);
         if id.stage == Stage::Place {
             t.scale_augment = info.place_scale_augment;
         }
@@ -662,6 +676,12 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         } else {
             default_origins(args.preset)
         }),
+        place_origins: match (args.place_origins, args.origins) {
+            (Some(n), _) => Some(n),
+            (None, _) if se3dif => None,
+            (None, Some(n)) => Some(n),
+            (None, None) => Some(default_place_origins(args.preset)),
+        },
         model: args.model,
         segmentation: se3dif.then(|| args.segmentation.is_none_or(OnOff::is_on)),
     };
@@ -669,6 +689,14 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         bail!(
             "--origins {}: expected 1 to {MAX_ORIGINS} diffusion origins per time interval",
             wanted.origins
+        );
+    }
+    if let Some(n) = wanted.place_origins
+        && (se3dif || !(1..=MAX_ORIGINS).contains(&n))
+    {
+        bail!(
+            "--place-origins {n}: expected 1 to {MAX_ORIGINS} diffusion origins per time \
+             interval (EDF models only)"
         );
     }
     if !(wanted.lr.is_finite() && wanted.lr > 0.0 && wanted.lr < 1.0) {
@@ -783,6 +811,15 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         clash.push(format!(
             "--origins {} (run: {})",
             wanted.origins, have.origins
+        ));
+    }
+    if (args.place_origins.is_some() || args.origins.is_some())
+        && wanted.origins_of(Stage::Place) != have.origins_of(Stage::Place)
+    {
+        clash.push(format!(
+            "--place-origins {} (run: {})",
+            wanted.origins_of(Stage::Place),
+            have.origins_of(Stage::Place)
         ));
     }
     if args.place_width.is_some() && wanted.width_of(Stage::Place) != have.width_of(Stage::Place) {
@@ -1417,6 +1454,7 @@ mod tests {
             jobs: Some(1),
             lr: None,
             origins: None,
+            place_origins: None,
             checkpoint_every: 25,
             camera: None,
             quiet: true,
@@ -1538,6 +1576,56 @@ mod tests {
     }
 
     #[test]
+    fn place_origins_reach_the_place_score_models_alone_and_a_resume_must_keep_them() {
+        let tmp = tempfile::tempdir().unwrap();
+        let args = |origins: Option<usize>, place_origins: Option<usize>| TrainArgs {
+            origins,
+            place_origins,
+            ..tiny_args(tmp.path())
+        };
+        let n_origins = |info: &RunInfo| {
+            ModelId::all()
+                .into_iter()
+                .map(|id| model_configs(info, id, 25).1.n_origins)
+                .collect::<Vec<_>>()
+        };
+        // pick-low, pick-high, pick-critic, place-low, place-high, place-critic.
+        let critic = TrainConfig::critic(1, 0).n_origins;
+        for (i, (o, p, want)) in [
+            (None, None, [40, 40, default_place_origins(PresetName::Cpu)]),
+            (Some(16), None, [16, 16, 16]),
+            (None, Some(7), [40, 40, 7]),
+            (Some(16), Some(7), [16, 16, 7]),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let run = RunDir::new(tmp.path().join(format!("run{i}")));
+            let info = resolve_info(&run, &args(o, p)).unwrap();
+            assert_eq!(
+                n_origins(&info),
+                [want[0], want[1], critic, want[2], want[2], critic],
+                "{o:?} {p:?}"
+            );
+        }
+        let run = RunDir::new(tmp.path().join("run3"));
+        let e = format!(
+            "{:#}",
+            resolve_info(&run, &args(None, Some(8))).unwrap_err()
+        );
+        assert!(e.contains("--place-origins 8 (run: 7)"), "{e}");
+        let e = format!(
+            "{:#}",
+            resolve_info(&run, &args(None, Some(0))).unwrap_err()
+        );
+        assert!(e.contains("--place-origins 0"), "{e}");
+        // A run written before the field existed trained its place models on `origins`.
+        let mut old = resolve_info(&run, &args(None, None)).unwrap();
+        old.place_origins = None;
+        assert_eq!(n_origins(&old)[3], 16);
+    }
+
+    #[test]
     fn ema_reaches_every_model_and_a_resume_must_keep_it() {
         let tmp = tempfile::tempdir().unwrap();
         let args = |ema: Option<f64>| TrainArgs {
@@ -1585,6 +1673,7 @@ mod tests {
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
             origins: default_origins(preset),
+            place_origins: Some(default_place_origins(preset)),
             model: Default::default(),
             segmentation: None,
         };
@@ -1700,6 +1789,7 @@ mod tests {
                 camera: crate::run::default_camera(),
                 lr: 5e-3,
                 origins: 1,
+                place_origins: None,
                 model: Default::default(),
                 segmentation: None,
             },

@@ -27,6 +27,7 @@ fn info() -> RunInfo {
         camera: [64, 48],
         lr: 1e-3,
         origins: edf_cli::run::reference_origins(),
+        place_origins: None,
         model: Default::default(),
         segmentation: None,
     }

@@ -71,6 +71,7 @@ fn train_args(out: &Path) -> TrainArgs {
         jobs: Some(1),
         lr: None,
         origins: None,
+        place_origins: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,

@@ -29,6 +29,7 @@ fn args(out: &Path) -> TrainArgs {
         jobs: None,
         lr: None,
         origins: None,
+        place_origins: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,

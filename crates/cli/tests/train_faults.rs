@@ -31,6 +31,7 @@ fn args(out: &Path, steps: u64) -> TrainArgs {
         jobs: Some(1),
         lr: None,
         origins: None,
+        place_origins: None,
         checkpoint_every: 1,
         camera: Some([64, 48]),
         quiet: true,

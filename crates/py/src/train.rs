@@ -21,7 +21,7 @@ use crate::errors::{Kind, from_anyhow, input};
 #[pyfunction]
 #[pyo3(signature = (
     dataset, out, *, task = None, preset = "cpu", seed = 0, steps = None, place_steps = None,
-    place_width = None, place_scale_augment = None, ema = None, critic_steps = None, lr = None, origins = None, checkpoint_every = 25, only = None,
+    place_width = None, place_scale_augment = None, ema = None, critic_steps = None, lr = None, origins = None, place_origins = None, checkpoint_every = 25, only = None,
     jobs = None, progress = None, verbose = false
 ))]
 pub fn train(
@@ -39,6 +39,7 @@ pub fn train(
     critic_steps: Option<u64>,
     lr: Option<f64>,
     origins: Option<usize>,
+    place_origins: Option<usize>,
     checkpoint_every: u64,
     only: Option<Vec<String>>,
     jobs: Option<usize>,
@@ -107,6 +108,7 @@ pub fn train(
         jobs,
         lr,
         origins,
+        place_origins,
         checkpoint_every,
         camera: None,
         quiet: !verbose,

@@ -25,6 +25,7 @@ pub fn tiny_info() -> RunInfo {
         camera: [64, 48],
         lr: edf_cli::run::reference_lr(),
         origins: edf_cli::run::reference_origins(),
+        place_origins: None,
         model: Default::default(),
         segmentation: None,
     }
