@@ -207,12 +207,14 @@ pub fn default_origins(preset: PresetName) -> usize {
 }
 
 /// Diffusion origins per time interval of the place score models when neither
-/// `--place-origins` nor `--origins` is given: the reference's 10 for the reference preset,
-/// and for the cpu preset the pick models' 40.
+/// `--place-origins` nor `--origins` is given: the reference's 10 for the reference preset;
+/// 100 for the cpu preset, whose place models placed two more of 150 reported mug episodes
+/// with them than with the pick models' 40, for about 1.6 times the place step
+/// (docs/BENCHMARK.md, "More diffusion origins for the place models").
 pub fn default_place_origins(preset: PresetName) -> usize {
     match preset {
         PresetName::Reference => 10,
-        PresetName::Cpu => 40,
+        PresetName::Cpu => 100,
     }
 }
 
