@@ -90,9 +90,10 @@ pub struct TrainArgs {
     /// [default: 1e-3].
     #[arg(long)]
     pub lr: Option<f64>,
-    /// Diffusion origins (noisy poses) per time interval in each score model's step [default:
-    /// the preset's, see `default_origins`]; with `--model se3dif` the noisy poses per step
-    /// [default: the preset's, 64 for cpu, 200 for reference].
+    /// Diffusion origins (noisy poses) per time interval in each pick score model's step, and
+    /// in each place score model's unless `--place-origins` is given [default: the preset's,
+    /// see `default_origins`]; with `--model se3dif` the noisy poses per step [default: the
+    /// preset's, 64 for cpu, 200 for reference].
     #[arg(long)]
     pub origins: Option<usize>,
     /// Diffusion origins per time interval in each place score model's step [default:
@@ -194,8 +195,9 @@ pub fn default_lr(preset: PresetName) -> f64 {
 /// The most diffusion origins per time interval `--origins` accepts.
 pub const MAX_ORIGINS: usize = 1000;
 
-/// Diffusion origins per time interval when `--origins` is not given: the reference's 10 for
-/// the reference preset; 40 for the cpu preset, whose short schedule gets four times the noisy
+/// Diffusion origins per time interval of the pick score models when `--origins` is not
+/// given: the reference's 10 for the reference preset; 40 for the cpu preset, whose short
+/// schedule gets four times the noisy
 /// poses per encoded scene for about 40 % more time per place step and less per pick step (the
 /// encoders' passes are most of a step; docs/PERFORMANCE.md, "Training recipe of the cpu
 /// preset").
