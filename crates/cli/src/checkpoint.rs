@@ -281,6 +281,23 @@ mod tests {
     use edf_model::{Preset, Resolution, Task, TrainConfig, Trainer};
     use rand::SeedableRng;
 
+    /// One score of `m` on a fixed small scene: equal models give equal scores.
+    fn score(m: &EdfModel) -> nalgebra::Vector6<f64> {
+        let scene = edf_model::Cloud::try_new(
+            "scene",
+            (0..40)
+                .map(|i| [i as f64 * 0.7, (i % 5) as f64, 0.0])
+                .collect(),
+            vec![[0.5; 3]; 40],
+        )
+        .unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let es = m.encode_scene(&scene, &mut rng).unwrap();
+        let eg = m.encode_grasp(&scene, &mut rng).unwrap();
+        let pose = edf_lie::Se3::from_translation(nalgebra::Vector3::new(3.0, 1.0, 2.0));
+        m.score_twists(&es, &eg, &[pose], 0.3).unwrap()[0].to_rot_first()
+    }
+
     #[test]
     fn exported_weights_reproduce_the_trained_models_scores() {
         let cfg = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::Low);
@@ -290,21 +307,6 @@ mod tests {
         tr.save_checkpoint(&ck).unwrap();
         export(&ck, &ex).unwrap();
         let loaded = load_model(&ex, Some(&cfg)).unwrap();
-        let scene = edf_model::Cloud::try_new(
-            "scene",
-            (0..40)
-                .map(|i| [i as f64 * 0.7, (i % 5) as f64, 0.0])
-                .collect(),
-            vec![[0.5; 3]; 40],
-        )
-        .unwrap();
-        let score = |m: &EdfModel| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-            let es = m.encode_scene(&scene, &mut rng).unwrap();
-            let eg = m.encode_grasp(&scene, &mut rng).unwrap();
-            let pose = edf_lie::Se3::from_translation(nalgebra::Vector3::new(3.0, 1.0, 2.0));
-            m.score_twists(&es, &eg, &[pose], 0.3).unwrap()[0].to_rot_first()
-        };
         assert_eq!(score(tr.model()), score(&loaded.model));
         // Another preset's config is refused with the file named.
         let other = ModelConfig::preset(Preset::Cpu, Task::Pick, Resolution::High);
@@ -352,21 +354,6 @@ mod tests {
         }
         // Loaded from the training checkpoint or from the export: the same (averaged) model,
         // not the trainer's parameters.
-        let scene = edf_model::Cloud::try_new(
-            "scene",
-            (0..40)
-                .map(|i| [i as f64 * 0.7, (i % 5) as f64, 0.0])
-                .collect(),
-            vec![[0.5; 3]; 40],
-        )
-        .unwrap();
-        let score = |m: &EdfModel| {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-            let es = m.encode_scene(&scene, &mut rng).unwrap();
-            let eg = m.encode_grasp(&scene, &mut rng).unwrap();
-            let pose = edf_lie::Se3::from_translation(nalgebra::Vector3::new(3.0, 1.0, 2.0));
-            m.score_twists(&es, &eg, &[pose], 0.3).unwrap()[0].to_rot_first()
-        };
         let (from_ck, from_ex) = (
             score(&load_model(&ck, Some(&cfg)).unwrap().model),
             score(&load_model(&ex, Some(&cfg)).unwrap().model),
