@@ -209,15 +209,12 @@ pub fn default_origins(preset: PresetName) -> usize {
 }
 
 /// Diffusion origins per time interval of the place score models when neither
-/// `--place-origins` nor `--origins` is given: the reference's 10 for the reference preset;
-/// 100 for the cpu preset, whose place models placed two more of 150 reported mug episodes
-/// with them than with the pick models' 40, for about 1.6 times the place step
-/// (docs/BENCHMARK.md, "More diffusion origins for the place models").
+/// `--place-origins` nor `--origins` is given: the pick models' ([`default_origins`]). 100 for
+/// the cpu preset's place models placed two more of the 150 mug episodes of the three
+/// scenarios and eleven fewer of the 150 of the three harder ones, for 1.6 times the place
+/// step (docs/BENCHMARK.md, "More diffusion origins for the place models").
 pub fn default_place_origins(preset: PresetName) -> usize {
-    match preset {
-        PresetName::Reference => 10,
-        PresetName::Cpu => 100,
-    }
+    default_origins(preset)
 }
 
 /// Training-time dropout `(alpha_drop, proj_drop)`: the reference's 0.1 and 0.1 for the
