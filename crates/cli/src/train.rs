@@ -96,8 +96,12 @@ pub struct TrainArgs {
     /// preset's, 64 for cpu, 200 for reference].
     #[arg(long)]
     pub origins: Option<usize>,
-    /// Diffusion origins per time interval in each place score model's step [default:
-    /// `--origins` when given, else the preset's, see `default_place_origins`].
+    /// Diffusion origins per time interval in each place score model's step [default: the
+    /// pick models', `--origins`]. 100 for the cpu preset's mug place models placed two more
+    /// of the 150 episodes of the precision issue's three scenarios and eleven fewer of the 150
+    /// of the three harder ones, for 1.6 times the place step (docs/BENCHMARK.md, "More
+    /// diffusion origins for the place models"); only a value given here is stored in
+    /// `run.json`.
     #[arg(long)]
     pub place_origins: Option<usize>,
     /// Write a checkpoint every this many steps (and at the end).
@@ -206,15 +210,6 @@ pub fn default_origins(preset: PresetName) -> usize {
         PresetName::Reference => 10,
         PresetName::Cpu => 40,
     }
-}
-
-/// Diffusion origins per time interval of the place score models when neither
-/// `--place-origins` nor `--origins` is given: the pick models' ([`default_origins`]). 100 for
-/// the cpu preset's place models placed two more of the 150 mug episodes of the issue's three
-/// scenarios and eleven fewer of the 150 of the three harder ones, for 1.6 times the place
-/// step (docs/BENCHMARK.md, "More diffusion origins for the place models").
-pub fn default_place_origins(preset: PresetName) -> usize {
-    default_origins(preset)
 }
 
 /// Training-time dropout `(alpha_drop, proj_drop)`: the reference's 0.1 and 0.1 for the
@@ -677,12 +672,7 @@ fn resolve_info(run: &RunDir, args: &TrainArgs) -> Result<RunInfo> {
         } else {
             default_origins(args.preset)
         }),
-        place_origins: match (args.place_origins, args.origins) {
-            (Some(n), _) => Some(n),
-            (None, _) if se3dif => None,
-            (None, Some(n)) => Some(n),
-            (None, None) => Some(default_place_origins(args.preset)),
-        },
+        place_origins: args.place_origins,
         model: args.model,
         segmentation: se3dif.then(|| args.segmentation.is_none_or(OnOff::is_on)),
     };
@@ -1593,7 +1583,7 @@ mod tests {
         // pick-low, pick-high, pick-critic, place-low, place-high, place-critic.
         let critic = TrainConfig::critic(1, 0).n_origins;
         for (i, (o, p, want)) in [
-            (None, None, [40, 40, default_place_origins(PresetName::Cpu)]),
+            (None, None, [40, 40, 40]),
             (Some(16), None, [16, 16, 16]),
             (None, Some(7), [40, 40, 7]),
             (Some(16), Some(7), [16, 16, 7]),
@@ -1620,10 +1610,17 @@ mod tests {
             resolve_info(&run, &args(None, Some(0))).unwrap_err()
         );
         assert!(e.contains("--place-origins 0"), "{e}");
-        // A run written before the field existed trained its place models on `origins`.
-        let mut old = resolve_info(&run, &args(None, None)).unwrap();
-        old.place_origins = None;
-        assert_eq!(n_origins(&old)[3], 16);
+        // Without the flag run.json stores no `place_origins`, and the place models take
+        // `origins`, as in every run written before the field existed.
+        let plain = RunDir::new(tmp.path().join("run1"));
+        assert_eq!(
+            resolve_info(&plain, &args(None, None))
+                .unwrap()
+                .place_origins,
+            None
+        );
+        let text = std::fs::read_to_string(plain.info_path()).unwrap();
+        assert!(!text.contains("place_origins"), "{text}");
     }
 
     #[test]
@@ -1674,7 +1671,7 @@ mod tests {
             camera: crate::run::default_camera(),
             lr: default_lr(preset),
             origins: default_origins(preset),
-            place_origins: Some(default_place_origins(preset)),
+            place_origins: None,
             model: Default::default(),
             segmentation: None,
         };
