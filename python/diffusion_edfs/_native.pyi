@@ -121,6 +121,7 @@ def evaluate(
     arm: Optional[str] = None,
     arm_base: Sequence[float] = ...,
     arm_trust_mm: Optional[float] = None,
+    arm_through: str = "pick",
     resume: bool = False,
     force: bool = False,
     mcap: bool = True,

@@ -141,6 +141,7 @@ def evaluate(
     arm: Optional[str] = None,
     arm_base: Tuple[float, float, float] = (-0.6, 0.0, 0.0),
     arm_trust_mm: Optional[float] = None,
+    arm_through: str = "pick",
     resume: bool = False,
     force: bool = False,
     mcap: bool = True,
@@ -154,7 +155,8 @@ def evaluate(
     defaults); ``shard`` is ``"I/N"`` or ``(I, N)`` (``--shard``: the episodes at positions
     ``I, I + N, ...`` of the range); ``arm`` is ``"decoupled"`` or ``"joint"`` (``--arm``),
     ``arm_base`` its ``(x, y, yaw_deg)`` and ``arm_trust_mm`` the joint planner's trust region
-    (``--arm-trust-mm``); ``mcap=False`` / ``png=False`` write no per-episode MCAP
+    (``--arm-trust-mm``), ``arm_through`` ``"pick"`` or ``"pregrasp"`` how far the simulated arm
+    carries the hand (``--arm-through``); ``mcap=False`` / ``png=False`` write no per-episode MCAP
     logs / PNG renders; ``quiet`` prints one line per episode on stderr (``False``: a progress
     bar on a terminal). The work runs in this process without the GIL and without an ``edf``
     binary.
@@ -193,6 +195,7 @@ def evaluate(
         arm=arm,
         arm_base=list(arm_base),
         arm_trust_mm=arm_trust_mm,
+        arm_through=arm_through,
         resume=resume,
         force=force,
         mcap=mcap,

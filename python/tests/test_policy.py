@@ -181,7 +181,7 @@ def test_evaluate_in_arm_mode_labels_what_the_arm_cannot_reach(tmp_path) -> None
         SHIPPED, tmp_path / "far", episodes=1, mcap=False, png=False, arm="decoupled",
         arm_base=(10.0, 0.0, 0.0), **FAST,
     )
-    assert report.data["settings"]["arm"] == "decoupled base 10,0,0"
+    assert report.data["settings"]["arm"] == "decoupled base 10,0,0 through the pick"
     episode = report.data["episodes"][0][0]
     assert episode["result"]["failure"] == "ik_infeasible"
     with pytest.raises(edf.InputError, match="arm"):
@@ -192,3 +192,5 @@ def test_evaluate_in_arm_mode_labels_what_the_arm_cannot_reach(tmp_path) -> None
         edf.evaluate(SHIPPED, tmp_path / "bad3", episodes=1, arm="joint", arm_trust_mm=-1.0, **FAST)
     with pytest.raises(edf.InputError, match="--arm joint"):
         edf.evaluate(SHIPPED, tmp_path / "bad4", episodes=1, arm="decoupled", arm_trust_mm=3.0, **FAST)
+    with pytest.raises(edf.InputError, match="arm_through"):
+        edf.evaluate(SHIPPED, tmp_path / "bad5", episodes=1, arm="decoupled", arm_through="lift", **FAST)

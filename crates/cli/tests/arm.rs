@@ -43,7 +43,10 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
     ))
     .unwrap();
     let r = report(&far);
-    assert_eq!(r.settings.arm.as_deref(), Some("decoupled base 10,0,0"));
+    assert_eq!(
+        r.settings.arm.as_deref(),
+        Some("decoupled base 10,0,0 through the pick")
+    );
     let ep = &r.episodes[0][0];
     assert_eq!(ep.result.failure.as_deref(), Some("ik_infeasible"));
     let account = ep.result.failure_account.as_deref().unwrap_or_default();
@@ -52,6 +55,17 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
         "{account}"
     );
     assert!(!ep.result.pick_success && ep.steps.is_empty());
+    // The arm leaving at the pre-grasp is recorded as the settings of older reports were.
+    let far_pre = tmp.path().join("far-pregrasp");
+    run(&EvalArgs {
+        arm_through: edf_cli::eval::arm::ArmThrough::Pregrasp,
+        ..quick(&run_dir, &far_pre, ArmPlanner::Decoupled, [10.0, 0.0, 0.0])
+    })
+    .unwrap();
+    assert_eq!(
+        report(&far_pre).settings.arm.as_deref(),
+        Some("decoupled base 10,0,0")
+    );
 
     // Beside the table, each planner either executes a planned grasp (recorded with its
     // trajectory, starting at the ready pose) or names why not.
@@ -88,6 +102,11 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
                     tracking.end_position < 1e-3 && tracking.duration > 3.0,
                     "{tracking:?}"
                 );
+                // It stayed and followed the hand through the pick (the default).
+                let lag = tracking
+                    .pick_max_position
+                    .expect("the arm carried the hand through the pick");
+                assert!(lag < edf_sim::eval::ARM_FOLLOW_TOLERANCE.0, "{tracking:?}");
                 let arm_panda = edf_motion::Arm::panda()
                     .with_base(edf_cli::eval::arm::base_pose([-0.6, 0.0, 0.0]));
                 let tcp = arm_panda.tcp(arm.waypoints.last().unwrap()).to_vec7();
@@ -118,7 +137,7 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
     let r = report(&out);
     assert_eq!(
         r.settings.arm.as_deref(),
-        Some("joint base -0.6,0,0 trust 10 mm")
+        Some("joint base -0.6,0,0 trust 10 mm through the pick")
     );
     if let Some(step) = r.episodes[0][0].steps.first() {
         let arm = step.pick.arm.as_ref().unwrap();
@@ -133,7 +152,17 @@ fn arm_mode_plans_picks_and_labels_what_the_arm_cannot_reach() {
     // Refused: the arm with the oracle or the scripted pick (it plans a trained policy's
     // picks), and a trust region without the joint planner.
     type Change = Box<dyn Fn(EvalArgs) -> EvalArgs>;
-    let refusals: [(&str, Change, ArmPlanner, &str); 3] = [
+    let refusals: [(&str, Change, ArmPlanner, &str); 4] = [
+        (
+            "through",
+            Box::new(|a| EvalArgs {
+                arm: None,
+                arm_through: edf_cli::eval::arm::ArmThrough::Pregrasp,
+                ..a
+            }),
+            ArmPlanner::Decoupled,
+            "--arm-through",
+        ),
         (
             "oracle",
             Box::new(|a| EvalArgs {

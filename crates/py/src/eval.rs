@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 
-use edf_cli::eval::arm::ArmPlanner;
+use edf_cli::eval::arm::{ArmPlanner, ArmThrough};
 use edf_cli::eval::merge::MergeArgs;
 use edf_cli::eval::policies::PolicyKind;
 use edf_cli::eval::report::Report;
@@ -45,7 +45,7 @@ fn report_json(report: &Report) -> PyResult<String> {
     langevin_steps = None, refine_steps = 0, initial_height = 0.3, pick_samples = 20,
     place_samples = 10, drop_lowest = None, drop_highest = None, collision_radius_mm = 1.5,
     push_out_mm = 15.0, record_every = 10, scripted_pick = false, policy = "trained",
-    arm = None, arm_base = [-0.6, 0.0, 0.0], arm_trust_mm = None, resume = false, force = false, mcap = true,
+    arm = None, arm_base = [-0.6, 0.0, 0.0], arm_trust_mm = None, arm_through = "pick".to_owned(), resume = false, force = false, mcap = true,
     png = true, quiet = true
 ))]
 pub fn evaluate(
@@ -74,6 +74,7 @@ pub fn evaluate(
     arm: Option<&str>,
     arm_base: [f64; 3],
     arm_trust_mm: Option<f64>,
+    arm_through: String,
     resume: bool,
     force: bool,
     mcap: bool,
@@ -130,6 +131,15 @@ pub fn evaluate(
             "arm_trust_mm: expected a positive number of millimetres, got {mm}"
         )));
     }
+    let arm_through = match arm_through.as_str() {
+        "pick" => ArmThrough::Pick,
+        "pregrasp" => ArmThrough::Pregrasp,
+        other => {
+            return Err(input(format!(
+                "arm_through: expected \"pick\" or \"pregrasp\", got {other:?}"
+            )));
+        }
+    };
     let args = EvalArgs {
         task,
         scenario,
@@ -155,6 +165,7 @@ pub fn evaluate(
         arm,
         arm_base,
         arm_trust_mm,
+        arm_through,
         resume,
         force,
         no_mcap: !mcap,

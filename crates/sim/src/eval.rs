@@ -52,7 +52,9 @@ mod policy;
 pub mod replay;
 mod world;
 
-pub use arm::{ArmChain, ArmController, ArmFrame, ArmJoint, ArmMotion, ArmTracking};
+pub use arm::{
+    ARM_FOLLOW_TOLERANCE, ArmChain, ArmController, ArmFrame, ArmJoint, ArmMotion, ArmTracking,
+};
 pub use episode::{
     EpisodeRun, Evaluator, PickRun, PlaceRun, RunOptions, StepObservations, StepRun, validate_pose,
     zdrop,

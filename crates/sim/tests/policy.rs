@@ -362,6 +362,7 @@ fn two_joint_arm(base: Isometry3<f64>, q_end: &[f64], pre: &Isometry3<f64>) -> A
             ),
         ],
         tcp: Isometry3::identity(),
+        hand: Vec::new(),
     };
     let tip = *chain.frames_at(q_end).last().unwrap();
     chain.tcp = tip.inverse() * pre;
@@ -392,6 +393,7 @@ fn a_simulated_arm_tracks_its_trajectory_and_its_contacts_end_the_episode() {
             chain: two_joint_arm(base, &waypoints[2], &pregrasp(tcp)),
             waypoints,
             segment_time: 0.4,
+            through_pick: false,
         }
     }
     let mut p = SimulatedArm {
@@ -427,6 +429,7 @@ fn a_simulated_arm_tracks_its_trajectory_and_its_contacts_end_the_episode() {
             chain: two_joint_arm(base, &waypoints[1], &pregrasp(tcp)),
             waypoints,
             segment_time: 0.5,
+            through_pick: false,
         }
     }
     p.oracle = ScriptedOracle::for_episode(&s, DemoNoise::default());
@@ -451,4 +454,231 @@ fn a_simulated_arm_tracks_its_trajectory_and_its_contacts_end_the_episode() {
         matches!(err, EvalError::Arm(ref m) if m.contains("ends 50.0 mm")),
         "{err}"
     );
+}
+
+/// A six-joint arm with a spherical wrist on the table top at `base`: a vertical axis, a
+/// shoulder 0.35 m up, a 0.35 m upper arm and a 0.3 m forearm (pitch axes), then roll, pitch,
+/// roll at the wrist and the TCP 0.1 m beyond it, its z axis along the last link. It carries
+/// a forearm capsule, a `hand` capsule reaching the TCP (the floating gripper stands for it
+/// through the pick) and a `probe` sphere riding with the hand at `probe` (in the last
+/// frame), if given.
+fn six_joint_arm(base: Isometry3<f64>, probe: Option<Point3<f64>>) -> ArmChain {
+    let j = |name: &str, at: [f64; 3], axis: Vector3<f64>| ArmJoint {
+        velocity: 3.0,
+        ..revolute(name, Isometry3::translation(at[0], at[1], at[2]), axis)
+    };
+    let cap = |link: &str, a: [f64; 3], b: [f64; 3], radius: f64| ArmCapsule {
+        link: link.into(),
+        ..capsule(a, b, radius)
+    };
+    let frame = |capsules: Vec<ArmCapsule>| ArmFrame {
+        mass: 1.0,
+        capsules,
+    };
+    let mut hand = vec![cap("hand", [0.0, 0.0, 0.0], [0.1, 0.0, 0.0], 0.02)];
+    if let Some(p) = probe {
+        hand.push(ArmCapsule {
+            link: "probe".into(),
+            a: p,
+            b: p,
+            radius: 0.005,
+        });
+    }
+    ArmChain {
+        base,
+        joints: vec![
+            j("j1", [0.0, 0.0, 0.0], Vector3::z()),
+            j("j2", [0.0, 0.0, 0.35], Vector3::y()),
+            j("j3", [0.35, 0.0, 0.0], Vector3::y()),
+            j("j4", [0.3, 0.0, 0.0], Vector3::x()),
+            j("j5", [0.0, 0.0, 0.0], Vector3::y()),
+            j("j6", [0.0, 0.0, 0.0], Vector3::x()),
+        ],
+        frames: vec![
+            frame(vec![]),
+            frame(vec![]),
+            frame(vec![]),
+            frame(vec![cap(
+                "forearm",
+                [0.05, 0.0, 0.0],
+                [0.22, 0.0, 0.0],
+                0.03,
+            )]),
+            frame(vec![]),
+            frame(vec![]),
+            frame(hand),
+        ],
+        tcp: Isometry3::from_parts(
+            nalgebra::Translation3::new(0.1, 0.0, 0.0),
+            nalgebra::UnitQuaternion::from_axis_angle(
+                &Vector3::y_axis(),
+                std::f64::consts::FRAC_PI_2,
+            ),
+        ),
+        hand: vec!["hand".into()],
+    }
+}
+
+/// The oracle's poses with `chain` solved to the pick's pre-grasp (IK from `seed`) and held
+/// there, then carrying the hand as `through_pick` says; `probe_drop` puts a probe sphere on
+/// the hand, 12 cm to the side of the pre-grasp TCP and `probe_drop` above the table.
+struct FollowingArm {
+    oracle: ScriptedOracle<rand_chacha::ChaCha12Rng>,
+    chain: ArmChain,
+    through_pick: bool,
+    probe_drop: Option<f64>,
+    /// Joint limits this close around the pre-grasp solution, if given (rad).
+    limits_around: Option<f64>,
+}
+
+impl Policy for FollowingArm {
+    type Record = ();
+
+    fn pick(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        let d = self.oracle.pick(obs)?;
+        let pre = pregrasp(&d.tcp);
+        let seed = [0.0, -0.3, 1.2, 0.0, 0.6, 0.0];
+        let (q, err) = self.chain.inverse_kinematics(&seed, &pre, 2000);
+        assert!(err.0 < 1e-6 && err.1 < 1e-6, "IK to the pre-grasp: {err:?}");
+        let mut chain = self.chain.clone();
+        if let Some(drop) = self.probe_drop {
+            let hand = *chain.frames_at(&q).last().unwrap();
+            let at = Point3::new(pre.translation.x, pre.translation.y + 0.12, drop + 0.005);
+            let probe = hand.inverse_transform_point(&at);
+            chain = six_joint_arm(chain.base, Some(probe));
+        }
+        if let Some(w) = self.limits_around {
+            for (jt, v) in chain.joints.iter_mut().zip(&q) {
+                (jt.lower, jt.upper) = (v - w, v + w);
+            }
+        }
+        Ok(Decision {
+            arm: Some(ArmSweep {
+                samples: Vec::new(),
+                motion: Some(ArmMotion {
+                    chain,
+                    waypoints: vec![q.clone(), q],
+                    segment_time: 0.1,
+                    through_pick: self.through_pick,
+                }),
+            }),
+            ..Decision::new(d.tcp, ())
+        })
+    }
+
+    fn place(&mut self, obs: &Observation<'_>) -> Result<Decision<()>, PolicyError> {
+        Ok(Decision::new(self.oracle.place(obs)?.tcp, ()))
+    }
+}
+
+/// An arm carried through the pick follows the hand through the approach, the closing, the
+/// lift and the shake (its hand capsule standing down for the floating gripper), stays in the
+/// replay until the pick ends and leaves before the place; a probe on its hand that the
+/// approach drives into the table ends the episode as `arm_contact`; joint limits the lift
+/// cannot stay within end it as `joint_limit`; without its hand named, the hand capsule
+/// touches the mug it grasps.
+#[test]
+fn an_arm_carried_through_the_pick_follows_the_hand_and_its_limits_and_contacts_end_it() {
+    let task = Task::MugOnHanger;
+    let s = spec(task, 0);
+    let ev = Evaluator::new(task, EvalParams::default());
+    let observer = Observer::demonstrations(task);
+    let scene = Scene::build(&s);
+    let m = scene.objects[s.steps[0].object].pose.translation.vector;
+    let arm = || FollowingArm {
+        oracle: ScriptedOracle::for_episode(&s, DemoNoise::default()),
+        chain: six_joint_arm(Isometry3::translation(m.x - 0.45, m.y, 0.0), None),
+        through_pick: true,
+        probe_drop: None,
+        limits_around: None,
+    };
+
+    let mut p = arm();
+    let run = ev
+        .run_step(
+            &observer,
+            &s,
+            &scene,
+            0,
+            &mut p,
+            &RunOptions {
+                trace: true,
+                ..RunOptions::default()
+            },
+        )
+        .unwrap();
+    let pick = &run.outcome.pick;
+    assert!(pick.success(), "{pick:?}");
+    let t = pick.arm_tracking.expect("the simulated arm's tracking");
+    let (lag, turn) = (t.pick_max_position.unwrap(), t.pick_max_rotation.unwrap());
+    eprintln!("following: {t:?}");
+    assert!(
+        lag > 0.0 && lag < edf_sim::eval::ARM_FOLLOW_TOLERANCE.0,
+        "{t:?}"
+    );
+    assert!(turn < edf_sim::eval::ARM_FOLLOW_TOLERANCE.1, "{t:?}");
+    assert!(t.pick_max_speed.unwrap() > 0.05, "{t:?}");
+    let frames = &run.trace.expect("traced").frames;
+    for phase in ["approach", "close", "lift", "shake"] {
+        assert!(
+            frames.iter().any(|f| f.phase == phase && f.arm.is_some()),
+            "the arm is in the replay in the {phase} phase"
+        );
+    }
+    assert!(
+        frames
+            .iter()
+            .filter(|f| f.phase.starts_with("place") || f.phase == "carry")
+            .all(|f| f.arm.is_none())
+    );
+    // The same pick with the arm leaving at the pre-grasp: no following measured.
+    let mut p = FollowingArm {
+        through_pick: false,
+        ..arm()
+    };
+    let run = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap();
+    let t = run.outcome.pick.arm_tracking.unwrap();
+    assert_eq!(t.pick_max_position, None);
+
+    // A probe riding with the hand 1 cm above the table at the pre-grasp: the approach
+    // presses it into the table.
+    let mut p = FollowingArm {
+        probe_drop: Some(0.01),
+        ..arm()
+    };
+    let err = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap_err();
+    assert_arm_contact(&err, "arm_contact: the simulated arm's probe touches table");
+    assert!(err.to_string().contains("into the pick"), "{err}");
+
+    // Joints that may move only 0.02 rad from the pre-grasp solution.
+    let mut p = FollowingArm {
+        limits_around: Some(0.02),
+        ..arm()
+    };
+    let err = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            EvalError::Policy(PolicyError::Arm {
+                failure: ArmFailure::JointLimit,
+                ..
+            })
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("behind the hand"), "{err}");
+
+    // The hand capsule not named as the hand: it is in the mug the fingers close on.
+    let mut p = arm();
+    p.chain.hand.clear();
+    let err = ev
+        .run_step(&observer, &s, &scene, 0, &mut p, &RunOptions::default())
+        .unwrap_err();
+    assert_arm_contact(&err, "arm_contact: the simulated arm's hand touches");
 }

@@ -16,8 +16,10 @@
 //! it is measured against the scene's true geometry, and a penetration ends the episode as
 //! `arm_contact`. The sweep carries the motion to the pre-grasp too ([`chain`], an
 //! `ArmMotion`): the evaluator simulates the arm along it as a rapier multibody under joint
-//! position control (a touch of the scene is `arm_contact`), then the floating gripper grasps
-//! from where the arm stopped (docs/MOTION.md). The place is the trained policy's, unchanged.
+//! position control (a touch of the scene is `arm_contact`); the floating gripper grasps from
+//! where the arm stopped, and with `--arm-through pick` (the default) the arm stays and follows
+//! the hand through the pick test (docs/MOTION.md). The place is the trained policy's,
+//! unchanged.
 //! `--arm-trust-mm` bounds how far `joint` moves each grasp from its sample.
 
 use std::cell::RefCell;
@@ -53,6 +55,27 @@ impl ArmPlanner {
         match self {
             ArmPlanner::Decoupled => "decoupled",
             ArmPlanner::Joint => "joint",
+        }
+    }
+}
+
+/// How far the simulated arm carries the hand ([`edf_sim::eval::ArmMotion::through_pick`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ArmThrough {
+    /// Through the whole pick test: the arm follows the hand through the approach, the
+    /// closing, the lift and the shake, its touches and its reach checked all along.
+    #[default]
+    Pick,
+    /// To the pre-grasp only: the arm leaves there and the floating gripper picks alone.
+    Pregrasp,
+}
+
+impl ArmThrough {
+    /// The name on the command line and in the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            ArmThrough::Pick => "pick",
+            ArmThrough::Pregrasp => "pregrasp",
         }
     }
 }
@@ -219,6 +242,8 @@ pub struct ArmPlanned<'p, P> {
     pub planner: ArmPlanner,
     /// The planners' settings.
     pub config: &'p PlanConfig,
+    /// How far the simulated arm carries the hand.
+    pub through: ArmThrough,
 }
 
 fn label(f: PlanFailure) -> ArmFailure {
@@ -278,7 +303,7 @@ impl<P: ArmPlannable> SimPolicy for ArmPlanned<'_, P> {
                 });
             }
         };
-        let arm_sweep = sweep(self.arm, &traj.waypoints, self.config);
+        let arm_sweep = sweep(self.arm, &traj.waypoints, self.config, self.through);
         let candidate = plan.candidate.unwrap_or(0);
         // The joint planner's grasp is scored by the energy it optimized; the decoupled
         // planner executes a kept sample (within the planner's tolerance), scored by the
@@ -315,8 +340,14 @@ impl<P: ArmPlannable> SimPolicy for ArmPlanned<'_, P> {
 /// The arm's motion along `waypoints` as the evaluator checks and executes it: the planners'
 /// checked capsules at their sub-steps (`edf_motion::swept_capsules`), and the trajectory from
 /// the start to the pre-grasp (every waypoint but the last, the grasp: the approach is the
-/// pick test's) for the evaluator's simulated arm, each segment in the planner's time.
-pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep {
+/// pick test's) for the evaluator's simulated arm, each segment in the planner's time, the arm
+/// then carrying the hand as `through` says.
+pub fn sweep(
+    arm: &Arm,
+    waypoints: &[Vec<f64>],
+    config: &PlanConfig,
+    through: ArmThrough,
+) -> ArmSweep {
     let samples = edf_motion::swept_capsules(arm, waypoints, &config.trajectory, config.substeps)
         .into_iter()
         .map(|caps| {
@@ -341,12 +372,15 @@ pub fn sweep(arm: &Arm, waypoints: &[Vec<f64>], config: &PlanConfig) -> ArmSweep
             chain: chain(arm),
             waypoints: waypoints[..segments].to_vec(),
             segment_time: config.trajectory.duration / segments as f64,
+            through_pick: through == ArmThrough::Pick,
         }),
     }
 }
 
 /// The arm as the evaluator simulates it: its joints with their limits and torques, the
-/// capsules and masses of each actuated frame, the TCP offset.
+/// capsules and masses of each actuated frame, the TCP offset, and as its hand the links
+/// rigidly attached beyond the last joint's child (the Panda's `panda_hand` and
+/// `panda_fingers`: the evaluator's floating gripper stands for them during the pick).
 pub fn chain(arm: &Arm) -> ArmChain {
     let mut frames: Vec<ArmFrame> = arm
         .frame_masses
@@ -381,7 +415,22 @@ pub fn chain(arm: &Arm) -> ArmChain {
             .collect(),
         frames,
         tcp: arm.tcp_offset.to_isometry(),
+        hand: hand_links(arm),
     }
+}
+
+/// The links with capsules on the last actuated frame other than that frame's own link, by
+/// name.
+fn hand_links(arm: &Arm) -> Vec<String> {
+    let last = arm.frames.len() - 1;
+    let mut out: Vec<String> = Vec::new();
+    for c in &arm.capsules {
+        if c.frame == last && c.link != arm.frames[last] && !out.contains(&c.link) {
+            out.push(c.link.clone());
+        }
+    }
+    out.sort();
+    out
 }
 
 #[cfg(test)]
@@ -468,8 +517,21 @@ mod tests {
                 .any(|k| k.link == "panda_fingers")
         );
         let waypoints = vec![PANDA_READY.to_vec(); 5];
-        let s = sweep(&arm, &waypoints, &PlanConfig::default());
+        let s = sweep(&arm, &waypoints, &PlanConfig::default(), ArmThrough::Pick);
         let m = s.motion.expect("a planned sweep carries its motion");
+        assert!(m.through_pick);
+        assert_eq!(m.chain.hand, ["panda_fingers", "panda_hand"]);
+        assert!(
+            !sweep(
+                &arm,
+                &waypoints,
+                &PlanConfig::default(),
+                ArmThrough::Pregrasp
+            )
+            .motion
+            .unwrap()
+            .through_pick
+        );
         assert_eq!(m.waypoints.len(), 4);
         assert!((m.segment_time - PlanConfig::default().trajectory.duration / 4.0).abs() < 1e-12);
     }

@@ -20,7 +20,7 @@
 //! | `/scene`, `/scene/collision` | `foxglove.SceneUpdate`: every body's render (resp. collision) geometry, one frame-locked entity per object and gripper link in its `/tf` frame ([`edf_sim::foxglove`]) | once, at 0 |
 //! | `/arm` | `foxglove.SceneUpdate`: the arm's capsules, one entity per actuated link frame (`panda_link0 … panda_link7`; `edf_motion::Arm::frames`) (arm mode only) | once, at 0 |
 //! | `/arm/joint_states` | JSON `{name, position}` (rad) at each waypoint of the planned trajectory (arm mode only) | spread over `[T_k + 2 s, T_k + 2 s + ARM_SPAN)`, before the physics replay |
-//! | `/tf` | `foxglove.FrameTransform`: `world → panda_link0 … panda_link7` as the evaluator simulated the arm (arm mode only; `Frame::arm`) | over the physics replay's `arm` phase |
+//! | `/tf` | `foxglove.FrameTransform`: `world → panda_link0 … panda_link7` as the evaluator simulated the arm (arm mode only; `Frame::arm`) | over the physics replay's `arm` phase and, carried through the pick (`--arm-through pick`), the pick's phases |
 //! | `/tf` | the same frames at each planned waypoint, for a replay without a simulated arm | as the joint states |
 
 use std::io::{Cursor, Seek, Write};

@@ -186,8 +186,8 @@ pub struct EvalArgs {
     /// docs/MOTION.md). The executed motion is checked against the scene's true geometry and
     /// simulated (the arm as a rapier multibody under joint position control drives to the
     /// pre-grasp; any touch of the scene is `arm_contact`); the floating gripper then executes
-    /// the grasp from where the arm stopped. Trained policies only (not with the oracle or
-    /// --scripted-pick).
+    /// the grasp from where the arm stopped, the arm following it through the pick test (see
+    /// --arm-through). Trained policies only (not with the oracle or --scripted-pick).
     #[arg(long, value_enum)]
     pub arm: Option<arm::ArmPlanner>,
     /// The arm's base on the table top, `X,Y,YAW` (metres, metres, degrees).
@@ -198,6 +198,13 @@ pub struct EvalArgs {
     /// energy alone decides how far the grasp moves (SE(3)-DiF's formulation).
     #[arg(long, value_name = "MM", value_parser = arm::parse_trust_mm)]
     pub arm_trust_mm: Option<f64>,
+    /// With `--arm`: how far the simulated arm carries the hand. `pick`: it stays and follows
+    /// the hand through the approach, the closing, the lift and the shake (a touch of the scene
+    /// is `arm_contact`; falling behind the hand is `joint_limit` at a joint limit, else
+    /// `ik_infeasible`). `pregrasp`: it leaves at the pre-grasp and the floating gripper picks
+    /// alone (the evaluator before the arm followed the pick).
+    #[arg(long, value_enum, default_value_t = arm::ArmThrough::Pick)]
+    pub arm_through: arm::ArmThrough,
     /// The policy to evaluate: `trained` (the models of --run, EDF or SE(3)-DiF as the run
     /// records), `se3dif` (the same for an SE(3)-DiF run, refused for an EDF one) or `oracle`
     /// (the scripted oracle, which reads the scene's ground truth; --run still gives the task
@@ -251,6 +258,7 @@ impl EvalArgs {
             arm: None,
             arm_base: [-0.6, 0.0, 0.0],
             arm_trust_mm: None,
+            arm_through: arm::ArmThrough::Pick,
             resume: false,
             force: false,
             no_mcap: false,
@@ -626,17 +634,18 @@ fn previous_episodes(
 /// or as it is.
 fn planned<'a, P: arm::ArmPlannable + 'a>(
     inner: P,
-    arm: Option<(&'a edf_motion::Arm, arm::ArmPlanner)>,
+    arm: Option<(&'a edf_motion::Arm, arm::ArmPlanner, arm::ArmThrough)>,
     config: &'a edf_motion::PlanConfig,
     scripted_pick: bool,
     spec: &EpisodeSpec,
 ) -> Box<dyn edf_sim::eval::Policy<Record = Decided> + 'a> {
     match arm {
-        Some((arm, planner)) => Box::new(arm::ArmPlanned {
+        Some((arm, planner, through)) => Box::new(arm::ArmPlanned {
             inner,
             arm,
             planner,
             config,
+            through,
         }),
         None => ScriptedPick::boxed_if(scripted_pick, spec, inner),
     }
@@ -668,6 +677,9 @@ pub fn check_args(args: &EvalArgs) -> Result<()> {
 fn check_arm(args: &EvalArgs) -> Result<()> {
     if args.arm_trust_mm.is_some() && args.arm != Some(arm::ArmPlanner::Joint) {
         bail!("--arm-trust-mm bounds the joint planner's grasps; it needs --arm joint");
+    }
+    if args.arm_through != arm::ArmThrough::Pick && args.arm.is_none() {
+        bail!("--arm-through says how far the simulated arm carries the hand; it needs --arm");
     }
     Ok(())
 }
@@ -807,13 +819,19 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
         segmentation: if se3dif { info.segmentation } else { None },
         arm: args.arm.map(|p| {
             format!(
-                "{} base {},{},{}{}",
+                "{} base {},{},{}{}{}",
                 p.name(),
                 args.arm_base[0],
                 args.arm_base[1],
                 args.arm_base[2],
                 args.arm_trust_mm
-                    .map_or_else(String::new, |mm| format!(" trust {mm} mm"))
+                    .map_or_else(String::new, |mm| format!(" trust {mm} mm")),
+                // Reports from before the arm followed the pick carry no suffix: they resume
+                // with `--arm-through pregrasp`.
+                match args.arm_through {
+                    arm::ArmThrough::Pick => " through the pick",
+                    arm::ArmThrough::Pregrasp => "",
+                }
             )
         }),
         camera: info.camera,
@@ -955,14 +973,20 @@ pub fn evaluate(args: &EvalArgs) -> Result<(Report, PathBuf)> {
                     (PolicyKind::Oracle, _, _) => Box::new(Oracle::for_episode(&spec)),
                     (_, Some(policy), _) => planned(
                         Trained { policy, rng: rng() },
-                        arm_model.as_ref().zip(args.arm),
+                        arm_model
+                            .as_ref()
+                            .zip(args.arm)
+                            .map(|(m, p)| (m, p, args.arm_through)),
                         &arm_config,
                         args.scripted_pick,
                         &spec,
                     ),
                     (_, None, Some(models)) => planned(
                         Se3DifPolicy { models, rng: rng() },
-                        arm_model.as_ref().zip(args.arm),
+                        arm_model
+                            .as_ref()
+                            .zip(args.arm)
+                            .map(|(m, p)| (m, p, args.arm_through)),
                         &arm_config,
                         args.scripted_pick,
                         &spec,

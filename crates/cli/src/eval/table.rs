@@ -435,6 +435,7 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
         arm,
         arm_base,
         arm_trust_mm,
+        arm_through,
         resume: _,
         force: _,
         no_mcap,
@@ -487,6 +488,9 @@ pub fn child_args(args: &EvalArgs, task: SimTask, shard: Shard, dir: &Path) -> V
     }
     if let Some(mm) = arm_trust_mm {
         v.extend(["--arm-trust-mm".to_owned(), mm.to_string()]);
+    }
+    if arm.is_some() {
+        v.extend(["--arm-through".to_owned(), arm_through.name().to_owned()]);
     }
     for (flag, value) in [
         ("--langevin-steps", langevin_steps),

@@ -16,8 +16,19 @@
 //! arm with the scene over the motion (any touch within the evaluator's touch tolerance ends the
 //! episode as `arm_contact`), the tracking error of the TCP against the commanded
 //! trajectory, and the TCP the arm reached, from which the floating gripper's approach starts.
-//! The arm is removed from the world before the pick test: the final approach, the closing,
-//! the lift and the shake are the floating gripper's.
+//!
+//! **Through the pick** ([`ArmMotion::through_pick`]). The hand itself stays the evaluator's
+//! floating gripper (its palm a kinematic body, its fingers the gripper model's joints), and
+//! the arm's links of [`ArmChain::hand`] stop colliding. The rest of the arm stays in the world
+//! through the approach, the closing, the lift and the shake and follows the hand: before
+//! every physics step damped least-squares IK, warm-started at the previous step's targets,
+//! turns the hand's commanded TCP into joint targets, within the joint position limits and
+//! moving no joint faster than its velocity limit. A touch of a scene body (the grasped
+//! object included) ends the episode as `arm_contact`; an arm TCP more than
+//! [`ARM_FOLLOW_TOLERANCE`] off the hand's ends it as `joint_limit` when a joint sat at a
+//! position or velocity limit, else as `ik_infeasible`. The arm leaves the world when the pick
+//! test ends: the carry to the place and the place are the floating gripper's. Without
+//! `through_pick` the arm is removed before the pick test.
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rapier3d::prelude::*;
@@ -68,7 +79,16 @@ pub struct ArmChain {
     pub frames: Vec<ArmFrame>,
     /// The TCP in the last frame.
     pub tcp: Isometry3<f64>,
+    /// The links the evaluator's floating gripper stands for (the hand and its fingers): their
+    /// capsules stop colliding when the arm follows the gripper through the pick.
+    pub hand: Vec<String>,
 }
+
+/// How far the following arm's TCP may be from the hand's commanded TCP during the pick (m,
+/// rad) before the episode ends: above the controller's lag (at most 4 mm along a planned
+/// trajectory, whose joint velocities step at its waypoints; far less along the pick's smooth
+/// paths).
+pub const ARM_FOLLOW_TOLERANCE: (f64, f64) = (0.005, 0.05);
 
 impl ArmChain {
     /// World poses of every frame at joint positions `q`.
@@ -86,6 +106,71 @@ impl ArmChain {
     /// The TCP in the world at `q`.
     pub fn tcp_at(&self, q: &[f64]) -> Isometry3<f64> {
         self.frames_at(q).last().copied().unwrap_or(self.base) * self.tcp
+    }
+
+    /// The TCP at `q` and its geometric Jacobian: 6 × n, column `i` the TCP's world-frame
+    /// linear (rows 0–2) and angular (rows 3–5) velocity per unit speed of joint `i`.
+    pub fn jacobian(&self, q: &[f64]) -> (Isometry3<f64>, nalgebra::DMatrix<f64>) {
+        let frames = self.frames_at(q);
+        let tcp = frames[self.joints.len()] * self.tcp;
+        let mut jac = nalgebra::DMatrix::<f64>::zeros(6, self.joints.len());
+        for (i, j) in self.joints.iter().enumerate() {
+            let at = frames[i] * j.origin;
+            let w = at.rotation * j.axis.into_inner();
+            let lin = w.cross(&(tcp.translation.vector - at.translation.vector));
+            for r in 0..3 {
+                jac[(r, i)] = lin[r];
+                jac[(r + 3, i)] = w[r];
+            }
+        }
+        (tcp, jac)
+    }
+
+    /// One damped least-squares step (damping 0.01) of `q` toward the TCP `target`, limits
+    /// ignored; returns the error before the step (|Δp| + |Δθ|, metres plus radians).
+    pub fn dls_step(&self, q: &mut [f64], target: &Isometry3<f64>) -> f64 {
+        const LAMBDA: f64 = 0.01;
+        let (tcp, jac) = self.jacobian(q);
+        let dp = target.translation.vector - tcp.translation.vector;
+        let dr = (target.rotation * tcp.rotation.inverse()).scaled_axis();
+        let err = dp.norm() + dr.norm();
+        if err < 1e-12 {
+            return err;
+        }
+        let e = nalgebra::DVector::from_iterator(6, dp.iter().chain(dr.iter()).copied());
+        let mut jjt = &jac * jac.transpose();
+        for r in 0..6 {
+            jjt[(r, r)] += LAMBDA * LAMBDA;
+        }
+        if let Some(chol) = jjt.cholesky() {
+            let step = jac.transpose() * chol.solve(&e);
+            for (v, d) in q.iter_mut().zip(step.iter()) {
+                *v += d;
+            }
+        }
+        err
+    }
+
+    /// Inverse kinematics from `seed`: up to `iterations` damped least-squares steps, each
+    /// followed by clamping to the joint limits. Returns the joints and the TCP's remaining
+    /// position and rotation error (m, rad).
+    pub fn inverse_kinematics(
+        &self,
+        seed: &[f64],
+        target: &Isometry3<f64>,
+        iterations: usize,
+    ) -> (Vec<f64>, (f64, f64)) {
+        let mut q = seed.to_vec();
+        for _ in 0..iterations {
+            if self.dls_step(&mut q, target) < 1e-10 {
+                break;
+            }
+            for (v, j) in q.iter_mut().zip(&self.joints) {
+                *v = v.clamp(j.lower, j.upper);
+            }
+        }
+        let err = pose_error(&self.tcp_at(&q), target);
+        (q, err)
     }
 
     fn validate(&self) -> Result<(), String> {
@@ -135,6 +220,9 @@ pub struct ArmMotion {
     pub waypoints: Vec<Vec<f64>>,
     /// Seconds per segment.
     pub segment_time: f64,
+    /// Whether the arm stays in the world and follows the hand through the pick test (the
+    /// module documentation), rather than leaving it at the pre-grasp.
+    pub through_pick: bool,
 }
 
 /// The joint position controller of a simulated arm (rapier's acceleration-based motor:
@@ -178,6 +266,18 @@ pub struct ArmTracking {
     pub end_rotation: f64,
     /// Simulated time of the motion and the hold (s).
     pub duration: f64,
+    /// Through the pick ([`ArmMotion::through_pick`]): the largest distance of the arm's TCP
+    /// from the hand's commanded one while it followed the pick test (m; absent when the arm
+    /// left at the pre-grasp).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pick_max_position: Option<f64>,
+    /// The largest rotation between them (rad).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pick_max_rotation: Option<f64>,
+    /// The largest joint speed the following commanded, as a fraction of that joint's
+    /// velocity limit (1 when a joint was held at its limit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pick_max_speed: Option<f64>,
 }
 
 /// The arm's deepest contact with a scene body.
@@ -191,6 +291,43 @@ pub(crate) struct ArmTouch {
     pub depth: f64,
     /// Time since the motion started (s).
     pub time: f64,
+}
+
+/// Why a following arm ended the pick ([`SimWorld::arm_stop`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum ArmStop {
+    /// A capsule touched a scene body.
+    Touch(ArmTouch),
+    /// The arm's TCP fell more than [`ARM_FOLLOW_TOLERANCE`] behind the hand's.
+    Lost {
+        /// Position and rotation error (m, rad).
+        error: (f64, f64),
+        /// Time since the pick started (s).
+        time: f64,
+        /// The joint that sat at a position or velocity limit in that step, if any.
+        limited: Option<String>,
+    },
+}
+
+/// A simulated arm in the world: its bodies and joints, and while it follows the hand, what
+/// the following measured.
+pub(crate) struct ArmInWorld {
+    chain: ArmChain,
+    controller: ArmController,
+    /// Base first, then one body per joint.
+    pub bodies: Vec<RigidBodyHandle>,
+    joints: Vec<MultibodyJointHandle>,
+    /// The colliders that stay active while following, with their links' names.
+    colliders: Vec<(ColliderHandle, String)>,
+    /// The joint targets of the last step.
+    q: Vec<f64>,
+    /// When the following started (the world's time, s).
+    since: f64,
+    tracking: ArmTracking,
+    /// The first reason to end the pick.
+    stop: Option<ArmStop>,
+    /// Whether the arm follows the hand (after its motion, through the pick).
+    following: bool,
 }
 
 /// What [`SimWorld::execute_arm`] measured.
@@ -350,7 +487,28 @@ impl SimWorld {
             mb.update_rigid_bodies(&mut self.w.bodies, false);
         }
 
-        self.arm_bodies = Some(bodies.clone());
+        let mut tracking = ArmTracking {
+            max_position: 0.0,
+            max_rotation: 0.0,
+            end_position: 0.0,
+            end_rotation: 0.0,
+            duration: 0.0,
+            pick_max_position: None,
+            pick_max_rotation: None,
+            pick_max_speed: None,
+        };
+        self.arm = Some(ArmInWorld {
+            chain: chain.clone(),
+            controller: *controller,
+            bodies: bodies.clone(),
+            joints: joints.clone(),
+            colliders: Vec::new(),
+            q: q0.clone(),
+            since: self.time,
+            tracking,
+            stop: None,
+            following: false,
+        });
         let phase = std::mem::replace(&mut self.phase, "arm");
         let seg = motion.segment_time;
         let moving = seg * (motion.waypoints.len() - 1) as f64;
@@ -358,13 +516,7 @@ impl SimWorld {
         let steps = self.n_steps(total);
         let tol = self.params.touch_tolerance;
         let last = motion.waypoints.last().expect("checked non-empty");
-        let mut tracking = ArmTracking {
-            max_position: 0.0,
-            max_rotation: 0.0,
-            end_position: 0.0,
-            end_rotation: 0.0,
-            duration: steps as f64 * self.params.dt,
-        };
+        tracking.duration = steps as f64 * self.params.dt;
         let mut touch: Option<ArmTouch> = None;
         let handles: Vec<ColliderHandle> = colliders.iter().map(|(h, _)| *h).collect();
         let tip = *bodies.last().expect("at least one joint");
@@ -424,10 +576,34 @@ impl SimWorld {
             });
         }
         let tcp = convert::from_pose(self.w.bodies[tip].position()) * chain.tcp;
-        self.arm_bodies = None;
         self.phase = phase;
-        for b in bodies.iter().rev() {
-            self.w.remove_body_with_colliders(*b, true);
+        if motion.through_pick && touch.is_none() {
+            // The hand's links are the floating gripper's from here on.
+            let mut keep = Vec::with_capacity(colliders.len());
+            for (h, link) in colliders {
+                if chain.hand.contains(&link) {
+                    if let Some(c) = self.w.colliders.get_mut(h) {
+                        c.set_collision_groups(InteractionGroups::none());
+                        c.set_solver_groups(InteractionGroups::none());
+                    }
+                } else {
+                    keep.push((h, link));
+                }
+            }
+            let time = self.time;
+            let arm = self.arm.as_mut().expect("inserted above");
+            arm.colliders = keep;
+            arm.q = last.clone();
+            arm.since = time;
+            arm.following = true;
+            arm.tracking = ArmTracking {
+                pick_max_position: Some(0.0),
+                pick_max_rotation: Some(0.0),
+                pick_max_speed: Some(0.0),
+                ..tracking
+            };
+        } else {
+            self.remove_arm();
         }
         Ok(ArmExecution {
             tcp,
@@ -435,4 +611,137 @@ impl SimWorld {
             touch,
         })
     }
+
+    /// Removes a simulated arm from the world and returns its tracking (with what the
+    /// following measured, when it followed the pick).
+    pub(crate) fn remove_arm(&mut self) -> Option<ArmTracking> {
+        let arm = self.arm.take()?;
+        for b in arm.bodies.iter().rev() {
+            self.w.remove_body_with_colliders(*b, true);
+        }
+        Some(arm.tracking)
+    }
+
+    /// Why the arm following the hand ended the pick, if it did.
+    pub(crate) fn arm_stop(&self) -> Option<&ArmStop> {
+        self.arm.as_ref().and_then(|a| a.stop.as_ref())
+    }
+
+    /// Before a physics step: the following arm's joint targets for the hand's commanded
+    /// `tcp` (the previous command when `None`). Returns the command and the joint held at a
+    /// limit, for [`SimWorld::arm_follow_after`].
+    pub(crate) fn arm_follow_before(
+        &mut self,
+        tcp: Option<&Isometry3<f64>>,
+    ) -> Option<(Isometry3<f64>, Option<String>)> {
+        let dt = self.params.dt;
+        let arm = self.arm.as_mut().filter(|a| a.following)?;
+        let target = tcp.copied().unwrap_or_else(|| arm.chain.tcp_at(&arm.q));
+        let (q, limited, speed) = follow_ik(&arm.chain, &arm.q, &target, dt);
+        for (k, h) in arm.joints.iter().enumerate() {
+            if let Some((mb, id)) = self.w.multibody_joints.get_mut(*h)
+                && let Some(link) = mb.link_mut(id)
+            {
+                link.joint.data.set_motor(
+                    JointAxis::AngX,
+                    q[k] as f32,
+                    ((q[k] - arm.q[k]) / dt) as f32,
+                    arm.controller.stiffness as f32,
+                    arm.controller.damping as f32,
+                );
+            }
+        }
+        arm.q = q;
+        let s = arm.tracking.pick_max_speed.get_or_insert(0.0);
+        *s = s.max(speed);
+        Some((target, limited.map(|k| arm.chain.joints[k].name.clone())))
+    }
+
+    /// After a physics step: measures the following arm against the hand's command and the
+    /// scene, and records the first reason to end the pick.
+    pub(crate) fn arm_follow_after(&mut self, command: (Isometry3<f64>, Option<String>)) {
+        let Some(arm) = self.arm.as_ref() else {
+            return;
+        };
+        let (target, limited) = command;
+        let tip = *arm.bodies.last().expect("at least one joint");
+        let actual = convert::from_pose(self.w.bodies[tip].position()) * arm.chain.tcp;
+        let (dp, dr) = pose_error(&actual, &target);
+        let time = self.time - arm.since;
+        let tol = self.params.touch_tolerance;
+        let handles: Vec<ColliderHandle> = arm.colliders.iter().map(|(h, _)| *h).collect();
+        let mut touch: Option<ArmTouch> = None;
+        self.for_pairs(&handles, |other, depth, pair| {
+            let Owner::Object { index, .. } = other else {
+                return;
+            };
+            if depth < -tol || touch.as_ref().is_some_and(|t| t.depth >= depth) {
+                return;
+            }
+            let link = [pair.collider1, pair.collider2]
+                .into_iter()
+                .find_map(|c| arm.colliders.iter().find(|(h, _)| *h == c))
+                .map(|(_, l)| l.clone())
+                .unwrap_or_default();
+            touch = Some(ArmTouch {
+                link,
+                object: index,
+                depth,
+                time,
+            });
+        });
+        let arm = self.arm.as_mut().expect("checked above");
+        let t = &mut arm.tracking;
+        t.pick_max_position = Some(t.pick_max_position.unwrap_or(0.0).max(dp));
+        t.pick_max_rotation = Some(t.pick_max_rotation.unwrap_or(0.0).max(dr));
+        if arm.stop.is_some() {
+            return;
+        }
+        if let Some(touch) = touch {
+            arm.stop = Some(ArmStop::Touch(touch));
+        } else if dp > ARM_FOLLOW_TOLERANCE.0 || dr > ARM_FOLLOW_TOLERANCE.1 {
+            arm.stop = Some(ArmStop::Lost {
+                error: (dp, dr),
+                time,
+                limited,
+            });
+        }
+    }
+}
+
+/// Joint targets that bring `chain`'s TCP from `q` to `target` within one step of `dt`:
+/// damped least-squares iterations ([`ArmChain::dls_step`]), then each joint kept within its
+/// position limits and moved at most its velocity limit × `dt`. Returns the targets, the first
+/// joint held at a limit, and the largest speed as a fraction of its joint's limit.
+fn follow_ik(
+    chain: &ArmChain,
+    q: &[f64],
+    target: &Isometry3<f64>,
+    dt: f64,
+) -> (Vec<f64>, Option<usize>, f64) {
+    let mut x = q.to_vec();
+    for _ in 0..5 {
+        if chain.dls_step(&mut x, target) < 1e-7 {
+            break;
+        }
+    }
+    let mut limited = None;
+    let mut speed: f64 = 0.0;
+    for (i, j) in chain.joints.iter().enumerate() {
+        let max = j.velocity * dt;
+        let d = x[i] - q[i];
+        let mut v = q[i] + d.clamp(-max, max);
+        if d.abs() > max {
+            limited = limited.or(Some(i));
+        }
+        if v <= j.lower || v >= j.upper {
+            v = v.clamp(j.lower, j.upper);
+            limited = limited.or(Some(i));
+        }
+        x[i] = v;
+        if max > 0.0 {
+            speed = speed.max((v - q[i]).abs() / max);
+        }
+    }
+    (x, limited, speed)
 }

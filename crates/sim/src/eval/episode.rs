@@ -1,7 +1,7 @@
 //! The pick test, the place test, the object-only place check and the legacy z-drop test.
 
 use super::EvalError;
-use super::arm::ArmController;
+use super::arm::{ArmController, ArmStop};
 use super::checks;
 use super::outcome::{
     ArmFailure, EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,
@@ -427,6 +427,50 @@ impl Evaluator {
             arm_tracking = Some(run.tracking);
         }
         let (mut pick, held) = self.pick_from(&mut sim, obj, &pick_tcp, &pre);
+        if let Some(stop) = sim.arm_stop() {
+            let (failure, source) = match stop {
+                ArmStop::Touch(t) => (
+                    ArmFailure::ArmContact,
+                    format!(
+                        "the simulated arm's {} touches {} ({:.1} mm deep) {:.2} s into the \
+                         pick, following the hand",
+                        t.link,
+                        scene.objects[t.object].name,
+                        1e3 * t.depth,
+                        t.time
+                    ),
+                ),
+                ArmStop::Lost {
+                    error,
+                    time,
+                    limited,
+                } => (
+                    if limited.is_some() {
+                        ArmFailure::JointLimit
+                    } else {
+                        ArmFailure::IkInfeasible
+                    },
+                    format!(
+                        "the simulated arm falls {:.1} mm and {:.3} rad behind the hand {:.2} s \
+                         into the pick{}",
+                        1e3 * error.0,
+                        error.1,
+                        time,
+                        limited
+                            .as_ref()
+                            .map(|j| format!(" ({j} at its position or velocity limit)"))
+                            .unwrap_or_default()
+                    ),
+                ),
+            };
+            return Err(EvalError::Policy(PolicyError::Arm {
+                failure,
+                source: source.into(),
+            }));
+        }
+        if let Some(t) = sim.remove_arm() {
+            arm_tracking = Some(t);
+        }
         pick.arm_clearance = arm_clearance;
         pick.arm_tracking = arm_tracking;
         let mut place_run = None;
@@ -634,6 +678,9 @@ impl Evaluator {
             return (out, None);
         }
         sim.hold(0.2);
+        if sim.arm_stop().is_some() {
+            return (out, None);
+        }
         // 2. Approach.
         sim.phase = "approach";
         let n = sim.n_steps(0.5);
@@ -646,6 +693,9 @@ impl Evaluator {
                 out.failure = Some(PickFailure::ApproachCollision);
                 return (out, None);
             }
+        }
+        if sim.arm_stop().is_some() {
+            return (out, None);
         }
         // 3. Close: the motor target runs to fully closed and beyond, so a blocked finger
         // pushes with the force cap.
@@ -663,6 +713,9 @@ impl Evaluator {
         }
         sim.set_finger_target(q_min);
         sim.hold(0.1);
+        if sim.arm_stop().is_some() {
+            return (out, None);
+        }
         let (l, r) = (sim.finger_touches(0), sim.finger_touches(1));
         if !(l.contains(&obj) && r.contains(&obj)) {
             let other = l
@@ -683,6 +736,9 @@ impl Evaluator {
             sim.step_to(Some(&interp(tcp, &lifted, i as f64 / n as f64)));
         }
         sim.hold(0.5);
+        if sim.arm_stop().is_some() {
+            return (out, None);
+        }
         if !self.holding(sim, obj) {
             out.failure = Some(PickFailure::DroppedLift);
             return (out, None);
@@ -705,6 +761,9 @@ impl Evaluator {
         };
         self.shake(sim, 1.0, &rot);
         sim.hold(0.5);
+        if sim.arm_stop().is_some() {
+            return (out, None);
+        }
         if !self.holding(sim, obj) {
             out.failure = Some(PickFailure::DroppedShake);
             return (out, None);

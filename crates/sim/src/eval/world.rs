@@ -267,8 +267,8 @@ pub(crate) struct SimWorld {
     record_every: usize,
     steps: usize,
     pub trace: Option<Trace>,
-    /// The bodies of a simulated arm while it is in the world, base first.
-    pub arm_bodies: Option<Vec<RigidBodyHandle>>,
+    /// A simulated arm while it is in the world.
+    pub arm: Option<super::arm::ArmInWorld>,
 }
 
 /// The physics shapes of a scene's objects, converted once and shared by every world built
@@ -448,7 +448,7 @@ impl SimWorld {
             record_every: 8,
             steps: 0,
             trace: None,
-            arm_bodies: None,
+            arm: None,
         })
     }
 
@@ -470,8 +470,9 @@ impl SimWorld {
                 convert::from_pose(self.w.bodies[g.fingers[1]].position()),
             ]
         });
-        let arm = self.arm_bodies.as_ref().map(|b| {
-            b.iter()
+        let arm = self.arm.as_ref().map(|a| {
+            a.bodies
+                .iter()
                 .map(|h| convert::from_pose(self.w.bodies[*h].position()))
                 .collect()
         });
@@ -667,16 +668,21 @@ impl SimWorld {
         b.set_angvel(Vector::ZERO, true);
     }
 
-    /// One step; the palm goes to `tcp` by the end of it.
+    /// One step; the palm goes to `tcp` by the end of it, and a simulated arm that follows the
+    /// hand through the pick is driven toward it ([`SimWorld::arm_follow_before`]).
     pub fn step_to(&mut self, tcp: Option<&Isometry3<f64>>) {
         if let (Some(tcp), Some(g)) = (tcp, &self.gripper) {
             let palm_pose = tcp * self.gripper_model.tcp.inverse();
             self.w.bodies[g.palm].set_next_kinematic_position(convert::pose(&palm_pose));
         }
         self.couple_fingers();
+        let follow = self.arm_follow_before(tcp);
         self.w.step();
         self.time += self.params.dt;
         self.steps += 1;
+        if let Some(command) = follow {
+            self.arm_follow_after(command);
+        }
         if self.trace.is_some() && self.steps.is_multiple_of(self.record_every) {
             self.push_frame();
         }
