@@ -291,6 +291,8 @@ pub(crate) struct ArmTouch {
     pub depth: f64,
     /// Time since the motion started (s).
     pub time: f64,
+    /// The evaluator's phase then (`"arm"`, `"approach"`, `"shake"`, …).
+    pub phase: &'static str,
 }
 
 /// Why a following arm ended the pick ([`SimWorld::arm_stop`]).
@@ -304,7 +306,10 @@ pub(crate) enum ArmStop {
         error: (f64, f64),
         /// Time since the pick started (s).
         time: f64,
-        /// The joint that sat at a position or velocity limit in that step, if any.
+        /// The pick test's phase then.
+        phase: &'static str,
+        /// The joint that sat at a position or velocity limit in that step, if any, and which
+        /// (`"panda_joint4 at its position limit"`).
         limited: Option<String>,
     },
 }
@@ -572,6 +577,7 @@ impl SimWorld {
                     object: index,
                     depth,
                     time: t,
+                    phase: "arm",
                 });
             });
         }
@@ -654,7 +660,10 @@ impl SimWorld {
         arm.q = q;
         let s = arm.tracking.pick_max_speed.get_or_insert(0.0);
         *s = s.max(speed);
-        Some((target, limited.map(|k| arm.chain.joints[k].name.clone())))
+        Some((
+            target,
+            limited.map(|(k, what)| format!("{} at its {what}", arm.chain.joints[k].name)),
+        ))
     }
 
     /// After a physics step: measures the following arm against the hand's command and the
@@ -668,6 +677,7 @@ impl SimWorld {
         let actual = convert::from_pose(self.w.bodies[tip].position()) * arm.chain.tcp;
         let (dp, dr) = pose_error(&actual, &target);
         let time = self.time - arm.since;
+        let phase = self.phase;
         let tol = self.params.touch_tolerance;
         let handles: Vec<ColliderHandle> = arm.colliders.iter().map(|(h, _)| *h).collect();
         let mut touch: Option<ArmTouch> = None;
@@ -688,6 +698,7 @@ impl SimWorld {
                 object: index,
                 depth,
                 time,
+                phase,
             });
         });
         let arm = self.arm.as_mut().expect("checked above");
@@ -703,6 +714,7 @@ impl SimWorld {
             arm.stop = Some(ArmStop::Lost {
                 error: (dp, dr),
                 time,
+                phase,
                 limited,
             });
         }
@@ -712,13 +724,14 @@ impl SimWorld {
 /// Joint targets that bring `chain`'s TCP from `q` to `target` within one step of `dt`:
 /// damped least-squares iterations ([`ArmChain::dls_step`]), then each joint kept within its
 /// position limits and moved at most its velocity limit × `dt`. Returns the targets, the first
-/// joint held at a limit, and the largest speed as a fraction of its joint's limit.
+/// joint held at a limit (and which limit), and the largest speed as a fraction of its joint's
+/// limit.
 fn follow_ik(
     chain: &ArmChain,
     q: &[f64],
     target: &Isometry3<f64>,
     dt: f64,
-) -> (Vec<f64>, Option<usize>, f64) {
+) -> (Vec<f64>, Option<(usize, &'static str)>, f64) {
     let mut x = q.to_vec();
     for _ in 0..5 {
         if chain.dls_step(&mut x, target) < 1e-7 {
@@ -732,11 +745,11 @@ fn follow_ik(
         let d = x[i] - q[i];
         let mut v = q[i] + d.clamp(-max, max);
         if d.abs() > max {
-            limited = limited.or(Some(i));
+            limited = limited.or(Some((i, "velocity limit")));
         }
         if v <= j.lower || v >= j.upper {
             v = v.clamp(j.lower, j.upper);
-            limited = limited.or(Some(i));
+            limited = limited.or(Some((i, "position limit")));
         }
         x[i] = v;
         if max > 0.0 {

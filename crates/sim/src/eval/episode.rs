@@ -433,16 +433,18 @@ impl Evaluator {
                     ArmFailure::ArmContact,
                     format!(
                         "the simulated arm's {} touches {} ({:.1} mm deep) {:.2} s into the \
-                         pick, following the hand",
+                         pick (its {} phase), following the hand",
                         t.link,
                         scene.objects[t.object].name,
                         1e3 * t.depth,
-                        t.time
+                        t.time,
+                        t.phase
                     ),
                 ),
                 ArmStop::Lost {
                     error,
                     time,
+                    phase,
                     limited,
                 } => (
                     if limited.is_some() {
@@ -452,13 +454,13 @@ impl Evaluator {
                     },
                     format!(
                         "the simulated arm falls {:.1} mm and {:.3} rad behind the hand {:.2} s \
-                         into the pick{}",
+                         into the pick (its {phase} phase){}",
                         1e3 * error.0,
                         error.1,
                         time,
                         limited
                             .as_ref()
-                            .map(|j| format!(" ({j} at its position or velocity limit)"))
+                            .map(|j| format!(" ({j})"))
                             .unwrap_or_default()
                     ),
                 ),
