@@ -53,7 +53,8 @@ pub mod replay;
 mod world;
 
 pub use arm::{
-    ARM_FOLLOW_TOLERANCE, ArmChain, ArmController, ArmFrame, ArmJoint, ArmMotion, ArmTracking,
+    ARM_FOLLOW_LAG, ARM_FOLLOW_TOLERANCE, ArmChain, ArmController, ArmFrame, ArmJoint, ArmMotion,
+    ArmTracking,
 };
 pub use episode::{
     EpisodeRun, Evaluator, PickRun, PlaceRun, RunOptions, StepObservations, StepRun, validate_pose,

@@ -672,7 +672,10 @@ fn an_arm_carried_through_the_pick_follows_the_hand_and_its_limits_and_contacts_
         ),
         "{err}"
     );
-    assert!(err.to_string().contains("behind the hand"), "{err}");
+    assert!(
+        err.to_string().contains("leaves the simulated arm's reach"),
+        "{err}"
+    );
 
     // The hand capsule not named as the hand: it is in the mug the fingers close on.
     let mut p = arm();

@@ -24,9 +24,11 @@
 //! every physics step damped least-squares IK, warm-started at the previous step's targets,
 //! turns the hand's commanded TCP into joint targets, within the joint position limits and
 //! moving no joint faster than its velocity limit. A touch of a scene body (the grasped
-//! object included) ends the episode as `arm_contact`; an arm TCP more than
-//! [`ARM_FOLLOW_TOLERANCE`] off the hand's ends it as `joint_limit` when a joint sat at a
-//! position or velocity limit, else as `ik_infeasible`. The arm leaves the world when the pick
+//! object included) ends the episode as `arm_contact`; a command whose best joint solution
+//! within the position limits is more than [`ARM_FOLLOW_TOLERANCE`] off (out of reach), or an
+//! arm TCP lagging the hand's by more than [`ARM_FOLLOW_LAG`] (it cannot keep up), ends it as
+//! `joint_limit` when a joint sat at a position (reach) or velocity (lag) limit, else as
+//! `ik_infeasible`. The arm leaves the world when the pick
 //! test ends: the carry to the place and the place are the floating gripper's. Without
 //! `through_pick` the arm is removed before the pick test.
 
@@ -84,11 +86,18 @@ pub struct ArmChain {
     pub hand: Vec<String>,
 }
 
-/// How far the following arm's TCP may be from the hand's commanded TCP during the pick (m,
-/// rad) before the episode ends: above the controller's lag (at most 4 mm along a planned
-/// trajectory, whose joint velocities step at its waypoints; far less along the pick's smooth
-/// paths).
+/// How far the arm's best joint solution within its position limits may leave its TCP from the
+/// hand's commanded TCP during the pick (m, rad) before the episode ends: the arm's reach, the
+/// tolerance of a planned trajectory's end at the pre-grasp.
 pub const ARM_FOLLOW_TOLERANCE: (f64, f64) = (0.005, 0.05);
+
+/// How far the following arm's TCP may lag the hand's commanded TCP (m, rad) before the
+/// episode ends. Joints held at their velocity limits lag the hand for a moment and catch up (a
+/// real hand would then shake a little less); the bound is far above the controller's own lag
+/// (under 1 mm along the pick's smooth paths) and says when the arm no longer keeps up.
+/// Chosen by measurement (docs/MOTION.md, "Following the hand"): with 5 mm, 40 of 40 mug picks
+/// from a base 0.85 m behind the workspace ended in the shake or the lift, lagging 5.2–6.4 mm.
+pub const ARM_FOLLOW_LAG: (f64, f64) = (0.02, 0.2);
 
 impl ArmChain {
     /// World poses of every frame at joint positions `q`.
@@ -300,7 +309,20 @@ pub(crate) struct ArmTouch {
 pub(crate) enum ArmStop {
     /// A capsule touched a scene body.
     Touch(ArmTouch),
-    /// The arm's TCP fell more than [`ARM_FOLLOW_TOLERANCE`] behind the hand's.
+    /// The hand's commanded TCP left the arm's reach: the IK solution within the joint
+    /// position limits is more than [`ARM_FOLLOW_TOLERANCE`] off it.
+    Unreachable {
+        /// Position and rotation error of that solution (m, rad).
+        error: (f64, f64),
+        /// Time since the pick started (s).
+        time: f64,
+        /// The pick test's phase then.
+        phase: &'static str,
+        /// The joint a position limit held, if any (`"panda_joint4 at its position limit"`).
+        limited: Option<String>,
+    },
+    /// The arm's TCP fell more than [`ARM_FOLLOW_LAG`] behind the hand's (joints held at their
+    /// velocity limits).
     Lost {
         /// Position and rotation error (m, rad).
         error: (f64, f64),
@@ -308,8 +330,8 @@ pub(crate) enum ArmStop {
         time: f64,
         /// The pick test's phase then.
         phase: &'static str,
-        /// The joint that sat at a position or velocity limit in that step, if any, and which
-        /// (`"panda_joint4 at its position limit"`).
+        /// The joint a velocity limit held in that step, if any (`"panda_joint4 at its
+        /// velocity limit"`).
         limited: Option<String>,
     },
 }
@@ -643,7 +665,20 @@ impl SimWorld {
         let dt = self.params.dt;
         let arm = self.arm.as_mut().filter(|a| a.following)?;
         let target = tcp.copied().unwrap_or_else(|| arm.chain.tcp_at(&arm.q));
-        let (q, limited, speed) = follow_ik(&arm.chain, &arm.q, &target, dt);
+        let step = follow_ik(&arm.chain, &arm.q, &target, dt);
+        let q = step.q;
+        let name = |k: usize, what: &str| format!("{} at its {what}", arm.chain.joints[k].name);
+        if arm.stop.is_none()
+            && (step.reach.0 > ARM_FOLLOW_TOLERANCE.0 || step.reach.1 > ARM_FOLLOW_TOLERANCE.1)
+        {
+            arm.stop = Some(ArmStop::Unreachable {
+                error: step.reach,
+                time: self.time - arm.since,
+                phase: self.phase,
+                limited: step.at_position_limit.map(|k| name(k, "position limit")),
+            });
+        }
+        let lagging = step.at_velocity_limit.map(|k| name(k, "velocity limit"));
         for (k, h) in arm.joints.iter().enumerate() {
             if let Some((mb, id)) = self.w.multibody_joints.get_mut(*h)
                 && let Some(link) = mb.link_mut(id)
@@ -659,11 +694,8 @@ impl SimWorld {
         }
         arm.q = q;
         let s = arm.tracking.pick_max_speed.get_or_insert(0.0);
-        *s = s.max(speed);
-        Some((
-            target,
-            limited.map(|(k, what)| format!("{} at its {what}", arm.chain.joints[k].name)),
-        ))
+        *s = s.max(step.speed);
+        Some((target, lagging))
     }
 
     /// After a physics step: measures the following arm against the hand's command and the
@@ -710,7 +742,7 @@ impl SimWorld {
         }
         if let Some(touch) = touch {
             arm.stop = Some(ArmStop::Touch(touch));
-        } else if dp > ARM_FOLLOW_TOLERANCE.0 || dr > ARM_FOLLOW_TOLERANCE.1 {
+        } else if dp > ARM_FOLLOW_LAG.0 || dr > ARM_FOLLOW_LAG.1 {
             arm.stop = Some(ArmStop::Lost {
                 error: (dp, dr),
                 time,
@@ -721,40 +753,57 @@ impl SimWorld {
     }
 }
 
+/// One step of the following arm ([`follow_ik`]).
+struct FollowStep {
+    /// The motor targets.
+    q: Vec<f64>,
+    /// How far the IK solution within the joint position limits leaves the TCP from the
+    /// command (m, rad): the reach, whatever the speed.
+    reach: (f64, f64),
+    /// The first joint the position limits held.
+    at_position_limit: Option<usize>,
+    /// The first joint the velocity limits held.
+    at_velocity_limit: Option<usize>,
+    /// The largest speed as a fraction of its joint's limit.
+    speed: f64,
+}
+
 /// Joint targets that bring `chain`'s TCP from `q` to `target` within one step of `dt`:
-/// damped least-squares iterations ([`ArmChain::dls_step`]), then each joint kept within its
-/// position limits and moved at most its velocity limit × `dt`. Returns the targets, the first
-/// joint held at a limit (and which limit), and the largest speed as a fraction of its joint's
-/// limit.
-fn follow_ik(
-    chain: &ArmChain,
-    q: &[f64],
-    target: &Isometry3<f64>,
-    dt: f64,
-) -> (Vec<f64>, Option<(usize, &'static str)>, f64) {
+/// damped least-squares iterations ([`ArmChain::dls_step`]) to convergence (at most 20), each
+/// joint kept within its position limits (the reach), then moved at most its velocity limit
+/// × `dt` (the motor targets).
+fn follow_ik(chain: &ArmChain, q: &[f64], target: &Isometry3<f64>, dt: f64) -> FollowStep {
     let mut x = q.to_vec();
-    for _ in 0..5 {
-        if chain.dls_step(&mut x, target) < 1e-7 {
+    for _ in 0..20 {
+        if chain.dls_step(&mut x, target) < 1e-9 {
             break;
         }
     }
-    let mut limited = None;
-    let mut speed: f64 = 0.0;
+    let mut out = FollowStep {
+        q: x,
+        reach: (0.0, 0.0),
+        at_position_limit: None,
+        at_velocity_limit: None,
+        speed: 0.0,
+    };
     for (i, j) in chain.joints.iter().enumerate() {
-        let max = j.velocity * dt;
-        let d = x[i] - q[i];
-        let mut v = q[i] + d.clamp(-max, max);
-        if d.abs() > max {
-            limited = limited.or(Some((i, "velocity limit")));
-        }
-        if v <= j.lower || v >= j.upper {
-            v = v.clamp(j.lower, j.upper);
-            limited = limited.or(Some((i, "position limit")));
-        }
-        x[i] = v;
-        if max > 0.0 {
-            speed = speed.max((v - q[i]).abs() / max);
+        let v = &mut out.q[i];
+        if *v <= j.lower || *v >= j.upper {
+            *v = v.clamp(j.lower, j.upper);
+            out.at_position_limit = out.at_position_limit.or(Some(i));
         }
     }
-    (x, limited, speed)
+    out.reach = pose_error(&chain.tcp_at(&out.q), target);
+    for (i, j) in chain.joints.iter().enumerate() {
+        let max = j.velocity * dt;
+        let d = out.q[i] - q[i];
+        if d.abs() > max {
+            out.q[i] = q[i] + d.clamp(-max, max);
+            out.at_velocity_limit = out.at_velocity_limit.or(Some(i));
+        }
+        if max > 0.0 {
+            out.speed = out.speed.max((out.q[i] - q[i]).abs() / max);
+        }
+    }
+    out
 }

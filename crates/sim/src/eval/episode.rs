@@ -441,6 +441,29 @@ impl Evaluator {
                         t.phase
                     ),
                 ),
+                ArmStop::Unreachable {
+                    error,
+                    time,
+                    phase,
+                    limited,
+                } => (
+                    if limited.is_some() {
+                        ArmFailure::JointLimit
+                    } else {
+                        ArmFailure::IkInfeasible
+                    },
+                    format!(
+                        "the hand's TCP leaves the simulated arm's reach {time:.2} s into the \
+                         pick (its {phase} phase): the nearest joint solution is {:.1} mm and \
+                         {:.3} rad off{}",
+                        1e3 * error.0,
+                        error.1,
+                        limited
+                            .as_ref()
+                            .map(|j| format!(" ({j})"))
+                            .unwrap_or_default()
+                    ),
+                ),
                 ArmStop::Lost {
                     error,
                     time,
