@@ -612,11 +612,8 @@ fn an_arm_carried_through_the_pick_follows_the_hand_and_its_limits_and_contacts_
     let t = pick.arm_tracking.expect("the simulated arm's tracking");
     let (lag, turn) = (t.pick_max_position.unwrap(), t.pick_max_rotation.unwrap());
     eprintln!("following: {t:?}");
-    assert!(
-        lag > 0.0 && lag < edf_sim::eval::ARM_FOLLOW_TOLERANCE.0,
-        "{t:?}"
-    );
-    assert!(turn < edf_sim::eval::ARM_FOLLOW_TOLERANCE.1, "{t:?}");
+    // Within its limits the kinematic links are where the IK put them, on the hand's TCP.
+    assert!(lag < 1e-5 && turn < 1e-4, "{t:?}");
     assert!(t.pick_max_speed.unwrap() > 0.05, "{t:?}");
     let frames = &run.trace.expect("traced").frames;
     for phase in ["approach", "close", "lift", "shake"] {

@@ -23,7 +23,8 @@
 //! through the approach, the closing, the lift and the shake and follows the hand: before
 //! every physics step damped least-squares IK, warm-started at the previous step's targets,
 //! turns the hand's commanded TCP into joint targets, within the joint position limits and
-//! moving no joint faster than its velocity limit. A touch of a scene body (the grasped
+//! moving no joint faster than its velocity limit, and the links, kinematic from here on as
+//! the hand is, move to those joints' forward kinematics. A touch of a scene body (the grasped
 //! object included) ends the episode as `arm_contact`; a command whose best joint solution
 //! within the position limits is more than [`ARM_FOLLOW_TOLERANCE`] off (out of reach), or an
 //! arm TCP lagging the hand's by more than [`ARM_FOLLOW_LAG`] (it cannot keep up), ends it as
@@ -92,11 +93,10 @@ pub struct ArmChain {
 pub const ARM_FOLLOW_TOLERANCE: (f64, f64) = (0.005, 0.05);
 
 /// How far the following arm's TCP may lag the hand's commanded TCP (m, rad) before the
-/// episode ends. Joints held at their velocity limits lag the hand for a moment and catch up (a
-/// real hand would then shake a little less); the bound is far above the controller's own lag
-/// (under 1 mm along the pick's smooth paths) and says when the arm no longer keeps up.
-/// Chosen by measurement (docs/MOTION.md, "Following the hand"): with 5 mm, 40 of 40 mug picks
-/// from a base 0.85 m behind the workspace ended in the shake or the lift, lagging 5.2–6.4 mm.
+/// episode ends. The following links are kinematic, so they lag only where joints are held at
+/// their velocity limits; such a lag lasts a moment and catches up (a real hand would then
+/// shake a little less), and the bound says when the arm no longer keeps up
+/// (docs/MOTION.md, "Following the hand").
 pub const ARM_FOLLOW_LAG: (f64, f64) = (0.02, 0.2);
 
 impl ArmChain {
@@ -340,10 +340,8 @@ pub(crate) enum ArmStop {
 /// the following measured.
 pub(crate) struct ArmInWorld {
     chain: ArmChain,
-    controller: ArmController,
     /// Base first, then one body per joint.
     pub bodies: Vec<RigidBodyHandle>,
-    joints: Vec<MultibodyJointHandle>,
     /// The colliders that stay active while following, with their links' names.
     colliders: Vec<(ColliderHandle, String)>,
     /// The joint targets of the last step.
@@ -526,9 +524,7 @@ impl SimWorld {
         };
         self.arm = Some(ArmInWorld {
             chain: chain.clone(),
-            controller: *controller,
             bodies: bodies.clone(),
-            joints: joints.clone(),
             colliders: Vec::new(),
             q: q0.clone(),
             since: self.time,
@@ -618,6 +614,16 @@ impl SimWorld {
                     keep.push((h, link));
                 }
             }
+            // The arm follows the kinematic hand kinematically: its links go where the joint
+            // targets put them, each step.
+            for h in joints.iter().rev() {
+                self.w.remove_multibody_joint(*h);
+            }
+            for b in &bodies[1..] {
+                if let Some(body) = self.w.bodies.get_mut(*b) {
+                    body.set_body_type(RigidBodyType::KinematicPositionBased, true);
+                }
+            }
             let time = self.time;
             let arm = self.arm.as_mut().expect("inserted above");
             arm.colliders = keep;
@@ -679,17 +685,9 @@ impl SimWorld {
             });
         }
         let lagging = step.at_velocity_limit.map(|k| name(k, "velocity limit"));
-        for (k, h) in arm.joints.iter().enumerate() {
-            if let Some((mb, id)) = self.w.multibody_joints.get_mut(*h)
-                && let Some(link) = mb.link_mut(id)
-            {
-                link.joint.data.set_motor(
-                    JointAxis::AngX,
-                    q[k] as f32,
-                    ((q[k] - arm.q[k]) / dt) as f32,
-                    arm.controller.stiffness as f32,
-                    arm.controller.damping as f32,
-                );
+        for (b, f) in arm.bodies.iter().zip(arm.chain.frames_at(&q)).skip(1) {
+            if let Some(body) = self.w.bodies.get_mut(*b) {
+                body.set_next_kinematic_position(convert::pose(&f));
             }
         }
         arm.q = q;
