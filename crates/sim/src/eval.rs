@@ -44,6 +44,7 @@
 //! ```
 
 pub mod arm;
+pub mod chain;
 mod checks;
 mod dispatch;
 mod episode;
@@ -52,10 +53,8 @@ mod policy;
 pub mod replay;
 mod world;
 
-pub use arm::{
-    ARM_FOLLOW_LAG, ARM_FOLLOW_TOLERANCE, ArmChain, ArmController, ArmFrame, ArmJoint, ArmMotion,
-    ArmTracking,
-};
+pub use arm::{ArmController, ArmMotion};
+pub use chain::{ARM_FOLLOW_LAG, ARM_FOLLOW_TOLERANCE, ArmChain, ArmFrame, ArmJoint, ArmTracking};
 pub use episode::{
     EpisodeRun, Evaluator, PickRun, PlaceRun, RunOptions, StepObservations, StepRun, validate_pose,
     zdrop,

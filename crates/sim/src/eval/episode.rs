@@ -1,7 +1,8 @@
 //! The pick test, the place test, the object-only place check and the legacy z-drop test.
 
 use super::EvalError;
-use super::arm::{ArmController, ArmStop};
+use super::arm::ArmController;
+use super::chain::ArmStop;
 use super::checks;
 use super::outcome::{
     ArmFailure, EpisodeOutcome, PickFailure, PickOutcome, PlaceFailure, PlaceOutcome, StepOutcome,

@@ -268,7 +268,7 @@ pub(crate) struct SimWorld {
     steps: usize,
     pub trace: Option<Trace>,
     /// A simulated arm while it is in the world.
-    pub arm: Option<super::arm::ArmInWorld>,
+    pub arm: Option<super::chain::ArmInWorld>,
 }
 
 /// The physics shapes of a scene's objects, converted once and shared by every world built
