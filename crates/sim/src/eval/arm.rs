@@ -38,8 +38,8 @@ use rapier3d::prelude::*;
 
 use super::EvalError;
 use super::chain::{
-    ARM_FOLLOW_LAG, ARM_FOLLOW_TOLERANCE, ArmChain, ArmInWorld, ArmStop, ArmTouch, ArmTracking,
-    follow_ik, pose_error,
+    ARM_FOLLOW_LAG, ARM_FOLLOW_TOLERANCE, ArmChain, ArmInWorld, ArmMiss, ArmStop, ArmTouch,
+    ArmTracking, follow_ik, pose_error,
 };
 use super::world::{G_ARM, G_ENV, G_OBJ, Owner, SimWorld, encode};
 use crate::convert;
@@ -263,11 +263,9 @@ impl SimWorld {
         let moving = seg * (motion.waypoints.len() - 1) as f64;
         let total = moving + controller.hold.max(0.0);
         let steps = self.n_steps(total);
-        let tol = self.params.touch_tolerance;
         let last = motion.waypoints.last().expect("checked non-empty");
         tracking.duration = steps as f64 * self.params.dt;
         let mut touch: Option<ArmTouch> = None;
-        let handles: Vec<ColliderHandle> = colliders.iter().map(|(h, _)| *h).collect();
         let tip = *bodies.last().expect("at least one joint");
         for s in 1..=steps {
             let t = s as f64 * self.params.dt;
@@ -302,28 +300,11 @@ impl SimWorld {
             tracking.max_rotation = tracking.max_rotation.max(dr);
             tracking.end_position = dp;
             tracking.end_rotation = dr;
-            self.for_pairs(&handles, |other, depth, pair| {
-                let Owner::Object { index, .. } = other else {
-                    return;
-                };
-                if depth < -tol || touch.as_ref().is_some_and(|t| t.depth >= depth) {
-                    return;
-                }
-                let link = [pair.collider1, pair.collider2]
-                    .into_iter()
-                    .find_map(|c| match self.owner(c) {
-                        Owner::Arm(k) => Some(colliders[k].1.clone()),
-                        _ => None,
-                    })
-                    .unwrap_or_default();
-                touch = Some(ArmTouch {
-                    link,
-                    object: index,
-                    depth,
-                    time: t,
-                    phase: "arm",
-                });
-            });
+            if let Some(now) = self.deepest_touch(&colliders, t, "arm")
+                && touch.as_ref().is_none_or(|d| now.depth > d.depth)
+            {
+                touch = Some(now);
+            }
         }
         let tcp = convert::from_pose(self.w.bodies[tip].position()) * chain.tcp;
         self.phase = phase;
@@ -372,6 +353,40 @@ impl SimWorld {
         })
     }
 
+    /// The deepest contact of `colliders` (an arm's, with their links' names) with a scene
+    /// body after this step, within the evaluator's touch tolerance.
+    fn deepest_touch(
+        &self,
+        colliders: &[(ColliderHandle, String)],
+        time: f64,
+        phase: &'static str,
+    ) -> Option<ArmTouch> {
+        let tol = self.params.touch_tolerance;
+        let handles: Vec<ColliderHandle> = colliders.iter().map(|(h, _)| *h).collect();
+        let mut touch: Option<ArmTouch> = None;
+        self.for_pairs(&handles, |other, depth, pair| {
+            let Owner::Object { index, .. } = other else {
+                return;
+            };
+            if depth < -tol || touch.as_ref().is_some_and(|t| t.depth >= depth) {
+                return;
+            }
+            let link = colliders
+                .iter()
+                .find(|(h, _)| *h == pair.collider1 || *h == pair.collider2)
+                .map(|(_, l)| l.clone())
+                .unwrap_or_default();
+            touch = Some(ArmTouch {
+                link,
+                object: index,
+                depth,
+                time,
+                phase,
+            });
+        });
+        touch
+    }
+
     /// Removes a simulated arm from the world and returns its tracking (with what the
     /// following measured, when it followed the pick).
     pub(crate) fn remove_arm(&mut self) -> Option<ArmTracking> {
@@ -403,12 +418,12 @@ impl SimWorld {
         if arm.stop.is_none()
             && (step.reach.0 > ARM_FOLLOW_TOLERANCE.0 || step.reach.1 > ARM_FOLLOW_TOLERANCE.1)
         {
-            arm.stop = Some(ArmStop::Unreachable {
+            arm.stop = Some(ArmStop::Unreachable(ArmMiss {
                 error: step.reach,
                 time: self.time - arm.since,
                 phase: self.phase,
                 limited: step.at_position_limit.map(|k| name(k, "position limit")),
-            });
+            }));
         }
         let lagging = step.at_velocity_limit.map(|k| name(k, "velocity limit"));
         for (b, f) in arm.bodies.iter().zip(arm.chain.frames_at(&q)).skip(1) {
@@ -434,29 +449,7 @@ impl SimWorld {
         let (dp, dr) = pose_error(&actual, &target);
         let time = self.time - arm.since;
         let phase = self.phase;
-        let tol = self.params.touch_tolerance;
-        let handles: Vec<ColliderHandle> = arm.colliders.iter().map(|(h, _)| *h).collect();
-        let mut touch: Option<ArmTouch> = None;
-        self.for_pairs(&handles, |other, depth, pair| {
-            let Owner::Object { index, .. } = other else {
-                return;
-            };
-            if depth < -tol || touch.as_ref().is_some_and(|t| t.depth >= depth) {
-                return;
-            }
-            let link = [pair.collider1, pair.collider2]
-                .into_iter()
-                .find_map(|c| arm.colliders.iter().find(|(h, _)| *h == c))
-                .map(|(_, l)| l.clone())
-                .unwrap_or_default();
-            touch = Some(ArmTouch {
-                link,
-                object: index,
-                depth,
-                time,
-                phase,
-            });
-        });
+        let touch = self.deepest_touch(&arm.colliders, time, phase);
         let arm = self.arm.as_mut().expect("checked above");
         let t = &mut arm.tracking;
         t.pick_max_position = Some(t.pick_max_position.unwrap_or(0.0).max(dp));
@@ -467,12 +460,12 @@ impl SimWorld {
         if let Some(touch) = touch {
             arm.stop = Some(ArmStop::Touch(touch));
         } else if dp > ARM_FOLLOW_LAG.0 || dr > ARM_FOLLOW_LAG.1 {
-            arm.stop = Some(ArmStop::Lost {
+            arm.stop = Some(ArmStop::Lost(ArmMiss {
                 error: (dp, dr),
                 time,
                 phase,
                 limited,
-            });
+            }));
         }
     }
 }

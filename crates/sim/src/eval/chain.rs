@@ -233,30 +233,25 @@ pub(crate) enum ArmStop {
     /// A capsule touched a scene body.
     Touch(ArmTouch),
     /// The hand's commanded TCP left the arm's reach: the IK solution within the joint
-    /// position limits is more than [`ARM_FOLLOW_TOLERANCE`] off it.
-    Unreachable {
-        /// Position and rotation error of that solution (m, rad).
-        error: (f64, f64),
-        /// Time since the pick started (s).
-        time: f64,
-        /// The pick test's phase then.
-        phase: &'static str,
-        /// The joint a position limit held, if any (`"panda_joint4 at its position limit"`).
-        limited: Option<String>,
-    },
-    /// The arm's TCP fell more than [`ARM_FOLLOW_LAG`] behind the hand's (joints held at their
-    /// velocity limits).
-    Lost {
-        /// Position and rotation error (m, rad).
-        error: (f64, f64),
-        /// Time since the pick started (s).
-        time: f64,
-        /// The pick test's phase then.
-        phase: &'static str,
-        /// The joint a velocity limit held in that step, if any (`"panda_joint4 at its
-        /// velocity limit"`).
-        limited: Option<String>,
-    },
+    /// position limits is more than [`ARM_FOLLOW_TOLERANCE`] off it (`limited`: the joint a
+    /// position limit held).
+    Unreachable(ArmMiss),
+    /// The arm's TCP fell more than [`ARM_FOLLOW_LAG`] behind the hand's (`limited`: the joint
+    /// a velocity limit held).
+    Lost(ArmMiss),
+}
+
+/// How far the following arm missed the hand's TCP ([`ArmStop`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct ArmMiss {
+    /// Position and rotation error (m, rad).
+    pub error: (f64, f64),
+    /// Time since the pick started (s).
+    pub time: f64,
+    /// The pick test's phase then.
+    pub phase: &'static str,
+    /// The joint held at a limit, if any (`"panda_joint4 at its velocity limit"`).
+    pub limited: Option<String>,
 }
 
 /// A simulated arm in the world: its bodies and joints, and while it follows the hand, what

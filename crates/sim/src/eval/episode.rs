@@ -442,47 +442,31 @@ impl Evaluator {
                         t.phase
                     ),
                 ),
-                ArmStop::Unreachable {
-                    error,
-                    time,
-                    phase,
-                    limited,
-                } => (
-                    if limited.is_some() {
+                ArmStop::Unreachable(m) | ArmStop::Lost(m) => (
+                    if m.limited.is_some() {
                         ArmFailure::JointLimit
                     } else {
                         ArmFailure::IkInfeasible
                     },
                     format!(
-                        "the hand's TCP leaves the simulated arm's reach {time:.2} s into the \
-                         pick (its {phase} phase): the nearest joint solution is {:.1} mm and \
-                         {:.3} rad off{}",
-                        1e3 * error.0,
-                        error.1,
-                        limited
-                            .as_ref()
-                            .map(|j| format!(" ({j})"))
-                            .unwrap_or_default()
-                    ),
-                ),
-                ArmStop::Lost {
-                    error,
-                    time,
-                    phase,
-                    limited,
-                } => (
-                    if limited.is_some() {
-                        ArmFailure::JointLimit
-                    } else {
-                        ArmFailure::IkInfeasible
-                    },
-                    format!(
-                        "the simulated arm falls {:.1} mm and {:.3} rad behind the hand {:.2} s \
-                         into the pick (its {phase} phase){}",
-                        1e3 * error.0,
-                        error.1,
-                        time,
-                        limited
+                        "{} {:.2} s into the pick (its {} phase){}{}",
+                        if matches!(stop, ArmStop::Lost(_)) {
+                            "the simulated arm falls behind the hand"
+                        } else {
+                            "the hand's TCP leaves the simulated arm's reach"
+                        },
+                        m.time,
+                        m.phase,
+                        if matches!(stop, ArmStop::Lost(_)) {
+                            format!(": {:.1} mm and {:.3} rad", 1e3 * m.error.0, m.error.1)
+                        } else {
+                            format!(
+                                ": the nearest joint solution is {:.1} mm and {:.3} rad off",
+                                1e3 * m.error.0,
+                                m.error.1
+                            )
+                        },
+                        m.limited
                             .as_ref()
                             .map(|j| format!(" ({j})"))
                             .unwrap_or_default()
