@@ -197,7 +197,10 @@ fn tiny_run_trains_resumes_identically_after_a_kill_and_evaluates() {
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["settings"]["policy"], "se3dif");
-    assert_eq!(report["settings"]["arm"], "joint base -0.6,0,0");
+    assert_eq!(
+        report["settings"]["arm"],
+        "joint base -0.6,0,0 through the pick"
+    );
     let episode = &report["episodes"][0][0];
     match episode["steps"].as_array().unwrap().first() {
         Some(step) => {
