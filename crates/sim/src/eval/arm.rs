@@ -402,9 +402,9 @@ impl SimWorld {
         self.arm.as_ref().and_then(|a| a.stop.as_ref())
     }
 
-    /// Before a physics step: the following arm's joint targets for the hand's commanded
-    /// `tcp` (the previous command when `None`). Returns the command and the joint held at a
-    /// limit, for [`SimWorld::arm_follow_after`].
+    /// Before a physics step: the following arm's joints for the hand's commanded `tcp` (where
+    /// the arm is when `None`), its kinematic links sent there. Returns the command and the
+    /// joint a velocity limit held, for [`SimWorld::arm_follow_after`].
     pub(crate) fn arm_follow_before(
         &mut self,
         tcp: Option<&Isometry3<f64>>,
@@ -452,8 +452,13 @@ impl SimWorld {
         let touch = self.deepest_touch(&arm.colliders, time, phase);
         let arm = self.arm.as_mut().expect("checked above");
         let t = &mut arm.tracking;
-        t.pick_max_position = Some(t.pick_max_position.unwrap_or(0.0).max(dp));
-        t.pick_max_rotation = Some(t.pick_max_rotation.unwrap_or(0.0).max(dr));
+        for (max, v) in [
+            (&mut t.pick_max_position, dp),
+            (&mut t.pick_max_rotation, dr),
+        ] {
+            let m = max.get_or_insert(0.0);
+            *m = m.max(v);
+        }
         if arm.stop.is_some() {
             return;
         }

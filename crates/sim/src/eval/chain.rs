@@ -185,6 +185,7 @@ impl ArmChain {
         Ok(())
     }
 }
+
 /// What the simulated arm did ([`PickOutcome::arm_tracking`](super::PickOutcome)).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ArmTracking {
@@ -254,15 +255,15 @@ pub(crate) struct ArmMiss {
     pub limited: Option<String>,
 }
 
-/// A simulated arm in the world: its bodies and joints, and while it follows the hand, what
-/// the following measured.
+/// A simulated arm in the world: its bodies, and while it follows the hand, what the following
+/// measured.
 pub(crate) struct ArmInWorld {
     pub(crate) chain: ArmChain,
     /// Base first, then one body per joint.
     pub(crate) bodies: Vec<RigidBodyHandle>,
     /// The colliders that stay active while following, with their links' names.
     pub(crate) colliders: Vec<(ColliderHandle, String)>,
-    /// The joint targets of the last step.
+    /// The joint positions of the last step (the following's; the trajectory's start before).
     pub(crate) q: Vec<f64>,
     /// When the following started (the world's time, s).
     pub(crate) since: f64,
@@ -272,15 +273,17 @@ pub(crate) struct ArmInWorld {
     /// Whether the arm follows the hand (after its motion, through the pick).
     pub(crate) following: bool,
 }
+
 pub(crate) fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     (
         (a.translation.vector - b.translation.vector).norm(),
         a.rotation.angle_to(&b.rotation),
     )
 }
+
 /// One step of the following arm ([`follow_ik`]).
 pub(crate) struct FollowStep {
-    /// The motor targets.
+    /// The joint positions the links go to this step.
     pub(crate) q: Vec<f64>,
     /// How far the IK solution within the joint position limits leaves the TCP from the
     /// command (m, rad): the reach, whatever the speed.
@@ -296,7 +299,7 @@ pub(crate) struct FollowStep {
 /// Joint targets that bring `chain`'s TCP from `q` to `target` within one step of `dt`:
 /// damped least-squares iterations ([`ArmChain::dls_step`]) to convergence (at most 20), each
 /// joint kept within its position limits (the reach), then moved at most its velocity limit
-/// × `dt` (the motor targets).
+/// × `dt` (where the links go).
 pub(crate) fn follow_ik(
     chain: &ArmChain,
     q: &[f64],

@@ -442,36 +442,37 @@ impl Evaluator {
                         t.phase
                     ),
                 ),
-                ArmStop::Unreachable(m) | ArmStop::Lost(m) => (
-                    if m.limited.is_some() {
+                ArmStop::Unreachable(m) | ArmStop::Lost(m) => {
+                    let (what, off) = match stop {
+                        ArmStop::Lost(_) => ("the simulated arm falls behind the hand", ""),
+                        _ => (
+                            "the hand's TCP leaves the simulated arm's reach",
+                            "the nearest joint solution is ",
+                        ),
+                    };
+                    let failure = if m.limited.is_some() {
                         ArmFailure::JointLimit
                     } else {
                         ArmFailure::IkInfeasible
-                    },
-                    format!(
-                        "{} {:.2} s into the pick (its {} phase){}{}",
-                        if matches!(stop, ArmStop::Lost(_)) {
-                            "the simulated arm falls behind the hand"
-                        } else {
-                            "the hand's TCP leaves the simulated arm's reach"
-                        },
-                        m.time,
-                        m.phase,
-                        if matches!(stop, ArmStop::Lost(_)) {
-                            format!(": {:.1} mm and {:.3} rad", 1e3 * m.error.0, m.error.1)
-                        } else {
-                            format!(
-                                ": the nearest joint solution is {:.1} mm and {:.3} rad off",
-                                1e3 * m.error.0,
-                                m.error.1
-                            )
-                        },
-                        m.limited
-                            .as_ref()
-                            .map(|j| format!(" ({j})"))
-                            .unwrap_or_default()
-                    ),
-                ),
+                    };
+                    let held = m
+                        .limited
+                        .as_ref()
+                        .map(|j| format!(" ({j})"))
+                        .unwrap_or_default();
+                    (
+                        failure,
+                        format!(
+                            "{what} {:.2} s into the pick (its {} phase): {off}{:.1} mm and \
+                             {:.3} rad{}{held}",
+                            m.time,
+                            m.phase,
+                            1e3 * m.error.0,
+                            m.error.1,
+                            if off.is_empty() { "" } else { " off" },
+                        ),
+                    )
+                }
             };
             return Err(EvalError::Policy(PolicyError::Arm {
                 failure,
