@@ -131,15 +131,14 @@ pub fn evaluate(
             "arm_trust_mm: expected a positive number of millimetres, got {mm}"
         )));
     }
-    let arm_through = match arm_through.as_str() {
-        "pick" => ArmThrough::Pick,
-        "pregrasp" => ArmThrough::Pregrasp,
-        other => {
-            return Err(input(format!(
-                "arm_through: expected \"pick\" or \"pregrasp\", got {other:?}"
-            )));
-        }
-    };
+    let arm_through = [ArmThrough::Pick, ArmThrough::Pregrasp]
+        .into_iter()
+        .find(|t| t.name() == arm_through)
+        .ok_or_else(|| {
+            input(format!(
+                "arm_through: expected \"pick\" or \"pregrasp\", got {arm_through:?}"
+            ))
+        })?;
     let args = EvalArgs {
         task,
         scenario,

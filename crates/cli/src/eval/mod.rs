@@ -200,8 +200,8 @@ pub struct EvalArgs {
     pub arm_trust_mm: Option<f64>,
     /// With `--arm`: how far the simulated arm carries the hand. `pick`: it stays and follows
     /// the hand through the approach, the closing, the lift and the shake (a touch of the scene
-    /// is `arm_contact`; falling behind the hand is `joint_limit` at a joint limit, else
-    /// `ik_infeasible`). `pregrasp`: it leaves at the pre-grasp and the floating gripper picks
+    /// is `arm_contact`; the hand leaving the arm's reach, or the arm falling more than 2 cm
+    /// behind it, is `joint_limit` with a joint at a limit, else `ik_infeasible`). `pregrasp`: it leaves at the pre-grasp and the floating gripper picks
     /// alone (the evaluator before the arm followed the pick).
     #[arg(long, value_enum, default_value_t = arm::ArmThrough::Pick)]
     pub arm_through: arm::ArmThrough,
